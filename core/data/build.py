@@ -1,0 +1,298 @@
+"""Build the motion dataset cache: ``python -m core data build``.
+
+The cache is a folder (outside git; default ``$DIFFPHASE_CACHE`` or
+``~/.cache/diffusionphase/<name>``):
+
+``meta.json``
+    format version, source and its sha256, frame rate, rig (skeleton),
+    feature layout and configs, build time, counts, skipped clips.
+``clips.json``
+    one record per clip: name, corpus, content, style, group, split,
+    captions, ``start``/``length`` (rows of ``features.npy``), the top-W
+    primary segments ``[t_s, t_e, cost]`` and the feature round-trip error.
+``features.npy``
+    ``(N, D)`` float32, every clip's frames one after another.
+``stats.npz``
+    ``mean``/``std`` ``(D,)`` over the train split and its mirror image.
+
+It is written to a temporary sibling folder and moved into place at the
+end, so an interrupted or failed build never leaves a half-written cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import time
+import zlib
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from typing import Iterator
+
+import numpy as np
+
+from core.bvh import parse_bvh
+from core.data.sources import RawClip, count_source, default_archive, iter_source
+from core.errors import DatasetError, DiffusionPhaseError
+from core.features import FeatureConfig, Normalizer, decode, encode, layout_for, mirror_features
+from core.motion import Motion
+from core.segments import SegmentConfig, pose_descriptors, primary_segments
+from core.skeleton import Skeleton
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """What the builder makes.
+
+    Attributes:
+        fps: frame rate of the representation (HumanML3D's 20 by default).
+        unit: length unit of the BVH files (``auto`` guesses).
+        val_fraction, test_fraction: share of takes per content/style group.
+        min_group_for_split: groups with fewer takes go to train entirely.
+        min_seconds: shorter clips are skipped.
+        captions_per_clip: captions made from labels per clip.
+    """
+
+    fps: float = 20.0
+    unit: str = "auto"
+    val_fraction: float = 0.1
+    test_fraction: float = 0.1
+    min_group_for_split: int = 10
+    min_seconds: float = 0.5
+    captions_per_clip: int = 8
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    segments: SegmentConfig = field(default_factory=SegmentConfig)
+
+
+def default_cache_root() -> str:
+    env = os.environ.get("DIFFPHASE_CACHE")
+    if env:
+        return env
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "diffusionphase")
+
+
+def default_dataset_dir() -> str:
+    return os.path.join(default_cache_root(), "bandai-20fps")
+
+
+def assign_splits(groups: dict[str, list[str]], config: BuildConfig) -> dict[str, str]:
+    """``{clip: split}``: per group, takes ordered by a CRC of their name (stable
+    when clips are added) give the test share first, then val; the rest train."""
+    out = {}
+    for _group, names in sorted(groups.items()):
+        ordered = sorted(names, key=lambda n: (zlib.crc32(n.encode()), n))
+        n = len(ordered)
+        n_test = int(n * config.test_fraction) if n >= config.min_group_for_split else 0
+        n_val = int(n * config.val_fraction) if n >= config.min_group_for_split else 0
+        for i, name in enumerate(ordered):
+            out[name] = "test" if i < n_test else "val" if i < n_test + n_val else "train"
+    return out
+
+
+def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None) -> dict:
+    """Worker: BVH text -> features and per-clip records (or an error record)."""
+    try:
+        motion = Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit)
+        if rig is not None:
+            if not rig.same_topology(motion.skeleton):
+                raise DatasetError(f"{raw.path}: its skeleton ({motion.skeleton.num_joints} joints "
+                                   f"from {motion.skeleton.names[0]!r}) differs from the dataset's "
+                                   f"({rig.num_joints} joints); a dataset needs one skeleton")
+            motion = motion.retargeted(rig)
+        source_frames, source_fps = motion.num_frames, motion.fps
+        motion = motion.resampled(config.fps).canonicalized()
+        if motion.seconds < config.min_seconds:
+            return {"name": raw.name, "skipped": f"{raw.path}: shorter than {config.min_seconds} s"}
+        feats = encode(motion, config.features)
+        back = decode(feats, motion.skeleton, motion.fps)
+        err = np.linalg.norm(back.positions() - motion.positions(), axis=-1) * 1000.0
+        layout = layout_for(motion.skeleton)
+        segs = primary_segments(pose_descriptors(feats, layout, motion.fps, config.segments),
+                                motion.fps, config.segments)
+        return {
+            "name": raw.name, "features": feats, "skeleton": motion.skeleton.to_dict(),
+            "record": {
+                "name": raw.name, "corpus": raw.corpus, "content": raw.content, "style": raw.style,
+                "group": raw.group, "captions": raw.captions, "length": int(feats.shape[0]),
+                "source": raw.path, "source_frames": source_frames, "source_fps": source_fps,
+                "segments": [[a, b, round(c, 5)] for a, b, c in segs],
+                "fk_error_mm": {"mean": float(err.mean()), "max": float(err.max())},
+            },
+        }
+    except DiffusionPhaseError as e:
+        return {"name": raw.name, "skipped": str(e)}
+
+
+def reference_rig(raw: RawClip, config: BuildConfig) -> Skeleton:
+    """The dataset's rig, from its first clip: T-pose, metres, root above the origin."""
+    return Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit).skeleton
+
+
+def _sha256(path: str) -> str | None:
+    if not os.path.isfile(path):
+        return None
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class DatasetBuild:
+    """A dataset build, run step by step: ``for done, total in build.run(): ...``.
+
+    After the run, :attr:`summary` holds the figures and :attr:`out_dir` the cache.
+    """
+
+    def __init__(self, source: str | None = None, out_dir: str | None = None,
+                 config: BuildConfig = BuildConfig(), workers: int | None = None, strict: bool = False):
+        self.source = os.path.abspath(source or default_archive())
+        self.out_dir = os.path.abspath(out_dir or default_dataset_dir())
+        self.config = config
+        self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
+        self.strict = strict
+        self.summary: dict = {}
+
+    def run(self) -> Iterator[tuple[int, int]]:
+        t0 = time.time()
+        if not os.path.exists(self.source):
+            raise DatasetError(f"motion source {self.source} does not exist; pass --source PATH "
+                               "(a Bandai archive or a folder of BVH files with captions.json)")
+        total = count_source(self.source)
+        if total == 0:
+            raise DatasetError(f"{self.source} holds no BVH files")
+        yield 0, total
+        clips = iter_source(self.source, self.config.captions_per_clip)
+        results: list[dict] = []
+        skipped: list[str] = []
+        rig: Skeleton | None = None
+        pending: list = []
+        executor = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        try:
+            for raw in clips:
+                if rig is None:
+                    try:
+                        rig = reference_rig(raw, self.config)
+                    except DiffusionPhaseError as e:
+                        if self.strict:
+                            raise
+                        skipped.append(str(e))
+                        continue
+                if executor is None:
+                    results.append(_convert(raw, self.config, rig))
+                    yield len(results) + len(skipped), total
+                else:
+                    pending.append(executor.submit(_convert, raw, self.config, rig))
+                    while len(pending) > 4 * self.workers:
+                        results.append(pending.pop(0).result())
+                        yield len(results) + len(skipped), total
+            for fut in pending:
+                results.append(fut.result())
+                yield len(results) + len(skipped), total
+        finally:
+            if executor is not None:
+                executor.shutdown(cancel_futures=True)
+        good = []
+        for r in results:
+            if "skipped" in r:
+                if self.strict:
+                    raise DatasetError(r["skipped"])
+                skipped.append(r["skipped"])
+            else:
+                good.append(r)
+        if not good:
+            detail = f"; first problem: {skipped[0]}" if skipped else ""
+            raise DatasetError(f"{self.source}: zero usable clips{detail}")
+        good.sort(key=lambda r: r["name"])
+        self._write(good, skipped, rig, time.time() - t0)
+        yield total, total
+
+    def _write(self, good: list[dict], skipped: list[str], rig: Skeleton, seconds: float) -> None:
+        config = self.config
+        groups: dict[str, list[str]] = {}
+        for r in good:
+            groups.setdefault(r["record"]["group"], []).append(r["name"])
+        splits = assign_splits(groups, config)
+        records, start = [], 0
+        for r in good:
+            rec = dict(r["record"], split=splits[r["name"]], start=start)
+            start += rec["length"]
+            records.append(rec)
+        features = np.concatenate([r["features"] for r in good], axis=0)
+        train = [r["features"] for r, rec in zip(good, records) if rec["split"] == "train"]
+        if not train:
+            train = [r["features"] for r in good]
+        train += [mirror_features(f, rig) for f in train]
+        stats = Normalizer.fit(train)
+        layout = layout_for(rig)
+        self.summary = summarize(records, config.fps)
+        self.summary.update({"build_seconds": round(seconds, 1), "skipped": len(skipped)})
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "source": self.source,
+            "source_sha256": _sha256(self.source),
+            "fps": config.fps,
+            "skeleton": rig.to_dict(),
+            "layout": layout.to_dict(),
+            "config": asdict(config),
+            "summary": self.summary,
+            "skipped": skipped,
+            "licence": "Bandai-Namco-Research-Motiondataset: CC BY-NC 4.0 (non-commercial use only)"
+            if "bandai" in self.source.lower() or any(r["corpus"].startswith("dataset-") for r in records)
+            else None,
+        }
+        parent = os.path.dirname(self.out_dir)
+        os.makedirs(parent, exist_ok=True)
+        tmp = tempfile.mkdtemp(prefix=".building-", dir=parent)
+        os.chmod(tmp, 0o755)
+        try:
+            np.save(os.path.join(tmp, "features.npy"), features)
+            np.savez(os.path.join(tmp, "stats.npz"), mean=stats.mean, std=stats.std)
+            with open(os.path.join(tmp, "clips.json"), "w") as fh:
+                json.dump(records, fh)
+            with open(os.path.join(tmp, "meta.json"), "w") as fh:
+                json.dump(meta, fh, indent=1)
+            old = None
+            if os.path.exists(self.out_dir):
+                old = tempfile.mkdtemp(prefix=".old-", dir=parent)
+                os.replace(self.out_dir, os.path.join(old, "x"))
+            os.replace(tmp, self.out_dir)
+            if old:
+                shutil.rmtree(old, ignore_errors=True)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+
+
+def summarize(records: list[dict], fps: float) -> dict:
+    """Counts and minutes overall, per split, per content and per style."""
+    def minutes(recs):
+        return round(sum(r["length"] for r in recs) / fps / 60.0, 2)
+
+    out = {"clips": len(records), "minutes": minutes(records), "splits": {}, "content": {}, "style": {}}
+    for key in ("split", "content", "style"):
+        bucket = "splits" if key == "split" else key
+        for value in sorted({r[key] for r in records}):
+            recs = [r for r in records if r[key] == value]
+            out[bucket][value or "(none)"] = {"clips": len(recs), "minutes": minutes(recs)}
+    return out
+
+
+def format_summary(summary: dict) -> str:
+    """A plain-text table of :func:`summarize`'s figures."""
+    lines = [f"{'':<24}{'clips':>8}{'minutes':>10}",
+             f"{'all':<24}{summary['clips']:>8}{summary['minutes']:>10.1f}"]
+    for title, key in (("split", "splits"), ("content", "content"), ("style", "style")):
+        lines.append(f"-- {title}")
+        for name, v in summary[key].items():
+            lines.append(f"{name:<24}{v['clips']:>8}{v['minutes']:>10.1f}")
+    if "build_seconds" in summary:
+        lines.append(f"built in {summary['build_seconds']:.0f} s, {summary.get('skipped', 0)} clip(s) skipped")
+    return "\n".join(lines)

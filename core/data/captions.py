@@ -1,0 +1,816 @@
+"""Synthetic English captions for the Bandai Namco motion corpus.
+
+The two Bandai-Namco-Research-Motiondataset corpora carry no free text, only
+two labels per clip: a *content* (what the body does: ``walk``, ``bow``,
+``wave-left-hand``...) and a *style* (how it does it: ``happy``, ``old``,
+``chimpira``...).  A text-to-motion model needs sentences, so this module
+turns a ``(content, style)`` pair into a handful of short, varied captions.
+
+Caption grammar
+---------------
+Every caption is one clause, lower case, single spaced, without a final
+period::
+
+    caption  := SUBJECT VP
+              | SUBJECT VP ADVERBIAL
+              | SUBJECT ADVERB VP          (single-word adverb before the verb)
+              | SUBJECT "is" ADVERB VERB-ing ...   (same, for progressive VPs)
+
+* ``VP`` is a third-person singular verb phrase taken from the content
+  table (:func:`content_phrases`): ``"walks forward"``, ``"is walking
+  forward"``, ``"waves the left hand"``.
+* ``SUBJECT`` is a singular noun phrase.  It is either a *styled subject*
+  taken from the style table (``"an elderly person"``, ``"a street thug"``)
+  or a *plain subject* (``"a person"``, ``"someone"``) when the style is
+  carried by the adverbial instead.
+* ``ADVERBIAL`` is an adverb or adverbial phrase from the style table
+  (``"energetically"``, ``"with a lot of energy"``, ``"like a giant"``).
+  Phrases of several words always go after the verb phrase; a single-word
+  adverb goes either after the verb phrase or just before the verb (after
+  ``"is"`` in a progressive), and always before it when the verb phrase
+  already ends in an ``-ly`` adverb (``"someone sadly bows deeply"``).
+
+:func:`captions_for` mixes three forms: styled subject alone (``"a proud
+man bows"``), plain subject plus adverbial (``"someone waves both hands
+energetically"``) and, less often, both (``"an old man slowly walks
+forward"``).  The ``normal`` style has plain subjects only (``"a person"``,
+``"a man"``, ``"a woman"``...) and no adverbials.
+
+Sides
+-----
+Only contents whose label names a side (``walk-left``, ``walk-turn-right``,
+``wave-left-hand``, ``raise-up-right-hand``...) mention a side, and every
+phrasing of such a content names that side and never the other one.  The
+right-hand tables are built by mirroring the left-hand ones, so a mirrored
+caption (:func:`mirror_caption`) is always a valid caption of the mirrored
+clip's label (:func:`mirror_label`).  No other phrase in the tables contains
+the words "left" or "right", so mirroring leaves the captions of the other
+contents unchanged.
+
+Everything here is deterministic and pure Python: the same ``(content,
+style, n, seed)`` gives the same captions on every machine and Python
+version (the random generator is seeded from a CRC-32 of the arguments, not
+from :func:`hash`, which is salted per process).
+"""
+
+from __future__ import annotations
+
+import random
+import re
+import zlib
+
+from core.errors import CaptionError
+
+__all__ = [
+    "KNOWN_CONTENTS",
+    "KNOWN_STYLES",
+    "captions_for",
+    "content_phrases",
+    "mirror_caption",
+    "mirror_label",
+    "style_adverbs",
+    "style_phrases",
+    "style_subjects",
+]
+
+
+# ---------------------------------------------------------------------------
+# Left/right mirroring
+# ---------------------------------------------------------------------------
+
+# "left" / "right" as a whole word, optionally glued to a few suffixes
+# ("lefthand", "righthanded", "leftward", "rightwards").  Hyphenated forms
+# such as "left-hand" match through the word boundary at the hyphen.
+_SIDE_WORD = re.compile(r"\b(left|right)(hand(?:ed|s)?|wards?)?\b", re.IGNORECASE)
+_OPPOSITE = {"left": "right", "right": "left"}
+
+
+def _swap_side(match: re.Match[str]) -> str:
+    word = match.group(1)
+    suffix = match.group(2) or ""
+    swapped = _OPPOSITE[word.lower()]
+    if word.isupper() and (not suffix or suffix.isupper()):
+        swapped = swapped.upper()
+    elif word[0].isupper():
+        swapped = swapped.capitalize()
+    return swapped + suffix
+
+
+def mirror_caption(text: str) -> str:
+    """Return *text* with the words "left" and "right" swapped.
+
+    Whole words only ("left", "Right", "LEFT"), including the hyphenated and
+    glued forms "left-hand", "lefthand", "left-handed", "leftward(s)".
+    Words that merely contain the letters ("leftover", "rightly",
+    "bright") are untouched.  An all-capital word stays all capital and a
+    capitalised word stays capitalised; otherwise the result is lower case.
+    Applying the function twice gives back the original text (for words
+    written in one of those three cases).
+
+    The swap is purely lexical: "all right" or "has left" would be swapped
+    too.  The caption tables below never use those senses.
+    """
+    return _SIDE_WORD.sub(_swap_side, text)
+
+
+# ---------------------------------------------------------------------------
+# Content table: third-person singular verb phrases
+# ---------------------------------------------------------------------------
+
+def _mirrored(phrases: tuple[str, ...]) -> tuple[str, ...]:
+    return tuple(mirror_caption(p) for p in phrases)
+
+
+_WALK_LEFT = (
+    "sidesteps to the left",
+    "steps sideways to the left",
+    "walks sideways to the left",
+    "moves to the left with side steps",
+    "shuffles sideways to the left",
+    "takes a few side steps to the left",
+)
+
+_WALK_TURN_LEFT = (
+    "walks forward and turns left",
+    "walks and turns to the left",
+    "walks ahead and then turns left",
+    "makes a left turn while walking",
+    "turns left while walking",
+    "walks forward and takes a left turn",
+)
+
+_WAVE_LEFT_HAND = (
+    "waves the left hand",
+    "waves with the left hand",
+    "waves hello with the left hand",
+    "raises the left hand and waves it",
+    "gives a wave with the left hand",
+    "waves the left arm in greeting",
+)
+
+_RAISE_UP_LEFT_HAND = (
+    "raises the left hand",
+    "raises the left arm",
+    "lifts the left hand up",
+    "puts the left hand up",
+    "raises the left arm overhead",
+    "holds the left hand up high",
+)
+
+_CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
+    # --- locomotion (both corpora) -------------------------------------
+    "walk": (
+        "walks forward",
+        "walks straight ahead",
+        "is walking forward",
+        "takes a few steps forward",
+        "strolls forward",
+        "walks ahead",
+    ),
+    "run": (
+        "runs forward",
+        "runs straight ahead",
+        "is running forward",
+        "jogs forward",
+        "runs ahead",
+        "breaks into a run",
+    ),
+    "dash": (
+        "dashes forward",
+        "sprints forward",
+        "runs forward at full speed",
+        "sprints straight ahead",
+        "breaks into a sprint",
+        "is dashing forward",
+    ),
+    "walk-back": (
+        "walks backward",
+        "walks backwards",
+        "steps backward",
+        "takes a few steps back",
+        "backs away",
+        "moves backward step by step",
+    ),
+    "walk-left": _WALK_LEFT,
+    "walk-right": _mirrored(_WALK_LEFT),
+    "walk-turn-left": _WALK_TURN_LEFT,
+    "walk-turn-right": _mirrored(_WALK_TURN_LEFT),
+    # --- greetings and gestures (dataset 1) -----------------------------
+    "bow": (
+        "bows",
+        "bows politely",
+        "takes a bow",
+        "bows deeply",
+        "bends forward in a bow",
+        "gives a polite bow",
+    ),
+    # One raised hand waving goodbye.
+    "bye": (
+        "waves goodbye",
+        "waves goodbye with one hand",
+        "waves a hand to say goodbye",
+        "says goodbye with a wave of the hand",
+        "waves farewell",
+        "raises a hand and waves goodbye",
+    ),
+    # Both hands raised by the head, waving: a big "bye-bye".
+    "byebye": (
+        "waves goodbye with both hands",
+        "waves both hands to say goodbye",
+        "says bye-bye with both hands",
+        "waves farewell with both hands",
+        "raises both hands and waves goodbye",
+        "gives a big two-handed goodbye wave",
+    ),
+    # An arm held out to one side, showing someone the way.
+    "guide": (
+        "gestures with an arm to show the way",
+        "points the way with an open hand",
+        "shows the way with a sweep of the arm",
+        "holds out a hand to direct a visitor",
+        "guides a guest with a hand gesture",
+        "motions with a hand to lead the way",
+    ),
+    # One hand raised high overhead, as when answering a roll call.
+    "respond": (
+        "raises a hand to respond",
+        "raises a hand in reply",
+        "puts a hand up to answer",
+        "responds by raising a hand",
+        "raises one hand high to answer",
+        "lifts a hand up high in response",
+    ),
+    # Both hands beckoning someone to come over.
+    "call": (
+        "beckons another person to come over",
+        "calls a friend over with a hand gesture",
+        "waves a friend over",
+        "gestures for another person to come closer",
+        "beckons with both hands",
+        "motions a friend to come here",
+    ),
+    # --- fighting (dataset 1, normal style only) ------------------------
+    "punch": (
+        "throws a punch",
+        "throws punches",
+        "punches forward",
+        "throws a series of punches",
+        "strikes with the fists",
+        "punches from a fighting stance",
+    ),
+    "kick": (
+        "kicks",
+        "throws a kick",
+        "kicks forward",
+        "delivers a kick",
+        "performs a few kicks",
+        "kicks from a fighting stance",
+    ),
+    # Both hands together on an imaginary sword swung from overhead.
+    "slash": (
+        "slashes with a sword",
+        "swings a sword held in both hands",
+        "makes a two-handed sword slash",
+        "swings a blade down from overhead",
+        "cuts with a sword",
+        "performs sword slashes",
+    ),
+    # --- dance (dataset 1, normal style only) ---------------------------
+    "dance-long": (
+        "dances",
+        "performs a long dance",
+        "does a long dance routine",
+        "dances for a long time",
+        "performs an extended dance routine",
+        "dances through a full routine",
+    ),
+    "dance-short": (
+        "dances briefly",
+        "performs a short dance",
+        "does a short dance routine",
+        "dances for a moment",
+        "performs a quick dance",
+        "breaks into a short dance",
+    ),
+    # --- hand gestures (dataset 2) --------------------------------------
+    "wave-both-hands": (
+        "waves both hands",
+        "waves with both hands",
+        "waves both arms",
+        "waves hello with both hands",
+        "raises both hands and waves them",
+        "gives a big wave with both hands",
+    ),
+    "wave-left-hand": _WAVE_LEFT_HAND,
+    "wave-right-hand": _mirrored(_WAVE_LEFT_HAND),
+    "raise-up-both-hands": (
+        "raises both hands",
+        "raises both arms",
+        "lifts both hands up",
+        "puts both hands up",
+        "raises both arms overhead",
+        "throws both hands up in the air",
+    ),
+    "raise-up-left-hand": _RAISE_UP_LEFT_HAND,
+    "raise-up-right-hand": _mirrored(_RAISE_UP_LEFT_HAND),
+}
+
+
+# ---------------------------------------------------------------------------
+# Style table: styled subjects and adverbials
+# ---------------------------------------------------------------------------
+
+# Subjects for the "plain subject + adverbial" form.  Gender-neutral, so that
+# they combine with every adverbial ("someone ... in a ladylike manner").
+_PLAIN_SUBJECTS = (
+    "a person",
+    "someone",
+    "somebody",
+    "the person",
+    "a human",
+)
+
+_NORMAL_SUBJECTS = (
+    "a person",
+    "someone",
+    "a man",
+    "a woman",
+    "the person",
+    "a human",
+)
+
+_MASCULINE_SUBJECTS = (
+    "a masculine man",
+    "a manly man",
+    "a macho man",
+    "a burly man",
+    "a tough guy",
+    "a man with a masculine bearing",
+)
+_MASCULINE_ADVERBS = (
+    "in a masculine way",
+    "in a manly manner",
+    "in a macho way",
+    "with a strong masculine posture",
+    "with a broad masculine swagger",
+    "like a tough guy",
+)
+
+_ELDERLY_SUBJECTS = (
+    "an elderly person",
+    "an old man",
+    "an old woman",
+    "a senior citizen",
+    "an elderly man",
+    "an aged person",
+)
+_ELDERLY_ADVERBS = (
+    "slowly and stiffly",
+    "with the stiffness of old age",
+    "like an old person",
+    "feebly",
+    "in a frail elderly way",
+    "with a slightly stooped back",
+)
+
+# (subjects, adverbials).  The normal style has no adverbials.
+_STYLE_TABLE: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "normal": (_NORMAL_SUBJECTS, ()),
+    "happy": (
+        (
+            "a happy person",
+            "a cheerful man",
+            "a joyful woman",
+            "a smiling person",
+            "someone in a good mood",
+            "a cheerful person",
+        ),
+        (
+            "happily",
+            "cheerfully",
+            "joyfully",
+            "in a cheerful way",
+            "with a big smile",
+            "in high spirits",
+        ),
+    ),
+    "sad": (
+        (
+            "a sad person",
+            "an unhappy man",
+            "a sorrowful woman",
+            "a gloomy person",
+            "someone who looks sad",
+            "a dejected person",
+        ),
+        (
+            "sadly",
+            "gloomily",
+            "in a dejected way",
+            "with a heavy heart",
+            "with drooping shoulders",
+            "sorrowfully",
+        ),
+    ),
+    "angry": (
+        (
+            "an angry person",
+            "a furious man",
+            "an annoyed woman",
+            "an irritated person",
+            "someone in a bad temper",
+            "an angry man",
+        ),
+        (
+            "angrily",
+            "furiously",
+            "in an angry manner",
+            "with obvious irritation",
+            "aggressively",
+            "in a fit of anger",
+        ),
+    ),
+    "proud": (
+        (
+            "a proud person",
+            "a proud man",
+            "a proud woman",
+            "a self-assured person",
+            "a haughty person",
+            "someone full of pride",
+        ),
+        (
+            "proudly",
+            "confidently",
+            "with the chest puffed out",
+            "with a haughty air",
+            "with the head held high",
+            "in a self-important way",
+        ),
+    ),
+    "not-confident": (
+        (
+            "a shy person",
+            "a timid man",
+            "an insecure woman",
+            "a nervous person",
+            "a person lacking confidence",
+            "an unconfident person",
+        ),
+        (
+            "timidly",
+            "hesitantly",
+            "shyly",
+            "without confidence",
+            "nervously",
+            "in an unsure way",
+        ),
+    ),
+    # Dataset 1 calls it "masculinity", dataset 2 "masculine".
+    "masculinity": (_MASCULINE_SUBJECTS, _MASCULINE_ADVERBS),
+    "masculine": (_MASCULINE_SUBJECTS, _MASCULINE_ADVERBS),
+    "feminine": (
+        (
+            "a feminine woman",
+            "a graceful woman",
+            "a ladylike woman",
+            "an elegant woman",
+            "a feminine person",
+            "a woman with feminine poise",
+        ),
+        (
+            "in a feminine way",
+            "gracefully",
+            "elegantly",
+            "in a ladylike manner",
+            "daintily",
+            "with feminine poise",
+        ),
+    ),
+    # Moving like a small child (dataset 1).
+    "childish": (
+        (
+            "a child",
+            "a little kid",
+            "a young child",
+            "a small boy",
+            "a little girl",
+            "a playful child",
+        ),
+        (
+            "playfully",
+            "in a childish way",
+            "like a little kid",
+            "like a child",
+            "with childlike energy",
+            "in a bouncy childish manner",
+        ),
+    ),
+    # A young person, not a child (dataset 2).
+    "youthful": (
+        (
+            "a young person",
+            "a youthful man",
+            "a young woman",
+            "a teenager",
+            "a young man",
+            "a youthful person",
+        ),
+        (
+            "with youthful energy",
+            "in a youthful way",
+            "briskly",
+            "with a youthful bounce",
+            "like a young person",
+            "with the vigor of youth",
+        ),
+    ),
+    # Dataset 1 calls it "old", dataset 2 "elderly".
+    "old": (_ELDERLY_SUBJECTS, _ELDERLY_ADVERBS),
+    "elderly": (_ELDERLY_SUBJECTS, _ELDERLY_ADVERBS),
+    "tired": (
+        (
+            "a tired person",
+            "a weary man",
+            "a fatigued woman",
+            "a worn-out person",
+            "someone who is tired",
+            "a tired man",
+        ),
+        (
+            "wearily",
+            "tiredly",
+            "sluggishly",
+            "with heavy limbs",
+            "as if tired",
+            "with a tired slouch",
+        ),
+    ),
+    # Stronger than "tired": completely drained (dataset 2).
+    "exhausted": (
+        (
+            "an exhausted person",
+            "a worn-out man",
+            "an exhausted woman",
+            "a completely drained person",
+            "someone who is exhausted",
+            "an exhausted man",
+        ),
+        (
+            "with exhaustion",
+            "as if completely exhausted",
+            "wearily",
+            "sluggishly",
+            "with barely any strength remaining",
+            "barely able to keep going",
+        ),
+    ),
+    "active": (
+        (
+            "an energetic person",
+            "an active man",
+            "a lively woman",
+            "a sporty person",
+            "a vigorous person",
+            "an active person",
+        ),
+        (
+            "energetically",
+            "with a lot of energy",
+            "vigorously",
+            "actively",
+            "in a lively way",
+            "with plenty of energy",
+        ),
+    ),
+    # Exaggerated, theatrical, like a performer in a stage musical.
+    "musical": (
+        (
+            "a musical performer",
+            "a stage actor",
+            "a theatrical performer",
+            "a dramatic performer",
+            "a performer in a musical",
+            "a showy stage performer",
+        ),
+        (
+            "theatrically",
+            "dramatically",
+            "like a musical performer",
+            "with exaggerated theatrical flair",
+            "as if on a musical stage",
+            "in a showy theatrical way",
+        ),
+    ),
+    # Huge and heavy.
+    "giant": (
+        (
+            "a giant",
+            "a huge giant",
+            "an enormous person",
+            "a towering giant",
+            "a big heavy person",
+            "a lumbering giant",
+        ),
+        (
+            "heavily",
+            "ponderously",
+            "like a giant",
+            "with heavy lumbering movements",
+            "with the weight of a giant",
+            "in a big heavy way",
+        ),
+    ),
+    # "Chimpira" is Japanese slang for a small-time thug or street punk.
+    "chimpira": (
+        (
+            "a street thug",
+            "a punk",
+            "a delinquent",
+            "a hoodlum",
+            "a small-time gangster",
+            "a cocky young thug",
+        ),
+        (
+            "like a thug",
+            "with a cocky swagger",
+            "in a thuggish way",
+            "menacingly",
+            "like a street punk",
+            "with an intimidating attitude",
+        ),
+    ),
+}
+
+#: Every content label of both corpora.
+KNOWN_CONTENTS: frozenset[str] = frozenset(_CONTENT_PHRASES)
+#: Every style label of both corpora.
+KNOWN_STYLES: frozenset[str] = frozenset(_STYLE_TABLE)
+
+
+# ---------------------------------------------------------------------------
+# Look-ups
+# ---------------------------------------------------------------------------
+
+def _check_content(content: str) -> str:
+    if not isinstance(content, str) or content.strip().lower() not in KNOWN_CONTENTS:
+        raise CaptionError(
+            f"unknown content label {content!r}; known contents are: "
+            + ", ".join(sorted(KNOWN_CONTENTS))
+        )
+    return content.strip().lower()
+
+
+def _check_style(style: str) -> str:
+    if not isinstance(style, str) or style.strip().lower() not in KNOWN_STYLES:
+        raise CaptionError(
+            f"unknown style label {style!r}; known styles are: "
+            + ", ".join(sorted(KNOWN_STYLES))
+        )
+    return style.strip().lower()
+
+
+def content_phrases(content: str) -> tuple[str, ...]:
+    """Verb phrases (third person singular) describing *content*.
+
+    Raises :class:`~core.errors.CaptionError` for an unknown label.
+    """
+    return _CONTENT_PHRASES[_check_content(content)]
+
+
+def style_subjects(style: str) -> tuple[str, ...]:
+    """Singular subject noun phrases carrying *style* ("an old man")."""
+    return _STYLE_TABLE[_check_style(style)][0]
+
+
+def style_adverbs(style: str) -> tuple[str, ...]:
+    """Adverbs and adverbial phrases carrying *style*; empty for ``normal``."""
+    return _STYLE_TABLE[_check_style(style)][1]
+
+
+def style_phrases(style: str) -> tuple[str, ...]:
+    """All phrasings of *style*: its subjects followed by its adverbials.
+
+    Raises :class:`~core.errors.CaptionError` for an unknown label.
+    """
+    subjects, adverbs = _STYLE_TABLE[_check_style(style)]
+    return subjects + adverbs
+
+
+def mirror_label(content: str) -> str:
+    """Content label of the left/right mirror image of a *content* clip.
+
+    ``"wave-left-hand"`` -> ``"wave-right-hand"``, ``"walk-turn-left"`` ->
+    ``"walk-turn-right"``, ``"walk-left"`` -> ``"walk-right"`` and back; every
+    other known label is returned unchanged.  Raises
+    :class:`~core.errors.CaptionError` for an unknown label.
+    """
+    label = _check_content(content)
+    return "-".join(_OPPOSITE.get(part, part) for part in label.split("-"))
+
+
+# ---------------------------------------------------------------------------
+# Caption generation
+# ---------------------------------------------------------------------------
+
+# Relative weights of the three forms in captions_for.
+_FORM_WEIGHTS = {"subject": 4, "adverb": 4, "both": 2}
+
+
+def _attach_adverb(vp: str, adverb: str, before: bool) -> str:
+    """Combine a verb phrase with a style adverbial (see module docstring)."""
+    if " " in adverb:
+        return f"{vp} {adverb}"
+    if vp.split()[-1].endswith("ly"):
+        before = True
+    if not before:
+        return f"{vp} {adverb}"
+    if vp.startswith("is "):
+        return f"is {adverb} {vp[3:]}"
+    return f"{adverb} {vp}"
+
+
+_GENERIC_WORDS = frozenset({"person", "someone", "with", "like", "that", "who"})
+
+
+def _repeats_style(subject: str, adverb: str) -> bool:
+    """Whether *adverb* repeats a style word of *subject* ("active ... actively")."""
+    stems = {w[:5] for w in subject.split() if len(w) >= 4 and w not in _GENERIC_WORDS}
+    return any(w[:5] in stems for w in adverb.split() if len(w) >= 4)
+
+
+def _clean(text: str) -> str:
+    return " ".join(text.split()).lower().rstrip(".!?,;:")
+
+
+def _candidates(vp: str, style: str) -> dict[str, list[str]]:
+    """Every caption of each form for one verb phrase, in table order."""
+    subjects, adverbs = _STYLE_TABLE[style]
+    if not adverbs:
+        return {"subject": [_clean(f"{s} {vp}") for s in subjects]}
+    forms: dict[str, list[str]] = {
+        "subject": [_clean(f"{s} {vp}") for s in subjects],
+        "adverb": [],
+        "both": [],
+    }
+    for adverb in adverbs:
+        for before in (False, True):
+            if before and " " in adverb:
+                continue
+            phrase = _attach_adverb(vp, adverb, before)
+            forms["adverb"] += [_clean(f"{s} {phrase}") for s in _PLAIN_SUBJECTS]
+            forms["both"] += [
+                _clean(f"{s} {phrase}") for s in subjects if not _repeats_style(s, adverb)
+            ]
+    return forms
+
+
+def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[str]:
+    """Return *n* distinct captions for a clip labelled (*content*, *style*).
+
+    The captions follow the grammar of the module docstring and cycle
+    through the content's phrasings, so that the first ``len(phrasings)``
+    captions all use a different verb phrase.  The result depends only on
+    the arguments: the generator is seeded from ``zlib.crc32`` of
+    ``"{content}|{style}|{seed}"``, and a smaller *n* gives a prefix of the
+    captions of a larger one.
+
+    Raises :class:`~core.errors.CaptionError` for an unknown content or
+    style label and :class:`ValueError` when *n* is negative or larger than
+    the number of distinct captions the tables can form for the pair.
+    """
+    content = _check_content(content)
+    style = _check_style(style)
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+
+    rng = random.Random(zlib.crc32(f"{content}|{style}|{seed}".encode("utf-8")))
+    pools: list[dict[str, list[str]]] = []
+    for vp in _CONTENT_PHRASES[content]:
+        forms = _candidates(vp, style)
+        for pool in forms.values():
+            rng.shuffle(pool)
+        pools.append(forms)
+    rng.shuffle(pools)
+
+    available = len({c for forms in pools for pool in forms.values() for c in pool})
+    if n > available:
+        raise ValueError(
+            f"asked for {n} captions of ({content!r}, {style!r}) but only "
+            f"{available} distinct ones can be formed"
+        )
+
+    captions: list[str] = []
+    seen: set[str] = set()
+    turn = 0
+    while len(captions) < n:
+        pools = [forms for forms in pools if any(forms.values())]
+        forms = pools[turn % len(pools)]
+        turn += 1
+        names = [name for name, pool in forms.items() if pool]
+        name = rng.choices(names, weights=[_FORM_WEIGHTS[x] for x in names])[0]
+        caption = forms[name].pop()
+        if caption not in seen:
+            seen.add(caption)
+            captions.append(caption)
+    return captions

@@ -1,0 +1,44 @@
+"""Error types raised by ``core``.
+
+Every failure a user can cause has its own type, and the message is written
+for the person who caused it: it names the file (and line, for BVH text),
+says what is wrong and, where possible, what to do instead.  The Blender
+add-on turns these into ``self.report({'ERROR'}, str(err))``.
+"""
+
+from __future__ import annotations
+
+
+class DiffusionPhaseError(Exception):
+    """Base class of every error that ``core`` raises on purpose."""
+
+
+class BVHError(DiffusionPhaseError):
+    """A BVH file cannot be read or written (names file and line)."""
+
+    def __init__(self, message: str, path: str | None = None, line: int | None = None):
+        self.path = path
+        self.line = line
+        where = ""
+        if path is not None:
+            where = f"{path}"
+            if line is not None:
+                where += f", line {line}"
+            where += ": "
+        super().__init__(where + message)
+
+
+class SkeletonError(DiffusionPhaseError):
+    """A skeleton is malformed or does not match what an operation needs."""
+
+
+class MotionError(DiffusionPhaseError):
+    """Motion data is malformed (wrong shape, NaN values, too short...)."""
+
+
+class DatasetError(DiffusionPhaseError):
+    """A corpus or dataset cache cannot be built or read."""
+
+
+class CaptionError(DatasetError):
+    """A captions file is malformed or names clips that do not exist."""

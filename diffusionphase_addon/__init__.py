@@ -1,0 +1,192 @@
+"""DiffusionPhase for Blender: the add-on's Blender side.
+
+Installed as an extension, the repository root is the extension package
+(``bl_ext.<repo>.diffusionphase``): its ``__init__.py`` forwards
+:func:`register` / :func:`unregister` to this package, and ``core/`` sits
+beside ``diffusionphase_addon/``.
+
+How ``core`` is found.  ``core`` imports itself absolutely
+(``from core.errors import ...``), so it must be the top-level package
+``core``, both inside Blender and when the repository is used with the
+``bpy`` module.  This package therefore puts the extension root (the
+folder holding ``core/`` and ``diffusionphase_addon/``) at the front of
+``sys.path`` on import and on :func:`register`, and takes it out again on
+:func:`unregister` if it put it there.  :func:`import_core` checks that the
+``core`` it gets is ours, not another package of that name.
+
+``core`` needs numpy and torch.  Nothing here imports it at module level,
+so a Blender without torch can still enable the add-on; the operators say
+what is missing when they run.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import traceback
+
+import bpy
+from bpy.props import BoolProperty, IntProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+
+EXTENSION_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_added_to_path = False
+
+
+def _ensure_core_importable() -> None:
+    """Put the extension root first on ``sys.path`` (once) so ``import core`` finds ours."""
+    global _added_to_path
+    if EXTENSION_ROOT not in sys.path:
+        sys.path.insert(0, EXTENSION_ROOT)
+        _added_to_path = True
+
+
+_ensure_core_importable()
+
+
+class CoreUnavailableError(Exception):
+    """``core`` cannot be imported (torch missing, or a foreign ``core`` package)."""
+
+
+def import_core():
+    """Import and return the ``core`` package, or raise :class:`CoreUnavailableError`.
+
+    The message says what to install or what shadows ours.
+    """
+    _ensure_core_importable()
+    try:
+        import core
+        import core.motion  # noqa: F401  (pulls numpy, torch, roma, scipy)
+    except ImportError as err:
+        missing = getattr(err, "name", None) or str(err)
+        raise CoreUnavailableError(
+            f"DiffusionPhase needs the Python package {missing!r} in Blender's Python "
+            f"({err}); install torch, roma and scipy there and restart Blender"
+        ) from err
+    here = os.path.realpath(os.path.join(EXTENSION_ROOT, "core"))
+    found = os.path.realpath(os.path.dirname(core.__file__ or ""))
+    if found != here:
+        raise CoreUnavailableError(
+            f"another Python package named 'core' ({found}) is loaded and hides "
+            f"DiffusionPhase's ({here}); disable the add-on that brings it and restart Blender"
+        )
+    return core
+
+
+class DIFFPHASE_OperatorBase:
+    """Mixin with a hardened ``execute``: subclasses implement ``run(context)``.
+
+    ``core`` errors (``DiffusionPhaseError``) are reported with their own
+    text; anything else is reported with its type and printed with a
+    traceback.  Either way the operator returns ``{'CANCELLED'}``, and
+    ``run`` is responsible for leaving the scene as it was.
+    """
+
+    def run(self, context: bpy.types.Context) -> set[str]:
+        raise NotImplementedError
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        try:
+            import_core()
+        except CoreUnavailableError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        from core.errors import DiffusionPhaseError
+
+        try:
+            return self.run(context)
+        except DiffusionPhaseError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        except Exception as err:  # noqa: BLE001  (an operator must not leak exceptions)
+            traceback.print_exc()
+            self.report({"ERROR"}, f"DiffusionPhase failed ({type(err).__name__}: {err}); "
+                                   "see the system console")
+            return {"CANCELLED"}
+
+
+class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, ImportHelper):
+    """Read a BVH file into the canonical rig and bake it onto an armature"""
+
+    bl_idname = "diffphase.import_bvh"
+    bl_label = "Import BVH through DiffusionPhase"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".bvh"
+    filter_glob: StringProperty(default="*.bvh", options={"HIDDEN"})  # type: ignore[valid-type]
+    filepath: StringProperty(  # type: ignore[valid-type]
+        name="File Path", description="BVH file to import", subtype="FILE_PATH")
+    frame_start: IntProperty(  # type: ignore[valid-type]
+        name="Start Frame", description="Scene frame of the clip's first frame", default=1)
+    update_scene_fps: BoolProperty(  # type: ignore[valid-type]
+        name="Set Scene Frame Rate", description="Set the scene's frame rate to the clip's",
+        default=True)
+
+    def run(self, context: bpy.types.Context) -> set[str]:
+        from core.motion import Motion
+
+        from .armature import armature_matches, build_armature
+        from .bake import bake_motion
+
+        motion = Motion.read(self.filepath)
+        scene = context.scene
+        obj = context.active_object
+        built = None
+        if obj is None or armature_matches(obj, motion.skeleton, rest_tolerance=1e-4):
+            obj = built = build_armature(context, motion.skeleton)
+        name = os.path.splitext(os.path.basename(self.filepath))[0] or "DiffusionPhase"
+        try:
+            action = bake_motion(obj, motion, name, frame_start=self.frame_start, scene=scene)
+        except BaseException:
+            if built is not None:
+                data = built.data
+                bpy.data.objects.remove(built)
+                bpy.data.armatures.remove(data)
+            raise
+        if self.update_scene_fps:
+            set_scene_fps(scene, motion.fps)
+        self.report({"INFO"}, f"Imported {motion.num_frames} frames onto {obj.name!r} "
+                              f"as action {action.name!r}")
+        return {"FINISHED"}
+
+
+def set_scene_fps(scene: bpy.types.Scene, fps: float) -> None:
+    """Set ``render.fps`` / ``fps_base`` so that ``fps / fps_base`` equals ``fps``.
+
+    Rates within 10 ppm of a whole number (the corpus's ``Frame Time:
+    0.0333333`` is 30.00003 fps) are taken as that number, so Blender shows
+    30 fps rather than a custom rate.
+    """
+    whole = max(1, int(round(fps)))
+    scene.render.fps = whole
+    scene.render.fps_base = 1.0 if abs(fps / whole - 1.0) < 1e-5 else whole / fps
+
+
+def _menu_import(self, context: bpy.types.Context) -> None:
+    self.layout.operator(DIFFPHASE_OT_import_bvh.bl_idname,
+                         text="BVH through DiffusionPhase (.bvh)")
+
+
+_classes = (DIFFPHASE_OT_import_bvh,)
+
+
+def register() -> None:
+    """Register the add-on's classes and menu entries (safe to call twice)."""
+    _ensure_core_importable()
+    for cls in _classes:
+        if not getattr(cls, "is_registered", False):
+            bpy.utils.register_class(cls)
+    bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
+    bpy.types.TOPBAR_MT_file_import.append(_menu_import)
+
+
+def unregister() -> None:
+    """Undo :func:`register` (safe to call when not registered)."""
+    global _added_to_path
+    bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
+    for cls in reversed(_classes):
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)
+    if _added_to_path and EXTENSION_ROOT in sys.path:
+        sys.path.remove(EXTENSION_ROOT)
+        _added_to_path = False

@@ -1,0 +1,267 @@
+"""Bake a :class:`core.motion.Motion` onto an armature as a new Action.
+
+This is the only maths the add-on owns: turning the motion's local joint
+rotations (canonical rig, our axes) into pose-bone channels.
+
+Derivation.  Let ``C`` be the axis change ours -> Blender
+(:data:`.armature.AXIS_CHANGE`), ``A_j`` the rotation of bone ``j``'s rest
+frame in armature space (``Bone.matrix_local``), ``h_j`` its rest head, and
+``B_j`` the pose-bone rotation we must key.  Blender composes a pose bone's
+armature-space matrix as::
+
+    P_j = P_parent(j) @ (A_parent^-1 @ A_j) @ B_j          (rotation parts)
+
+In the canonical rig every rest frame is the world frame, so the motion's
+global rotation ``G_j = G_parent(j) @ L_j`` turns rest directions into posed
+ones.  In Blender axes that is ``C G_j C^T``, and the posed bone frame must
+be that rotation applied to the rest frame::
+
+    P_j = C G_j C^T A_j
+
+Substituting into Blender's composition and solving for ``B_j``::
+
+    B_j = A_j^-1 A_p P_p^-1 P_j
+        = A_j^-1 A_p (A_p^-1 C G_p^T C^T) (C G_j C^T A_j)
+        = A_j^-1 C (G_p^T G_j) C^T A_j
+        = A_j^-1 C L_j C^T A_j
+
+For the root the same holds with ``G_p = I``.  The root head moves to
+``h_root + A_root @ loc`` (``loc`` is in the bone's rest frame), and must
+be at ``C t`` for the root trajectory ``t``, so::
+
+    loc = A_root^T (C t - h_root)
+
+Children follow from the hierarchy: their heads sit at ``C o_j`` from the
+parent's head in the rest pose, and rotate with ``C G_p C^T``, which is FK.
+"""
+
+from __future__ import annotations
+
+import bpy
+import numpy as np
+
+from .armature import AXIS_CHANGE, armature_matches
+
+#: ``FCurve.keyframe_points[i].interpolation`` enum value of 'LINEAR'
+#: (``CONSTANT=0, LINEAR=1, BEZIER=2`` in ``rna_curves.cc``).
+_LINEAR = 1
+
+
+# --- pure numpy: the key arrays ---------------------------------------
+
+
+def pose_rotations(local_rotations: np.ndarray, rest_rotations: np.ndarray) -> np.ndarray:
+    """Pose-bone rotation matrices ``B = A^-1 C L C^T A``.
+
+    Args:
+        local_rotations: ``(T, J, 3, 3)`` local joint rotations ``L`` (our axes).
+        rest_rotations: ``(J, 3, 3)`` bone rest rotations ``A`` in armature space.
+    Returns:
+        ``(T, J, 3, 3)`` pose rotations in each bone's rest frame.
+    """
+    L = np.asarray(local_rotations, dtype=np.float64)
+    A = np.asarray(rest_rotations, dtype=np.float64)
+    C = AXIS_CHANGE
+    A_inv = np.swapaxes(A, -1, -2)                   # (J, 3, 3), rotations: inverse = transpose
+    return A_inv @ (C @ L @ C.T) @ A                 # (T, J, 3, 3)
+
+
+def root_locations(root_positions: np.ndarray, root_rest_rotation: np.ndarray,
+                   root_head: np.ndarray) -> np.ndarray:
+    """Root pose-bone ``location`` ``A_root^T (C t - h_root)``.
+
+    Args:
+        root_positions: ``(T, 3)`` root trajectory ``t`` (our axes, metres).
+        root_rest_rotation: ``(3, 3)`` rest rotation of the root bone (armature space).
+        root_head: ``(3,)`` rest head of the root bone (armature space).
+    Returns:
+        ``(T, 3)`` locations in the root bone's rest frame.
+    """
+    t = np.asarray(root_positions, dtype=np.float64)
+    offset = t @ AXIS_CHANGE.T - np.asarray(root_head, dtype=np.float64)   # (T, 3)
+    return offset @ np.asarray(root_rest_rotation, dtype=np.float64)       # rows: A^T @ v
+
+
+def continuous_quaternions(quats: np.ndarray) -> np.ndarray:
+    """Flip signs so consecutive quaternions ``(T, J, 4)`` lie in one hemisphere.
+
+    ``q`` and ``-q`` are the same rotation, but keys interpolate between
+    neighbours, so a sign jump would spin a bone the long way round.
+    """
+    q = np.array(quats, dtype=np.float64, copy=True)
+    for t in range(1, q.shape[0]):
+        flip = np.sum(q[t] * q[t - 1], axis=-1) < 0.0          # (J,)
+        q[t, flip] *= -1.0
+    return q
+
+
+def pose_keys(motion, rest_rotations: np.ndarray, root_head: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Everything that gets keyed, as arrays.
+
+    Args:
+        motion: ``core.motion.Motion`` (canonical rig, metres).
+        rest_rotations: ``(J, 3, 3)`` bone rest rotations, skeleton order.
+        root_head: ``(3,)`` rest head of the root bone.
+    Returns:
+        ``quaternions (T, J, 4)`` as (w, x, y, z), sign-continuous in time,
+        and root ``locations (T, 3)``.
+    """
+    from core.rotations import matrix_to_quat
+
+    B = pose_rotations(motion.rotations, rest_rotations)            # (T, J, 3, 3)
+    quats = continuous_quaternions(matrix_to_quat(B))               # (T, J, 4), (w, x, y, z)
+    loc = root_locations(motion.root_positions, rest_rotations[0], root_head)
+    return quats, loc
+
+
+def key_coordinates(values: np.ndarray, frame_start: int) -> np.ndarray:
+    """Flat ``(frame, value)`` pairs for ``keyframe_points.foreach_set('co', ...)``.
+
+    Args:
+        values: ``(T,)`` one channel's value per frame.
+        frame_start: scene frame of the first value.
+    Returns:
+        ``(2 T,)`` float32: ``f0, v0, f1, v1, ...``.
+    """
+    T = values.shape[0]
+    co = np.empty((T, 2), dtype=np.float32)
+    co[:, 0] = frame_start + np.arange(T)
+    co[:, 1] = values
+    return co.ravel()
+
+
+# --- Blender state ----------------------------------------------------
+
+
+def rest_frames(obj: bpy.types.Object, names) -> tuple[np.ndarray, np.ndarray]:
+    """Rest rotations ``(J, 3, 3)`` and heads ``(J, 3)`` of the named bones (armature space)."""
+    bones = obj.data.bones
+    A = np.array([np.array(bones[n].matrix_local.to_3x3()) for n in names])    # (J, 3, 3)
+    heads = np.array([np.array(bones[n].head_local) for n in names])           # (J, 3)
+    return A, heads
+
+
+def _add_fcurve(channelbag, data_path: str, index: int, group: str,
+                values: np.ndarray, frame_start: int) -> None:
+    fc = channelbag.fcurves.new(data_path, index=index, group_name=group)
+    points = fc.keyframe_points
+    points.add(values.shape[0])
+    points.foreach_set("co", key_coordinates(values, frame_start))
+    points.foreach_set("interpolation", np.full(values.shape[0], _LINEAR, dtype=np.int32))
+    fc.update()
+
+
+def _scene_for(obj: bpy.types.Object) -> bpy.types.Scene:
+    scene = getattr(bpy.context, "scene", None)
+    if scene is not None and obj.name in scene.objects:
+        return scene
+    if obj.users_scene:
+        return obj.users_scene[0]
+    raise ValueError(f"object {obj.name!r} is in no scene")
+
+
+def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: int = 1,
+                scene: bpy.types.Scene | None = None) -> bpy.types.Action:
+    """Key ``motion`` onto the armature ``obj`` as a new Action and assign it.
+
+    Every pose bone is switched to quaternion rotation; all bones'
+    ``rotation_quaternion`` (w, x, y, z) and the root's ``location`` are keyed
+    on every frame, grouped per bone; the unkeyed channels (other bones'
+    ``location``, every ``scale``) are set to rest so that a reused armature
+    follows the motion exactly.  The scene's frame range becomes the
+    motion's.  If anything fails, the half-made action is removed and the
+    object's action, slot, rotation modes and the frame range are restored.
+
+    Args:
+        obj: armature whose bones match ``motion.skeleton`` (names, parents).
+        motion: ``core.motion.Motion`` with ``T`` frames and ``J`` joints.
+        action_name: wanted name; an existing action is never reused or
+            overwritten (Blender appends ``.001`` etc. when it is taken).
+        frame_start: scene frame of the motion's first frame.
+        scene: the scene whose frame range to set (default: the context's
+            scene if it holds ``obj``, else the first scene using it).
+    Returns:
+        The new action: ``4 J + 3`` F-curves of ``T`` keys each.
+    Raises:
+        core.errors.SkeletonError: the armature does not match the skeleton.
+    """
+    from core.errors import SkeletonError
+
+    skeleton = motion.skeleton
+    problems = armature_matches(obj, skeleton)
+    if problems:
+        name = obj.name if obj is not None else "the object"
+        raise SkeletonError(f"{name} cannot carry this motion: " + "; ".join(problems))
+    scene = scene or _scene_for(obj)
+    names = skeleton.names
+    A, heads = rest_frames(obj, names)
+    quats, loc = pose_keys(motion, A, heads[0])                     # (T, J, 4), (T, 3)
+
+    had_anim = obj.animation_data is not None
+    old_action = obj.animation_data.action if had_anim else None
+    old_slot = obj.animation_data.action_slot if had_anim else None
+    old_range = (scene.frame_start, scene.frame_end)
+    old_modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
+    old_pose = {pb.name: (pb.location.copy(), pb.scale.copy()) for pb in obj.pose.bones}
+    action = None
+    try:
+        for pb in obj.pose.bones:
+            pb.rotation_mode = "QUATERNION"
+            # Channels the action does not key keep their current value: make them rest.
+            if pb.name != names[0]:
+                pb.location = (0.0, 0.0, 0.0)
+            pb.scale = (1.0, 1.0, 1.0)
+        action = bpy.data.actions.new(action_name)
+        slot = action.slots.new(id_type="OBJECT", name=obj.name)
+        strip = action.layers.new("Layer").strips.new(type="KEYFRAME")
+        channelbag = strip.channelbag(slot, ensure=True)
+        for j, joint in enumerate(names):
+            bone_path = f'pose.bones["{bpy.utils.escape_identifier(joint)}"]'
+            if j == 0:
+                for i in range(3):
+                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint,
+                                loc[:, i], frame_start)
+            for i in range(4):
+                _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint,
+                            quats[:, j, i], frame_start)
+        anim = obj.animation_data or obj.animation_data_create()
+        anim.action = action
+        anim.action_slot = slot
+        scene.frame_start = frame_start
+        scene.frame_end = frame_start + motion.num_frames - 1
+    except BaseException:
+        _restore(obj, scene, action, had_anim, old_action, old_slot, old_range, old_modes,
+                 old_pose)
+        raise
+    return action
+
+
+def _restore(obj, scene, action, had_anim, old_action, old_slot, old_range, old_modes,
+             old_pose) -> None:
+    """Undo a half-done bake (best effort: every step is tried)."""
+    try:
+        if had_anim:
+            obj.animation_data.action = old_action
+            if old_action is not None and old_slot is not None:
+                obj.animation_data.action_slot = old_slot
+        elif obj.animation_data is not None:
+            obj.animation_data_clear()
+    finally:
+        for pb in obj.pose.bones:
+            if pb.name in old_modes:
+                pb.rotation_mode = old_modes[pb.name]
+                pb.location, pb.scale = old_pose[pb.name]
+        scene.frame_start, scene.frame_end = old_range
+        if action is not None:
+            bpy.data.actions.remove(action)
+
+
+def count_keys(action: bpy.types.Action) -> int:
+    """Keyframes in all channelbags of all layers of ``action``."""
+    total = 0
+    for layer in action.layers:
+        for strip in layer.strips:
+            for channelbag in strip.channelbags:
+                total += sum(len(fc.keyframe_points) for fc in channelbag.fcurves)
+    return total

@@ -1,0 +1,131 @@
+"""Fixtures for the headless-``bpy`` add-on tests.
+
+Every test starts from a fresh empty file (``read_homefile(use_empty=True)``,
+which keeps enabled add-ons such as the stock BVH importer).  Motions are
+synthetic: a Bandai-like 21-joint canonical rig (offsets rounded from
+``dataset-2_walk_normal_001.bvh`` after ``Motion.read``, so the same shape as
+the corpus) with smooth random rotations.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+if REPO_ROOT not in sys.path:
+    sys.path.insert(0, REPO_ROOT)
+
+bpy = pytest.importorskip("bpy")
+
+from core.motion import Motion  # noqa: E402
+from core.skeleton import Skeleton  # noqa: E402
+
+# (name, parent, offset in the parent's frame, metres, Y up, facing +Z)
+_BANDAI_LIKE = [
+    ("Hips", -1, (0.0, 0.93, 0.0)),
+    ("Spine", 0, (0.0, 0.157, 0.0)),
+    ("Chest", 1, (0.0, 0.09, 0.0)),
+    ("Neck", 2, (0.0, 0.164, 0.0)),
+    ("Head", 3, (0.0, 0.065, 0.0)),
+    ("Shoulder_L", 2, (0.05, 0.13, -0.002)),
+    ("UpperArm_L", 5, (0.053, 0.0, 0.0)),
+    ("LowerArm_L", 6, (0.243, 0.0, 0.0)),
+    ("Hand_L", 7, (0.223, 0.0, 0.0)),
+    ("Shoulder_R", 2, (-0.05, 0.13, -0.002)),
+    ("UpperArm_R", 9, (-0.053, 0.0, 0.0)),
+    ("LowerArm_R", 10, (-0.243, 0.0, 0.0)),
+    ("Hand_R", 11, (-0.223, 0.0, 0.0)),
+    ("UpperLeg_L", 0, (0.065, -0.022, 0.0)),
+    ("LowerLeg_L", 13, (0.0, -0.391, 0.0)),
+    ("Foot_L", 14, (0.0, -0.41, 0.0)),
+    ("Toes_L", 15, (0.0, -0.044, 0.109)),
+    ("UpperLeg_R", 0, (-0.065, -0.022, 0.0)),
+    ("LowerLeg_R", 17, (0.0, -0.391, 0.0)),
+    ("Foot_R", 18, (0.0, -0.41, 0.0)),
+    ("Toes_R", 19, (0.0, -0.044, 0.109)),
+]
+
+# Our axes (Y up, +Z forward) -> Blender's (Z up, -Y forward): (x, y, z) -> (x, -z, y).
+TO_BLENDER = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def bandai_like_skeleton() -> Skeleton:
+    names, parents, offsets = zip(*_BANDAI_LIKE, strict=True)
+    return Skeleton(names, parents, np.array(offsets))
+
+
+def smooth_motion(skeleton: Skeleton, frames: int = 12, fps: float = 30.0, seed: int = 0) -> Motion:
+    """Smooth random motion: per joint, a random rest twist plus a sine about a random axis.
+
+    The root turns through about 90 degrees of yaw and walks forward with a bob.
+    """
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    J = skeleton.num_joints
+    t = np.arange(frames) / fps                                           # (T,)
+    axes = rng.normal(size=(J, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)                   # (J, 3)
+    amp = rng.uniform(0.2, 0.8, size=J)
+    freq = rng.uniform(0.5, 2.0, size=J)
+    phase = rng.uniform(0, 2 * np.pi, size=J)
+    bias = rng.normal(scale=0.3, size=(J, 3))
+    angle = amp * np.sin(2 * np.pi * freq * t[:, None] + phase)           # (T, J)
+    rotvec = bias[None] + angle[..., None] * axes[None]                   # (T, J, 3)
+    rot = Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(frames, J, 3, 3)
+    yaw_vec = np.zeros((frames, 3))
+    yaw_vec[:, 1] = np.linspace(0.0, np.pi / 2, frames)
+    yaw = Rotation.from_rotvec(yaw_vec).as_matrix()                      # (T, 3, 3)
+    rot[:, 0] = yaw @ rot[:, 0]
+    root = np.stack([0.3 * t, skeleton.offsets[0, 1] + 0.03 * np.sin(4 * np.pi * t), 1.2 * t], axis=1)
+    return Motion(skeleton, rot, root, fps)
+
+
+def to_blender(points: np.ndarray) -> np.ndarray:
+    return np.asarray(points) @ TO_BLENDER.T
+
+
+def pose_heads(obj, names) -> np.ndarray:
+    """``(J, 3)`` world positions of the pose bones' heads at the current frame."""
+    return np.array([np.array(obj.matrix_world @ obj.pose.bones[n].head) for n in names])
+
+
+@pytest.fixture(autouse=True)
+def fresh_file():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    yield
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
+@pytest.fixture
+def skeleton() -> Skeleton:
+    return bandai_like_skeleton()
+
+
+@pytest.fixture
+def motion(skeleton) -> Motion:
+    return smooth_motion(skeleton)
+
+
+@pytest.fixture
+def bvh_path(tmp_path, motion):
+    path = tmp_path / "synthetic_clip.bvh"
+    motion.write_bvh(path, unit="m")
+    return path
+
+
+@pytest.fixture
+def helpers():
+    """Module-level helpers for tests (conftest is not importable as a module)."""
+
+    class _Helpers:
+        to_blender = staticmethod(to_blender)
+        pose_heads = staticmethod(pose_heads)
+        smooth_motion = staticmethod(smooth_motion)
+        bandai_like_skeleton = staticmethod(bandai_like_skeleton)
+
+    return _Helpers

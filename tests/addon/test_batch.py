@@ -1,0 +1,97 @@
+"""The headless batch job: BVH -> representation round trip -> baked .blend."""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import os
+import re
+import subprocess
+import sys
+import tarfile
+
+import bpy
+import pytest
+
+from core.errors import DatasetError
+from diffusionphase_addon import batch
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+HAS_FEATURES = importlib.util.find_spec("core.features") is not None
+
+
+def _run_batch(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "diffusionphase_addon.batch", *args],
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+
+
+def test_batch_writes_a_blend_with_the_baked_clip(tmp_path, bvh_path, motion):
+    out = tmp_path / "nested" / "scene.blend"
+    proc = _run_batch("--bvh", str(bvh_path), "--fps", "20", "--out", str(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert out.is_file()
+    # 12 frames at 30 fps span 11/30 s; at 20 fps that is frames 0..7 (t = 0 .. 0.35 s).
+    frames = int((motion.num_frames - 1) / motion.fps * 20 + 1e-6) + 1
+    J = motion.skeleton.num_joints
+    summary = proc.stdout.strip().splitlines()[-1]
+    assert summary.startswith(f"saved {out}: {frames} frames")
+    assert f"{J} bones, {frames * (4 * J + 3)} keys" in summary
+    if HAS_FEATURES:
+        mean_mm = float(re.search(r"round trip: mean ([0-9.]+) mm", proc.stdout).group(1))
+        assert mean_mm < 0.1   # float32 features; decode(encode(m)) == m.canonicalized()
+    else:
+        assert "round trip: skipped" in proc.stdout
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert len(obj.data.bones) == J
+    action = obj.animation_data.action
+    assert action is not None and action.name == "synthetic_clip"
+    scene = bpy.context.scene
+    assert tuple(action.frame_range) == (1, frames)
+    assert (scene.frame_start, scene.frame_end) == (1, frames)
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(20.0)
+
+
+def test_batch_reports_a_bad_file_without_a_traceback(tmp_path, capsys):
+    # In-process (main() is what ``-m`` and ``blender --python`` run) to keep the suite fast.
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n")
+    out = tmp_path / "never.blend"
+    assert batch.main(["--bvh", str(bad), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert err.startswith("diffusionphase batch: error: ") and "broken.bvh, line 3" in err
+    assert err.count("\n") == 1
+    assert not out.exists()
+    assert batch.main(["--clip", "no_such_clip", "--corpus", str(tmp_path / "none.tar.xz"),
+                       "--out", str(out)]) == 1
+    assert "no such corpus archive" in capsys.readouterr().err
+
+
+def test_parse_args_reads_after_double_dash(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["blender", "-b", "--python", "batch.py", "--",
+                                      "--clip", "walk", "--out", "x.blend"])
+    args = batch.parse_args()
+    assert (args.clip, args.out, args.fps, args.bvh) == ("walk", "x.blend", 20.0, None)
+    assert args.corpus == os.path.normpath(os.path.join(REPO_ROOT, "..", "shared", "data",
+                                                        "bandai-namco-motion.tar.xz"))
+    with pytest.raises(SystemExit):
+        batch.parse_args(["--out", "x.blend"])      # needs --bvh or --clip
+
+
+def test_read_clip_streams_one_member_out_of_a_tar_xz(tmp_path, bvh_path):
+    archive = tmp_path / "corpus.tar.xz"
+    prefix = "dataset/Bandai-Namco-Research-Motiondataset-2/data/"
+    with tarfile.open(archive, "w:xz") as tf:
+        for name, data in [("other.json", b"{}"), ("clip_a.bvh", bvh_path.read_bytes())]:
+            info = tarfile.TarInfo(prefix + name)
+            info.size = len(data)
+            tf.addfile(info, io.BytesIO(data))
+    text, label = batch.read_clip(str(archive), "clip_a")
+    assert text == bvh_path.read_text()
+    assert label == f"{archive}:{prefix}clip_a.bvh"
+    with pytest.raises(DatasetError, match="no clip named 'clip_b.bvh'"):
+        batch.read_clip(str(archive), "clip_b")
+    with pytest.raises(DatasetError, match="no such corpus archive"):
+        batch.read_clip(str(tmp_path / "missing.tar.xz"), "clip_a")

@@ -1,0 +1,119 @@
+"""Dataset build from small synthetic sources (no corpus needed)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import synth
+from core.cli import main as cli_main
+from core.data.build import BuildConfig, DatasetBuild, assign_splits
+from core.data.dataset import MotionDataset
+from core.errors import CaptionError, DatasetError
+
+
+def bandai_folder(root, takes=12):
+    """A folder in the Bandai layout: cfg/ labels and data/<clip>.bvh + .json."""
+    base = root / "Bandai-Namco-Research-Motiondataset-2"
+    (base / "cfg").mkdir(parents=True)
+    (base / "data").mkdir()
+    (base / "cfg" / "content_label.txt").write_text("dataset-2_walk\ndataset-2_wave-left-hand\n")
+    (base / "cfg" / "style_label.txt").write_text("dataset-2_normal\ndataset-2_elderly\n")
+    for k in range(takes):
+        content, cid = ("walk", 0) if k % 2 == 0 else ("wave-left-hand", 1)
+        name = f"dataset-2_{content}_normal_{k:03d}"
+        synth.write(synth.bandai_like_bvh(frames=30 + k, turn_deg=10 * k), base / "data" / f"{name}.bvh")
+        (base / "data" / f"{name}.json").write_text(json.dumps({"content": cid, "style": 0}))
+    return root
+
+
+def test_build_bandai_layout(tmp_path):
+    src = bandai_folder(tmp_path / "src", takes=24)
+    out = tmp_path / "cache"
+    build = DatasetBuild(str(src), str(out), BuildConfig(), workers=1)
+    steps = list(build.run())
+    assert steps[-1][0] == steps[-1][1] == 24
+    ds = MotionDataset(str(out))
+    assert len(ds.records) == 24 and ds.fps == 20.0
+    assert build.summary["content"]["walk"]["clips"] == 12
+    splits = {r["split"] for r in ds.records}
+    assert splits == {"train", "val", "test"}
+    walk = [c for c in ds.clips("train") if c.content == "walk"][0]
+    assert walk.features.shape[1] == ds.layout.dim
+    assert any("walk" in cap or "stroll" in cap or "step" in cap for cap in walk.captions)
+    assert len(walk.segments) >= 1
+    # Mirrored copies swap the side in labels and captions.
+    wave = [c for c in ds.clips(mirror=True) if c.mirrored and "wave" in c.content][0]
+    assert wave.content == "wave-right-hand" and all("left" not in c for c in wave.captions)
+    # Round trip error recorded, tiny.
+    assert max(r["fk_error_mm"]["max"] for r in ds.records) < 0.01
+    assert np.isfinite(ds.normalizer.std).all()
+
+
+def test_build_captioned_folder_json_and_csv(tmp_path):
+    src = tmp_path / "mine"
+    (src / "walks").mkdir(parents=True)
+    synth.write(synth.bandai_like_bvh(frames=30), src / "walks" / "a.bvh")
+    synth.write(synth.bandai_like_bvh(frames=35), src / "b.bvh")
+    (src / "captions.json").write_text(json.dumps({
+        "walks/a.bvh": ["a person walks forward", "someone strolls"],
+        "b.bvh": {"captions": ["a man walks and turns"], "content": "walk", "style": "normal"},
+    }))
+    out = tmp_path / "cache"
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(out), "--workers", "1"]) == 0
+    ds = MotionDataset(str(out))
+    assert sorted(r["name"] for r in ds.records) == ["b", "walks__a"]
+    assert ds.records[1]["captions"] == ["a person walks forward", "someone strolls"]
+    os.remove(src / "captions.json")
+    (src / "captions.csv").write_text("file,caption\nb.bvh,a man walks\nb.bvh,a woman walks\n")
+    list(DatasetBuild(str(src), str(out), workers=1).run())
+    assert [r["captions"] for r in MotionDataset(str(out)).records] == [["a man walks", "a woman walks"]]
+
+
+def test_captions_file_naming_missing_files(tmp_path):
+    src = tmp_path / "mine"
+    src.mkdir()
+    synth.write(synth.bandai_like_bvh(frames=30), src / "a.bvh")
+    (src / "captions.json").write_text(json.dumps({"a.bvh": ["x"], "gone.bvh": ["y"]}))
+    with pytest.raises(CaptionError, match=r"captions\.json names 1 file.*gone\.bvh"):
+        list(DatasetBuild(str(src), str(tmp_path / "cache"), workers=1).run())
+    assert not (tmp_path / "cache").exists()
+
+
+def test_zero_usable_clips_leaves_no_cache(tmp_path):
+    src = tmp_path / "mine"
+    src.mkdir()
+    (src / "bad.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    (src / "captions.json").write_text(json.dumps({"bad.bvh": ["a person walks"]}))
+    out = tmp_path / "cache"
+    with pytest.raises(DatasetError, match=r"zero usable clips.*bad\.bvh.*line"):
+        list(DatasetBuild(str(src), str(out), workers=1).run())
+    assert not out.exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["mine"]  # no temporary folder left behind
+
+
+def test_failed_rebuild_keeps_the_old_cache(tmp_path):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    out = tmp_path / "cache"
+    list(DatasetBuild(str(src), str(out), workers=1).run())
+    before = (out / "clips.json").read_text()
+    for f in (src / "Bandai-Namco-Research-Motiondataset-2" / "data").glob("*.bvh"):
+        f.write_text("garbage\n")
+    with pytest.raises(DatasetError):
+        list(DatasetBuild(str(src), str(out), workers=1).run())
+    assert (out / "clips.json").read_text() == before
+
+
+def test_missing_source_and_cli_error(tmp_path, capsys):
+    assert cli_main(["data", "build", "--source", str(tmp_path / "nope"), "--out", str(tmp_path / "c")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_splits_deterministic_by_take():
+    groups = {"g": [f"clip_{i:03d}" for i in range(50)], "small": ["s1", "s2"]}
+    a = assign_splits(groups, BuildConfig())
+    b = assign_splits({"small": ["s2", "s1"], "g": list(reversed(groups["g"]))}, BuildConfig())
+    assert a == b
+    assert sum(v == "test" for v in a.values()) == 5 and sum(v == "val" for v in a.values()) == 5
+    assert a["s1"] == a["s2"] == "train"

@@ -1,0 +1,175 @@
+"""Small synthetic motion fixtures, made here rather than copied from the corpus.
+
+* :func:`bandai_like_bvh` has the Bandai corpus's hierarchy (22 joints with a
+  static ``joint_Root``, 6 channels on every joint, ZXY order, Maya-style
+  joint orients, centimetres, 30 fps, zero-length End Sites) and a made-up
+  walk: legs swing, arms hang and swing, the body moves forward and turns.
+* :func:`cmu_like_bvh` has the CMU mocap shape: 31 joints, position
+  channels on the root only, ``Zrotation Yrotation Xrotation``, T-pose rest
+  with End Sites of real length, 120 fps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from core.bvh import BVH, format_bvh
+from core.rotations import axis_angle_to_matrix, matrix_to_euler
+from core.skeleton import Skeleton, tpose_alignment
+
+# (name, parent, offset in cm) -- the Bandai rig's numbers (its hierarchy, not its motion).
+BANDAI_HIERARCHY = [
+    ("joint_Root", -1, (0.0, 0.0, 0.0)),
+    ("Hips", 0, (-0.726466, 93.3139, -2.00062)),
+    ("Spine", 1, (15.7357, 0.0, 0.0)),
+    ("Chest", 2, (8.98455, -0.406207, 0.0)),
+    ("Neck", 3, (16.3773, 0.0, 0.0)),
+    ("Head", 4, (6.45672, 0.0, 0.0)),
+    ("Shoulder_L", 3, (12.9942, -0.242716, 4.98039)),
+    ("UpperArm_L", 6, (5.34809, 0.0, 0.0)),
+    ("LowerArm_L", 7, (24.3286, 1.87007e-05, 0.0)),
+    ("Hand_L", 8, (22.2916, 0.0, 0.0)),
+    ("Shoulder_R", 3, (12.9945, -0.242716, -4.98039)),
+    ("UpperArm_R", 10, (-5.34813, 0.0, 0.0)),
+    ("LowerArm_R", 11, (-24.3289, 0.000322201, 0.0)),
+    ("Hand_R", 12, (-22.2915, -0.000108084, 0.0)),
+    ("UpperLeg_L", 1, (-2.19248, -6.46944, 0.0)),
+    ("LowerLeg_L", 14, (39.0811, 0.0, -1.23785e-05)),
+    ("Foot_L", 15, (40.9854, 0.0, -1.26872e-05)),
+    ("Toes_L", 16, (11.7543, 0.0, 0.0)),
+    ("UpperLeg_R", 1, (-2.19251, 6.46944, 0.0)),
+    ("LowerLeg_R", 18, (-39.0811, -0.00228153, -0.0401928)),
+    ("Foot_R", 19, (-40.9854, 0.0, 0.0)),
+    ("Toes_R", 20, (-11.7543, 0.0, 0.0)),
+]
+
+
+def bandai_skeleton() -> Skeleton:
+    names, parents, offsets = zip(*BANDAI_HIERARCHY)
+    return Skeleton(names, parents, np.array(offsets))
+
+
+def _rx(a):
+    return axis_angle_to_matrix(np.stack([a, 0 * a, 0 * a], -1))
+
+
+def _rz(a):
+    return axis_angle_to_matrix(np.stack([0 * a, 0 * a, a], -1))
+
+
+def _ry(a):
+    return axis_angle_to_matrix(np.stack([0 * a, a, 0 * a], -1))
+
+
+def walk_pose_rotations(names: tuple[str, ...], frames: int, fps: float, turn_deg: float = 20.0):
+    """T-pose-rig local rotations ``(T, J, 3, 3)`` of a made-up walk cycle (1 s period)."""
+    t = np.arange(frames) / fps
+    w = 2 * np.pi * t
+    T, J = frames, len(names)
+    rot = np.broadcast_to(np.eye(3), (T, J, 3, 3)).copy()
+    idx = {n: i for i, n in enumerate(names)}
+    yaw = np.deg2rad(turn_deg) * t / max(t[-1], 1e-6)
+    rot[:, idx["Hips"]] = _ry(yaw) @ _rx(0.05 * np.sin(2 * w))
+    for side, s in (("L", 1.0), ("R", -1.0)):
+        phase = 0.0 if s > 0 else np.pi
+        rot[:, idx[f"UpperLeg_{side}"]] = _rx(-0.45 * np.sin(w + phase))
+        rot[:, idx[f"LowerLeg_{side}"]] = _rx(0.5 * (1 + np.sin(w + phase + 1.2)))
+        rot[:, idx[f"Foot_{side}"]] = _rx(-0.2 * np.sin(w + phase))
+        # Arms from the T-pose down to the sides, swinging against the legs.
+        rot[:, idx[f"UpperArm_{side}"]] = _rx(0.35 * np.sin(w + phase + np.pi)) @ _rz(-s * 1.3 + 0 * w)
+        rot[:, idx[f"LowerArm_{side}"]] = _ry(s * (0.3 + 0.1 * np.sin(w)))
+    rot[:, idx["Spine"]] = _ry(0.08 * np.sin(w))
+    rot[:, idx["Neck"]] = _rx(0.05 * np.sin(2 * w))
+    return rot
+
+
+def bandai_like_bvh(frames: int = 40, fps: float = 30.0, turn_deg: float = 20.0) -> BVH:
+    """A Bandai-shaped BVH (22 joints, 6 channels each, ZXY, cm) of a synthetic walk."""
+    skel = bandai_skeleton()
+    B = tpose_alignment(skel)  # (J, 3, 3)
+    rig_rot = walk_pose_rotations(skel.names, frames, fps, turn_deg)
+    parent_B = np.stack([np.eye(3) if j == 0 else B[skel.parents[j]] for j in range(skel.num_joints)])
+    # Back from the T-pose rig to the file's joint orients: L = B_p^T L' B_j.
+    local = np.swapaxes(parent_B, -1, -2) @ rig_rot @ B
+    t = np.arange(frames) / fps
+    yaw = np.deg2rad(turn_deg) * t / max(t[-1], 1e-6)
+    step = 120.0 / fps  # cm per frame (1.2 m/s)
+    hips = np.zeros((frames, 3))
+    hips[:, 0] = np.cumsum(np.sin(yaw)) * step
+    hips[:, 2] = np.cumsum(np.cos(yaw)) * step - 300.0
+    hips[:, 1] = 91.0 + 1.5 * np.cos(4 * np.pi * t)
+    euler = matrix_to_euler(local, "ZXY")  # (T, J, 3)
+    cols = []
+    for j in range(skel.num_joints):
+        if j == 1:
+            pos = hips
+        else:
+            pos = np.broadcast_to(skel.offsets[j], (frames, 3))
+        cols += [pos, euler[:, j]]
+    values = np.concatenate(cols, axis=1)
+    values[:, 3:6] = 0.0  # joint_Root never rotates
+    rot = ("Zrotation", "Xrotation", "Yrotation")
+    channels = tuple(("Xposition", "Yposition", "Zposition") + rot for _ in range(skel.num_joints))
+    has_end = np.array([skel.is_leaf(j) for j in range(skel.num_joints)])
+    return BVH(skel.names, skel.parents, skel.offsets.copy(), channels, np.zeros((skel.num_joints, 3)),
+               has_end, 1.0 / fps, values)
+
+
+CMU_HIERARCHY = [
+    ("Hips", -1, (0.0, 0.0, 0.0)),
+    ("LHipJoint", 0, (0.0, 0.0, 0.0)),
+    ("LeftUpLeg", 1, (1.36, -1.79, 0.84)),
+    ("LeftLeg", 2, (2.44, -6.71, 0.0)),
+    ("LeftFoot", 3, (2.56, -7.04, 0.0)),
+    ("LeftToeBase", 4, (0.16, -0.44, 2.18)),
+    ("RHipJoint", 0, (0.0, 0.0, 0.0)),
+    ("RightUpLeg", 6, (-1.31, -1.79, 0.84)),
+    ("RightLeg", 7, (-2.54, -6.98, 0.0)),
+    ("RightFoot", 8, (-2.57, -7.06, 0.0)),
+    ("RightToeBase", 9, (-0.15, -0.42, 2.14)),
+    ("LowerBack", 0, (0.0, 0.0, 0.0)),
+    ("Spine", 11, (0.03, 2.06, -0.01)),
+    ("Spine1", 12, (0.05, 2.07, -0.03)),
+    ("Neck", 13, (0.0, 0.0, 0.0)),
+    ("Neck1", 14, (-0.01, 1.76, 0.0)),
+    ("Head", 15, (0.02, 1.76, -0.04)),
+    ("LeftShoulder", 13, (0.0, 0.0, 0.0)),
+    ("LeftArm", 17, (3.36, 1.2, -0.0)),
+    ("LeftForeArm", 18, (4.98, 0.0, 0.0)),
+    ("LeftHand", 19, (3.48, 0.0, 0.0)),
+    ("LeftFingerBase", 20, (0.0, 0.0, 0.0)),
+    ("LeftHandIndex1", 21, (0.72, 0.0, 0.0)),
+    ("LThumb", 20, (0.0, 0.0, 0.0)),
+    ("RightShoulder", 13, (0.0, 0.0, 0.0)),
+    ("RightArm", 24, (-3.14, 1.23, 0.0)),
+    ("RightForeArm", 25, (-5.24, 0.0, 0.0)),
+    ("RightHand", 26, (-3.45, 0.0, 0.0)),
+    ("RightFingerBase", 27, (0.0, 0.0, 0.0)),
+    ("RightHandIndex1", 28, (-0.7, 0.0, 0.0)),
+    ("RThumb", 27, (0.0, 0.0, 0.0)),
+]
+
+
+def cmu_like_bvh(frames: int = 12, fps: float = 120.0, seed: int = 0) -> BVH:
+    """A CMU-shaped BVH: 31 joints, root with 6 channels, the rest with 3 (ZYX)."""
+    names, parents, offsets = zip(*CMU_HIERARCHY)
+    offsets = np.array(offsets)
+    J = len(names)
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(-25, 25, size=(1, J, 3))
+    drift = np.linspace(0, 1, frames)[:, None, None] * rng.uniform(-10, 10, size=(1, J, 3))
+    euler = base + drift  # (T, J, 3) in channel order Z, Y, X
+    root = np.stack([np.linspace(0, 5, frames), np.full(frames, 17.5), np.linspace(0, 2, frames)], 1)
+    values = np.concatenate([root, euler.reshape(frames, J * 3)], axis=1)
+    rot = ("Zrotation", "Yrotation", "Xrotation")
+    channels = (("Xposition", "Yposition", "Zposition") + rot,) + (rot,) * (J - 1)
+    has_end = np.array([all(p != j for p in parents) for j in range(J)])
+    ends = np.zeros((J, 3))
+    ends[has_end] = [0.0, 0.5, 0.3]
+    return BVH(tuple(names), tuple(parents), offsets, channels, ends, has_end, 1.0 / fps, values)
+
+
+def write(bvh: BVH, path) -> str:
+    with open(path, "w") as fh:
+        fh.write(format_bvh(bvh))
+    return str(path)
