@@ -125,7 +125,6 @@ def _iter_bandai_archive(path: str, n_captions: int) -> Iterator[RawClip]:
     cfg: dict[str, dict] = {}
     pending_bvh: dict[str, tuple[str, str]] = {}
     pending_json: dict[str, dict] = {}
-    ready: list[str] = []
     with _open_tar(path) as tar:
         try:
             for member in tar:
@@ -159,7 +158,6 @@ def _iter_bandai_archive(path: str, n_captions: int) -> Iterator[RawClip]:
     # Clips without a label file: labels come from the file name.
     for s, (where, text) in pending_bvh.items():
         yield _bandai_clip(s, where, text, None, cfg, n_captions)
-    del ready
 
 
 def _walk_bvh(root: str) -> Iterator[str]:
