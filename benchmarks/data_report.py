@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import sys
-import tarfile
 import time
 
 import numpy as np
@@ -27,24 +26,16 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
-from core.bvh import BVH, format_bvh, parse_bvh  # noqa: E402
+from core.bvh import format_bvh, parse_bvh  # noqa: E402
 from core.data.build import default_dataset_dir, format_summary  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
-from core.data.sources import default_archive  # noqa: E402
-from core.features import decode, encode  # noqa: E402
+from core.data.sources import default_archive, iter_archive_bvh  # noqa: E402
+from core.features import round_trip  # noqa: E402
 from core.motion import Motion  # noqa: E402
 from core.segments import SegmentConfig, distance_matrix, pose_descriptors, primary_segments  # noqa: E402
 from core.skeleton import forward_kinematics  # noqa: E402
 
 FIGURE_CLIPS = ("dataset-2_walk_normal_001", "dataset-2_wave-both-hands_normal_001", "dataset-1_bow_normal_001")
-
-
-def stream_clips(archive: str, names: set[str]):
-    with tarfile.open(archive, "r:*") as tar:
-        for m in tar:
-            stem = os.path.splitext(os.path.basename(m.name))[0]
-            if m.name.endswith(".bvh") and stem in names:
-                yield stem, m.name, tar.extractfile(m).read().decode("utf-8", errors="replace")
 
 
 def stats(values: list[float]) -> dict:
@@ -100,7 +91,7 @@ def main() -> int:
     test = {r["name"]: r for r in ds.records if r["split"] == "test"}
     fk_mean, fk_max, rig_err, bvh_val, bvh_pos = [], [], [], [], []
     t0 = time.time()
-    for name, member, text in stream_clips(args.archive, set(test)):
+    for name, member, text in iter_archive_bvh(args.archive, set(test)):
         bvh = parse_bvh(text, member)
         motion = Motion.from_bvh(bvh)
         # Rig conversion at the source rate.
@@ -108,9 +99,7 @@ def main() -> int:
         P_src, _ = forward_kinematics(sk.scaled(0.01), R, root * 0.01)
         rig_err.append(float(np.linalg.norm(P_src - motion.positions(), axis=-1).max() * 1000))
         # Features round trip at the dataset rate.
-        m = motion.resampled(ds.fps).canonicalized()
-        back = decode(encode(m), m.skeleton, m.fps)
-        e = np.linalg.norm(back.positions() - m.positions(), axis=-1) * 1000
+        _, e = round_trip(motion.resampled(ds.fps))
         fk_mean.append(float(e.mean()))
         fk_max.append(float(e.max()))
         # BVH round trip through our writer and reader.

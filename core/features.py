@@ -169,6 +169,18 @@ def decode(features: np.ndarray, skeleton: Skeleton, fps: float) -> Motion:
     return Motion(skeleton, rot, root, fps)
 
 
+def round_trip(motion: Motion, config: FeatureConfig = FeatureConfig()) -> tuple[Motion, np.ndarray]:
+    """``decode(encode(motion))`` and its error against ``motion.canonicalized()``.
+
+    Returns:
+        ``(decoded, error_mm (T, J))``: joint-position distances in millimetres.
+    """
+    canonical = motion.canonicalized()
+    decoded = decode(encode(canonical, config), canonical.skeleton, canonical.fps)
+    err = np.linalg.norm(decoded.positions() - canonical.positions(), axis=-1) * 1000.0
+    return decoded, err
+
+
 def foot_contacts(positions: np.ndarray, fps: float, joints: tuple[int, ...],
                   config: FeatureConfig = FeatureConfig()) -> np.ndarray:
     """``(T, C)`` contact labels (0/1) from joint positions ``(T, J, 3)``."""

@@ -26,7 +26,6 @@ aligned with the world.  That is what makes mirroring a plain reflection
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 
@@ -149,9 +148,6 @@ class Skeleton:
     def equals(self, other: "Skeleton", atol: float = 1e-9) -> bool:
         return (self.same_topology(other) and np.allclose(self.offsets, other.offsets, atol=atol)
                 and np.allclose(self.end_sites, other.end_sites, atol=atol))
-
-    def fingerprint(self) -> str:
-        return json.dumps({"names": self.names, "parents": self.parents})
 
 
 def forward_kinematics(skeleton: Skeleton, rotations, root_positions):

@@ -151,15 +151,14 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
 
 
 def set_scene_fps(scene: bpy.types.Scene, fps: float) -> None:
-    """Set ``render.fps`` / ``fps_base`` so that ``fps / fps_base`` equals ``fps``.
+    """Set ``render.fps`` / ``fps_base`` so that ``fps / fps_base`` equals ``fps``
+    (after core's rounding of near-whole rates such as 30.00003)."""
+    from core.motion import snap_fps
 
-    Rates within 10 ppm of a whole number (the corpus's ``Frame Time:
-    0.0333333`` is 30.00003 fps) are taken as that number, so Blender shows
-    30 fps rather than a custom rate.
-    """
+    fps = snap_fps(fps)
     whole = max(1, int(round(fps)))
     scene.render.fps = whole
-    scene.render.fps_base = 1.0 if abs(fps / whole - 1.0) < 1e-5 else whole / fps
+    scene.render.fps_base = 1.0 if fps == whole else whole / fps
 
 
 def _menu_import(self, context: bpy.types.Context) -> None:

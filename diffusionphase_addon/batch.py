@@ -11,8 +11,7 @@ streamed out of the ``.tar.xz`` without unpacking the rest) -> canonical
 ``core.features.encode`` -> ``decode`` (the round trip every generated
 motion takes) -> print the round-trip error -> build the armature in a
 fresh empty file -> bake the decoded motion -> set the scene's frame rate
--> save.  If ``core.features`` is missing the resampled motion is baked
-and the round trip is skipped, with a note.
+-> save.
 
 Exit status: 0 on success, 1 on a user error (bad file, unknown clip,
 unwritable output; a one-line message, no traceback), 2 on bad arguments.
@@ -21,10 +20,8 @@ unwritable output; a one-line message, no traceback), 2 on bad arguments.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import sys
-import tarfile
 import time
 
 _REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -64,78 +61,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def read_clip(archive: str, name: str) -> tuple[str, str]:
-    """Text of one corpus clip, streamed out of the ``.tar.xz``.
-
-    Members are read in order and the scan stops at the clip; nothing is
-    written to disk.
-
-    Args:
-        archive: path of the corpus archive.
-        name: the clip's file name with or without ``.bvh``
-            (``dataset-2_walk_normal_001``), or its full member path.
-    Returns:
-        ``(text, label)``, the label ``archive:member`` for messages.
-    """
-    from core.errors import DatasetError
-
-    wanted = name if name.endswith(".bvh") else name + ".bvh"
-    try:
-        with tarfile.open(archive, "r:xz") as tf:
-            for member in tf:
-                if member.isfile() and (member.name == wanted
-                                        or os.path.basename(member.name) == wanted):
-                    fh = tf.extractfile(member)
-                    text = fh.read().decode("utf-8", errors="replace")
-                    return text, f"{archive}:{member.name}"
-    except FileNotFoundError:
-        raise DatasetError(f"{archive}: no such corpus archive (give one with --corpus)") from None
-    except (OSError, tarfile.TarError, EOFError) as err:
-        raise DatasetError(f"{archive}: cannot read the corpus archive ({err})") from None
-    raise DatasetError(f"{archive} has no clip named {wanted!r}")
-
-
 def load_motion(args: argparse.Namespace):
     """The clip as a canonicalized :class:`core.motion.Motion` at ``args.fps``."""
     from core.bvh import parse_bvh, read_bvh
+    from core.data.sources import read_archive_clip
     from core.motion import Motion
 
     if args.bvh:
         bvh = read_bvh(args.bvh)
     else:
-        text, label = read_clip(args.corpus, args.clip)
+        text, label = read_archive_clip(args.corpus, args.clip)
         bvh = parse_bvh(text, label)
     return Motion.from_bvh(bvh).canonicalized().resampled(args.fps)
 
 
-def round_trip(motion):
-    """``decode(encode(motion))`` and its position error, or ``None`` without ``core.features``.
-
-    Returns:
-        ``(decoded, mean_mm, max_mm)``; errors are FK joint-position
-        distances over the frames both motions have.
-    """
-    if importlib.util.find_spec("core.features") is None:
-        return None
-    import numpy as np
-
-    from core import features
-
-    decoded = features.decode(features.encode(motion), motion.skeleton, motion.fps)
-    T = min(motion.num_frames, decoded.num_frames)
-    gap = np.linalg.norm(motion.positions()[:T] - decoded.positions()[:T], axis=-1)  # (T, J)
-    return decoded, float(gap.mean() * 1000.0), float(gap.max() * 1000.0)
-
-
-def write_preview(motion, path: str) -> bool:
-    """Filmstrip PNG through ``core.preview`` if it exists; False if it does not."""
-    if importlib.util.find_spec("core.preview") is None:
-        return False
+def write_preview(motion, path: str) -> None:
+    """Filmstrip PNG of ``motion`` (parent folders created)."""
     from core.preview import filmstrip
 
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     filmstrip(motion, path)
-    return True
 
 
 def save_blend(path: str) -> str:
@@ -162,21 +106,16 @@ def run(args: argparse.Namespace) -> int:
     from diffusionphase_addon.armature import build_armature
     from diffusionphase_addon.bake import bake_motion, count_keys
 
+    from core.features import round_trip
+
     started = time.perf_counter()
     motion = load_motion(args)
-    result = round_trip(motion)
-    if result is None:
-        print("round trip: skipped (core.features is not available); baking the resampled clip")
-        baked = motion
-    else:
-        baked, mean_mm, max_mm = result
-        print(f"round trip: mean {mean_mm:.4f} mm, max {max_mm:.4f} mm "
-              f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
+    baked, err_mm = round_trip(motion)
+    print(f"round trip: mean {err_mm.mean():.4f} mm, max {err_mm.max():.4f} mm "
+          f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
     if args.preview:
-        if write_preview(baked, args.preview):
-            print(f"preview: {os.path.abspath(args.preview)}")
-        else:
-            print("preview: skipped (core.preview is not available)", file=sys.stderr)
+        write_preview(baked, args.preview)
+        print(f"preview: {os.path.abspath(args.preview)}")
 
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene

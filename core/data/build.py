@@ -38,7 +38,7 @@ import numpy as np
 from core.bvh import parse_bvh
 from core.data.sources import RawClip, count_source, default_archive, iter_source
 from core.errors import DatasetError, DiffusionPhaseError
-from core.features import FeatureConfig, Normalizer, decode, encode, layout_for, mirror_features
+from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_features, round_trip
 from core.motion import Motion
 from core.segments import SegmentConfig, pose_descriptors, primary_segments
 from core.skeleton import Skeleton
@@ -111,8 +111,7 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None) -> dict:
         if motion.seconds < config.min_seconds:
             return {"name": raw.name, "skipped": f"{raw.path}: shorter than {config.min_seconds} s"}
         feats = encode(motion, config.features)
-        back = decode(feats, motion.skeleton, motion.fps)
-        err = np.linalg.norm(back.positions() - motion.positions(), axis=-1) * 1000.0
+        _, err = round_trip(motion, config.features)
         layout = layout_for(motion.skeleton)
         segs = primary_segments(pose_descriptors(feats, layout, motion.fps, config.segments),
                                 motion.fps, config.segments)

@@ -121,6 +121,46 @@ def _open_tar(path: str) -> tarfile.TarFile:
         raise DatasetError(f"cannot open motion archive {path}: {err}") from None
 
 
+def iter_archive_bvh(archive: str, names: set[str] | None = None) -> Iterator[tuple[str, str, str]]:
+    """``(stem, member, text)`` of the BVH members of a tar archive, in archive order.
+
+    Args:
+        archive: ``.tar`` / ``.tar.xz`` path; members are streamed, nothing is unpacked.
+        names: only these clip names (file stems) when given; the scan stops
+            once all of them were found.
+    """
+    wanted = set(names) if names is not None else None
+    with _open_tar(archive) as tar:
+        try:
+            for member in tar:
+                stem, ext = os.path.splitext(os.path.basename(member.name))
+                if not member.isfile() or ext != ".bvh" or (wanted is not None and stem not in wanted):
+                    continue
+                yield stem, member.name, tar.extractfile(member).read().decode("utf-8", errors="replace")
+                if wanted is not None:
+                    wanted.discard(stem)
+                    if not wanted:
+                        return
+        except (tarfile.TarError, EOFError, OSError) as err:
+            raise DatasetError(f"motion archive {archive} is damaged: {err}") from None
+
+
+def read_archive_clip(archive: str, name: str) -> tuple[str, str]:
+    """Text of one clip of a corpus archive, streamed (the scan stops at the clip).
+
+    Args:
+        name: the clip's file name with or without ``.bvh`` (``dataset-2_walk_normal_001``).
+    Returns:
+        ``(text, label)``, the label ``archive:member`` for messages.
+    """
+    stem = os.path.splitext(os.path.basename(name))[0] if name.endswith(".bvh") else os.path.basename(name)
+    if not os.path.isfile(archive):
+        raise DatasetError(f"{archive}: no such corpus archive (give one with --corpus)")
+    for _stem, member, text in iter_archive_bvh(archive, {stem}):
+        return text, f"{archive}:{member}"
+    raise DatasetError(f"{archive} has no clip named {stem + '.bvh'!r}")
+
+
 def _iter_bandai_archive(path: str, n_captions: int) -> Iterator[RawClip]:
     cfg: dict[str, dict] = {}
     pending_bvh: dict[str, tuple[str, str]] = {}

@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-import io
 import os
 import re
 import subprocess
 import sys
-import tarfile
 
 import bpy
 import pytest
 
-from core.errors import DatasetError
 from diffusionphase_addon import batch
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-HAS_FEATURES = importlib.util.find_spec("core.features") is not None
 
 
 def _run_batch(*args: str) -> subprocess.CompletedProcess:
@@ -36,11 +31,8 @@ def test_batch_writes_a_blend_with_the_baked_clip(tmp_path, bvh_path, motion):
     summary = proc.stdout.strip().splitlines()[-1]
     assert summary.startswith(f"saved {out}: {frames} frames")
     assert f"{J} bones, {frames * (4 * J + 3)} keys" in summary
-    if HAS_FEATURES:
-        mean_mm = float(re.search(r"round trip: mean ([0-9.]+) mm", proc.stdout).group(1))
-        assert mean_mm < 0.1   # float32 features; decode(encode(m)) == m.canonicalized()
-    else:
-        assert "round trip: skipped" in proc.stdout
+    mean_mm = float(re.search(r"round trip: mean ([0-9.]+) mm", proc.stdout).group(1))
+    assert mean_mm < 0.1   # float32 features; decode(encode(m)) == m.canonicalized()
 
     bpy.ops.wm.open_mainfile(filepath=str(out))
     (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
@@ -80,18 +72,3 @@ def test_parse_args_reads_after_double_dash(monkeypatch):
         batch.parse_args(["--out", "x.blend"])      # needs --bvh or --clip
 
 
-def test_read_clip_streams_one_member_out_of_a_tar_xz(tmp_path, bvh_path):
-    archive = tmp_path / "corpus.tar.xz"
-    prefix = "dataset/Bandai-Namco-Research-Motiondataset-2/data/"
-    with tarfile.open(archive, "w:xz") as tf:
-        for name, data in [("other.json", b"{}"), ("clip_a.bvh", bvh_path.read_bytes())]:
-            info = tarfile.TarInfo(prefix + name)
-            info.size = len(data)
-            tf.addfile(info, io.BytesIO(data))
-    text, label = batch.read_clip(str(archive), "clip_a")
-    assert text == bvh_path.read_text()
-    assert label == f"{archive}:{prefix}clip_a.bvh"
-    with pytest.raises(DatasetError, match="no clip named 'clip_b.bvh'"):
-        batch.read_clip(str(archive), "clip_b")
-    with pytest.raises(DatasetError, match="no such corpus archive"):
-        batch.read_clip(str(tmp_path / "missing.tar.xz"), "clip_a")

@@ -16,9 +16,12 @@ def test_bandai_like_reads_with_static_root_folded():
     assert bvh.has_end_site.sum() == 5
     sk, R, root = bvh.to_motion()
     assert sk.names[0] == "Hips" and sk.num_joints == 21
-    full, R_full, root_full = bvh.to_motion(fold_dummy_root=False)
+    full, R_full, _ = bvh.to_motion(fold_dummy_root=False)
     assert full.num_joints == 22
-    # Folding the static root changes no joint position.
+    # joint_Root never moves, so the folded root is exactly Hips' own channels.
+    hips = bvh.channel_slices()[1][0]
+    np.testing.assert_allclose(root, bvh.values[:, hips:hips + 3], atol=1e-9)
+    np.testing.assert_allclose(R, R_full[:, 1:], atol=1e-12)
     P, _ = forward_kinematics(sk, R, root)
     assert R.shape == (40, 21, 3, 3) and np.isfinite(P).all()
 

@@ -117,3 +117,28 @@ def test_splits_deterministic_by_take():
     assert a == b
     assert sum(v == "test" for v in a.values()) == 5 and sum(v == "val" for v in a.values()) == 5
     assert a["s1"] == a["s2"] == "train"
+
+
+def test_read_archive_clip_streams_one_member_out_of_a_tar_xz(tmp_path):
+    import io
+    import tarfile
+
+    from core.data.sources import read_archive_clip
+
+    bvh_path = tmp_path / "clip_a.bvh"
+    synth.write(synth.cmu_like_bvh(frames=3), bvh_path)
+    archive = tmp_path / "corpus.tar.xz"
+    prefix = "dataset/Bandai-Namco-Research-Motiondataset-2/data/"
+    with tarfile.open(archive, "w:xz") as tf:
+        for name, data in [("other.json", b"{}"), ("clip_a.bvh", bvh_path.read_bytes())]:
+            info = tarfile.TarInfo(prefix + name)
+            info.size = len(data)
+            tf.addfile(info, io.BytesIO(data))
+    text, label = read_archive_clip(str(archive), "clip_a")
+    assert text == bvh_path.read_text()
+    assert label == f"{archive}:{prefix}clip_a.bvh"
+    assert read_archive_clip(str(archive), "clip_a.bvh")[0] == text
+    with pytest.raises(DatasetError, match="no clip named 'clip_b.bvh'"):
+        read_archive_clip(str(archive), "clip_b")
+    with pytest.raises(DatasetError, match="no such corpus archive"):
+        read_archive_clip(str(tmp_path / "missing.tar.xz"), "clip_a")
