@@ -1,4 +1,9 @@
-"""Command line: ``python -m core data build [--source PATH] [--out DIR]``."""
+"""Command line of ``core``.
+
+``python -m core data build``          build the dataset cache
+``python -m core train evaluator``     train the evaluator (suppl. C)
+``python -m core eval real``           the "Real" row of Table 1 on the test split
+"""
 
 from __future__ import annotations
 
@@ -9,7 +14,7 @@ import sys
 from core.errors import DiffusionPhaseError
 
 
-def _progress(iterator, desc: str):
+def _progress(iterator, desc: str, unit: str = "clip"):
     """Drive a ``(done, total)`` generator with a tqdm bar (stderr)."""
     from tqdm import tqdm
 
@@ -17,7 +22,7 @@ def _progress(iterator, desc: str):
     try:
         for done, total in iterator:
             if bar is None:
-                bar = tqdm(total=total, desc=desc, unit="clip", file=sys.stderr, mininterval=1.0)
+                bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, mininterval=1.0)
             bar.update(done - bar.n)
     finally:
         if bar is not None:
@@ -41,6 +46,92 @@ def _data_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset(path: str | None):
+    from core.data.build import default_dataset_dir
+    from core.data.dataset import MotionDataset
+
+    return MotionDataset(path or default_dataset_dir())
+
+
+def _train_evaluator(args: argparse.Namespace) -> int:
+    import os
+    import shlex
+
+    from core.checkpoint import override, shipped
+    from core.train.common import default_work_dir
+    from core.train.evaluator import EvaluatorTraining, model_card, named_config
+
+    model_cfg, train_cfg = named_config(args.config)
+    model_keys = {f.name for f in dataclasses.fields(model_cfg)}
+    model_cfg = override(model_cfg, [a for a in args.set if a.partition("=")[0].strip() in model_keys])
+    train_cfg = override(train_cfg, [a for a in args.set if a.partition("=")[0].strip() not in model_keys])
+    dataset = _dataset(args.dataset)
+    out = args.out or shipped("evaluator")
+    work = args.work or default_work_dir(f"evaluator-{args.config}")
+    resume = os.path.join(work, "resume.pt")
+    if args.fresh and os.path.exists(resume):
+        os.remove(resume)
+    training = EvaluatorTraining(dataset, model_cfg, train_cfg, resume_path=resume)
+    _progress(training.run(), f"training evaluator ({args.config})", unit="step")
+    command = "python -m core train evaluator " + " ".join(shlex.quote(a) for a in args.argv)
+    summary = training.summary()
+    evaluation = None
+    if len(dataset.clips("test", mirror=True)) >= 300:  # enough for the protocol (Diversity's 300 pairs)
+        from core.eval import EvalConfig, Evaluation
+
+        run = Evaluation(training.model, dataset, EvalConfig(replications=5))
+        _progress(run.run(), "Real row (test)", unit="round")
+        evaluation = run.result
+    training.model.save(out, card=model_card(summary, dataset, command, args.config, evaluation),
+                        extra={"training": {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips",
+                                                                    "probe_train_accuracy")},
+                               "dataset": {"source_sha256": dataset.meta.get("source_sha256"),
+                                           "format_version": dataset.meta.get("format_version"),
+                                           "fps": dataset.fps}})
+    best = summary["best"] or {}
+    print(f"best val R-precision {best.get('r_precision')} at step {best.get('step')}; "
+          f"{summary['seconds'] / 60:.1f} min")
+    print(f"evaluator: {out}")
+    return 0
+
+
+def _eval_real(args: argparse.Namespace) -> int:
+    import json
+    import os
+
+    from core.checkpoint import shipped
+    from core.eval import EvalConfig, Evaluation, format_table, sanity_generators
+    from core.evaluator import Evaluator
+
+    evaluator = Evaluator.load(args.evaluator or shipped("evaluator"))
+    dataset = _dataset(args.dataset)
+    config = EvalConfig(split=args.split, replications=args.replications, seed=args.seed,
+                        batch_size=args.batch_size, diversity_times=args.diversity_times)
+    rows = []
+    real = Evaluation(evaluator, dataset, config)
+    _progress(real.run(), "Real", unit="round")
+    rows.append(real.result)
+    if not args.no_checks:
+        check_cfg = dataclasses.replace(config, replications=max(1, min(5, args.replications)), mm_prompts=0)
+        for name, gen in sanity_generators(dataset, args.split).items():
+            run = Evaluation(evaluator, dataset, check_cfg, gen, name)
+            _progress(run.run(), name, unit="motion")
+            rows.append(run.result)
+    print(format_table(rows))
+    out = args.out
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    report = {"evaluator": os.path.relpath(args.evaluator or shipped("evaluator")),
+              "evaluator_training": evaluator.meta.get("training"),
+              "dataset": {"root": dataset.root, "source_sha256": dataset.meta.get("source_sha256")},
+              "real": rows[0], "checks": rows[1:]}
+    tmp = out + ".tmp"
+    with open(tmp, "w") as fh:
+        json.dump(report, fh, indent=1)
+    os.replace(tmp, out)
+    print(f"results: {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m core", description="DiffusionPhase core tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -55,11 +146,38 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--workers", type=int, default=None, help="worker processes (default 2)")
     b.add_argument("--strict", action="store_true", help="stop at the first unusable clip")
     b.set_defaults(func=_data_build)
+
+    train = sub.add_parser("train", help="train a model").add_subparsers(dest="train_command", required=True)
+    te = train.add_parser("evaluator", help="the text/motion evaluator of the metrics (suppl. C)")
+    te.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
+    te.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a model or training config field (repeatable), e.g. --set steps=2000")
+    te.add_argument("--dataset", help="dataset cache folder (default: the one `data build` writes)")
+    te.add_argument("--out", help="checkpoint folder to write (default: models/evaluator, the shipped one)")
+    te.add_argument("--work", help="folder of the resume file (default: $DIFFPHASE_CACHE/runs/evaluator-NAME)")
+    te.add_argument("--fresh", action="store_true", help="ignore an existing resume file")
+    te.set_defaults(func=_train_evaluator)
+
+    ev = sub.add_parser("eval", help="evaluate motion").add_subparsers(dest="eval_command", required=True)
+    er = ev.add_parser("real", help='the "Real" row of Table 1, probe accuracies and metric checks')
+    er.add_argument("--evaluator", help="evaluator checkpoint folder (default: models/evaluator)")
+    er.add_argument("--dataset", help="dataset cache folder")
+    er.add_argument("--split", default="test", choices=["test", "val"])
+    er.add_argument("--replications", type=int, default=20, help="seeded rounds for the 95%% CI (default 20)")
+    er.add_argument("--seed", type=int, default=0)
+    er.add_argument("--batch-size", type=int, default=32, help="R-precision batch (default 32: 1 true + 31)")
+    er.add_argument("--diversity-times", type=int, default=300, help="random pairs for Diversity (default 300)")
+    er.add_argument("--no-checks", action="store_true",
+                    help="skip the rows of deliberately degraded real motion")
+    er.add_argument("--out", default="benchmarks/results/eval_real.json", help="result file")
+    er.set_defaults(func=_eval_real)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv[2:]
     try:
         return args.func(args)
     except DiffusionPhaseError as err:

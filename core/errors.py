@@ -42,3 +42,27 @@ class DatasetError(DiffusionPhaseError):
 
 class CaptionError(DatasetError):
     """A captions file is malformed or names clips that do not exist."""
+
+
+class CheckpointError(DiffusionPhaseError):
+    """A model checkpoint folder is missing, incomplete, corrupt or of another kind."""
+
+
+class PromptError(DiffusionPhaseError):
+    """A text prompt cannot be used (empty, or not text)."""
+
+
+class TextEncoderError(DiffusionPhaseError):
+    """A text encoder cannot be loaded (unknown name, missing package or weights)."""
+
+
+class ConfigError(DiffusionPhaseError):
+    """A named configuration or an override of one is invalid."""
+
+
+class MetricError(DiffusionPhaseError):
+    """A metric cannot be computed from what it was given (too few samples, bad shapes)."""
+
+
+class GeneratorError(DiffusionPhaseError):
+    """A motion generator under evaluation returned something unusable."""

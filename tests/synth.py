@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from core.bvh import BVH, format_bvh
@@ -173,3 +175,23 @@ def write(bvh: BVH, path) -> str:
     with open(path, "w") as fh:
         fh.write(format_bvh(bvh))
     return str(path)
+
+
+def bandai_folder(root, takes: int = 12, contents=("walk", "wave-left-hand"), styles=("normal",)):
+    """A folder in the Bandai layout: ``cfg/`` labels and ``data/<clip>.bvh`` + ``.json``.
+
+    Take ``k`` has content ``contents[k % C]`` and style ``styles[(k // C) % S]``;
+    each content turns at its own rate, so contents differ in motion too.
+    """
+    base = root / "Bandai-Namco-Research-Motiondataset-2"
+    (base / "cfg").mkdir(parents=True)
+    (base / "data").mkdir()
+    (base / "cfg" / "content_label.txt").write_text("".join(f"dataset-2_{c}\n" for c in contents))
+    (base / "cfg" / "style_label.txt").write_text("".join(f"dataset-2_{s}\n" for s in styles))
+    for k in range(takes):
+        cid, sid = k % len(contents), (k // len(contents)) % len(styles)
+        name = f"dataset-2_{contents[cid]}_{styles[sid]}_{k:03d}"
+        bvh = bandai_like_bvh(frames=30 + k, turn_deg=10 * k if cid == 0 else -40.0 * (cid + 1) - k)
+        write(bvh, base / "data" / f"{name}.bvh")
+        (base / "data" / f"{name}.json").write_text(json.dumps({"content": cid, "style": sid}))
+    return root

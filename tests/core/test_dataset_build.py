@@ -11,21 +11,7 @@ from core.cli import main as cli_main
 from core.data.build import BuildConfig, DatasetBuild, assign_splits
 from core.data.dataset import MotionDataset
 from core.errors import CaptionError, DatasetError
-
-
-def bandai_folder(root, takes=12):
-    """A folder in the Bandai layout: cfg/ labels and data/<clip>.bvh + .json."""
-    base = root / "Bandai-Namco-Research-Motiondataset-2"
-    (base / "cfg").mkdir(parents=True)
-    (base / "data").mkdir()
-    (base / "cfg" / "content_label.txt").write_text("dataset-2_walk\ndataset-2_wave-left-hand\n")
-    (base / "cfg" / "style_label.txt").write_text("dataset-2_normal\ndataset-2_elderly\n")
-    for k in range(takes):
-        content, cid = ("walk", 0) if k % 2 == 0 else ("wave-left-hand", 1)
-        name = f"dataset-2_{content}_normal_{k:03d}"
-        synth.write(synth.bandai_like_bvh(frames=30 + k, turn_deg=10 * k), base / "data" / f"{name}.bvh")
-        (base / "data" / f"{name}.json").write_text(json.dumps({"content": cid, "style": 0}))
-    return root
+from synth import bandai_folder
 
 
 def test_build_bandai_layout(tmp_path):

@@ -1,0 +1,151 @@
+"""Model checkpoints: a folder with ``config.json`` and ``model.safetensors``.
+
+``config.json`` holds everything needed to rebuild the model alone: its kind
+(``"evaluator"``, ``"autoencoder"``, ...), the format version, the model's
+config dataclass as a dict, and whatever else the model needs at inference
+(normalisation statistics, label names, skeleton).  The weights are a flat
+safetensors file, so nothing is unpickled (Blender loads these too).  A
+``README.md`` model card sits beside them when the checkpoint is shipped.
+
+Writes go to a temporary folder that replaces the target only when complete,
+so an interrupted save keeps the previous checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import tempfile
+from typing import Any
+
+import torch
+
+from core.errors import CheckpointError, ConfigError
+
+FORMAT_VERSION = 1
+CONFIG_FILE = "config.json"
+WEIGHTS_FILE = "model.safetensors"
+CARD_FILE = "README.md"
+
+#: Where the shipped checkpoints live (``models/<kind>`` at the repository root).
+MODELS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "models")
+
+
+def shipped(kind: str) -> str:
+    """Folder of the checkpoint of ``kind`` that ships with the project."""
+    return os.path.join(MODELS_DIR, kind)
+
+
+def save_checkpoint(folder: str | os.PathLike, kind: str, config: dict[str, Any],
+                    tensors: dict[str, torch.Tensor], card: str | None = None) -> None:
+    """Write ``config.json`` (+ kind, format version), the weights and a model card."""
+    from safetensors.torch import save_file
+
+    folder = os.fspath(folder)
+    parent = os.path.dirname(os.path.abspath(folder))
+    os.makedirs(parent, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".ckpt-", dir=parent)
+    try:
+        meta = {"kind": kind, "format_version": FORMAT_VERSION, **config}
+        with open(os.path.join(tmp, CONFIG_FILE), "w") as fh:
+            json.dump(meta, fh, indent=1)
+        flat = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
+        save_file(flat, os.path.join(tmp, WEIGHTS_FILE), metadata={"kind": kind})
+        if card is not None:
+            with open(os.path.join(tmp, CARD_FILE), "w") as fh:
+                fh.write(card)
+        elif os.path.exists(os.path.join(folder, CARD_FILE)):
+            shutil.copy2(os.path.join(folder, CARD_FILE), os.path.join(tmp, CARD_FILE))
+        old = None
+        if os.path.exists(folder):
+            old = tempfile.mkdtemp(prefix=".ckpt-old-", dir=parent)
+            os.rmdir(old)
+            os.replace(folder, old)
+        os.replace(tmp, folder)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """``(config, tensors)`` of the checkpoint in ``folder``.
+
+    Raises:
+        CheckpointError: the folder or a file is missing, unreadable, or holds
+            another kind of model or format.
+    """
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    folder = os.fspath(folder)
+    if not os.path.isdir(folder):
+        raise CheckpointError(f"checkpoint folder {folder} does not exist")
+    cfg_path = os.path.join(folder, CONFIG_FILE)
+    w_path = os.path.join(folder, WEIGHTS_FILE)
+    for path in (cfg_path, w_path):
+        if not os.path.isfile(path):
+            raise CheckpointError(f"checkpoint folder {folder} has no {os.path.basename(path)}")
+    try:
+        with open(cfg_path) as fh:
+            meta = json.load(fh)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"{cfg_path} is not valid JSON ({err}); the checkpoint is corrupt") from None
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        got = meta.get("kind") if isinstance(meta, dict) else None
+        raise CheckpointError(f"{folder} holds a {got!r} checkpoint, not {kind!r}")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"{folder} has checkpoint format {meta.get('format_version')}; "
+                              f"this version reads format {FORMAT_VERSION}")
+    try:
+        tensors = load_file(w_path)
+    except (SafetensorError, OSError, ValueError) as err:
+        raise CheckpointError(f"{w_path} cannot be read ({err}); the checkpoint is corrupt") from None
+    return meta, tensors
+
+
+def config_from_dict(cls, data: dict[str, Any]):
+    """A frozen config dataclass from a dict (JSON lists become tuples); unknown fields are refused."""
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{cls.__name__} has no field(s) {', '.join(unknown)}")
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    return cls(**values)
+
+
+def override(config, assignments: list[str]):
+    """Apply ``key=value`` overrides to a frozen config, type-checked against its fields.
+
+    >>> override(EvaluatorConfig(), ["embed_dim=128"])  # doctest: +SKIP
+    """
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    changes = {}
+    for item in assignments:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in fields:
+            raise ConfigError(f"bad override {item!r}: expected key=value with key one of "
+                              f"{', '.join(sorted(fields))}")
+        current = getattr(config, key)
+        try:
+            if isinstance(current, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                value = text.lower() in ("true", "1")
+            elif isinstance(current, int):
+                value = int(text)
+            elif isinstance(current, float):
+                value = float(text)
+            elif isinstance(current, tuple):
+                kind = type(current[0]) if current else int
+                value = tuple(kind(v) for v in text.split(",") if v.strip())
+            else:
+                value = text
+        except ValueError:
+            raise ConfigError(f"bad override {item!r}: {key} takes a {type(current).__name__}") from None
+        changes[key] = value
+    return dataclasses.replace(config, **changes)

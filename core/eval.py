@@ -1,0 +1,383 @@
+"""Score a text-to-motion generator with the evaluator (the paper's Table 1 protocol).
+
+A *generator* is any callable ``generator(prompt, length, seed) -> motion``
+where ``length`` is in frames at the dataset's rate (20 fps) and the result
+is a :class:`core.motion.Motion` (any frame rate: it is resampled) or a
+``(T, D)`` feature array.  A generator may also have a
+``generate_batch(prompts, lengths, seeds) -> list`` method, used instead when
+present so models can batch their sampling.
+
+:class:`Evaluation` runs the protocol: in each of ``replications`` seeded
+rounds, every clip of the split (and its mirror image) gets one of its
+captions at random and a window of at most ``max_frames`` frames (196, the
+default length); the generator is asked for that prompt and length (or for
+``length`` frames when set); the motions and prompts are embedded, and:
+
+* R-precision top-1/2/3 and MM-Dist over shuffled batches of 32,
+* FID against the train split's real motions (the Real row's FID is then
+  "test vs train"; generators also get ``fid_test``, against this round's
+  real test windows),
+* Diversity over 300 random pairs,
+* MultiModality (generators only): ``mm_prompts`` prompts × ``mm_repeats``
+  generations, ``mm_times`` pairs each,
+* content and style accuracy of the evaluator's probe on the motion
+  embeddings, against the labels of the prompt,
+
+each reported as mean and 95% confidence interval over the rounds.
+``score_last`` scores only the last N frames of each motion (the paper's
+length experiment: generate 5 × 196 frames, score the last 196).
+
+Usage::
+
+    from core.eval import evaluate
+    result = evaluate(my_generator, name="MyModel")   # shipped evaluator, test split
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from core import metrics
+from core.data.dataset import Clip, MotionDataset
+from core.errors import GeneratorError, MetricError
+from core.evaluator import Evaluator
+from core.motion import Motion
+
+Generator = Callable[[str, int, int], "Motion | np.ndarray"]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """The protocol's knobs (defaults are the reference protocol's).
+
+    Attributes:
+        split: clips that give prompts, lengths and the real motions.
+        mirror: also use each clip's mirror image (twice the samples).
+        replications: seeded rounds; the CI is over these.
+        batch_size: R-precision batch (1 true + 31 others).
+        diversity_times: pairs for Diversity.
+        mm_prompts, mm_repeats, mm_times: MultiModality's prompts, generations
+            per prompt and pairs per prompt (0 prompts: skip it).
+        max_frames: the longest real window, the default length.
+        length: frames asked of a generator; None: each real window's length.
+        score_last: score only the last this many frames of each motion.
+        seed: seeds everything drawn here, and the generator's seeds.
+    """
+
+    split: str = "test"
+    mirror: bool = True
+    replications: int = 20
+    batch_size: int = 32
+    diversity_times: int = 300
+    mm_prompts: int = 100
+    mm_repeats: int = 30
+    mm_times: int = 10
+    max_frames: int = 196
+    length: int | None = None
+    score_last: int | None = None
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One prompt of a round: its caption, labels and the real window ``(T, D)``."""
+
+    clip: str
+    prompt: str
+    content: str
+    style: str
+    real: np.ndarray
+
+
+def window(features: np.ndarray, max_frames: int, rng: np.random.Generator) -> np.ndarray:
+    """A random window of ``min(T, max_frames)`` frames of ``features (T, D)``."""
+    T = len(features)
+    length = min(T, max_frames)
+    start = int(rng.integers(0, T - length + 1))
+    return features[start:start + length]
+
+
+def draw_samples(clips: list[Clip], max_frames: int, rng: np.random.Generator) -> list[Sample]:
+    """One random caption and window per clip."""
+    return [Sample(c.name, c.captions[int(rng.integers(len(c.captions)))], c.content, c.style,
+                   window(c.features, max_frames, rng)) for c in clips]
+
+
+def to_features(out, dataset: MotionDataset, what: str) -> np.ndarray:
+    """``(T, D)`` features at the dataset's rate from a generator's output."""
+    from core.features import encode
+
+    if isinstance(out, Motion):
+        if out.skeleton.num_joints != dataset.layout.num_joints:
+            raise GeneratorError(f"{what}: the motion has {out.skeleton.num_joints} joints, "
+                                 f"the evaluator's rig has {dataset.layout.num_joints}")
+        if abs(out.fps - dataset.fps) > 1e-6:
+            out = out.resampled(dataset.fps)
+        feats = encode(out)
+    elif isinstance(out, np.ndarray):
+        feats = out
+    else:
+        raise GeneratorError(f"{what}: a generator must return a Motion or a (T, D) array, "
+                             f"got {type(out).__name__}")
+    if feats.ndim != 2 or feats.shape[1] != dataset.layout.dim or len(feats) < 1:
+        raise GeneratorError(f"{what}: expected (T >= 1, {dataset.layout.dim}) features, got {feats.shape}")
+    if not np.isfinite(feats).all():
+        raise GeneratorError(f"{what}: the motion holds NaN or infinite values")
+    return np.asarray(feats, np.float32)
+
+
+def _generate(generator, prompts: list[str], lengths: list[int], seeds: list[int],
+              dataset: MotionDataset) -> list[np.ndarray]:
+    if hasattr(generator, "generate_batch"):
+        outs = list(generator.generate_batch(prompts, lengths, seeds))
+        if len(outs) != len(prompts):
+            raise GeneratorError(f"generate_batch returned {len(outs)} motions for {len(prompts)} prompts")
+    else:
+        outs = [generator(p, n, s) for p, n, s in zip(prompts, lengths, seeds)]
+    return [to_features(o, dataset, f"prompt {p!r}") for o, p in zip(outs, prompts)]
+
+
+class Evaluation:
+    """One row of the table: the real motions (``generator=None``) or a generator's.
+
+    :meth:`run` yields ``(done, total)`` (generator calls, or rounds for the
+    Real row) and sets :attr:`result`.
+    """
+
+    def __init__(self, evaluator: Evaluator, dataset: MotionDataset, config: EvalConfig = EvalConfig(),
+                 generator: Generator | None = None, name: str | None = None, chunk: int = 64):
+        self.evaluator = evaluator
+        self.dataset = dataset
+        self.config = config
+        self.generator = generator
+        self.name = name or ("Real" if generator is None else getattr(generator, "name", "generator"))
+        self.chunk = chunk
+        self.clips = dataset.clips(config.split, mirror=config.mirror)
+        if len(self.clips) < max(config.batch_size, 2):
+            raise MetricError(f"the {config.split} split has {len(self.clips)} samples; "
+                              f"the protocol needs at least {config.batch_size}")
+        self.result: dict | None = None
+        self._reference: np.ndarray | None = None
+
+    def reference_embeddings(self) -> np.ndarray:
+        """``(N, E)`` embeddings of the train split's real motions (the FID reference)."""
+        if self._reference is None:
+            rng = np.random.default_rng([self.config.seed, 999])
+            train = self.dataset.clips("train", mirror=self.config.mirror)
+            wins = [window(c.features, self.config.max_frames, rng) for c in train]
+            self._reference = self.evaluator.embed_features(self._scored(wins))
+        return self._reference
+
+    def _scored(self, feats: list[np.ndarray]) -> list[np.ndarray]:
+        n = self.config.score_last
+        return feats if n is None else [f[-n:] for f in feats]
+
+    def _seed(self, round_: int, index: int, repeat: int = 0) -> int:
+        return int(np.random.default_rng([self.config.seed, round_, index, repeat]).integers(2**31 - 1))
+
+    def total(self) -> int:
+        cfg = self.config
+        if self.generator is None:
+            return cfg.replications
+        return cfg.replications * (len(self.clips) + min(cfg.mm_prompts, len(self.clips)) * cfg.mm_repeats)
+
+    def run(self):
+        cfg, ev = self.config, self.evaluator
+        t0 = time.perf_counter()
+        total = self.total()
+        done = 0
+        yield done, total
+        ref = self.reference_embeddings()
+        rounds = []
+        for r in range(cfg.replications):
+            rng = np.random.default_rng([cfg.seed, r])
+            samples = draw_samples(self.clips, cfg.max_frames, rng)
+            prompts = [s.prompt for s in samples]
+            real = [s.real for s in samples]
+            if self.generator is None:
+                motions = real
+                done += 1
+                yield done, total
+            else:
+                motions = []
+                for i in range(0, len(samples), self.chunk):
+                    part = samples[i:i + self.chunk]
+                    lengths = [cfg.length or len(s.real) for s in part]
+                    seeds = [self._seed(r, i + j) for j in range(len(part))]
+                    motions += _generate(self.generator, [s.prompt for s in part], lengths, seeds, self.dataset)
+                    done += len(part)
+                    yield done, total
+            emb_m = ev.embed_features(self._scored(motions))  # (N, E)
+            emb_t = ev.embed_prompts(prompts)  # (N, E)
+            row = self._round_metrics(r, samples, emb_m, emb_t, ref)
+            if self.generator is not None:
+                row["fid_test"] = metrics.fid(emb_m, ev.embed_features(self._scored(real)))
+                if cfg.mm_prompts > 0:
+                    mm_rng = np.random.default_rng([cfg.seed, r, 7])
+                    pick = mm_rng.choice(len(samples), min(cfg.mm_prompts, len(samples)), replace=False)
+                    reps = []
+                    for i in pick:
+                        s = samples[i]
+                        n = cfg.length or len(s.real)
+                        gen = _generate(self.generator, [s.prompt] * cfg.mm_repeats, [n] * cfg.mm_repeats,
+                                        [self._seed(r, int(i), k + 1) for k in range(cfg.mm_repeats)],
+                                        self.dataset)
+                        reps.append(ev.embed_features(self._scored(gen)))
+                        done += cfg.mm_repeats
+                        yield done, total
+                    row["multimodality"] = metrics.multimodality(np.stack(reps), mm_rng, cfg.mm_times)
+            rounds.append(row)
+        self.result = self._summarise(rounds, time.perf_counter() - t0)
+
+    def _round_metrics(self, r: int, samples: list[Sample], emb_m: np.ndarray, emb_t: np.ndarray,
+                       ref: np.ndarray) -> dict:
+        cfg, ev = self.config, self.evaluator
+        prec, mm = metrics.r_precision(emb_t, emb_m, np.random.default_rng([cfg.seed, r, 1]), cfg.batch_size)
+        labels = np.array([f"{s.content}|{s.style}" for s in samples])
+        ceiling = metrics.label_ceiling(labels, np.random.default_rng([cfg.seed, r, 1]), cfg.batch_size)
+        row = {f"r_precision_top{k + 1}": float(prec[k]) for k in range(3)}
+        row.update({f"label_ceiling_top{k + 1}": float(ceiling[k]) for k in range(3)})
+        row["mm_dist"] = mm
+        row["fid"] = metrics.fid(emb_m, ref)
+        row["diversity"] = metrics.diversity(emb_m, np.random.default_rng([cfg.seed, r, 2]), cfg.diversity_times)
+        if ev.contents and ev.styles:
+            contents, styles = ev.classify(emb_m)
+            known_c = [i for i, s in enumerate(samples) if s.content in ev.contents]
+            known_s = [i for i, s in enumerate(samples) if s.style in ev.styles]
+            row["probe_content_accuracy"] = float(np.mean([contents[i] == samples[i].content for i in known_c]))
+            row["probe_style_accuracy"] = float(np.mean([styles[i] == samples[i].style for i in known_s]))
+        return row
+
+    def _summarise(self, rounds: list[dict], seconds: float) -> dict:
+        keys = list(rounds[0].keys())
+        summary = {}
+        for k in keys:
+            mean, ci = metrics.confidence_interval([row[k] for row in rounds])
+            summary[k] = {"mean": mean, "ci95": ci}
+        n_used = len(self.clips) // self.config.batch_size * self.config.batch_size
+        return {
+            "name": self.name, "split": self.config.split, "samples": len(self.clips),
+            "r_precision_samples": n_used, "config": dataclasses.asdict(self.config),
+            "chance_r_precision": metrics.chance_r_precision(self.config.batch_size).tolist(),
+            "metrics": summary, "rounds": rounds, "seconds": round(seconds, 2),
+        }
+
+
+def evaluate(generator: Generator | None = None, evaluator: Evaluator | str | None = None,
+             dataset: MotionDataset | str | None = None, config: EvalConfig = EvalConfig(),
+             name: str | None = None) -> dict:
+    """Run :class:`Evaluation` to the end and return its result.
+
+    Args:
+        generator: the model under test; None scores the real motions.
+        evaluator: an :class:`Evaluator`, a checkpoint folder, or None for the shipped one.
+        dataset: a :class:`MotionDataset`, a cache folder, or None for the default cache.
+    """
+    from core.checkpoint import shipped
+    from core.data.build import default_dataset_dir
+
+    if not isinstance(evaluator, Evaluator):
+        evaluator = Evaluator.load(evaluator or shipped("evaluator"))
+    if not isinstance(dataset, MotionDataset):
+        dataset = MotionDataset(dataset or default_dataset_dir())
+    run = Evaluation(evaluator, dataset, config, generator, name)
+    for _ in run.run():
+        pass
+    return run.result
+
+
+class RetrievalGenerator:
+    """A baseline generator: a real clip of ``split`` whose captions hold the prompt.
+
+    Prompts no clip has get a random clip.  ``transform(features, rng)``
+    degrades the clip (used to check that each metric reacts to what it
+    should).  Useful as the "retrieve from the test set" upper reference and,
+    with ``split='train'``, as a nearest-caption retrieval baseline.
+    """
+
+    def __init__(self, dataset: MotionDataset, split: str = "test", mirror: bool = True,
+                 transform: Callable[[np.ndarray, np.random.Generator], np.ndarray] | None = None,
+                 name: str = "retrieval"):
+        self.clips = dataset.clips(split, mirror=mirror)
+        self.by_caption: dict[str, list[int]] = {}
+        for i, c in enumerate(self.clips):
+            for cap in c.captions:
+                self.by_caption.setdefault(cap, []).append(i)
+        self.transform = transform
+        self.name = name
+
+    def __call__(self, prompt: str, length: int, seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        pool = self.by_caption.get(prompt) or range(len(self.clips))
+        feats = self.clips[int(rng.choice(list(pool)))].features
+        if len(feats) >= length:
+            start = int(rng.integers(0, len(feats) - length + 1))
+            feats = feats[start:start + length]
+        else:  # play the clip again until the length asked for (features are relative, so it continues)
+            feats = np.concatenate([feats] * (-(-length // len(feats))))[:length]
+        if self.transform is not None:
+            feats = self.transform(np.array(feats), rng)
+        return np.asarray(feats, np.float32)
+
+
+def sanity_generators(dataset: MotionDataset, split: str = "test") -> dict[str, RetrievalGenerator]:
+    """Deliberately good and bad "generators" made of real clips, to check each metric reacts.
+
+    * ``retrieved real``: a real clip with the prompt (≈ the Real row),
+    * ``wrong text``: a random real clip, whatever the prompt (R-precision → chance, FID ≈ Real),
+    * ``jitter``: the right clip plus noise of 0.2 feature-std per frame (FID up),
+    * ``frozen``: the right clip's first pose held still (FID and R-precision worse).
+    """
+    std = dataset.normalizer.std
+    sl = dataset.layout.slices
+
+    def jitter(f, rng):
+        return f + 0.2 * std * rng.standard_normal(f.shape).astype(np.float32)
+
+    def frozen(f, rng):
+        out = np.repeat(f[:1], len(f), axis=0)
+        for block in ("yaw_velocity", "root_velocity", "velocities"):
+            out[:, sl[block]] = 0.0
+        return out
+
+    def wrong(f, rng):
+        return f
+
+    gens = {
+        "retrieved real": RetrievalGenerator(dataset, split, name="retrieved real"),
+        "wrong text": RetrievalGenerator(dataset, split, transform=wrong, name="wrong text"),
+        "jitter": RetrievalGenerator(dataset, split, transform=jitter, name="jitter"),
+        "frozen": RetrievalGenerator(dataset, split, transform=frozen, name="frozen"),
+    }
+    gens["wrong text"].by_caption = {}  # every prompt falls back to a random clip
+    return gens
+
+
+COLUMNS = (("R@1", "r_precision_top1"), ("R@2", "r_precision_top2"), ("R@3", "r_precision_top3"),
+           ("FID", "fid"), ("MM-Dist", "mm_dist"), ("Diversity", "diversity"),
+           ("MModality", "multimodality"), ("content", "probe_content_accuracy"),
+           ("style", "probe_style_accuracy"))
+
+
+def format_table(rows: list[dict]) -> str:
+    """The rows as a plain-text table, ``mean±ci95``; chance and label ceiling beneath."""
+    def cell(row, key):
+        m = row["metrics"].get(key)
+        return "-" if m is None else f"{m['mean']:.3f}±{m['ci95']:.3f}"
+
+    header = ["method"] + [c for c, _ in COLUMNS]
+    lines = [header] + [[row["name"]] + [cell(row, k) for _, k in COLUMNS] for row in rows]
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    text = ["  ".join(v.ljust(w) for v, w in zip(line, widths)) for line in lines]
+    first = rows[0]
+    chance = " / ".join(f"{c:.3f}" for c in first["chance_r_precision"])
+    ceiling = " / ".join(f"{first['metrics'][f'label_ceiling_top{k}']['mean']:.3f}" for k in (1, 2, 3))
+    text.append(f"R-precision top-1/2/3: chance {chance}; label ceiling {ceiling} "
+                f"(an oracle that knows only content and style); {first['samples']} samples, "
+                f"{first['config']['replications']} rounds")
+    return "\n".join(text)

@@ -1,0 +1,1 @@
+"""Training loops (``python -m core train <model> --config NAME``)."""

@@ -1,0 +1,337 @@
+"""Training the evaluator (``python -m core train evaluator --config NAME``).
+
+Contrastive objective: in each batch of clips (one random caption each), a
+symmetric InfoNCE over cosine similarities with a learned temperature (CLIP's
+loss) where every pair with the same content and style label counts as a
+positive.  Our captions are phrasings of the labels, so two clips of "an
+elderly person walks" are both right for either caption; treating them as
+negatives would teach the evaluator to separate motions that no caption can
+tell apart.  Guo et al. use a margin loss with shifted negatives instead;
+InfoNCE needs no margin to tune and uses all 2(B-1) negatives of a batch.
+
+Crops: half the time the whole clip (up to ``max_frames``, the default length
+of 196 frames), otherwise a random window of ``min_frames`` frames or more,
+so the encoder sees both whole actions and parts of them.  Mirrored clips
+(with mirrored captions and labels) double the data.
+
+The model is validated on the val split every ``val_every`` steps by
+R-precision top-1..3; the best is kept.  After training, a linear probe for
+content and for style is fitted on frozen train embeddings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from core import metrics
+from core.data.dataset import Clip, MotionDataset
+from core.errors import ConfigError, DatasetError
+from core.evaluator import CONFIGS as MODEL_CONFIGS
+from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
+from core.train.common import (cosine_lr, load_resume, numpy_rng_state, restore_numpy_rng,
+                               save_resume, seed_everything)
+
+
+@dataclass(frozen=True)
+class EvaluatorTrainConfig:
+    """Optimisation settings.
+
+    Attributes:
+        steps: optimiser steps.
+        batch_size: clips per step.
+        lr, weight_decay, warmup: AdamW and the cosine schedule.
+        min_frames, max_frames: crop lengths (``max_frames`` = the default length).
+        full_clip_prob: chance a crop is the whole clip (up to ``max_frames``).
+        val_every: validation period in steps.
+        probe_steps: LBFGS iterations of the content/style probe.
+        mirror: add mirrored clips.
+        seed: everything random in the run.
+    """
+
+    steps: int = 1200
+    batch_size: int = 128
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    min_frames: int = 16
+    max_frames: int = 196
+    full_clip_prob: float = 0.5
+    val_every: int = 100
+    probe_steps: int = 200
+    mirror: bool = True
+    seed: int = 0
+
+
+TRAIN_CONFIGS = {
+    "tiny": EvaluatorTrainConfig(steps=30, batch_size=16, warmup=5, val_every=10, probe_steps=20, max_frames=64),
+    "default": EvaluatorTrainConfig(),
+    "paper": EvaluatorTrainConfig(steps=20000, batch_size=256, lr=2e-4, warmup=1000, val_every=1000),
+}
+
+
+def named_config(name: str) -> tuple[EvaluatorConfig, EvaluatorTrainConfig]:
+    """Model and training configs called ``name`` (``tiny``, ``default``, ``paper``)."""
+    if name not in MODEL_CONFIGS:
+        raise ConfigError(f"unknown evaluator config {name!r}; choose one of {', '.join(MODEL_CONFIGS)}")
+    return MODEL_CONFIGS[name], TRAIN_CONFIGS[name]
+
+
+def label_of(clip: Clip) -> str:
+    """The equivalence class of captions: ``content|style``."""
+    return f"{clip.content}|{clip.style}"
+
+
+def crop(features: np.ndarray, rng: np.random.Generator, cfg: EvaluatorTrainConfig) -> np.ndarray:
+    """A training window of ``features (T, D)``."""
+    T = len(features)
+    longest = min(T, cfg.max_frames)
+    if rng.random() < cfg.full_clip_prob:
+        length = longest
+    else:
+        length = int(rng.integers(min(longest, cfg.min_frames), longest + 1))
+    start = int(rng.integers(0, T - length + 1))
+    return features[start:start + length]
+
+
+def contrastive_loss(zm: torch.Tensor, zt: torch.Tensor, labels: torch.Tensor, logit_scale: torch.Tensor) -> torch.Tensor:
+    """Symmetric multi-positive InfoNCE.
+
+    Args:
+        zm, zt: ``(B, E)`` unit motion and text embeddings, row ``i`` paired.
+        labels: ``(B,)`` class ids; equal ids are positives of each other.
+    """
+    logits = logit_scale.clamp(max=math.log(100.0)).exp() * zm @ zt.T  # (B, B)
+    pos = (labels[:, None] == labels[None, :]).float()  # (B, B)
+    target = pos / pos.sum(1, keepdim=True)
+    loss_m = -(target * F.log_softmax(logits, dim=1)).sum(1).mean()
+    loss_t = -(target * F.log_softmax(logits.T, dim=1)).sum(1).mean()
+    return 0.5 * (loss_m + loss_t)
+
+
+
+def fit_probe(layer: torch.nn.Linear, x: torch.Tensor, y: torch.Tensor, steps: int, l2: float = 1e-3) -> None:
+    """Multinomial logistic regression into ``layer`` (LBFGS, L2-regularised)."""
+    layer.reset_parameters()
+    opt = torch.optim.LBFGS(layer.parameters(), lr=1.0, max_iter=steps, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = F.cross_entropy(layer(x), y) + l2 * layer.weight.pow(2).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+
+
+class EvaluatorTraining:
+    """One training run; :meth:`run` yields ``(step, steps)`` and leaves the model in ``self.model``.
+
+    Args:
+        dataset: the dataset cache.
+        model_config, train_config: sizes and optimisation.
+        resume_path: a resume file to continue from (if it exists) and to
+            write every validation; None trains from scratch without one.
+        text_encoder: the frozen sentence encoder (default: by the config's name).
+    """
+
+    def __init__(self, dataset: MotionDataset, model_config: EvaluatorConfig, train_config: EvaluatorTrainConfig,
+                 resume_path: str | None = None, text_encoder=None):
+        self.dataset = dataset
+        self.mcfg = model_config
+        self.cfg = train_config
+        self.resume_path = resume_path
+        self.train_clips = dataset.clips("train", mirror=train_config.mirror)
+        self.val_clips = dataset.clips("val", mirror=train_config.mirror)
+        if not self.train_clips:
+            raise DatasetError(f"{dataset.root} has no train clips")
+        labels = sorted({label_of(c) for c in self.train_clips})
+        self.label_ids = {lab: i for i, lab in enumerate(labels)}
+        contents = sorted({c.content for c in self.train_clips})
+        styles = sorted({c.style for c in self.train_clips})
+        if text_encoder is None:
+            from core.text import text_encoder as by_name
+            text_encoder = by_name(model_config.text_encoder)
+        if text_encoder.dim != model_config.text_dim:
+            raise ConfigError(f"text encoder {text_encoder.name} gives {text_encoder.dim}-D embeddings, "
+                              f"the config expects text_dim={model_config.text_dim}")
+        captions = sorted({cap for c in self.train_clips + self.val_clips for cap in c.captions})
+        self.caption_index = {cap: i for i, cap in enumerate(captions)}
+        self.sentences = text_encoder.encode(captions)  # (U, text_dim), frozen
+        torch.manual_seed(train_config.seed)  # the initial weights
+        self.model = Evaluator(model_config, dataset.normalizer.mean, dataset.normalizer.std,
+                               len(dataset.layout.contact_joints), contents, styles)
+        self.history: list[dict] = []
+        self.best: dict | None = None
+        self.seconds = 0.0
+
+    # --- batches -------------------------------------------------------------
+    def _batch(self, clips: list[Clip], idx: np.ndarray, rng: np.random.Generator):
+        windows = [crop(clips[i].features, rng, self.cfg) for i in idx]
+        caps = [clips[i].captions[int(rng.integers(len(clips[i].captions)))] for i in idx]
+        x, lengths = pad_batch(windows)
+        s = self.sentences[[self.caption_index[c] for c in caps]]
+        labels = torch.tensor([self.label_ids.get(label_of(clips[i]), -1 - int(i)) for i in idx])
+        return x, lengths, s, labels
+
+    def validate(self, seed: int = 1234) -> dict:
+        """R-precision top-1..3 and MM-Dist on the val split (fixed crops and captions)."""
+        clips = self.val_clips
+        if len(clips) < 32:
+            return {}
+        rng = np.random.default_rng(seed)
+        windows = [c.features[: self.cfg.max_frames] for c in clips]
+        caps = [c.captions[int(rng.integers(len(c.captions)))] for c in clips]
+        self.model.eval()
+        with torch.no_grad():
+            zm = self.model.embed_features(windows)
+            zt = self.model.embed_sentences(self.sentences[[self.caption_index[c] for c in caps]]).numpy()
+        self.model.train()
+        prec, mm = metrics.r_precision(zt, zm, rng)
+        return {"r_precision": prec.tolist(), "mm_dist": mm}
+
+    # --- loop ----------------------------------------------------------------
+    def run(self):
+        cfg = self.cfg
+        rng = seed_everything(cfg.seed)
+        opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        step = 0
+        best_state = None
+        if self.resume_path is not None and os.path.exists(self.resume_path):
+            state = load_resume(self.resume_path)
+            self.model.load_state_dict(state["model"])
+            opt.load_state_dict(state["optimizer"])
+            step = state["step"]
+            rng = restore_numpy_rng(state["numpy_rng"])
+            torch.set_rng_state(state["torch_rng"])
+            self.history = state["history"]
+            self.best = state["best"]
+            best_state = state["best_model"]
+            self.seconds = state["seconds"]
+        self.model.train()
+        t0 = time.perf_counter() - self.seconds
+        yield step, cfg.steps
+        running = []
+        while step < cfg.steps:
+            for group in opt.param_groups:
+                group["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.warmup)
+            idx = rng.choice(len(self.train_clips), cfg.batch_size, replace=len(self.train_clips) < cfg.batch_size)
+            x, lengths, s, labels = self._batch(self.train_clips, idx, rng)
+            zm = self.model.embed_motion(x, lengths)
+            zt = self.model.embed_sentences(s)
+            loss = contrastive_loss(zm, zt, labels, self.model.logit_scale)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+            opt.step()
+            running.append(loss.item())
+            step += 1
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                val = self.validate()
+                self.seconds = time.perf_counter() - t0
+                record = {"step": step, "loss": float(np.mean(running)), "seconds": round(self.seconds, 1), **val}
+                running = []
+                self.history.append(record)
+                score = float(np.mean(val["r_precision"])) if val else -float(record["loss"])
+                if self.best is None or score > self.best["score"]:
+                    self.best = {**record, "score": score}
+                    best_state = {k: v.clone() for k, v in self.model.state_dict().items()}
+                if self.resume_path is not None:
+                    save_resume(self.resume_path, {
+                        "model": self.model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                        "numpy_rng": numpy_rng_state(rng), "torch_rng": torch.get_rng_state(),
+                        "history": self.history, "best": self.best, "best_model": best_state,
+                        "seconds": self.seconds})
+            yield step, cfg.steps
+        if best_state is not None:
+            self.model.load_state_dict(best_state)
+        self.fit_probes()
+        self.seconds = time.perf_counter() - t0
+        self.model.eval()
+
+    def fit_probes(self) -> dict:
+        """Fit the content and style probes on frozen train embeddings; return their train accuracy."""
+        clips = self.train_clips
+        emb = torch.as_tensor(self.model.embed_features([c.features[: self.cfg.max_frames] for c in clips]))
+        out = {}
+        for name, layer, names in (("content", self.model.probe_content, self.model.contents),
+                                   ("style", self.model.probe_style, self.model.styles)):
+            ids = {n: i for i, n in enumerate(names)}
+            y = torch.tensor([ids[getattr(c, name)] for c in clips])
+            fit_probe(layer, emb, y, self.cfg.probe_steps)
+            with torch.no_grad():
+                out[name] = float((layer(emb).argmax(-1) == y).float().mean())
+        self.probe_train_accuracy = out
+        return out
+
+    def summary(self) -> dict:
+        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
+                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
+                "train_clips": len(self.train_clips), "val_clips": len(self.val_clips),
+                "probe_train_accuracy": getattr(self, "probe_train_accuracy", None)}
+
+
+def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,
+               evaluation: dict | None = None) -> str:
+    """The checkpoint's ``README.md``: what it is, how it was trained, what it reached."""
+    best = summary.get("best") or {}
+    rp = best.get("r_precision") or []
+    lines = [
+        "# DiffusionPhase evaluator",
+        "",
+        "Text and motion encoders in one embedding space, used only to *score* motion "
+        "(R-precision, FID, MM-Dist, Diversity, MultiModality; paper suppl. C). Design of Guo et al. 2022 "
+        "(movement convolutions + bidirectional GRU for motion; here a frozen all-MiniLM-L6-v2 sentence "
+        "encoder with a trained head for text), contrastive (multi-positive InfoNCE) training. "
+        "See `core/evaluator.py` and `core/train/evaluator.py`.",
+        "",
+        "**Licence: non-commercial use only.** Trained on the Bandai-Namco-Research-Motiondataset 1 and 2 "
+        "(Bandai Namco Research Inc., CC BY-NC 4.0); these weights are derived from it. The text encoder's "
+        "own weights (all-MiniLM-L6-v2, Apache-2.0) are not in this file.",
+        "",
+        "## Training",
+        "",
+        f"- Command: `{command}` (config `{config_name}`)",
+        f"- Data: `python -m core data build` of the archive with sha256 `{dataset.meta.get('source_sha256')}`, "
+        f"cache format {dataset.meta.get('format_version')}, {dataset.fps:g} fps; "
+        f"{summary['train_clips']} train clips and {summary['val_clips']} val clips (mirrored copies included).",
+        f"- Training time: {summary['seconds'] / 60:.1f} min on this machine's CPU "
+        f"({summary['train_config']['steps']} steps of {summary['train_config']['batch_size']} clips).",
+        f"- Selected on the val split at step {best.get('step')}: R-precision top-1/2/3 "
+        + " / ".join(f"{v:.3f}" for v in rp) + (f", MM-Dist {best['mm_dist']:.3f}" if "mm_dist" in best else ""),
+    ]
+    probe = summary.get("probe_train_accuracy")
+    if probe:
+        lines.append(f"- Probe accuracy on train embeddings: content {probe['content']:.3f}, style {probe['style']:.3f}")
+    if evaluation is not None:
+        m = evaluation["metrics"]
+
+        def f(key):
+            return f"{m[key]['mean']:.3f} ± {m[key]['ci95']:.3f}"
+
+        lines += [
+            "",
+            f"## Evaluation (the Real row, {evaluation['split']} split, {evaluation['samples']} samples, "
+            f"{evaluation['config']['replications']} rounds, 95% CI)",
+            "",
+            "| R@1 | R@2 | R@3 | FID (test vs train) | MM-Dist | Diversity | probe content | probe style |",
+            "|---|---|---|---|---|---|---|---|",
+            "| " + " | ".join(f(k) for k in ("r_precision_top1", "r_precision_top2", "r_precision_top3", "fid",
+                                            "mm_dist", "diversity", "probe_content_accuracy",
+                                            "probe_style_accuracy")) + " |",
+            "",
+            "Chance R-precision: " + " / ".join(f"{c:.3f}" for c in evaluation["chance_r_precision"])
+            + "; label ceiling (an oracle that knows only content and style): "
+            + " / ".join(f"{m[f'label_ceiling_top{k}']['mean']:.3f}" for k in (1, 2, 3))
+            + ". Full figures: `python -m core eval real` → `benchmarks/results/eval_real.json`.",
+        ]
+    lines += ["", "## Files", "", "`config.json` (sizes, feature statistics, probe labels, training summary) and "
+              "`model.safetensors`. Load with `core.evaluator.Evaluator.load(folder)`.", ""]
+    return "\n".join(lines)
