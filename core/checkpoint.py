@@ -58,6 +58,9 @@ def save_checkpoint(folder: str | os.PathLike, kind: str, config: dict[str, Any]
                 fh.write(card)
         elif os.path.exists(os.path.join(folder, CARD_FILE)):
             shutil.copy2(os.path.join(folder, CARD_FILE), os.path.join(tmp, CARD_FILE))
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a checkpoint is for everyone who can read the repo
+        for name in os.listdir(tmp):
+            os.chmod(os.path.join(tmp, name), 0o644)
         old = None
         if os.path.exists(folder):
             old = tempfile.mkdtemp(prefix=".ckpt-old-", dir=parent)

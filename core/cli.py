@@ -53,27 +53,48 @@ def _dataset(path: str | None):
     return MotionDataset(path or default_dataset_dir())
 
 
-def _train_evaluator(args: argparse.Namespace) -> int:
-    import os
-    import shlex
+def _split_overrides(model_cfg, train_cfg, assignments: list[str]):
+    """Apply ``--set key=value`` to whichever of the two configs has the field."""
+    from core.checkpoint import override
 
-    from core.checkpoint import override, shipped
-    from core.train.common import default_work_dir
-    from core.train.evaluator import EvaluatorTraining, model_card, named_config
-
-    model_cfg, train_cfg = named_config(args.config)
     model_keys = {f.name for f in dataclasses.fields(model_cfg)}
-    model_cfg = override(model_cfg, [a for a in args.set if a.partition("=")[0].strip() in model_keys])
-    train_cfg = override(train_cfg, [a for a in args.set if a.partition("=")[0].strip() not in model_keys])
-    dataset = _dataset(args.dataset)
-    out = args.out or shipped("evaluator")
-    work = args.work or default_work_dir(f"evaluator-{args.config}")
+    model_cfg = override(model_cfg, [a for a in assignments if a.partition("=")[0].strip() in model_keys])
+    train_cfg = override(train_cfg, [a for a in assignments if a.partition("=")[0].strip() not in model_keys])
+    return model_cfg, train_cfg
+
+
+def _resume_file(args: argparse.Namespace, kind: str) -> str:
+    import os
+
+    from core.train.common import default_work_dir
+
+    work = args.work or default_work_dir(f"{kind}-{args.config}")
     resume = os.path.join(work, "resume.pt")
     if args.fresh and os.path.exists(resume):
         os.remove(resume)
-    training = EvaluatorTraining(dataset, model_cfg, train_cfg, resume_path=resume)
+    return resume
+
+
+def _command(args: argparse.Namespace, kind: str) -> str:
+    import shlex
+
+    return f"python -m core train {kind} " + " ".join(shlex.quote(a) for a in args.argv)
+
+
+def _dataset_meta(dataset) -> dict:
+    return {"source_sha256": dataset.meta.get("source_sha256"),
+            "format_version": dataset.meta.get("format_version"), "fps": dataset.fps}
+
+
+def _train_evaluator(args: argparse.Namespace) -> int:
+    from core.checkpoint import shipped
+    from core.train.evaluator import EvaluatorTraining, model_card, named_config
+
+    model_cfg, train_cfg = _split_overrides(*named_config(args.config), args.set)
+    dataset = _dataset(args.dataset)
+    out = args.out or shipped("evaluator")
+    training = EvaluatorTraining(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, "evaluator"))
     _progress(training.run(), f"training evaluator ({args.config})", unit="step")
-    command = "python -m core train evaluator " + " ".join(shlex.quote(a) for a in args.argv)
     summary = training.summary()
     evaluation = None
     if len(dataset.clips("test", mirror=True)) >= 300:  # enough for the protocol (Diversity's 300 pairs)
@@ -82,16 +103,35 @@ def _train_evaluator(args: argparse.Namespace) -> int:
         run = Evaluation(training.model, dataset, EvalConfig(replications=5))
         _progress(run.run(), "Real row (test)", unit="round")
         evaluation = run.result
-    training.model.save(out, card=model_card(summary, dataset, command, args.config, evaluation),
-                        extra={"training": {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips",
-                                                                    "probe_train_accuracy")},
-                               "dataset": {"source_sha256": dataset.meta.get("source_sha256"),
-                                           "format_version": dataset.meta.get("format_version"),
-                                           "fps": dataset.fps}})
+    card = model_card(summary, dataset, _command(args, "evaluator"), args.config, evaluation)
+    training.model.save(out, card=card, extra={
+        "training": {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips", "probe_train_accuracy")},
+        "dataset": _dataset_meta(dataset)})
     best = summary["best"] or {}
     print(f"best val R-precision {best.get('r_precision')} at step {best.get('step')}; "
           f"{summary['seconds'] / 60:.1f} min")
     print(f"evaluator: {out}")
+    return 0
+
+
+def _train_autoencoder(args: argparse.Namespace) -> int:
+    from core.checkpoint import shipped
+    from core.train.autoencoder import AutoencoderTraining, model_card, named_config
+
+    model_cfg, train_cfg = _split_overrides(*named_config(args.config), args.set)
+    dataset = _dataset(args.dataset)
+    out = args.out or shipped("autoencoder")
+    training = AutoencoderTraining(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, "autoencoder"))
+    _progress(training.run(), f"training autoencoder ({args.config})", unit="step")
+    summary = training.summary()
+    card = model_card(summary, dataset, _command(args, "autoencoder"), args.config)
+    training.model.save(out, card=card, extra={
+        "training": {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips")},
+        "dataset": _dataset_meta(dataset)})
+    best = summary["best"] or {}
+    print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm) at step "
+          f"{best.get('step')}; {summary['seconds'] / 60:.1f} min")
+    print(f"autoencoder: {out}")
     return 0
 
 
@@ -118,6 +158,10 @@ def _eval_real(args: argparse.Namespace) -> int:
             _progress(run.run(), name, unit="motion")
             rows.append(run.result)
     print(format_table(rows))
+    from core.eval import embedding_figure
+
+    figure = os.path.splitext(args.out)[0] + ".png"
+    embedding_figure(evaluator, dataset, figure, args.split, args.seed)
     out = args.out
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     report = {"evaluator": os.path.relpath(args.evaluator or shipped("evaluator")),
@@ -128,8 +172,18 @@ def _eval_real(args: argparse.Namespace) -> int:
     with open(tmp, "w") as fh:
         json.dump(report, fh, indent=1)
     os.replace(tmp, out)
-    print(f"results: {out}")
+    print(f"results: {out}, {figure}")
     return 0
+
+
+def _train_arguments(p: argparse.ArgumentParser, kind: str) -> None:
+    p.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a model or training config field (repeatable), e.g. --set steps=2000")
+    p.add_argument("--dataset", help="dataset cache folder (default: the one `data build` writes)")
+    p.add_argument("--out", help=f"checkpoint folder to write (default: models/{kind}, the shipped one)")
+    p.add_argument("--work", help=f"folder of the resume file (default: $DIFFPHASE_CACHE/runs/{kind}-NAME)")
+    p.add_argument("--fresh", action="store_true", help="ignore an existing resume file")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -149,14 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train a model").add_subparsers(dest="train_command", required=True)
     te = train.add_parser("evaluator", help="the text/motion evaluator of the metrics (suppl. C)")
-    te.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
-    te.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a model or training config field (repeatable), e.g. --set steps=2000")
-    te.add_argument("--dataset", help="dataset cache folder (default: the one `data build` writes)")
-    te.add_argument("--out", help="checkpoint folder to write (default: models/evaluator, the shipped one)")
-    te.add_argument("--work", help="folder of the resume file (default: $DIFFPHASE_CACHE/runs/evaluator-NAME)")
-    te.add_argument("--fresh", action="store_true", help="ignore an existing resume file")
+    _train_arguments(te, "evaluator")
     te.set_defaults(func=_train_evaluator)
+    ta = train.add_parser("autoencoder", help="the periodic phase autoencoder (paper 3.2)")
+    _train_arguments(ta, "autoencoder")
+    ta.set_defaults(func=_train_autoencoder)
 
     ev = sub.add_parser("eval", help="evaluate motion").add_subparsers(dest="eval_command", required=True)
     er = ev.add_parser("real", help='the "Real" row of Table 1, probe accuracies and metric checks')

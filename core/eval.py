@@ -22,6 +22,9 @@ default length); the generator is asked for that prompt and length (or for
   generations, ``mm_times`` pairs each,
 * content and style accuracy of the evaluator's probe on the motion
   embeddings, against the labels of the prompt,
+* two direct quality figures the embedding metrics miss: jitter (mean joint
+  acceleration, mm/frame², root-relative) and foot skating (mm/frame of a
+  grounded foot), both from forward kinematics of the motion,
 
 each reported as mean and 95% confidence interval over the rounds.
 ``score_last`` scores only the last N frames of each motion (the paper's
@@ -36,6 +39,7 @@ Usage::
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -46,6 +50,7 @@ from core import metrics
 from core.data.dataset import Clip, MotionDataset
 from core.errors import GeneratorError, MetricError
 from core.evaluator import Evaluator
+from core.features import decode
 from core.motion import Motion
 
 Generator = Callable[[str, int, int], "Motion | np.ndarray"]
@@ -92,20 +97,28 @@ class Sample:
     content: str
     style: str
     real: np.ndarray
+    start: int = 0
+
+
+def window_start(length: int, max_frames: int, rng: np.random.Generator) -> int:
+    """Start of a random window of ``min(length, max_frames)`` frames."""
+    return int(rng.integers(0, length - min(length, max_frames) + 1))
 
 
 def window(features: np.ndarray, max_frames: int, rng: np.random.Generator) -> np.ndarray:
     """A random window of ``min(T, max_frames)`` frames of ``features (T, D)``."""
-    T = len(features)
-    length = min(T, max_frames)
-    start = int(rng.integers(0, T - length + 1))
-    return features[start:start + length]
+    start = window_start(len(features), max_frames, rng)
+    return features[start:start + max_frames]
 
 
 def draw_samples(clips: list[Clip], max_frames: int, rng: np.random.Generator) -> list[Sample]:
     """One random caption and window per clip."""
-    return [Sample(c.name, c.captions[int(rng.integers(len(c.captions)))], c.content, c.style,
-                   window(c.features, max_frames, rng)) for c in clips]
+    out = []
+    for c in clips:
+        prompt = c.captions[int(rng.integers(len(c.captions)))]
+        start = window_start(len(c.features), max_frames, rng)
+        out.append(Sample(c.name, prompt, c.content, c.style, c.features[start:start + max_frames], start))
+    return out
 
 
 def to_features(out, dataset: MotionDataset, what: str) -> np.ndarray:
@@ -145,19 +158,28 @@ def _generate(generator, prompts: list[str], lengths: list[int], seeds: list[int
 class Evaluation:
     """One row of the table: the real motions (``generator=None``) or a generator's.
 
+    ``reconstruct(clip, start, length) -> (length, D)`` instead scores a
+    function of each real window (an autoencoder's reconstruction, say): it
+    replaces the real motion and keeps its prompt.
+
     :meth:`run` yields ``(done, total)`` (generator calls, or rounds for the
     Real row) and sets :attr:`result`.
     """
 
     def __init__(self, evaluator: Evaluator, dataset: MotionDataset, config: EvalConfig = EvalConfig(),
-                 generator: Generator | None = None, name: str | None = None, chunk: int = 64):
+                 generator: Generator | None = None, name: str | None = None, chunk: int = 64,
+                 reconstruct: Callable[[Clip, int, int], np.ndarray] | None = None):
+        if generator is not None and reconstruct is not None:
+            raise ValueError("give a generator or a reconstruction, not both")
         self.evaluator = evaluator
         self.dataset = dataset
         self.config = config
         self.generator = generator
+        self.reconstruct = reconstruct
         self.name = name or ("Real" if generator is None else getattr(generator, "name", "generator"))
         self.chunk = chunk
         self.clips = dataset.clips(config.split, mirror=config.mirror)
+        self.by_name = {c.name: c for c in self.clips}
         if len(self.clips) < max(config.batch_size, 2):
             raise MetricError(f"the {config.split} split has {len(self.clips)} samples; "
                               f"the protocol needs at least {config.batch_size}")
@@ -201,6 +223,9 @@ class Evaluation:
             real = [s.real for s in samples]
             if self.generator is None:
                 motions = real
+                if self.reconstruct is not None:
+                    motions = [to_features(self.reconstruct(self.by_name[s.clip], s.start, len(s.real)),
+                                           self.dataset, f"reconstruction of {s.clip}") for s in samples]
                 done += 1
                 yield done, total
             else:
@@ -214,28 +239,28 @@ class Evaluation:
                     yield done, total
             emb_m = ev.embed_features(self._scored(motions))  # (N, E)
             emb_t = ev.embed_prompts(prompts)  # (N, E)
-            row = self._round_metrics(r, samples, emb_m, emb_t, ref)
-            if self.generator is not None:
+            row = self._round_metrics(r, samples, self._scored(motions), emb_m, emb_t, ref)
+            if self.generator is not None or self.reconstruct is not None:
                 row["fid_test"] = metrics.fid(emb_m, ev.embed_features(self._scored(real)))
-                if cfg.mm_prompts > 0:
-                    mm_rng = np.random.default_rng([cfg.seed, r, 7])
-                    pick = mm_rng.choice(len(samples), min(cfg.mm_prompts, len(samples)), replace=False)
-                    reps = []
-                    for i in pick:
-                        s = samples[i]
-                        n = cfg.length or len(s.real)
-                        gen = _generate(self.generator, [s.prompt] * cfg.mm_repeats, [n] * cfg.mm_repeats,
-                                        [self._seed(r, int(i), k + 1) for k in range(cfg.mm_repeats)],
-                                        self.dataset)
-                        reps.append(ev.embed_features(self._scored(gen)))
-                        done += cfg.mm_repeats
-                        yield done, total
-                    row["multimodality"] = metrics.multimodality(np.stack(reps), mm_rng, cfg.mm_times)
+            if self.generator is not None and cfg.mm_prompts > 0:
+                mm_rng = np.random.default_rng([cfg.seed, r, 7])
+                pick = mm_rng.choice(len(samples), min(cfg.mm_prompts, len(samples)), replace=False)
+                reps = []
+                for i in pick:
+                    s = samples[i]
+                    n = cfg.length or len(s.real)
+                    gen = _generate(self.generator, [s.prompt] * cfg.mm_repeats, [n] * cfg.mm_repeats,
+                                    [self._seed(r, int(i), k + 1) for k in range(cfg.mm_repeats)],
+                                    self.dataset)
+                    reps.append(ev.embed_features(self._scored(gen)))
+                    done += cfg.mm_repeats
+                    yield done, total
+                row["multimodality"] = metrics.multimodality(np.stack(reps), mm_rng, cfg.mm_times)
             rounds.append(row)
         self.result = self._summarise(rounds, time.perf_counter() - t0)
 
-    def _round_metrics(self, r: int, samples: list[Sample], emb_m: np.ndarray, emb_t: np.ndarray,
-                       ref: np.ndarray) -> dict:
+    def _round_metrics(self, r: int, samples: list[Sample], motions: list[np.ndarray], emb_m: np.ndarray,
+                       emb_t: np.ndarray, ref: np.ndarray) -> dict:
         cfg, ev = self.config, self.evaluator
         prec, mm = metrics.r_precision(emb_t, emb_m, np.random.default_rng([cfg.seed, r, 1]), cfg.batch_size)
         labels = np.array([f"{s.content}|{s.style}" for s in samples])
@@ -245,6 +270,13 @@ class Evaluation:
         row["mm_dist"] = mm
         row["fid"] = metrics.fid(emb_m, ref)
         row["diversity"] = metrics.diversity(emb_m, np.random.default_rng([cfg.seed, r, 2]), cfg.diversity_times)
+        accel, skate = [], []
+        for f in motions:
+            pos = decode(f, self.dataset.skeleton, self.dataset.fps).positions()  # (T, J, 3)
+            accel.append(metrics.joint_acceleration_mm(pos))
+            skate.append(metrics.foot_skate_mm(pos, self.dataset.layout.contact_joints))
+        row["accel_mm"] = float(np.mean(accel))
+        row["foot_skate_mm"] = float(np.mean(skate))
         if ev.contents and ev.styles:
             contents, styles = ev.classify(emb_m)
             known_c = [i for i, s in enumerate(samples) if s.content in ev.contents]
@@ -294,7 +326,8 @@ def evaluate(generator: Generator | None = None, evaluator: Evaluator | str | No
 class RetrievalGenerator:
     """A baseline generator: a real clip of ``split`` whose captions hold the prompt.
 
-    Prompts no clip has get a random clip.  ``transform(features, rng)``
+    Prompts no clip has get a random clip (long enough for the length asked, where one is).
+    ``transform(features, rng)``
     degrades the clip (used to check that each metric reacts to what it
     should).  Useful as the "retrieve from the test set" upper reference and,
     with ``split='train'``, as a nearest-caption retrieval baseline.
@@ -313,7 +346,8 @@ class RetrievalGenerator:
 
     def __call__(self, prompt: str, length: int, seed: int) -> np.ndarray:
         rng = np.random.default_rng(seed)
-        pool = self.by_caption.get(prompt) or range(len(self.clips))
+        pool = self.by_caption.get(prompt) or [i for i, c in enumerate(self.clips) if len(c.features) >= length] \
+            or range(len(self.clips))
         feats = self.clips[int(rng.choice(list(pool)))].features
         if len(feats) >= length:
             start = int(rng.integers(0, len(feats) - length + 1))
@@ -331,7 +365,9 @@ def sanity_generators(dataset: MotionDataset, split: str = "test") -> dict[str, 
     * ``retrieved real``: a real clip with the prompt (≈ the Real row),
     * ``wrong text``: a random real clip, whatever the prompt (R-precision → chance, FID ≈ Real),
     * ``jitter``: the right clip plus noise of 0.2 feature-std per frame (FID up),
-    * ``frozen``: the right clip's first pose held still (FID and R-precision worse).
+    * ``frozen``: the right clip's first pose held still (FID and R-precision worse),
+    * ``stutter``: the right clip at half its frame rate, each frame shown twice
+      (a corruption the evaluator never saw in training; FID up).
     """
     std = dataset.normalizer.std
     sl = dataset.layout.slices
@@ -348,11 +384,19 @@ def sanity_generators(dataset: MotionDataset, split: str = "test") -> dict[str, 
     def wrong(f, rng):
         return f
 
+    def stutter(f, rng):
+        out = np.repeat(f[::2], 2, axis=0)[: len(f)]
+        for block in ("yaw_velocity", "root_velocity", "velocities"):
+            out[1::2, sl[block]] = 0.0  # the repeated frame does not move
+            out[0::2, sl[block]] *= 2.0  # the shown frame covers two steps
+        return out
+
     gens = {
         "retrieved real": RetrievalGenerator(dataset, split, name="retrieved real"),
         "wrong text": RetrievalGenerator(dataset, split, transform=wrong, name="wrong text"),
         "jitter": RetrievalGenerator(dataset, split, transform=jitter, name="jitter"),
         "frozen": RetrievalGenerator(dataset, split, transform=frozen, name="frozen"),
+        "stutter": RetrievalGenerator(dataset, split, transform=stutter, name="stutter"),
     }
     gens["wrong text"].by_caption = {}  # every prompt falls back to a random clip
     return gens
@@ -361,7 +405,7 @@ def sanity_generators(dataset: MotionDataset, split: str = "test") -> dict[str, 
 COLUMNS = (("R@1", "r_precision_top1"), ("R@2", "r_precision_top2"), ("R@3", "r_precision_top3"),
            ("FID", "fid"), ("MM-Dist", "mm_dist"), ("Diversity", "diversity"),
            ("MModality", "multimodality"), ("content", "probe_content_accuracy"),
-           ("style", "probe_style_accuracy"))
+           ("style", "probe_style_accuracy"), ("Accel", "accel_mm"), ("Skate", "foot_skate_mm"))
 
 
 def format_table(rows: list[dict]) -> str:
@@ -381,3 +425,43 @@ def format_table(rows: list[dict]) -> str:
                 f"(an oracle that knows only content and style); {first['samples']} samples, "
                 f"{first['config']['replications']} rounds")
     return "\n".join(text)
+
+
+def embedding_figure(evaluator: Evaluator, dataset: MotionDataset, path: str, split: str = "test",
+                     seed: int = 0) -> str:
+    """Look at the embedding space: PCA of the split's motion embeddings, by content and by style,
+    with the caption embeddings of each label's first caption as stars.  Writes a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rng = np.random.default_rng(seed)
+    clips = dataset.clips(split, mirror=True)
+    samples = draw_samples(clips, EvalConfig.max_frames, rng)
+    emb = evaluator.embed_features([s.real for s in samples])
+    firsts: dict[tuple[str, str], str] = {}
+    for s in samples:
+        firsts.setdefault((s.content, s.style), s.prompt)
+    text = evaluator.embed_prompts(list(firsts.values()))
+    mean = emb.mean(0)
+    _, _, vt = np.linalg.svd(emb - mean, full_matrices=False)
+    pm, pt = (emb - mean) @ vt[:2].T, (text - mean) @ vt[:2].T
+    fig, axes = plt.subplots(1, 2, figsize=(14, 6.5))
+    for ax, attr in zip(axes, ("content", "style")):
+        names = sorted({getattr(s, attr) for s in samples})
+        cmap = plt.get_cmap("tab20", max(len(names), 1))
+        for i, name in enumerate(names):
+            idx = [j for j, s in enumerate(samples) if getattr(s, attr) == name]
+            ax.scatter(pm[idx, 0], pm[idx, 1], s=10, color=cmap(i), label=name, alpha=0.7)
+            tidx = [j for j, key in enumerate(firsts) if (key[0] if attr == "content" else key[1]) == name]
+            ax.scatter(pt[tidx, 0], pt[tidx, 1], s=90, marker="*", color=cmap(i), edgecolor="k", linewidth=0.5)
+        ax.set_title(f"{split} motion embeddings (dots) and captions (stars), by {attr}")
+        ax.legend(fontsize=7, markerscale=1.5, loc="best", ncol=2)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -181,3 +181,77 @@ def confidence_interval(values) -> tuple[float, float]:
     if v.size == 0:
         raise MetricError("no measurements to summarise")
     return float(v.mean()), float(1.96 * v.std() / np.sqrt(v.size))
+
+
+# --- motion-space errors (reconstruction) ---------------------------------
+
+def mpjpe_mm(pred: np.ndarray, true: np.ndarray) -> float:
+    """Mean per-joint position error in millimetres of ``(..., J, 3)`` positions in metres."""
+    if pred.shape != true.shape:
+        raise MetricError(f"MPJPE of different shapes: {pred.shape} vs {true.shape}")
+    return float(np.linalg.norm(pred - true, axis=-1).mean() * 1000.0)
+
+
+def rotation_error_deg(pred: np.ndarray, true: np.ndarray) -> float:
+    """Mean geodesic angle in degrees between ``(..., 3, 3)`` rotation matrices."""
+    if pred.shape != true.shape:
+        raise MetricError(f"rotation error of different shapes: {pred.shape} vs {true.shape}")
+    rel = np.swapaxes(pred, -1, -2) @ true
+    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+
+
+def seam_discontinuity(positions: np.ndarray) -> dict[str, float]:
+    """How visible the wrap of a loop is, against the clip's own frame-to-frame change.
+
+    Args:
+        positions: ``(T, J, 3)`` root-relative joint positions (m) of one period,
+            played as ``0, 1, ..., T-1, 0, 1, ...``.
+    Returns:
+        ``step_mm``: mean joint displacement across the seam (frame T-1 → 0);
+        ``typical_step_mm``: the median of the same over the period's own frames;
+        ``accel_mm``: mean change of velocity across the seam
+        (``(p_0 - p_{T-1}) - (p_{T-1} - p_{T-2})``, and at frame 0);
+        ``typical_accel_mm``: the median of the same inside the period.
+    """
+    p = np.asarray(positions, np.float64)
+    if p.ndim != 3 or len(p) < 3:
+        raise MetricError(f"a loop needs (T >= 3, J, 3) positions, got {p.shape}")
+    step = np.linalg.norm(np.diff(p, axis=0), axis=-1).mean(-1)  # (T-1,)
+    acc = np.linalg.norm(p[2:] - 2 * p[1:-1] + p[:-2], axis=-1).mean(-1)  # (T-2,)
+    seam_step = np.linalg.norm(p[0] - p[-1], axis=-1).mean()
+    seam_acc = max(np.linalg.norm(p[0] - 2 * p[-1] + p[-2], axis=-1).mean(),
+                   np.linalg.norm(p[1] - 2 * p[0] + p[-1], axis=-1).mean())
+    return {"step_mm": float(seam_step * 1000), "typical_step_mm": float(np.median(step) * 1000),
+            "accel_mm": float(seam_acc * 1000), "typical_accel_mm": float(np.median(acc) * 1000)}
+
+
+def joint_acceleration_mm(positions: np.ndarray) -> float:
+    """Jitter: mean joint acceleration ``|p_{t+1} - 2 p_t + p_{t-1}|`` in mm per frame², root-relative.
+
+    Args:
+        positions: ``(T, J, 3)`` world positions (m); joint 0 is the root.
+    The evaluator's embedding barely reacts to high-frequency noise (a 7x rise
+    of this number moves FID by a few percent), so the protocol reports it beside FID.
+    """
+    p = np.asarray(positions, np.float64)
+    if len(p) < 3:
+        return 0.0
+    rel = p - p[:, :1]
+    return float(np.linalg.norm(rel[2:] - 2 * rel[1:-1] + rel[:-2], axis=-1).mean() * 1000.0)
+
+
+def foot_skate_mm(positions: np.ndarray, feet: tuple[int, ...], height: float = 0.05) -> float:
+    """Foot skating: mean horizontal slide (mm per frame) of foot joints while they touch the ground.
+
+    A foot joint touches the ground on frames where it is within ``height`` m of
+    its own lowest point in the motion; the slide is its XZ step to the next frame.
+    Returns 0 for motions with no contact frames.
+    """
+    p = np.asarray(positions, np.float64)[:, list(feet)]  # (T, C, 3)
+    if len(p) < 2 or not feet:
+        return 0.0
+    y = p[..., 1]
+    contact = (y < y.min(0, keepdims=True) + height)[:-1] & (y < y.min(0, keepdims=True) + height)[1:]
+    slide = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1)  # (T-1, C)
+    return float(slide[contact].mean() * 1000.0) if contact.any() else 0.0

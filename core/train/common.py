@@ -6,11 +6,36 @@ import math
 import os
 import random
 import tempfile
+import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from core.errors import CheckpointError
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings every training loop takes (subclasses add their own).
+
+    Attributes:
+        steps: optimiser steps.
+        batch_size: samples per step.
+        lr, weight_decay, warmup: AdamW and the cosine schedule (:func:`cosine_lr`).
+        val_every: validation period in steps; the best validated weights are kept.
+        mirror: add mirrored clips to the data.
+        seed: everything random in the run.
+    """
+
+    steps: int = 1000
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    val_every: int = 100
+    mirror: bool = True
+    seed: int = 0
 
 
 def default_work_dir(name: str) -> str:
@@ -66,3 +91,112 @@ def restore_numpy_rng(state: dict) -> np.random.Generator:
     rng = np.random.default_rng()
     rng.bit_generator.state = state
     return rng
+
+
+class Trainer:
+    """The loop every model shares: AdamW + cosine schedule, validation, best-keeping, resume.
+
+    Subclasses set ``self.model``, ``self.cfg`` (a config with ``steps``,
+    ``lr``, ``weight_decay``, ``warmup``, ``val_every`` and ``seed``) and
+    ``self.resume_path`` (None: no resume file), and implement
+    :meth:`training_loss`, :meth:`validate` and :meth:`score`.
+    :meth:`run` yields ``(step, steps)``; when it ends, ``self.model`` holds
+    the best validated weights and :meth:`finish` has run.
+    """
+
+    model: torch.nn.Module
+    cfg: object
+    resume_path: str | None = None
+
+    def __init__(self) -> None:
+        self.history: list[dict] = []
+        self.best: dict | None = None
+        self.seconds = 0.0
+
+    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+        raise NotImplementedError
+
+    def validate(self) -> dict:
+        return {}
+
+    def score(self, record: dict) -> float:
+        """Lower is better; the default is the mean training loss since the last validation."""
+        return record["loss"]
+
+    def finish(self) -> None:
+        """Called once with the best weights loaded."""
+
+    def run(self):
+        cfg = self.cfg
+        rng = seed_everything(cfg.seed)
+        opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        step, best_state = 0, None
+        if self.resume_path is not None and os.path.exists(self.resume_path):
+            state = load_resume(self.resume_path)
+            self.model.load_state_dict(state["model"])
+            opt.load_state_dict(state["optimizer"])
+            step = state["step"]
+            rng = restore_numpy_rng(state["numpy_rng"])
+            torch.set_rng_state(state["torch_rng"])
+            self.history, self.best, best_state = state["history"], state["best"], state["best_model"]
+            self.seconds = state["seconds"]
+        self.model.train()
+        t0 = time.perf_counter() - self.seconds
+        yield step, cfg.steps
+        running: list[float] = []
+        while step < cfg.steps:
+            for group in opt.param_groups:
+                group["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.warmup)
+            loss = self.training_loss(rng)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+            opt.step()
+            running.append(loss.item())
+            step += 1
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                self.model.eval()
+                with torch.no_grad():
+                    val = self.validate()
+                self.model.train()
+                self.seconds = time.perf_counter() - t0
+                record = {"step": step, "loss": float(np.mean(running)), "seconds": round(self.seconds, 1), **val}
+                running = []
+                self.history.append(record)
+                score = self.score(record)
+                if self.best is None or score < self.best["score"]:
+                    self.best = {**record, "score": score}
+                    best_state = {k: v.clone() for k, v in self.model.state_dict().items()}
+                if self.resume_path is not None:
+                    save_resume(self.resume_path, {
+                        "model": self.model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                        "numpy_rng": numpy_rng_state(rng), "torch_rng": torch.get_rng_state(),
+                        "history": self.history, "best": self.best, "best_model": best_state,
+                        "seconds": self.seconds})
+            yield step, cfg.steps
+        if best_state is not None:
+            self.model.load_state_dict(best_state)
+        self.model.eval()
+        self.finish()
+        self.seconds = time.perf_counter() - t0
+
+
+LICENCE_NOTE = (
+    "**Licence: non-commercial use only.** Trained on the Bandai-Namco-Research-Motiondataset 1 and 2 "
+    "(Bandai Namco Research Inc., CC BY-NC 4.0); these weights are derived from it.")
+
+
+def card_training_lines(summary: dict, dataset, command: str, config_name: str) -> list[str]:
+    """The "Training" section every model card shares: command, data version, time."""
+    tc = summary["train_config"]
+    return [
+        "## Training",
+        "",
+        f"- Command: `{command}` (config `{config_name}`)",
+        f"- Data: `python -m core data build` of the archive with sha256 `{dataset.meta.get('source_sha256')}`, "
+        f"cache format {dataset.meta.get('format_version')}, {dataset.fps:g} fps; "
+        f"{summary['train_clips']} train clips and {summary['val_clips']} val clips (mirrored copies included "
+        "where the config mirrors).",
+        f"- Training time: {summary['seconds'] / 60:.1f} min on this machine's 2 CPU cores "
+        f"({tc['steps']} steps of {tc['batch_size']}).",
+    ]

@@ -9,6 +9,12 @@ negatives would teach the evaluator to separate motions that no caption can
 tell apart.  Guo et al. use a margin loss with shifted negatives instead;
 InfoNCE needs no margin to tune and uses all 2(B-1) negatives of a batch.
 
+Broken motion: a quarter of each batch is added again, corrupted (jitter,
+chunks played out of order, a frozen pose; :func:`corrupt`), as extra
+negatives for every caption.  Trained on real motion alone, the encoder
+learned to ignore jitter (the FID of jittered test motion equalled the
+real one's), so a metric built on it could not see a broken generator.
+
 Crops: half the time the whole clip (up to ``max_frames``, the default length
 of 196 frames), otherwise a random window of ``min_frames`` frames or more,
 so the encoder sees both whole actions and parts of them.  Mirrored clips
@@ -23,8 +29,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,38 +40,29 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
 from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
-from core.train.common import (cosine_lr, load_resume, numpy_rng_state, restore_numpy_rng,
-                               save_resume, seed_everything)
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines
 
 
 @dataclass(frozen=True)
-class EvaluatorTrainConfig:
-    """Optimisation settings.
+class EvaluatorTrainConfig(TrainConfig):
+    """:class:`TrainConfig` plus the crops and the probe.
 
     Attributes:
-        steps: optimiser steps.
-        batch_size: clips per step.
-        lr, weight_decay, warmup: AdamW and the cosine schedule.
         min_frames, max_frames: crop lengths (``max_frames`` = the default length).
         full_clip_prob: chance a crop is the whole clip (up to ``max_frames``).
-        val_every: validation period in steps.
         probe_steps: LBFGS iterations of the content/style probe.
-        mirror: add mirrored clips.
-        seed: everything random in the run.
+        corrupt_fraction: corrupted copies (:func:`corrupt`) per batch, as a
+            fraction of the batch; they are negatives for every caption, so
+            broken motion lands away from all text (and FID sees it).
     """
 
     steps: int = 1200
     batch_size: int = 128
-    lr: float = 1e-3
-    weight_decay: float = 1e-4
-    warmup: int = 100
     min_frames: int = 16
     max_frames: int = 196
     full_clip_prob: float = 0.5
-    val_every: int = 100
     probe_steps: int = 200
-    mirror: bool = True
-    seed: int = 0
+    corrupt_fraction: float = 0.25
 
 
 TRAIN_CONFIGS = {
@@ -101,19 +96,51 @@ def crop(features: np.ndarray, rng: np.random.Generator, cfg: EvaluatorTrainConf
     return features[start:start + length]
 
 
-def contrastive_loss(zm: torch.Tensor, zt: torch.Tensor, labels: torch.Tensor, logit_scale: torch.Tensor) -> torch.Tensor:
+def contrastive_loss(zm: torch.Tensor, zt: torch.Tensor, labels: torch.Tensor, logit_scale: torch.Tensor,
+                     negatives: torch.Tensor | None = None) -> torch.Tensor:
     """Symmetric multi-positive InfoNCE.
 
     Args:
         zm, zt: ``(B, E)`` unit motion and text embeddings, row ``i`` paired.
         labels: ``(B,)`` class ids; equal ids are positives of each other.
+        negatives: ``(N, E)`` motion embeddings that match no text (corrupted
+            motion); they join the motions each text is ranked against.
     """
-    logits = logit_scale.clamp(max=math.log(100.0)).exp() * zm @ zt.T  # (B, B)
+    scale = logit_scale.clamp(max=math.log(100.0)).exp()
+    logits = scale * zm @ zt.T  # (B, B): motion i vs text j
     pos = (labels[:, None] == labels[None, :]).float()  # (B, B)
     target = pos / pos.sum(1, keepdim=True)
     loss_m = -(target * F.log_softmax(logits, dim=1)).sum(1).mean()
-    loss_t = -(target * F.log_softmax(logits.T, dim=1)).sum(1).mean()
+    logits_t = logits.T  # (B, B): text i vs motion j
+    if negatives is not None and len(negatives):
+        logits_t = torch.cat([logits_t, scale * zt @ negatives.T], dim=1)  # (B, B + N)
+        target = torch.cat([target, target.new_zeros(len(target), len(negatives))], dim=1)
+    loss_t = -(target * F.log_softmax(logits_t, dim=1)).sum(1).mean()
     return 0.5 * (loss_m + loss_t)
+
+
+def corrupt(window: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A visibly broken copy of a motion window ``(T, D)``, to be ranked below every caption.
+
+    One of: per-frame jitter of 0.1-0.6 feature-std; "pops" (the window cut
+    into 3-10-frame chunks played in shuffled order); a pose frozen for 30-70%
+    of the window.
+    """
+    T = len(window)
+    out = np.array(window, np.float32)
+    kind = int(rng.integers(3)) if T >= 8 else 0
+    if kind == 0:
+        out += (rng.uniform(0.1, 0.6) * std * rng.standard_normal(out.shape)).astype(np.float32)
+    elif kind == 1:
+        size = int(rng.integers(3, 11))
+        chunks = [out[i:i + size] for i in range(0, T, size)]
+        order = rng.permutation(len(chunks))
+        out = np.concatenate([chunks[i] for i in order])
+    else:
+        length = int(T * rng.uniform(0.3, 0.7))
+        start = int(rng.integers(0, T - length + 1))
+        out[start:start + length] = out[start]
+    return out
 
 
 
@@ -131,7 +158,7 @@ def fit_probe(layer: torch.nn.Linear, x: torch.Tensor, y: torch.Tensor, steps: i
     opt.step(closure)
 
 
-class EvaluatorTraining:
+class EvaluatorTraining(Trainer):
     """One training run; :meth:`run` yields ``(step, steps)`` and leaves the model in ``self.model``.
 
     Args:
@@ -147,6 +174,7 @@ class EvaluatorTraining:
         self.dataset = dataset
         self.mcfg = model_config
         self.cfg = train_config
+        super().__init__()
         self.resume_path = resume_path
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
         self.val_clips = dataset.clips("val", mirror=train_config.mirror)
@@ -168,93 +196,59 @@ class EvaluatorTraining:
         torch.manual_seed(train_config.seed)  # the initial weights
         self.model = Evaluator(model_config, dataset.normalizer.mean, dataset.normalizer.std,
                                len(dataset.layout.contact_joints), contents, styles)
-        self.history: list[dict] = []
-        self.best: dict | None = None
-        self.seconds = 0.0
 
     # --- batches -------------------------------------------------------------
-    def _batch(self, clips: list[Clip], idx: np.ndarray, rng: np.random.Generator):
+    def _batch(self, clips: list[Clip], idx: np.ndarray, rng: np.random.Generator, corrupted: int = 0):
         windows = [crop(clips[i].features, rng, self.cfg) for i in idx]
         caps = [clips[i].captions[int(rng.integers(len(clips[i].captions)))] for i in idx]
-        x, lengths = pad_batch(windows)
+        broken = [corrupt(windows[int(j)], self.dataset.normalizer.std, rng)
+                  for j in rng.choice(len(windows), corrupted, replace=False)] if corrupted else []
+        x, lengths = pad_batch(windows + broken)
         s = self.sentences[[self.caption_index[c] for c in caps]]
         labels = torch.tensor([self.label_ids.get(label_of(clips[i]), -1 - int(i)) for i in idx])
         return x, lengths, s, labels
 
     def validate(self, seed: int = 1234) -> dict:
-        """R-precision top-1..3 and MM-Dist on the val split (fixed crops and captions)."""
+        """On the val split (fixed crops and captions): the contrastive loss, R-precision top-1..3, MM-Dist."""
         clips = self.val_clips
         if len(clips) < 32:
             return {}
         rng = np.random.default_rng(seed)
         windows = [c.features[: self.cfg.max_frames] for c in clips]
         caps = [c.captions[int(rng.integers(len(c.captions)))] for c in clips]
-        self.model.eval()
+        labels = torch.tensor([self.label_ids.get(label_of(c), -1 - i) for i, c in enumerate(clips)])
         with torch.no_grad():
             zm = self.model.embed_features(windows)
-            zt = self.model.embed_sentences(self.sentences[[self.caption_index[c] for c in caps]]).numpy()
-        self.model.train()
-        prec, mm = metrics.r_precision(zt, zm, rng)
-        return {"r_precision": prec.tolist(), "mm_dist": mm}
+            zt = self.model.embed_sentences(self.sentences[[self.caption_index[c] for c in caps]])
+            loss = 0.0
+            for i in range(0, len(clips) - self.cfg.batch_size + 1, self.cfg.batch_size):
+                sl = slice(i, i + self.cfg.batch_size)
+                loss += float(contrastive_loss(torch.from_numpy(zm[sl]), zt[sl], labels[sl], self.model.logit_scale))
+            batches = max(1, len(clips) // self.cfg.batch_size)
+        prec, mm = metrics.r_precision(zt.numpy(), zm, rng)
+        return {"val_loss": loss / batches, "r_precision": prec.tolist(), "mm_dist": mm}
 
     # --- loop ----------------------------------------------------------------
-    def run(self):
-        cfg = self.cfg
-        rng = seed_everything(cfg.seed)
-        opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-        step = 0
-        best_state = None
-        if self.resume_path is not None and os.path.exists(self.resume_path):
-            state = load_resume(self.resume_path)
-            self.model.load_state_dict(state["model"])
-            opt.load_state_dict(state["optimizer"])
-            step = state["step"]
-            rng = restore_numpy_rng(state["numpy_rng"])
-            torch.set_rng_state(state["torch_rng"])
-            self.history = state["history"]
-            self.best = state["best"]
-            best_state = state["best_model"]
-            self.seconds = state["seconds"]
-        self.model.train()
-        t0 = time.perf_counter() - self.seconds
-        yield step, cfg.steps
-        running = []
-        while step < cfg.steps:
-            for group in opt.param_groups:
-                group["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.warmup)
-            idx = rng.choice(len(self.train_clips), cfg.batch_size, replace=len(self.train_clips) < cfg.batch_size)
-            x, lengths, s, labels = self._batch(self.train_clips, idx, rng)
-            zm = self.model.embed_motion(x, lengths)
-            zt = self.model.embed_sentences(s)
-            loss = contrastive_loss(zm, zt, labels, self.model.logit_scale)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
-            opt.step()
-            running.append(loss.item())
-            step += 1
-            if step % cfg.val_every == 0 or step == cfg.steps:
-                val = self.validate()
-                self.seconds = time.perf_counter() - t0
-                record = {"step": step, "loss": float(np.mean(running)), "seconds": round(self.seconds, 1), **val}
-                running = []
-                self.history.append(record)
-                score = float(np.mean(val["r_precision"])) if val else -float(record["loss"])
-                if self.best is None or score > self.best["score"]:
-                    self.best = {**record, "score": score}
-                    best_state = {k: v.clone() for k, v in self.model.state_dict().items()}
-                if self.resume_path is not None:
-                    save_resume(self.resume_path, {
-                        "model": self.model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                        "numpy_rng": numpy_rng_state(rng), "torch_rng": torch.get_rng_state(),
-                        "history": self.history, "best": self.best, "best_model": best_state,
-                        "seconds": self.seconds})
-            yield step, cfg.steps
-        if best_state is not None:
-            self.model.load_state_dict(best_state)
+    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+        n = len(self.train_clips)
+        idx = rng.choice(n, self.cfg.batch_size, replace=n < self.cfg.batch_size)
+        corrupted = int(round(self.cfg.corrupt_fraction * self.cfg.batch_size))
+        x, lengths, s, labels = self._batch(self.train_clips, idx, rng, corrupted)
+        z = self.model.embed_motion(x, lengths)  # (B + corrupted, E)
+        zt = self.model.embed_sentences(s)
+        B = len(idx)
+        return contrastive_loss(z[:B], zt, labels, self.model.logit_scale, negatives=z[B:])
+
+    def score(self, record: dict) -> float:
+        """Best = lowest val contrastive loss (the training loss when there is no val split).
+
+        Not R-precision: on our captions it reaches the label ceiling within a few hundred
+        steps, after which it only measures the noise of the batch draw.
+        """
+        return record.get("val_loss", record["loss"])
+
+    def finish(self) -> None:
         self.fit_probes()
-        self.seconds = time.perf_counter() - t0
-        self.model.eval()
 
     def fit_probes(self) -> dict:
         """Fit the content and style probes on frozen train embeddings; return their train accuracy."""
@@ -292,19 +286,11 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "encoder with a trained head for text), contrastive (multi-positive InfoNCE) training. "
         "See `core/evaluator.py` and `core/train/evaluator.py`.",
         "",
-        "**Licence: non-commercial use only.** Trained on the Bandai-Namco-Research-Motiondataset 1 and 2 "
-        "(Bandai Namco Research Inc., CC BY-NC 4.0); these weights are derived from it. The text encoder's "
-        "own weights (all-MiniLM-L6-v2, Apache-2.0) are not in this file.",
+        LICENCE_NOTE + " The text encoder's own weights (all-MiniLM-L6-v2, Apache-2.0) are not in this file.",
         "",
-        "## Training",
-        "",
-        f"- Command: `{command}` (config `{config_name}`)",
-        f"- Data: `python -m core data build` of the archive with sha256 `{dataset.meta.get('source_sha256')}`, "
-        f"cache format {dataset.meta.get('format_version')}, {dataset.fps:g} fps; "
-        f"{summary['train_clips']} train clips and {summary['val_clips']} val clips (mirrored copies included).",
-        f"- Training time: {summary['seconds'] / 60:.1f} min on this machine's CPU "
-        f"({summary['train_config']['steps']} steps of {summary['train_config']['batch_size']} clips).",
-        f"- Selected on the val split at step {best.get('step')}: R-precision top-1/2/3 "
+        *card_training_lines(summary, dataset, command, config_name),
+        f"- Selected on the val split (lowest contrastive loss, {best.get('val_loss', float('nan')):.3f}) "
+        f"at step {best.get('step')}: R-precision top-1/2/3 "
         + " / ".join(f"{v:.3f}" for v in rp) + (f", MM-Dist {best['mm_dist']:.3f}" if "mm_dist" in best else ""),
     ]
     probe = summary.get("probe_train_accuracy")

@@ -100,3 +100,41 @@ def test_errors_for_too_few_samples(rng):
         metrics.multimodality(np.zeros((3, 5, 2)), rng)
     with pytest.raises(MetricError, match="shape"):
         metrics.r_precision(np.zeros((40, 3)), np.zeros((40, 4)), rng)
+
+
+def test_motion_errors_known_answers():
+    true = np.zeros((5, 3, 3))
+    pred = true.copy()
+    pred[..., 0] = 0.01  # every joint 1 cm off
+    assert metrics.mpjpe_mm(pred, true) == pytest.approx(10.0)
+    from core.rotations import rotation_y
+    R = np.broadcast_to(np.eye(3), (4, 2, 3, 3))
+    Ry = np.broadcast_to(rotation_y(np.deg2rad(30.0)), (4, 2, 3, 3))
+    assert metrics.rotation_error_deg(R, R) == pytest.approx(0.0, abs=1e-5)
+    assert metrics.rotation_error_deg(Ry, R) == pytest.approx(30.0)
+    with pytest.raises(MetricError):
+        metrics.mpjpe_mm(pred[:2], true)
+
+
+def test_seam_of_a_perfect_loop_looks_like_any_other_frame():
+    t = np.arange(40) / 40
+    p = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), 0 * t], -1)[:, None, :].repeat(2, 1)  # (40, 2, 3)
+    s = metrics.seam_discontinuity(p)
+    assert s["step_mm"] == pytest.approx(s["typical_step_mm"], rel=1e-6)
+    assert s["accel_mm"] == pytest.approx(s["typical_accel_mm"], rel=1e-6)
+    broken = metrics.seam_discontinuity(p[:30])  # cut mid-cycle: a jump at the wrap
+    assert broken["step_mm"] > 5 * broken["typical_step_mm"]
+
+
+def test_jitter_and_foot_skate_known_answers():
+    T = 20
+    p = np.zeros((T, 3, 3))
+    p[:, :, 2] = np.arange(T)[:, None] * 0.01  # everything glides forward at 1 cm/frame
+    p[:, 1, 1] = 0.5  # joint 1 stays up
+    assert metrics.joint_acceleration_mm(p) == pytest.approx(0.0, abs=1e-9)
+    # Joint 2 (a foot) stays on the floor and slides 10 mm per frame; joint 1 never touches.
+    assert metrics.foot_skate_mm(p, (2,)) == pytest.approx(10.0)
+    p[:, 1, 0] = 0.003 * (-1.0) ** np.arange(T)  # joint 1 shakes by ±3 mm around the root
+    assert metrics.joint_acceleration_mm(p) == pytest.approx(12.0 / 3, rel=1e-6)  # |±12 mm| on 1 of 3 joints
+    p[:, 2, 1] = 0.2 + 0.1 * np.sin(np.arange(T))  # the foot lifts: only near-lowest frames count
+    assert metrics.foot_skate_mm(p, (2,)) == pytest.approx(10.0)

@@ -1,0 +1,263 @@
+"""The periodic phase autoencoder (paper §3.2): encoder E, signal, decoder D.
+
+* **Encoder** ``E``: the primary segment ``J^{t_s:t_e}`` (normalised
+  features) is resampled to ``segment_frames`` frames, so that input frame
+  ``n`` always sits at the same phase ``k = n / (N - 1)`` whatever the
+  segment's duration; an input convolution reduces each frame's dimension,
+  and an MLP (``encoder_layers`` layers) maps the flattened result, plus the
+  log of the segment's duration, to ``X = {a_i, p_i, o_i}``.  Resampling was
+  chosen over padding because an MLP on padded input would see the same
+  phase at different input positions for segments of different lengths; the
+  duration itself is not lost, as it both enters the encoder and sets how
+  densely the decoder samples ``k``.  ``a >= 0`` (softplus) and
+  ``p = atan2(s, c) / 2π`` in ``[-0.5, 0.5)``, as DeepPhase.
+* **Signal** (:mod:`core.phase`): Eq. 2 over the segment, Eq. 3 over the
+  lead-in and lead-out.
+* **Decoder** ``D``: ``decoder_layers`` 1-D convolutions from the signal
+  ``(B, C, T)`` to features ``(B, T, D)``.  Padding is explicit: ``replicate``
+  for open clips, ``circular`` for a loop (one period decoded with circular
+  padding is exactly seamless).
+
+``phase_model="deepphase"`` is the ablation baseline after Starke et al.
+2022: one learned frequency, amplitude, offset and phase per channel (the
+encoder predicts the frequency too, positive and continuous), sin only; such
+a signal does not repeat at ``k = 1``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from core.checkpoint import config_from_dict, load_checkpoint, save_checkpoint
+from core.errors import CheckpointError, ConfigError, MotionError
+from core.phase import clip_signal, frequency_set
+
+KIND = "autoencoder"
+
+
+@dataclass(frozen=True)
+class AutoencoderConfig:
+    """Sizes and choices of the phase autoencoder.
+
+    Attributes:
+        num_phases: ``M``.
+        max_frequency: ``max(F)``; ``F`` is its divisors.
+        use_cos: sin and cos channels (Eq. 2) or sin only.
+        phase_model: ``"fixed"`` (ours, the paper's) or ``"deepphase"``.
+        segment_frames: the encoder's input length ``N`` after resampling.
+        input_channels: per-frame width after the input convolution.
+        encoder_width, encoder_layers: the MLP.
+        decoder_width, decoder_layers, kernel_size: the convolutional decoder.
+        fk_weight: ``λ`` of Eq. 4 (positions in metres).
+    """
+
+    num_phases: int = 128
+    max_frequency: int = 30
+    use_cos: bool = True
+    phase_model: str = "fixed"
+    segment_frames: int = 64
+    input_channels: int = 32
+    encoder_width: int = 512
+    encoder_layers: int = 4
+    decoder_width: int = 128
+    decoder_layers: int = 4
+    kernel_size: int = 5
+    fk_weight: float = 50.0
+
+    def __post_init__(self):
+        if self.phase_model not in ("fixed", "deepphase"):
+            raise ConfigError(f"phase_model must be 'fixed' or 'deepphase', not {self.phase_model!r}")
+        if self.encoder_layers < 2 or self.decoder_layers < 2:
+            raise ConfigError("the encoder and decoder need at least 2 layers each")
+
+    @property
+    def signal_channels(self) -> int:
+        return self.num_phases * (2 if self.use_cos and self.phase_model == "fixed" else 1)
+
+
+CONFIGS = {
+    "tiny": AutoencoderConfig(num_phases=8, max_frequency=6, segment_frames=16, input_channels=4,
+                              encoder_width=32, decoder_width=16),
+    "default": AutoencoderConfig(),
+    "paper": AutoencoderConfig(decoder_width=512, encoder_width=1024, input_channels=64),
+}
+
+
+def resample_segments(x: torch.Tensor, t_s: torch.Tensor, t_e: torch.Tensor, frames: int) -> torch.Tensor:
+    """Linearly resample each ``x[b, t_s[b]:t_e[b] + 1]`` to ``frames`` frames.
+
+    Args:
+        x: ``(B, T, D)``.
+    Returns:
+        ``(B, frames, D)``; output frame ``n`` is at ``t_s + n (t_e - t_s) / (frames - 1)``.
+    """
+    B, T, D = x.shape
+    u = torch.linspace(0, 1, frames)[None, :]  # (1, N)
+    pos = t_s.float()[:, None] + u * (t_e - t_s).float()[:, None]  # (B, N)
+    lo = pos.floor().long().clamp(0, T - 1)
+    hi = (lo + 1).clamp(max=T - 1)
+    w = (pos - lo.float())[..., None]  # (B, N, 1)
+    take = lambda idx: torch.gather(x, 1, idx[..., None].expand(B, frames, D))  # noqa: E731
+    return take(lo) * (1 - w) + take(hi) * w
+
+
+class PhaseEncoder(nn.Module):
+    """``(B, N, D)`` resampled segment + duration ``(B,)`` → ``a, p, o`` each ``(B, M)`` (+ ``f``)."""
+
+    def __init__(self, feature_dim: int, config: AutoencoderConfig):
+        super().__init__()
+        self.config = config
+        c, w, M = config.input_channels, config.encoder_width, config.num_phases
+        self.input_conv = nn.Conv1d(feature_dim, c, 3, padding=1)
+        layers: list[nn.Module] = []
+        width_in = c * config.segment_frames + 1
+        for _ in range(config.encoder_layers - 1):
+            layers += [nn.Linear(width_in, w), nn.ELU()]
+            width_in = w
+        self.mlp = nn.Sequential(*layers)
+        heads = 5 if config.phase_model == "deepphase" else 4  # a, p_sin, p_cos, o (, f)
+        self.head = nn.Linear(w, heads * M)
+
+    def forward(self, seg: torch.Tensor, duration: torch.Tensor) -> dict[str, torch.Tensor]:
+        B = seg.shape[0]
+        h = F.elu(self.input_conv(seg.transpose(1, 2)))  # (B, c, N)
+        h = torch.cat([h.reshape(B, -1), torch.log(duration.float().clamp(min=1))[:, None]], dim=1)
+        out = self.head(self.mlp(h)).reshape(B, -1, self.config.num_phases)  # (B, heads, M)
+        x = {"a": F.softplus(out[:, 0]), "p": torch.atan2(out[:, 1], out[:, 2]) / (2 * math.pi), "o": out[:, 3]}
+        if self.config.phase_model == "deepphase":
+            x["f"] = F.softplus(out[:, 4]) * self.config.max_frequency / 4 + 1e-3  # (B, M), cycles per segment
+        return x
+
+
+class PhaseDecoder(nn.Module):
+    """Signal ``(B, C, T)`` → normalised features ``(B, T, D)``."""
+
+    def __init__(self, feature_dim: int, config: AutoencoderConfig):
+        super().__init__()
+        w, k = config.decoder_width, config.kernel_size
+        chans = [config.signal_channels] + [w] * (config.decoder_layers - 1) + [feature_dim]
+        self.convs = nn.ModuleList(nn.Conv1d(a, b, k) for a, b in zip(chans[:-1], chans[1:]))
+        self.pad = k // 2
+
+    def forward(self, s: torch.Tensor, padding: str = "replicate") -> torch.Tensor:
+        h = s
+        for i, conv in enumerate(self.convs):
+            h = conv(F.pad(h, (self.pad, self.pad), mode=padding))
+            if i < len(self.convs) - 1:
+                h = F.elu(h)
+        return h.transpose(1, 2)
+
+
+class PhaseAutoencoder(nn.Module):
+    """Encoder, signal and decoder, with the feature statistics they work in.
+
+    Args:
+        config: sizes and choices.
+        mean, std: ``(D,)`` feature statistics (the decoder outputs normalised features).
+        skeleton: the rig, for the forward-kinematics term of the loss.
+    """
+
+    def __init__(self, config: AutoencoderConfig, mean: np.ndarray, std: np.ndarray, skeleton=None):
+        super().__init__()
+        self.config = config
+        self.feature_dim = int(len(mean))
+        self.skeleton = skeleton
+        self.register_buffer("mean", torch.as_tensor(np.asarray(mean, np.float32)))
+        self.register_buffer("std", torch.as_tensor(np.asarray(std, np.float32)))
+        self.register_buffer("F", frequency_set(config.max_frequency, config.num_phases))
+        self.encoder = PhaseEncoder(self.feature_dim, config)
+        self.decoder = PhaseDecoder(self.feature_dim, config)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.std + self.mean
+
+    def encode(self, features: torch.Tensor, t_s: torch.Tensor, t_e: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``X`` of the segments ``[t_s, t_e]`` of unnormalised ``features (B, T, D)``."""
+        if features.shape[-1] != self.feature_dim:
+            raise MotionError(f"the autoencoder works on {self.feature_dim}-D features, got {features.shape[-1]}-D")
+        seg = resample_segments(self.normalize(features), t_s, t_e, self.config.segment_frames)
+        return self.encoder(seg, (t_e - t_s).float())
+
+    def signal(self, X: dict[str, torch.Tensor], t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor,
+               frames: int, step: float = 1.0, offset: float = 0.0) -> torch.Tensor:
+        """The time-domain signal ``(B, C, frames)`` of whole clips (see :func:`core.phase.clip_signal`)."""
+        if self.config.phase_model == "deepphase":
+            return clip_signal(X["a"], X["p"], X["o"], X["f"], t_s, t_e, lengths, frames, cos=False,
+                               step=step, offset=offset)
+        return clip_signal(X["a"], X["p"], X["o"], self.F, t_s, t_e, lengths, frames, self.config.use_cos,
+                           step=step, offset=offset)
+
+    def decode(self, s: torch.Tensor, padding: str = "replicate") -> torch.Tensor:
+        """Unnormalised features ``(B, T, D)`` from a signal ``(B, C, T)``."""
+        return self.denormalize(self.decoder(s, padding))
+
+    def forward(self, features: torch.Tensor, t_s: torch.Tensor, t_e: torch.Tensor,
+                lengths: torch.Tensor) -> torch.Tensor:
+        """Reconstruction ``(B, T, D)`` (unnormalised) of clips ``features (B, T, D)``."""
+        X = self.encode(features, t_s, t_e)
+        return self.decode(self.signal(X, t_s, t_e, lengths, features.shape[1]))
+
+    # --- checkpoint --------------------------------------------------------
+    def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:
+        cfg = {"config": dataclasses.asdict(self.config), "feature_dim": self.feature_dim,
+               "skeleton": self.skeleton.to_dict() if self.skeleton is not None else None, **(extra or {})}
+        state = {k: v for k, v in self.state_dict().items() if k != "F"}
+        save_checkpoint(folder, KIND, cfg, state, card)
+
+    @classmethod
+    def load(cls, folder: str) -> "PhaseAutoencoder":
+        from core.skeleton import Skeleton
+
+        meta, tensors = load_checkpoint(folder, KIND)
+        try:
+            config = config_from_dict(AutoencoderConfig, meta["config"])
+            skel = Skeleton.from_dict(meta["skeleton"]) if meta.get("skeleton") else None
+            model = cls(config, np.zeros(meta["feature_dim"]), np.ones(meta["feature_dim"]), skel)
+            missing, unexpected = model.load_state_dict(tensors, strict=False)
+            if unexpected or [k for k in missing if k != "F"]:
+                raise RuntimeError(f"missing {missing}, unexpected {unexpected}")
+        except (KeyError, TypeError, RuntimeError, ConfigError) as err:
+            raise CheckpointError(f"{folder} does not hold a usable autoencoder ({err})") from None
+        model.meta = meta
+        return model.eval()
+
+
+@torch.no_grad()
+def reconstruct(model: PhaseAutoencoder, features: np.ndarray, t_s: int, t_e: int) -> np.ndarray:
+    """``E`` then ``D`` of one whole clip ``features (T, D)`` with primary segment ``[t_s, t_e]``: ``(T, D)``."""
+    x = torch.from_numpy(np.array(features, np.float32))[None]  # (1, T, D)
+    T = x.shape[1]
+    out = model(x, torch.tensor([t_s]), torch.tensor([t_e]), torch.tensor([T]))
+    return out[0].numpy()
+
+
+@torch.no_grad()
+def decode_periods(model: PhaseAutoencoder, X: dict[str, torch.Tensor], frames_per_period: int,
+                   periods: float = 1.0, loop: bool = False) -> torch.Tensor:
+    """Phase repetition: decode ``k`` from 0 to ``periods`` at ``frames_per_period`` frames per period.
+
+    With ``loop=True`` (and a whole number of periods) the decoder pads
+    circularly, so the last frame flows into the first.
+
+    Returns:
+        ``(B, round(periods * frames_per_period), D)`` unnormalised features.
+    """
+    from core.phase import periodic_signal
+
+    if model.config.phase_model != "fixed":
+        raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
+    frames = int(round(periods * frames_per_period))
+    B = X["a"].shape[0]
+    k = (torch.arange(frames, dtype=torch.float64) / frames_per_period)[None].expand(B, -1)  # (B, K)
+    s = periodic_signal(X["a"], X["p"], X["o"], model.F, k, model.config.use_cos)
+    return model.decode(s, padding="circular" if loop else "replicate")

@@ -1,0 +1,187 @@
+"""Training the phase autoencoder (``python -m core train autoencoder --config NAME``).
+
+Each sample is a train clip (or its mirror image) with one of its top-W
+primary segments, cropped to at most ``context`` frames of lead-in and
+lead-out.  The encoder sees the segment, the decoder reconstructs the whole
+crop from the signal (periodic in the segment, linear outside), and the
+loss is Eq. 4: masked MSE on normalised features plus ``fk_weight`` times
+the MSE of root-relative joint positions (metres) from forward kinematics
+of the decoded rotations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from core.autoencoder import CONFIGS as MODEL_CONFIGS
+from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
+from core.data.dataset import Clip, MotionDataset
+from core.errors import ConfigError, DatasetError
+from core.rotations import sixd_to_matrix
+from core.skeleton import forward_kinematics
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines
+
+
+@dataclass(frozen=True)
+class AutoencoderTrainConfig(TrainConfig):
+    """:class:`TrainConfig` plus the crops.
+
+    Attributes:
+        context: most lead-in / lead-out frames kept around a segment.
+        val_clips: how many val clips to validate on (0: all).
+    """
+
+    steps: int = 3500
+    weight_decay: float = 1e-5
+    warmup: int = 200
+    val_every: int = 500
+    context: int = 40
+    val_clips: int = 0
+
+
+TRAIN_CONFIGS = {
+    "tiny": AutoencoderTrainConfig(steps=30, batch_size=8, warmup=5, val_every=10, context=10),
+    "default": AutoencoderTrainConfig(),
+    "paper": AutoencoderTrainConfig(steps=100000, batch_size=128, lr=2e-4, warmup=2000, val_every=5000),
+}
+
+
+def named_config(name: str) -> tuple[AutoencoderConfig, AutoencoderTrainConfig]:
+    if name not in MODEL_CONFIGS:
+        raise ConfigError(f"unknown autoencoder config {name!r}; choose one of {', '.join(MODEL_CONFIGS)}")
+    return MODEL_CONFIGS[name], TRAIN_CONFIGS[name]
+
+
+def crop_around(clip: Clip, segment: tuple[int, int], context: int) -> tuple[np.ndarray, int, int]:
+    """``(features, t_s, t_e)`` of the clip cut to ``context`` frames either side of the segment."""
+    t_s, t_e = segment
+    start = max(0, t_s - context)
+    stop = min(len(clip.features), t_e + 1 + context)
+    return clip.features[start:stop], t_s - start, t_e - start
+
+
+def collate(items: list[tuple[np.ndarray, int, int]]):
+    """Pad ``(features, t_s, t_e)`` items: ``x (B, T, D)``, ``t_s, t_e, lengths (B,)``, ``mask (B, T)``."""
+    lengths = torch.tensor([len(f) for f, _, _ in items])
+    T, D = int(lengths.max()), items[0][0].shape[1]
+    x = torch.zeros(len(items), T, D)
+    for i, (f, _, _) in enumerate(items):
+        x[i, : len(f)] = torch.from_numpy(np.array(f, np.float32))
+        x[i, len(f):] = x[i, len(f) - 1]  # replicate the last frame into the padding
+    t_s = torch.tensor([a for _, a, _ in items])
+    t_e = torch.tensor([b for _, _, b in items])
+    mask = torch.arange(T)[None, :] < lengths[:, None]
+    return x, t_s, t_e, lengths, mask
+
+
+def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                        layout) -> dict[str, torch.Tensor]:
+    """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``."""
+    m = mask.float()[..., None]
+    n = m.sum() * pred.shape[-1]
+    feat = (((model.normalize(pred) - model.normalize(target)) ** 2) * m).sum() / n
+    out = {"features": feat, "loss": feat}
+    if model.config.fk_weight > 0 and model.skeleton is not None:
+        sl = layout.slices["rotations"]
+        J = layout.num_joints
+
+        def positions(f):
+            rot = sixd_to_matrix(f[..., sl].reshape(*f.shape[:2], J, 6))  # (B, T, J, 3, 3)
+            pos, _ = forward_kinematics(model.skeleton, rot, torch.zeros(*f.shape[:2], 3))
+            return pos  # (B, T, J, 3), root at the origin, heading frame
+
+        fk = (((positions(pred) - positions(target)) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
+        out["fk"] = fk
+        out["loss"] = feat + model.config.fk_weight * fk
+    return out
+
+
+class AutoencoderTraining(Trainer):
+    """One training run; :meth:`run` yields ``(step, steps)``; the best model ends in ``self.model``."""
+
+    def __init__(self, dataset: MotionDataset, model_config: AutoencoderConfig,
+                 train_config: AutoencoderTrainConfig, resume_path: str | None = None):
+        self.dataset = dataset
+        self.mcfg = model_config
+        self.cfg = train_config
+        super().__init__()
+        self.resume_path = resume_path
+        self.train_clips = dataset.clips("train", mirror=train_config.mirror)
+        self.val_clips = dataset.clips("val", mirror=False)
+        if train_config.val_clips:
+            self.val_clips = self.val_clips[: train_config.val_clips]
+        if not self.train_clips:
+            raise DatasetError(f"{dataset.root} has no train clips")
+        torch.manual_seed(train_config.seed)
+        self.model = PhaseAutoencoder(model_config, dataset.normalizer.mean, dataset.normalizer.std,
+                                      dataset.skeleton)
+
+    def _sample(self, rng: np.random.Generator):
+        items = []
+        for i in rng.choice(len(self.train_clips), self.cfg.batch_size):
+            clip = self.train_clips[int(i)]
+            seg = clip.segments[int(rng.integers(len(clip.segments)))]
+            items.append(crop_around(clip, seg, self.cfg.context))
+        return collate(items)
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        """Val loss and FK RMSE (mm, root-relative) on each val clip's best segment."""
+        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0}
+        n = 0
+        for i in range(0, len(self.val_clips), 64):
+            items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]
+            x, t_s, t_e, lengths, mask = collate(items)
+            pred = self.model(x, t_s, t_e, lengths)
+            parts = reconstruction_loss(self.model, pred, x, mask, self.dataset.layout)
+            for k in totals:
+                if k in parts:
+                    totals[k] += float(parts[k]) * len(items)
+            n += len(items)
+        out = {k: v / max(n, 1) for k, v in totals.items()}
+        out["fk_rmse_mm"] = float(np.sqrt(out["fk"]) * 1000.0)
+        return {f"val_{k}": v for k, v in out.items()}
+
+    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+        x, t_s, t_e, lengths, mask = self._sample(rng)
+        pred = self.model(x, t_s, t_e, lengths)
+        return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout)["loss"]
+
+    def score(self, record: dict) -> float:
+        return record.get("val_loss", record["loss"])
+
+    def summary(self) -> dict:
+        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
+                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
+                "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}
+
+
+def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,
+               evaluation: dict | None = None) -> str:
+    """The checkpoint's ``README.md``."""
+    best = summary.get("best") or {}
+    cfg = summary["model_config"]
+    lines = [
+        "# DiffusionPhase periodic phase autoencoder",
+        "",
+        f"Encoder E and decoder D of paper §3.2: {cfg['num_phases']} phases at the divisors of "
+        f"{cfg['max_frequency']} ({'sin and cos' if cfg['use_cos'] else 'sin only'}, phase model "
+        f"`{cfg['phase_model']}`), linear lead-in / lead-out signals, a {cfg['decoder_layers']}-layer "
+        "1-D convolutional decoder. See `core/autoencoder.py` and `core/phase.py`.",
+        "",
+        LICENCE_NOTE,
+        "",
+        *card_training_lines(summary, dataset, command, config_name),
+        f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f}, "
+        f"FK RMSE {best.get('val_fk_rmse_mm', float('nan')):.1f} mm (root-relative).",
+    ]
+    if evaluation is not None:
+        lines += ["", "## Evaluation (test split)", ""]
+        lines += [f"- {k}: {v}" for k, v in evaluation.items()]
+    lines += ["", "## Files", "", "`config.json` (sizes, feature statistics, skeleton, training summary) and "
+              "`model.safetensors`. Load with `core.autoencoder.PhaseAutoencoder.load(folder)`.", ""]
+    return "\n".join(lines)

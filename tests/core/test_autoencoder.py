@@ -1,0 +1,103 @@
+"""The phase autoencoder: shapes, resampling, period exactness through D, overfitting, checkpoint."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from core.autoencoder import CONFIGS, PhaseAutoencoder, resample_segments
+from core.errors import CheckpointError, MotionError
+from core.phase import periodic_signal
+from core.train.autoencoder import TRAIN_CONFIGS, AutoencoderTraining, collate, reconstruction_loss
+
+TINY = CONFIGS["tiny"]
+
+
+def tiny_model(config=TINY, skeleton=None):
+    torch.manual_seed(0)
+    return PhaseAutoencoder(config, np.zeros(257), np.ones(257), skeleton).eval()
+
+
+def test_resample_segments_by_hand():
+    x = torch.arange(20, dtype=torch.float32)[None, :, None].repeat(2, 1, 3)  # value = frame index
+    out = resample_segments(x, torch.tensor([2, 0]), torch.tensor([10, 19]), 5)
+    torch.testing.assert_close(out[0, :, 0], torch.tensor([2.0, 4.0, 6.0, 8.0, 10.0]))
+    torch.testing.assert_close(out[1, :, 0], torch.tensor([0.0, 4.75, 9.5, 14.25, 19.0]))
+
+
+def test_shapes_and_parameter_ranges():
+    m = tiny_model()
+    x = torch.randn(3, 30, 257)
+    t_s, t_e, T = torch.tensor([0, 5, 10]), torch.tensor([29, 20, 25]), torch.tensor([30, 30, 28])
+    X = m.encode(x, t_s, t_e)
+    assert set(X) == {"a", "p", "o"} and all(v.shape == (3, TINY.num_phases) for v in X.values())
+    assert (X["a"] >= 0).all() and (X["p"] >= -0.5).all() and (X["p"] <= 0.5).all()
+    s = m.signal(X, t_s, t_e, T, 30)
+    assert s.shape == (3, 2 * TINY.num_phases, 30)
+    assert m.decode(s).shape == (3, 30, 257)
+    assert m(x, t_s, t_e, T).shape == (3, 30, 257)
+    with pytest.raises(MotionError, match="257-D"):
+        m.encode(torch.zeros(1, 10, 100), torch.tensor([0]), torch.tensor([9]))
+
+
+def test_ablation_variants_shapes():
+    for cfg in (dataclasses.replace(TINY, use_cos=False), dataclasses.replace(TINY, phase_model="deepphase")):
+        m = tiny_model(cfg)
+        x = torch.randn(2, 24, 257)
+        X = m.encode(x, torch.tensor([2, 3]), torch.tensor([20, 21]))
+        s = m.signal(X, torch.tensor([2, 3]), torch.tensor([20, 21]), torch.tensor([24, 24]), 24)
+        assert s.shape == (2, TINY.num_phases, 24)
+        assert m.decode(s).shape == (2, 24, 257)
+    X = tiny_model(dataclasses.replace(TINY, phase_model="deepphase")).encode(
+        torch.randn(1, 24, 257), torch.tensor([0]), torch.tensor([23]))
+    assert "f" in X and (X["f"] > 0).all()
+
+
+def test_decoding_k_in_1_2_gives_the_motion_of_k_in_0_1():
+    m = tiny_model()
+    X = m.encode(torch.randn(1, 40, 257), torch.tensor([0]), torch.tensor([39]))
+    L = 40  # frames per period
+    k = torch.arange(3 * L, dtype=torch.float32)[None] / L  # k in [0, 3)
+    s = periodic_signal(X["a"], X["p"], X["o"], m.F, k)
+    torch.testing.assert_close(s[..., L:2 * L], s[..., :L], atol=2e-5, rtol=0)  # the signal: float precision
+    with torch.no_grad():
+        out = m.decode(s)  # (1, 3L, D)
+        edge = len(m.decoder.convs) * m.decoder.pad  # frames the end padding can reach
+        torch.testing.assert_close(out[:, L + edge:2 * L], out[:, edge:L], atol=1e-4, rtol=0)
+        # One period decoded with circular padding is exactly the steady state of the long decode.
+        loop = m.decode(s[..., :L], padding="circular")
+        torch.testing.assert_close(loop, out[:, L:2 * L], atol=1e-4, rtol=0)
+
+
+def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=60, batch_size=4, lr=3e-3, val_every=1000)
+    training = AutoencoderTraining(tiny_dataset, TINY, cfg)
+    training.train_clips = training.train_clips[:4]
+    batch = collate([(c.features, *c.segments[0]) for c in training.train_clips])
+    x, t_s, t_e, lengths, mask = batch
+
+    def loss_now():
+        training.model.eval()
+        with torch.no_grad():
+            pred = training.model(x, t_s, t_e, lengths)
+            return float(reconstruction_loss(training.model, pred, x, mask, tiny_dataset.layout)["loss"])
+
+    before = loss_now()
+    training.cfg = dataclasses.replace(cfg, context=1000)
+    list(training.run())
+    assert loss_now() < 0.3 * before
+
+
+def test_checkpoint_round_trip(tmp_path, tiny_dataset):
+    m = PhaseAutoencoder(TINY, tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std, tiny_dataset.skeleton)
+    x = torch.from_numpy(np.array(tiny_dataset.clips("train")[0].features[None]))
+    args = (x, torch.tensor([2]), torch.tensor([x.shape[1] - 3]), torch.tensor([x.shape[1]]))
+    m.save(str(tmp_path / "ae"), card="# card\n")
+    back = PhaseAutoencoder.load(str(tmp_path / "ae"))
+    with torch.no_grad():
+        torch.testing.assert_close(back(*args), m.eval()(*args), atol=0, rtol=0)
+    assert back.skeleton.names == tiny_dataset.skeleton.names and back.config == TINY
+    with pytest.raises(CheckpointError, match="'autoencoder' checkpoint, not 'evaluator'|not 'autoencoder'"):
+        from core.evaluator import Evaluator
+        Evaluator.load(str(tmp_path / "ae"))
