@@ -70,6 +70,14 @@ def train_variant(name: str, overrides: dict, dataset: MotionDataset, steps: int
     return training.model, training.seconds
 
 
+def sixd(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
+    """``(T, J, 3, 3)`` the features' local rotations (root relative to the heading)."""
+    from core.rotations import sixd_to_matrix
+
+    J = dataset.layout.num_joints
+    return sixd_to_matrix(np.asarray(features, np.float64)[:, dataset.layout.slices["rotations"]].reshape(-1, J, 6))
+
+
 def score(model: PhaseAutoencoder, dataset: MotionDataset, evaluator: Evaluator, rounds: int) -> dict:
     clips = dataset.clips("test", mirror=False)
     glob, rel, rot = [], [], []
@@ -81,7 +89,8 @@ def score(model: PhaseAutoencoder, dataset: MotionDataset, evaluator: Evaluator,
         p_true, p_rec = m_true.positions(), m_rec.positions()
         glob.append(np.linalg.norm(p_rec - p_true, axis=-1).mean())
         rel.append(np.linalg.norm((p_rec - p_rec[:, :1]) - (p_true - p_true[:, :1]), axis=-1).mean())
-        rot.append(metrics.rotation_error_deg(m_rec.rotations, m_true.rotations))
+        # Local joint rotations, the root's relative to the heading (the trajectory is in the MPJPE).
+        rot.append(metrics.rotation_error_deg(sixd(rec, dataset), sixd(c.features, dataset)))
 
     def rebuild(clip, start, length):
         base = cache.get(clip.name)
@@ -95,6 +104,7 @@ def score(model: PhaseAutoencoder, dataset: MotionDataset, evaluator: Evaluator,
     m = run.result["metrics"]
     return {"mpjpe_mm": float(np.mean(glob) * 1000), "mpjpe_root_relative_mm": float(np.mean(rel) * 1000),
             "rotation_error_deg": float(np.mean(rot)),
+            "accel_mm": m["accel_mm"], "foot_skate_mm": m["foot_skate_mm"],
             **{k: m[k] for k in ("r_precision_top1", "r_precision_top2", "r_precision_top3", "fid", "fid_test")}}
 
 

@@ -42,9 +42,15 @@ from autoencoder_ablation import score  # noqa: E402
 
 
 def rel_positions(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
-    """``(T, J, 3)`` root-relative positions by FK of the features' rotations."""
-    p = decode(features, dataset.skeleton, dataset.fps).positions()
-    return p - p[:, :1]
+    """``(T, J, 3)`` the pose alone: FK of the features' rotations, root at the origin, in the
+    heading frame (so a turn or the integrated trajectory does not count as a jump)."""
+    from core.rotations import sixd_to_matrix
+    from core.skeleton import forward_kinematics
+
+    J = dataset.layout.num_joints
+    rot = sixd_to_matrix(np.asarray(features, np.float64)[:, dataset.layout.slices["rotations"]].reshape(-1, J, 6))
+    pos, _ = forward_kinematics(dataset.skeleton, rot, np.zeros((len(rot), 3)))
+    return pos
 
 
 def main() -> int:

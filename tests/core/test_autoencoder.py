@@ -101,3 +101,23 @@ def test_checkpoint_round_trip(tmp_path, tiny_dataset):
     with pytest.raises(CheckpointError, match="'autoencoder' checkpoint, not 'evaluator'|not 'autoencoder'"):
         from core.evaluator import Evaluator
         Evaluator.load(str(tmp_path / "ae"))
+
+
+def test_cli_train_autoencoder_and_resume(tiny_cache, tmp_path, capsys):
+    from core.cli import main as cli_main
+
+    out, work = tmp_path / "ae", tmp_path / "work"
+    args = ["train", "autoencoder", "--config", "tiny", "--set", "steps=6", "--set", "val_every=3",
+            "--dataset", tiny_cache, "--out", str(out), "--work", str(work)]
+    assert cli_main(args) == 0
+    card = (out / "README.md").read_text()
+    assert "non-commercial" in card and "--config tiny" in card and "Training time" in card
+    model = PhaseAutoencoder.load(str(out))
+    assert model.config.num_phases == TINY.num_phases and model.meta["training"]["best"]["step"] in (3, 6)
+    # Resuming a finished run trains no further and writes the same weights.
+    before = (out / "model.safetensors").read_bytes()
+    assert cli_main(args) == 0
+    assert (out / "model.safetensors").read_bytes() == before
+    assert "best val loss" in capsys.readouterr().out
+    assert cli_main(["train", "autoencoder", "--config", "huge", "--dataset", tiny_cache]) == 2
+    assert "unknown autoencoder config" in capsys.readouterr().err
