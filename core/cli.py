@@ -86,52 +86,49 @@ def _dataset_meta(dataset) -> dict:
             "format_version": dataset.meta.get("format_version"), "fps": dataset.fps}
 
 
-def _train_evaluator(args: argparse.Namespace) -> int:
+def _run_training(args: argparse.Namespace, kind: str, module, training_cls, summary_keys: tuple[str, ...],
+                  evaluate=None):
+    """Train model ``kind`` by its named config, then save the checkpoint with its model card."""
     from core.checkpoint import shipped
-    from core.train.evaluator import EvaluatorTraining, model_card, named_config
 
-    model_cfg, train_cfg = _split_overrides(*named_config(args.config), args.set)
+    model_cfg, train_cfg = _split_overrides(*module.named_config(args.config), args.set)
     dataset = _dataset(args.dataset)
-    out = args.out or shipped("evaluator")
-    training = EvaluatorTraining(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, "evaluator"))
-    _progress(training.run(), f"training evaluator ({args.config})", unit="step")
+    out = args.out or shipped(kind)
+    training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind))
+    _progress(training.run(), f"training {kind} ({args.config})", unit="step")
     summary = training.summary()
-    evaluation = None
-    if len(dataset.clips("test", mirror=True)) >= 300:  # enough for the protocol (Diversity's 300 pairs)
+    evaluation = evaluate(training.model, dataset) if evaluate is not None else None
+    card = module.model_card(summary, dataset, _command(args, kind), args.config, evaluation)
+    training.model.save(out, card=card, extra={"training": {k: summary[k] for k in summary_keys},
+                                               "dataset": _dataset_meta(dataset)})
+    print(f"{kind}: {out} (best at step {(summary['best'] or {}).get('step')}, {summary['seconds'] / 60:.1f} min)")
+    return summary["best"] or {}
+
+
+def _train_evaluator(args: argparse.Namespace) -> int:
+    from core.train import evaluator as module
+
+    def real_row(model, dataset):
+        if len(dataset.clips("test", mirror=True)) < 300:  # too few for the protocol (Diversity's 300 pairs)
+            return None
         from core.eval import EvalConfig, Evaluation
 
-        run = Evaluation(training.model, dataset, EvalConfig(replications=5))
+        run = Evaluation(model, dataset, EvalConfig(replications=5))
         _progress(run.run(), "Real row (test)", unit="round")
-        evaluation = run.result
-    card = model_card(summary, dataset, _command(args, "evaluator"), args.config, evaluation)
-    training.model.save(out, card=card, extra={
-        "training": {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips", "probe_train_accuracy")},
-        "dataset": _dataset_meta(dataset)})
-    best = summary["best"] or {}
-    print(f"best val R-precision {best.get('r_precision')} at step {best.get('step')}; "
-          f"{summary['seconds'] / 60:.1f} min")
-    print(f"evaluator: {out}")
+        return run.result
+
+    best = _run_training(args, "evaluator", module, module.EvaluatorTraining,
+                         ("best", "seconds", "train_clips", "val_clips", "probe_train_accuracy"), real_row)
+    print(f"best val R-precision {best.get('r_precision')}, val loss {best.get('val_loss')}")
     return 0
 
 
 def _train_autoencoder(args: argparse.Namespace) -> int:
-    from core.checkpoint import shipped
-    from core.train.autoencoder import AutoencoderTraining, model_card, named_config
+    from core.train import autoencoder as module
 
-    model_cfg, train_cfg = _split_overrides(*named_config(args.config), args.set)
-    dataset = _dataset(args.dataset)
-    out = args.out or shipped("autoencoder")
-    training = AutoencoderTraining(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, "autoencoder"))
-    _progress(training.run(), f"training autoencoder ({args.config})", unit="step")
-    summary = training.summary()
-    card = model_card(summary, dataset, _command(args, "autoencoder"), args.config)
-    training.model.save(out, card=card, extra={
-        "training": {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips")},
-        "dataset": _dataset_meta(dataset)})
-    best = summary["best"] or {}
-    print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm) at step "
-          f"{best.get('step')}; {summary['seconds'] / 60:.1f} min")
-    print(f"autoencoder: {out}")
+    best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
+                         ("best", "seconds", "train_clips", "val_clips"))
+    print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
     return 0
 
 

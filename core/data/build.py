@@ -28,7 +28,6 @@ import shutil
 import tempfile
 import time
 import zlib
-from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Iterator

@@ -20,10 +20,10 @@ import torch
 from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
-from core.errors import ConfigError, DatasetError
+from core.errors import DatasetError
 from core.rotations import sixd_to_matrix
 from core.skeleton import forward_kinematics
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
 
 
 @dataclass(frozen=True)
@@ -51,9 +51,8 @@ TRAIN_CONFIGS = {
 
 
 def named_config(name: str) -> tuple[AutoencoderConfig, AutoencoderTrainConfig]:
-    if name not in MODEL_CONFIGS:
-        raise ConfigError(f"unknown autoencoder config {name!r}; choose one of {', '.join(MODEL_CONFIGS)}")
-    return MODEL_CONFIGS[name], TRAIN_CONFIGS[name]
+    """Model and training configs called ``name`` (``tiny``, ``default``, ``paper``)."""
+    return pick_config("autoencoder", name, MODEL_CONFIGS, TRAIN_CONFIGS)
 
 
 def crop_around(clip: Clip, segment: tuple[int, int], context: int) -> tuple[np.ndarray, int, int]:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from core.errors import CheckpointError
+from core.errors import CheckpointError, ConfigError
 
 
 @dataclass(frozen=True)
@@ -36,6 +36,13 @@ class TrainConfig:
     val_every: int = 100
     mirror: bool = True
     seed: int = 0
+
+
+def pick_config(kind: str, name: str, model_configs: dict, train_configs: dict):
+    """``(model_config, train_config)`` called ``name`` for a model ``kind``."""
+    if name not in model_configs:
+        raise ConfigError(f"unknown {kind} config {name!r}; choose one of {', '.join(model_configs)}")
+    return model_configs[name], train_configs[name]
 
 
 def default_work_dir(name: str) -> str:

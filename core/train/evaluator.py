@@ -40,7 +40,7 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
 from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
 
 
 @dataclass(frozen=True)
@@ -74,9 +74,7 @@ TRAIN_CONFIGS = {
 
 def named_config(name: str) -> tuple[EvaluatorConfig, EvaluatorTrainConfig]:
     """Model and training configs called ``name`` (``tiny``, ``default``, ``paper``)."""
-    if name not in MODEL_CONFIGS:
-        raise ConfigError(f"unknown evaluator config {name!r}; choose one of {', '.join(MODEL_CONFIGS)}")
-    return MODEL_CONFIGS[name], TRAIN_CONFIGS[name]
+    return pick_config("evaluator", name, MODEL_CONFIGS, TRAIN_CONFIGS)
 
 
 def label_of(clip: Clip) -> str:

@@ -11,7 +11,7 @@ import torch
 from core.checkpoint import load_checkpoint
 from core.cli import main as cli_main
 from core.eval import EvalConfig, Evaluation, RetrievalGenerator, evaluate, sanity_generators
-from core.evaluator import CONFIGS, Evaluator, EvaluatorConfig, movement_lengths, pad_batch
+from core.evaluator import CONFIGS, Evaluator, movement_lengths, pad_batch
 from core.errors import CheckpointError, ConfigError, GeneratorError, MotionError
 from core.train.evaluator import EvaluatorTraining, TRAIN_CONFIGS, contrastive_loss, label_of, named_config
 
