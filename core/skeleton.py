@@ -372,3 +372,71 @@ def mirror_rotations(skeleton: Skeleton, rotations):
     xp = torch if isinstance(rotations, torch.Tensor) else np
     M = MIRROR if xp is np else torch.as_tensor(MIRROR, dtype=rotations.dtype)
     return M @ rotations[..., perm, :, :] @ M
+
+
+# --- bone twist -------------------------------------------------------------
+
+def twist_axes(skeleton: Skeleton) -> dict[int, np.ndarray]:
+    """Unit bone axis ``(3,)`` of every joint with exactly one child of non-zero length.
+
+    These are the joints whose rest frame can be turned about the bone
+    without moving any joint: the child's offset lies on the axis.
+    """
+    axes = {}
+    for j in range(skeleton.num_joints):
+        kids = skeleton.children(j)
+        if len(kids) == 1 and np.linalg.norm(skeleton.offsets[kids[0]]) > 1e-9:
+            axes[j] = skeleton.offsets[kids[0]] / np.linalg.norm(skeleton.offsets[kids[0]])
+    return axes
+
+
+def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
+    x, y, z = axis
+    K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def twist_angle(rotations: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Twist (radians, in (-π, π]) of ``rotations (..., 3, 3)`` about ``axis``: ``R = swing @ twist``."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(rotations).reshape(-1, 3, 3)).as_quat()  # (N, 4) scipy's x, y, z, w
+    ang = 2 * np.arctan2(q[:, :3] @ axis, q[:, 3])
+    return ((ang + np.pi) % (2 * np.pi) - np.pi).reshape(np.shape(rotations)[:-2])
+
+
+def apply_twist(skeleton: Skeleton, rotations: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Local rotations ``(..., J, 3, 3)`` after turning each joint's rest frame by ``theta[j]`` about its bone.
+
+    With ``T_j`` the turn of joint ``j`` (identity where ``theta`` is 0),
+    ``L'_j = T_parent(j) @ L_j @ T_j^T``: world positions are unchanged, because
+    each ``T_j`` fixes the only child offset of ``j``.
+    """
+    axes = twist_axes(skeleton)
+    J = skeleton.num_joints
+    T = np.stack([_axis_rotation(axes[j], float(theta[j])) if j in axes and theta[j] != 0 else np.eye(3)
+                  for j in range(J)])  # (J, 3, 3)
+    parent_T = np.stack([np.eye(3) if skeleton.parents[j] < 0 else T[skeleton.parents[j]] for j in range(J)])
+    return parent_T @ np.asarray(rotations) @ np.swapaxes(T, -1, -2)
+
+
+def twist_corrections(skeleton: Skeleton, rotations: list[np.ndarray]) -> np.ndarray:
+    """Per-joint turns ``(J,)`` (radians) that leave no constant twist in the rig's local rotations.
+
+    Root to leaves, each joint's turn is the median twist of its local
+    rotation (after its parent's turn) over all frames of ``rotations``
+    (a list of ``(T_i, J, 3, 3)``).  A rest frame that the T-pose alignment
+    left turned about its bone (the zero pose of a Maya rig says nothing
+    about twist) shows as a constant twist undone by the child; this
+    removes it, so mirroring no longer turns one pose into two conventions.
+    """
+    axes = twist_axes(skeleton)
+    R = np.concatenate([np.asarray(r) for r in rotations], axis=0)  # (N, J, 3, 3)
+    theta = np.zeros(skeleton.num_joints)
+    for j in range(skeleton.num_joints):  # parents come before children
+        if j not in axes:
+            continue
+        p = skeleton.parents[j]
+        Tp = _axis_rotation(axes[p], theta[p]) if p in axes and theta[p] != 0 else np.eye(3)
+        theta[j] = float(np.median(twist_angle(Tp @ R[:, j], axes[j])))
+    return theta

@@ -22,6 +22,7 @@ end, so an interrupted or failed build never leaves a half-written cache.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import shutil
@@ -40,9 +41,12 @@ from core.errors import DatasetError, DiffusionPhaseError
 from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_features, round_trip
 from core.motion import Motion
 from core.segments import SegmentConfig, pose_descriptors, primary_segments
-from core.skeleton import Skeleton
+from core.skeleton import Skeleton, apply_twist, twist_corrections
 
-FORMAT_VERSION = 1
+#: 2: local rotations carry the rig's bone-twist corrections (``meta["rig_twist_deg"]``).
+FORMAT_VERSION = 2
+#: How many clips from the start of the source fix the bone-twist corrections.
+TWIST_CLIPS = 32
 
 
 @dataclass(frozen=True)
@@ -95,16 +99,25 @@ def assign_splits(groups: dict[str, list[str]], config: BuildConfig) -> dict[str
     return out
 
 
-def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None) -> dict:
+def _rig_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None) -> Motion:
+    """A clip on the dataset's rig, with the rig's bone-twist corrections applied."""
+    motion = Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit)
+    if rig is not None:
+        if not rig.same_topology(motion.skeleton):
+            raise DatasetError(f"{raw.path}: its skeleton ({motion.skeleton.num_joints} joints "
+                               f"from {motion.skeleton.names[0]!r}) differs from the dataset's "
+                               f"({rig.num_joints} joints); a dataset needs one skeleton")
+        motion = motion.retargeted(rig)
+    if twist is not None:
+        motion = Motion(motion.skeleton, apply_twist(motion.skeleton, motion.rotations, twist),
+                        motion.root_positions, motion.fps)
+    return motion
+
+
+def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None = None) -> dict:
     """Worker: BVH text -> features and per-clip records (or an error record)."""
     try:
-        motion = Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit)
-        if rig is not None:
-            if not rig.same_topology(motion.skeleton):
-                raise DatasetError(f"{raw.path}: its skeleton ({motion.skeleton.num_joints} joints "
-                                   f"from {motion.skeleton.names[0]!r}) differs from the dataset's "
-                                   f"({rig.num_joints} joints); a dataset needs one skeleton")
-            motion = motion.retargeted(rig)
+        motion = _rig_motion(raw, config, rig, twist)
         source_frames, source_fps = motion.num_frames, motion.fps
         motion = motion.resampled(config.fps).canonicalized()
         if motion.seconds < config.min_seconds:
@@ -157,6 +170,7 @@ class DatasetBuild:
         self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
         self.strict = strict
         self.summary: dict = {}
+        self.twist: np.ndarray | None = None
 
     def run(self) -> Iterator[tuple[int, int]]:
         t0 = time.time()
@@ -167,14 +181,16 @@ class DatasetBuild:
         if total == 0:
             raise DatasetError(f"{self.source} holds no BVH files")
         yield 0, total
-        clips = iter_source(self.source, self.config.captions_per_clip)
+        clips = iter(iter_source(self.source, self.config.captions_per_clip))
         results: list[dict] = []
         skipped: list[str] = []
         rig: Skeleton | None = None
         pending: list = []
+        # The first clips fix the rig and its bone-twist corrections, the same for every clip.
+        head = list(itertools.islice(clips, TWIST_CLIPS))
         executor = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
         try:
-            for raw in clips:
+            for raw in itertools.chain(head, clips):
                 if rig is None:
                     try:
                         rig = reference_rig(raw, self.config)
@@ -183,11 +199,12 @@ class DatasetBuild:
                             raise
                         skipped.append(str(e))
                         continue
+                    self.twist = self._twist(head, rig)
                 if executor is None:
-                    results.append(_convert(raw, self.config, rig))
+                    results.append(_convert(raw, self.config, rig, self.twist))
                     yield len(results) + len(skipped), total
                 else:
-                    pending.append(executor.submit(_convert, raw, self.config, rig))
+                    pending.append(executor.submit(_convert, raw, self.config, rig, self.twist))
                     while len(pending) > 4 * self.workers:
                         results.append(pending.pop(0).result())
                         yield len(results) + len(skipped), total
@@ -211,6 +228,18 @@ class DatasetBuild:
         good.sort(key=lambda r: r["name"])
         self._write(good, skipped, rig, time.time() - t0)
         yield total, total
+
+    def _twist(self, head: list[RawClip], rig: Skeleton) -> np.ndarray:
+        """Bone-twist corrections ``(J,)`` of the rig, from the usable clips among ``head``."""
+        rotations = []
+        for raw in head:
+            try:
+                rotations.append(_rig_motion(raw, self.config, rig, None).rotations)
+            except DiffusionPhaseError:
+                continue
+        if not rotations:
+            return np.zeros(rig.num_joints)
+        return twist_corrections(rig, rotations)
 
     def _write(self, good: list[dict], skipped: list[str], rig: Skeleton, seconds: float) -> None:
         config = self.config
@@ -238,6 +267,8 @@ class DatasetBuild:
             "source_sha256": _sha256(self.source),
             "fps": config.fps,
             "skeleton": rig.to_dict(),
+            "rig_twist_deg": [round(float(np.degrees(t)), 4) for t in
+                              (self.twist if self.twist is not None else np.zeros(rig.num_joints))],
             "layout": layout.to_dict(),
             "config": asdict(config),
             "summary": self.summary,

@@ -118,3 +118,31 @@ def test_mirror_rotations_mirror_positions():
     P, _ = forward_kinematics(rig, R, root)
     Pm, _ = forward_kinematics(rig, mirror_rotations(rig, R), root @ MIRROR)
     np.testing.assert_allclose(Pm, (P @ MIRROR)[:, rig.mirror_map()], atol=1e-9)
+
+
+def test_twist_corrections_remove_a_constant_bone_twist_and_keep_positions():
+    from core.skeleton import _axis_rotation, apply_twist, forward_kinematics, twist_angle, twist_axes, \
+        twist_corrections
+
+    rig, _ = to_tpose_rig(synth.bandai_skeleton())
+    axes = twist_axes(rig)
+    rng = np.random.default_rng(0)
+    T, J = 30, rig.num_joints
+    from scipy.spatial.transform import Rotation
+    rot = Rotation.from_rotvec(0.2 * rng.standard_normal((T * J, 3))).as_matrix().reshape(T, J, 3, 3)
+    j = rig.index("Spine")
+    assert j in axes
+    c = rig.children(j)[0]
+    # Turn j's rest frame by 70 degrees about its bone, and let its child undo it: same positions.
+    Tw = _axis_rotation(axes[j], np.deg2rad(70.0))
+    twisted = rot.copy()
+    twisted[:, j] = rot[:, j] @ Tw
+    twisted[:, c] = Tw.T @ rot[:, c]
+    p0, _ = forward_kinematics(rig, rot, np.zeros((T, 3)))
+    p1, _ = forward_kinematics(rig, twisted, np.zeros((T, 3)))
+    np.testing.assert_allclose(p1, p0, atol=1e-9)
+    theta = twist_corrections(rig, [twisted])
+    fixed = apply_twist(rig, twisted, theta)
+    np.testing.assert_allclose(forward_kinematics(rig, fixed, np.zeros((T, 3)))[0], p0, atol=1e-9)
+    assert abs(np.degrees(np.median(twist_angle(fixed[:, j], axes[j])))) < 3.0
+    assert abs(np.degrees(np.median(twist_angle(twisted[:, j], axes[j]))) - 70.0) < 5.0
