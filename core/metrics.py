@@ -231,8 +231,8 @@ def joint_acceleration_mm(positions: np.ndarray) -> float:
 
     Args:
         positions: ``(T, J, 3)`` world positions (m); joint 0 is the root.
-    The evaluator's embedding barely reacts to high-frequency noise (a 7x rise
-    of this number moves FID by a few percent), so the protocol reports it beside FID.
+    The evaluator's embedding barely reacts to high-frequency noise (jitter that
+    raises this number 6.6 times leaves FID unchanged), so the protocol reports it beside FID.
     """
     p = np.asarray(positions, np.float64)
     if len(p) < 3:
