@@ -104,11 +104,7 @@ class AutoencoderTraining(Trainer):
 
     def __init__(self, dataset: MotionDataset, model_config: AutoencoderConfig,
                  train_config: AutoencoderTrainConfig, resume_path: str | None = None):
-        self.dataset = dataset
-        self.mcfg = model_config
-        self.cfg = train_config
-        super().__init__()
-        self.resume_path = resume_path
+        super().__init__(dataset, model_config, train_config, resume_path)
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
         self.val_clips = dataset.clips("val", mirror=False)
         if train_config.val_clips:

@@ -115,7 +115,11 @@ class Trainer:
     cfg: object
     resume_path: str | None = None
 
-    def __init__(self) -> None:
+    def __init__(self, dataset=None, model_config=None, train_config=None, resume_path: str | None = None) -> None:
+        self.dataset = dataset
+        self.mcfg = model_config
+        self.cfg = train_config
+        self.resume_path = resume_path
         self.history: list[dict] = []
         self.best: dict | None = None
         self.seconds = 0.0

@@ -169,11 +169,7 @@ class EvaluatorTraining(Trainer):
 
     def __init__(self, dataset: MotionDataset, model_config: EvaluatorConfig, train_config: EvaluatorTrainConfig,
                  resume_path: str | None = None, text_encoder=None):
-        self.dataset = dataset
-        self.mcfg = model_config
-        self.cfg = train_config
-        super().__init__()
-        self.resume_path = resume_path
+        super().__init__(dataset, model_config, train_config, resume_path)
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
         self.val_clips = dataset.clips("val", mirror=train_config.mirror)
         if not self.train_clips:
