@@ -56,6 +56,9 @@ class AutoencoderConfig:
         encoder_width, encoder_layers: the MLP.
         decoder_width, decoder_layers, kernel_size: the convolutional decoder.
         fk_weight: ``λ`` of Eq. 4 (positions in metres).
+        velocity_weight: weight of our addition to Eq. 4, the MSE of frame-to-frame joint
+            displacements (metres); it penalises decoder jitter, which the position term
+            barely sees (0 gives the paper's loss).
     """
 
     num_phases: int = 128
@@ -70,6 +73,7 @@ class AutoencoderConfig:
     decoder_layers: int = 4
     kernel_size: int = 5
     fk_weight: float = 50.0
+    velocity_weight: float = 1000.0
 
     def __post_init__(self):
         if self.phase_model not in ("fixed", "deepphase"):

@@ -75,7 +75,7 @@ def save_checkpoint(folder: str | os.PathLike, kind: str, config: dict[str, Any]
 
 
 def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """``(config, tensors)`` of the checkpoint in ``folder``.
+    """``(config, tensors)`` of the checkpoint in ``folder``; ``config["weights_sha256"]`` is added.
 
     Raises:
         CheckpointError: the folder or a file is missing, unreadable, or holds
@@ -107,7 +107,19 @@ def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any
         tensors = load_file(w_path)
     except (SafetensorError, OSError, ValueError) as err:
         raise CheckpointError(f"{w_path} cannot be read ({err}); the checkpoint is corrupt") from None
+    meta["weights_sha256"] = weights_sha256(folder)
     return meta, tensors
+
+
+def weights_sha256(folder: str | os.PathLike) -> str:
+    """sha256 of a checkpoint's weights file: what models trained on top of it record."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(os.path.join(os.fspath(folder), WEIGHTS_FILE), "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def config_from_dict(cls, data: dict[str, Any]):

@@ -2,7 +2,10 @@
 
 ``python -m core data build``          build the dataset cache
 ``python -m core train evaluator``     train the evaluator (suppl. C)
+``python -m core train autoencoder``   train the phase autoencoder (§3.2)
+``python -m core train diffusion``     train the phase diffusion (§3.3)
 ``python -m core eval real``           the "Real" row of Table 1 on the test split
+``python -m core generate PROMPT``     make a motion (BVH / npz, preview PNG / GIF)
 """
 
 from __future__ import annotations
@@ -87,20 +90,24 @@ def _dataset_meta(dataset) -> dict:
 
 
 def _run_training(args: argparse.Namespace, kind: str, module, training_cls, summary_keys: tuple[str, ...],
-                  evaluate=None):
-    """Train model ``kind`` by its named config, then save the checkpoint with its model card."""
+                  evaluate=None, training_kwargs: dict | None = None, extra: dict | None = None):
+    """Train model ``kind`` by its named config, then save the checkpoint with its model card.
+
+    ``training_kwargs`` go to ``training_cls``; ``extra`` entries are added to ``config.json``.
+    """
     from core.checkpoint import shipped
 
     model_cfg, train_cfg = _split_overrides(*module.named_config(args.config), args.set)
     dataset = _dataset(args.dataset)
     out = args.out or shipped(kind)
-    training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind))
+    training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind),
+                            **(training_kwargs or {}))
     _progress(training.run(), f"training {kind} ({args.config})", unit="step")
     summary = training.summary()
     evaluation = evaluate(training.model, dataset) if evaluate is not None else None
     card = module.model_card(summary, dataset, _command(args, kind), args.config, evaluation)
     training.model.save(out, card=card, extra={"training": {k: summary[k] for k in summary_keys},
-                                               "dataset": _dataset_meta(dataset)})
+                                               "dataset": _dataset_meta(dataset), **(extra or {})})
     print(f"{kind}: {out} (best at step {(summary['best'] or {}).get('step')}, {summary['seconds'] / 60:.1f} min)")
     return summary["best"] or {}
 
@@ -129,6 +136,20 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
                          ("best", "seconds", "train_clips", "val_clips"))
     print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
+    return 0
+
+
+def _train_diffusion(args: argparse.Namespace) -> int:
+    from core.autoencoder import PhaseAutoencoder
+    from core.checkpoint import shipped
+    from core.train import diffusion as module
+
+    autoencoder = PhaseAutoencoder.load(args.autoencoder or shipped("autoencoder"))
+    best = _run_training(args, "diffusion", module, module.DiffusionTraining,
+                         ("best", "seconds", "train_clips", "val_clips", "train_segments"),
+                         training_kwargs={"autoencoder": autoencoder, "text_weights": args.clip_weights},
+                         extra={"autoencoder_sha256": autoencoder.meta["weights_sha256"]})
+    print(f"best val loss {best.get('val_loss')} (latent {best.get('val_latent')}, motion {best.get('val_motion')})")
     return 0
 
 
@@ -173,6 +194,76 @@ def _eval_real(args: argparse.Namespace) -> int:
     return 0
 
 
+def parse_segment(text: str, default_seconds: float | None = None):
+    """``"PROMPT:SECONDS"`` → ``(prompt, seconds)`` (the seconds may be left to ``default_seconds``)."""
+    from core.errors import SynthesisError
+
+    prompt, sep, tail = text.rpartition(":")
+    if sep:
+        try:
+            return prompt, float(tail)
+        except ValueError:
+            pass
+    if default_seconds is None:
+        raise SynthesisError(f"a segment is PROMPT:SECONDS, e.g. 'walk forward:6', got {text!r}")
+    return text, float(default_seconds)
+
+
+OUTPUT_TYPES = (".bvh", ".npz")
+PREVIEW_TYPES = (".png", ".gif")
+
+
+def _generate(args: argparse.Namespace) -> int:
+    import os
+
+    from core.errors import SynthesisError
+    from core.generator import PhaseGenerator
+    from core.synthesis import Segment, Synthesis
+
+    pairs = [(args.prompt, 10.0 if args.seconds is None else args.seconds)] if args.prompt is not None else []
+    pairs += [parse_segment(t, args.seconds) for t in args.segment]
+    if not pairs:
+        raise SynthesisError('give a prompt, e.g. python -m core generate "a person walks forward" --seconds 10, '
+                             'or --segment "walk forward:6" --segment "wave:4"')
+    if args.loop and len(pairs) > 1:
+        raise SynthesisError("--loop makes one segment loop; a chain of prompts cannot end where it began")
+    for path, kinds in [(args.out, OUTPUT_TYPES)] + [(p, PREVIEW_TYPES) for p in args.preview]:
+        if os.path.splitext(path)[1].lower() not in kinds:
+            raise SynthesisError(f"{path}: the file type must be one of {', '.join(kinds)}")
+    segments = [Segment(p, s, args.mode, args.loop, args.cycle) for p, s in pairs]
+    generator = PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
+                                       text_weights=args.clip_weights)
+    run = Synthesis(generator, segments, fps=args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend)
+    _progress(run.run(), "generating", unit="sample")
+    result = run.result
+    motion = result.motion
+    tmp = args.out + ".tmp" + os.path.splitext(args.out)[1]
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    try:
+        if args.out.lower().endswith(".bvh"):
+            motion.write_bvh(tmp, unit=args.unit)
+        else:
+            motion.save_npz(tmp)
+        os.replace(tmp, args.out)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    from core.preview import animation, filmstrip
+
+    for path in args.preview:
+        title = " / ".join(s.prompt for s in segments)
+        if path.lower().endswith(".gif"):
+            animation(motion, path, title=None)
+        else:
+            filmstrip(motion, path, frames=8, title=f"{title} (seed {args.seed})")
+    for s in result.segments:
+        print(f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  {s['mode']}"
+              f"{' loop' if s['loop'] else ''}  {s['prompt']!r}")
+    print(f"{args.out}: {motion.num_frames} frames at {motion.fps:g} fps ({motion.seconds:.2f} s)"
+          + "".join(f", {p}" for p in args.preview))
+    return 0
+
+
 def _train_arguments(p: argparse.ArgumentParser, kind: str) -> None:
     p.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -205,6 +296,35 @@ def build_parser() -> argparse.ArgumentParser:
     ta = train.add_parser("autoencoder", help="the periodic phase autoencoder (paper 3.2)")
     _train_arguments(ta, "autoencoder")
     ta.set_defaults(func=_train_autoencoder)
+    td = train.add_parser("diffusion", help="the text- and pose-conditioned phase diffusion (paper 3.3)")
+    _train_arguments(td, "diffusion")
+    td.add_argument("--autoencoder", help="frozen autoencoder checkpoint (default: models/autoencoder)")
+    td.add_argument("--clip-weights", help="ViT-B/32 weights file, for --set text_encoder=clip (config paper)")
+    td.set_defaults(func=_train_diffusion)
+
+    g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
+    g.add_argument("prompt", nargs="?", help='what the character does, e.g. "a person walks forward"')
+    g.add_argument("--seconds", type=float, default=None,
+                   help="length of the prompt (default 10), and of --segment items that give none")
+    g.add_argument("--segment", action="append", default=[], metavar="PROMPT:SECONDS",
+                   help='a segment of a chain, e.g. --segment "walk forward:6" --segment "wave both hands:4"')
+    g.add_argument("--mode", choices=["repeat", "generate"], default="repeat",
+                   help="repeat one sample's period (default) or sample each period anew")
+    g.add_argument("--loop", action="store_true", help="make the motion a seamless loop (one segment)")
+    g.add_argument("--cycle", type=float, default=None, help="seconds per period (default: predicted from the text)")
+    g.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
+    g.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
+    g.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
+    g.add_argument("--out", required=True, help="output file: .bvh or .npz")
+    g.add_argument("--unit", choices=["m", "cm"], default="cm", help="BVH length unit (default cm)")
+    g.add_argument("--preview", action="append", default=[], metavar="FILE",
+                   help="also draw the skeleton: a filmstrip .png or an animated .gif (repeatable)")
+    g.add_argument("--diffusion", help="diffusion checkpoint folder (default: models/diffusion)")
+    g.add_argument("--autoencoder", help="autoencoder checkpoint folder (default: models/autoencoder)")
+    g.add_argument("--clip-weights", help="ViT-B/32 weights file, for a model trained with the clip encoder")
+    g.set_defaults(func=_generate)
 
     ev = sub.add_parser("eval", help="evaluate motion").add_subparsers(dest="eval_command", required=True)
     er = ev.add_parser("real", help='the "Real" row of Table 1, probe accuracies and metric checks')

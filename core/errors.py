@@ -66,3 +66,7 @@ class MetricError(DiffusionPhaseError):
 
 class GeneratorError(DiffusionPhaseError):
     """A motion generator under evaluation returned something unusable."""
+
+
+class SynthesisError(DiffusionPhaseError):
+    """A motion request cannot be made: no segments, a bad length, frame rate or mode."""

@@ -62,3 +62,52 @@ def filmstrip(motion: Motion, path: str | os.PathLike, frames: int = 8, title: s
     fig.savefig(path, dpi=70)
     plt.close(fig)
     return path
+
+
+def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, max_frames: int = 240,
+              title: str | None = None) -> str:
+    """An animated GIF of the skeleton (3/4 view, following the root); returns its path.
+
+    The motion is played at its own speed with at most ``max_fps`` pictures a
+    second and ``max_frames`` pictures in all (longer motions are sampled more sparsely).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    P = motion.positions()  # (T, J, 3)
+    T = len(P)
+    stride = max(1, int(np.ceil(motion.fps / max_fps)), int(np.ceil(T / max_frames)))
+    picks = np.arange(0, T, stride)
+    bones = _bones(motion)
+    side = [joint_side(n) for n in motion.skeleton.names]
+    lo, hi = P[..., 1].min(), P[..., 1].max()
+    fig = plt.figure(figsize=(3.2, 3.6), dpi=70)
+    ax = fig.add_subplot(1, 1, 1)
+    images = []
+    for f in picks:
+        ax.cla()
+        pose = P[f] - [P[f, 0, 0], 0, P[f, 0, 2]]
+        for a, b in bones:
+            color = {1: "tab:red", -1: "tab:blue", 0: "black"}[side[b]]
+            ax.plot([pose[a, 0] + 0.35 * pose[a, 2], pose[b, 0] + 0.35 * pose[b, 2]],
+                    [pose[a, 1], pose[b, 1]], color=color, lw=2)
+        ax.axhline(0.0, color="0.8", lw=1)
+        ax.set_xlim(-0.9, 0.9)
+        ax.set_ylim(min(lo, 0.0) - 0.05, hi + 0.1)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(f"{title + '  ' if title else ''}{f / motion.fps:.2f} s", fontsize=7)
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]).convert("P"))
+    plt.close(fig)
+    path = os.fspath(path)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = path + ".tmp.gif"
+    images[0].save(tmp, save_all=True, append_images=images[1:], loop=0,
+                   duration=max(20, int(round(1000 * stride / motion.fps))))
+    os.replace(tmp, path)
+    return path

@@ -1,17 +1,31 @@
 #!/usr/bin/env bash
 # Create (or update) the project's virtual environment in .venv.
 # Idempotent: a second run with nothing to change takes a few seconds.
+#
+#   bash scripts/setup_env.sh          # .venv from requirements.txt (everything the product needs)
+#   bash scripts/setup_env.sh --clip   # also .venv-clip from requirements-clip.txt: the optional
+#                                      # CLIP text encoder (open_clip needs torchvision, which does
+#                                      # not load beside the main venv's CPU torch)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3.11}
-if [ ! -x .venv/bin/python ]; then
-  "$PY" -m venv .venv
-fi
-stamp=.venv/.requirements.sha
-want=$(sha256sum requirements.txt | cut -d' ' -f1)
-if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  .venv/bin/python -m pip install --quiet --disable-pip-version-check -r requirements.txt 2>&1 \
-    | grep -v "is ignored: it is neither a file nor a directory" || true
-  .venv/bin/python -c "import bpy, torch, roma, numpy, scipy" 
-  echo "$want" > "$stamp"
+
+make_venv() {  # make_venv DIR REQUIREMENTS CHECK_IMPORTS
+  local dir=$1 req=$2 check=$3
+  if [ ! -x "$dir/bin/python" ]; then
+    "$PY" -m venv "$dir"
+  fi
+  local stamp=$dir/.requirements.sha want
+  want=$(sha256sum "$req" | cut -d' ' -f1)
+  if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+    "$dir/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" 2>&1 \
+      | grep -v "is ignored: it is neither a file nor a directory" || true
+    "$dir/bin/python" -c "import $check"
+    echo "$want" > "$stamp"
+  fi
+}
+
+make_venv .venv requirements.txt "bpy, torch, roma, numpy, scipy"
+if [ "${1:-}" = "--clip" ]; then
+  make_venv .venv-clip requirements-clip.txt "torch, torchvision, open_clip, numpy, scipy"
 fi

@@ -6,7 +6,9 @@ lead-out.  The encoder sees the segment, the decoder reconstructs the whole
 crop from the signal (periodic in the segment, linear outside), and the
 loss is Eq. 4: masked MSE on normalised features plus ``fk_weight`` times
 the MSE of root-relative joint positions (metres) from forward kinematics
-of the decoded rotations.
+of the decoded rotations, plus (our addition) ``velocity_weight`` times the
+MSE of their frame-to-frame displacements, which keeps the decoder from
+adding jitter the position term hardly notices.
 """
 
 from __future__ import annotations
@@ -93,9 +95,16 @@ def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: tor
             pos, _ = forward_kinematics(model.skeleton, rot, torch.zeros(*f.shape[:2], 3))
             return pos  # (B, T, J, 3), root at the origin, heading frame
 
-        fk = (((positions(pred) - positions(target)) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
+        p_pred, p_true = positions(pred), positions(target)
+        fk = (((p_pred - p_true) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
         out["fk"] = fk
         out["loss"] = feat + model.config.fk_weight * fk
+        if model.config.velocity_weight > 0 and pred.shape[1] > 1:
+            pair = m[:, 1:] * m[:, :-1]  # (B, T - 1, 1): both frames real
+            dv = (p_pred[:, 1:] - p_pred[:, :-1]) - (p_true[:, 1:] - p_true[:, :-1])
+            vel = ((dv ** 2).sum(-1) * pair).sum() / (pair.sum() * J).clamp(min=1)
+            out["velocity"] = vel
+            out["loss"] = out["loss"] + model.config.velocity_weight * vel
     return out
 
 
@@ -126,7 +135,7 @@ class AutoencoderTraining(Trainer):
     @torch.no_grad()
     def validate(self) -> dict:
         """Val loss and FK RMSE (mm, root-relative) on each val clip's best segment."""
-        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0}
+        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0, "velocity": 0.0}
         n = 0
         for i in range(0, len(self.val_clips), 64):
             items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]

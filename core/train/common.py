@@ -134,6 +134,9 @@ class Trainer:
         """Lower is better; the default is the mean training loss since the last validation."""
         return record["loss"]
 
+    def after_step(self, step: int) -> None:
+        """Called after every optimiser step (``step`` counts from 1), e.g. to update an EMA."""
+
     def finish(self) -> None:
         """Called once with the best weights loaded."""
 
@@ -165,6 +168,7 @@ class Trainer:
             opt.step()
             running.append(loss.item())
             step += 1
+            self.after_step(step)
             if step % cfg.val_every == 0 or step == cfg.steps:
                 self.model.eval()
                 with torch.no_grad():

@@ -1,0 +1,125 @@
+"""Prompt → motion with the shipped models: diffusion samples ``X``, the frozen decoder plays it.
+
+:class:`PhaseGenerator` is the one object the evaluation, the benchmarks and
+the synthesizer (:mod:`core.synthesis`) sample through.  One period of the
+sampled phases is ``cycle`` seconds long (the prompt's predicted cycle unless
+given); longer motions repeat it by letting ``k`` run past 1 (§3.4,
+Repetition mode).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from core.autoencoder import PhaseAutoencoder
+from core.diffusion import PhaseDiffusion, check_compatible, latent_signal
+from core.errors import ConfigError
+from core.text import check_prompt, text_encoder
+
+
+class PhaseGenerator:
+    """Sampling with a diffusion model and the autoencoder it was trained on.
+
+    Args:
+        diffusion, autoencoder: loaded models (see :meth:`shipped`).
+        fps: the frame rate of the features (the dataset's; 20 for the shipped models).
+        guidance, steps, sampler: sampling defaults (None: the diffusion config's).
+        text_weights: weights file of a text encoder that takes one (``clip``).
+    """
+
+    def __init__(self, diffusion: PhaseDiffusion, autoencoder: PhaseAutoencoder, fps: float = 20.0,
+                 guidance: float | None = None, steps: int | None = None, sampler: str = "ddim",
+                 text_weights: str | None = None):
+        check_compatible(diffusion, autoencoder)
+        self.diffusion = diffusion.eval()
+        self.autoencoder = autoencoder.eval()
+        self.text = text_encoder(diffusion.config.text_encoder, text_weights)
+        self.fps = float(fps)
+        self.guidance = diffusion.config.guidance if guidance is None else float(guidance)
+        self.steps = steps
+        self.sampler = sampler
+
+    @classmethod
+    def shipped(cls, diffusion: str | None = None, autoencoder: str | None = None, **kw) -> "PhaseGenerator":
+        """The generator of the shipped checkpoints (or the folders given)."""
+        from core.checkpoint import shipped
+
+        d = PhaseDiffusion.load(diffusion or shipped("diffusion"))
+        a = PhaseAutoencoder.load(autoencoder or shipped("autoencoder"))
+        fps = float((d.meta.get("dataset") or {}).get("fps") or 20.0)
+        return cls(d, a, fps=fps, **kw)
+
+    # --- pieces ---------------------------------------------------------------------
+    def embed(self, prompts: Sequence[str]) -> torch.Tensor:
+        """Text embeddings ``(B, text_dim)``; empty prompts raise :class:`PromptError`."""
+        return self.text.encode([check_prompt(p) for p in prompts])
+
+    def predicted_cycle(self, prompts: Sequence[str]) -> np.ndarray:
+        """The typical cycle length in seconds ``(B,)`` the model predicts for each prompt."""
+        return self.diffusion.predict_cycle(self.embed(prompts)).numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def latents(self, prompts: Sequence[str], seeds: Sequence[int], cycle: Sequence[float] | None = None,
+                pose: torch.Tensor | None = None, guidance: float | None = None,
+                progress=None) -> tuple[torch.Tensor, np.ndarray]:
+        """Sample ``z (B, 3, M)`` and return it with the cycle lengths (seconds) it was conditioned on.
+
+        Args:
+            prompts, seeds: one per sample; sample ``i`` depends only on its own seed.
+            cycle: seconds per period (default: :meth:`predicted_cycle`).
+            pose: ``(B, D)`` unnormalised start poses (features), or None.
+        """
+        if len(prompts) != len(seeds):
+            raise ConfigError(f"{len(prompts)} prompts but {len(seeds)} seeds")
+        text = self.embed(prompts)
+        cyc = self.diffusion.predict_cycle(text) if cycle is None else torch.as_tensor(
+            np.asarray(cycle, np.float64), dtype=torch.float32)
+        if torch.any(~torch.isfinite(cyc)) or torch.any(cyc * self.fps < 2):
+            raise ConfigError(f"a cycle must last at least 2 frames ({2 / self.fps:.2f} s at {self.fps:g} fps)")
+        M = self.diffusion.config.num_phases
+        noise = torch.stack([torch.randn(3, M, generator=torch.Generator().manual_seed(int(s))) for s in seeds])
+        norm_pose = None if pose is None else self.autoencoder.normalize(torch.as_tensor(pose, dtype=torch.float32))
+        z = self.diffusion.sample(text, cyc, pose=norm_pose, guidance=self.guidance if guidance is None else guidance,
+                                  steps=self.steps, sampler=self.sampler, noise=noise,
+                                  generator=torch.Generator().manual_seed(int(seeds[0]) if len(seeds) else 0),
+                                  progress=progress)
+        return z, cyc.numpy().astype(np.float64)
+
+    @torch.no_grad()
+    def decode(self, z: torch.Tensor, cycle_seconds: np.ndarray, frames: int, offset: float = 0.0,
+               step: float = 1.0, loop: bool = False) -> torch.Tensor:
+        """Features ``(B, frames, D)`` of latents repeated from ``k = offset`` (frame units of ``step``).
+
+        Frame ``n`` is at ``k = (offset + n * step) / cycle_frames``; ``loop=True`` pads the
+        decoder circularly (for a whole number of periods, so the end flows into the start).
+        """
+        if frames < 1:
+            raise ConfigError(f"need at least 1 frame, got {frames}")
+        ae = self.autoencoder
+        cyc = torch.as_tensor(np.asarray(cycle_seconds, np.float64) * self.fps)
+        t = offset + step * torch.arange(frames, dtype=torch.float64)[None, :]
+        k = t / cyc[:, None]
+        s = latent_signal(z, ae.F, k, ae.config.use_cos)
+        return ae.decode(s, padding="circular" if loop else "replicate")
+
+    # --- the core.eval generator protocol ---------------------------------------------
+    def __call__(self, prompt: str, length: int, seed: int) -> np.ndarray:
+        return self.generate_batch([prompt], [length], [seed])[0]
+
+    def generate_batch(self, prompts: Sequence[str], lengths: Sequence[int], seeds: Sequence[int],
+                       chunk: int = 64) -> list[np.ndarray]:
+        """``(length, D)`` features per prompt, in batches of ``chunk`` (no start pose)."""
+        out: list[np.ndarray] = []
+        for i in range(0, len(prompts), chunk):
+            p, n, s = prompts[i:i + chunk], lengths[i:i + chunk], seeds[i:i + chunk]
+            z, cyc = self.latents(p, s)
+            part: dict[int, np.ndarray] = {}
+            for length in sorted(set(int(x) for x in n)):  # decode each length whole: the end pads alike
+                rows = [j for j in range(len(p)) if int(n[j]) == length]
+                feats = self.decode(z[rows], cyc[rows], length)
+                part.update({j: feats[r].numpy() for r, j in enumerate(rows)})
+            out += [part[j] for j in range(len(p))]
+        return out

@@ -1,0 +1,337 @@
+"""The phase synthesizer (paper §3.4, suppl. B): any length, loops, chained prompts, any frame rate.
+
+A request is a list of :class:`Segment` (prompt, seconds, mode, loop).  It is
+turned into *pieces*: latents ``z`` with a start time and a cycle length.
+
+* ``repeat`` mode: one piece per segment; ``k`` runs past 1 and the period
+  repeats for as long as the segment lasts.
+* ``generate`` mode: one piece per period, each a new diffusion sample.
+
+Every piece after the first is conditioned on the pose the previous piece
+ends in (§3.4), so it starts where the last one stopped; across each join the
+two pieces' *signals* are cross-faded over ``blend`` seconds and the decoder
+turns the blended signal into motion (the paper's motion blending: "query two
+sets of phases that can be blended").  The whole timeline is decoded as one
+signal, so the root trajectory and facing, integrated from the decoded
+velocities, carry over every join: there is nothing to teleport or snap.
+
+**Loops.**  A looping segment gets a cycle that divides its length, so its
+signal is exactly periodic over the clip; the decoder runs over margins of
+the signal's own continuation on both sides, so the last frame flows into
+the first exactly as any frame into the next.
+
+**Frame rate** (suppl. B).  The decoder works at the model's rate (20 fps).
+For a target rate the signal is sampled ``Q`` times as densely, split into
+``Q`` base-rate signal sets (offsets ``0, 1/Q, ...``), each decoded, and the
+results interleaved; ``Q`` is the denominator of ``base / fps`` (24 fps:
+``Q = 6``, 25: 5, 30: 3, 60: 3), and rates with no small ``Q`` are read off a
+12-times dense grid by linear interpolation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from fractions import Fraction
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+
+from core.diffusion import latent_signal
+from core.errors import SynthesisError
+from core.features import decode, encode, layout_for
+from core.generator import PhaseGenerator
+from core.motion import Motion
+from core.text import check_prompt
+
+MAX_SECONDS = 3600.0
+MAX_FPS = 240.0
+MODES = ("repeat", "generate")
+#: Base frames of the signal's continuation decoded beyond each end (over the decoder's reach).
+MARGIN = 16
+#: Densest grid used for frame rates with no small exact factor.
+MAX_DENSITY = 12
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One prompt on the timeline.
+
+    Attributes:
+        prompt: what the character does.
+        seconds: how long (> 0).
+        mode: ``"repeat"`` (one sample, repeated) or ``"generate"`` (a new sample each period).
+        loop: make the segment a whole number of periods (a seamless loop when it is the
+            whole clip); repeat mode only.
+        cycle: seconds per period (None: the model's prediction for the prompt).
+    """
+
+    prompt: str
+    seconds: float
+    mode: str = "repeat"
+    loop: bool = False
+    cycle: float | None = None
+
+
+@dataclass
+class Piece:
+    """Latent ``z (3, M)`` playing from base frame ``start`` for ``frames`` base frames at ``cycle`` base frames a period."""
+
+    segment: int
+    z: torch.Tensor
+    start: float
+    frames: float
+    cycle: float
+
+
+@dataclass
+class SynthesisResult:
+    """What :class:`Synthesis` made.
+
+    Attributes:
+        motion: local rotations and root trajectory at ``fps`` (positions: ``motion.positions()``).
+        features: ``(T, D)`` features at ``fps`` (velocities per output frame).
+        segments: per segment: ``start_frame``, ``frames``, ``cycle_s``, ``periods``, ``pieces``.
+        pieces: the sampled latents, in order.
+    """
+
+    motion: Motion
+    features: np.ndarray
+    fps: float
+    segments: list[dict]
+    pieces: list[Piece] = field(repr=False)
+
+
+def _as_segment(seg) -> Segment:
+    if isinstance(seg, Segment):
+        return seg
+    if isinstance(seg, dict):
+        return Segment(**seg)
+    return Segment(*seg)
+
+
+def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> list[Segment]:
+    """Validate a whole request before any work; :class:`SynthesisError` / :class:`PromptError` say what is wrong."""
+    try:
+        segs = [_as_segment(s) for s in segments]
+    except TypeError as err:
+        raise SynthesisError(f"a segment is (prompt, seconds[, mode, loop, cycle]): {err}") from None
+    if not segs:
+        raise SynthesisError("no segments: give at least one (prompt, seconds)")
+    if not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0 or fps > MAX_FPS:
+        raise SynthesisError(f"the frame rate must be above 0 and at most {MAX_FPS:g} fps, got {fps}")
+    total = 0.0
+    out = []
+    for i, s in enumerate(segs):
+        where = f"segment {i + 1}"
+        prompt = check_prompt(s.prompt)
+        if not isinstance(s.seconds, (int, float)) or not math.isfinite(s.seconds) or s.seconds <= 0:
+            raise SynthesisError(f"{where} ({prompt!r}) must last more than 0 seconds, got {s.seconds}")
+        if s.mode not in MODES:
+            raise SynthesisError(f"{where}: mode must be one of {', '.join(MODES)}, not {s.mode!r}")
+        if s.loop and s.mode != "repeat":
+            raise SynthesisError(f"{where}: a loop repeats one sample, so it needs mode 'repeat'")
+        if s.cycle is not None and (not math.isfinite(s.cycle) or s.cycle * base_fps < 2):
+            raise SynthesisError(f"{where}: a cycle must last at least {2 / base_fps:.2f} s, got {s.cycle}")
+        total += float(s.seconds)
+        out.append(Segment(prompt, float(s.seconds), s.mode, bool(s.loop), s.cycle))
+    if total > MAX_SECONDS:
+        raise SynthesisError(f"{total:.0f} s of motion asked for; the most one request makes is "
+                             f"{MAX_SECONDS:.0f} s (an hour)")
+    if round(total * fps) < 1:
+        raise SynthesisError(f"{total:g} s at {fps:g} fps is less than one frame")
+    return out
+
+
+def density(base_fps: float, fps: float) -> tuple[int, bool]:
+    """``(Q, exact)``: signal sets per base frame that put every output frame on the dense grid."""
+    ratio = Fraction(base_fps / fps).limit_denominator(1000)
+    if ratio.denominator <= MAX_DENSITY and abs(float(ratio) - base_fps / fps) < 1e-9:
+        return ratio.denominator, True
+    return MAX_DENSITY, False
+
+
+def _smoothstep(x: torch.Tensor) -> torch.Tensor:
+    x = x.clamp(0, 1)
+    return x * x * (3 - 2 * x)
+
+
+class Synthesis:
+    """One request; :meth:`run` yields ``(done, total)`` and sets :attr:`result`.
+
+    Args:
+        generator: the models (see :meth:`PhaseGenerator.shipped`).
+        segments: :class:`Segment` items (or ``(prompt, seconds, ...)`` tuples / dicts).
+        fps: output frame rate.
+        seed: the same seed (and request) gives the same motion.
+        guidance: classifier-free guidance scale (None: the model's default).
+        start_pose: a :class:`Motion` to continue from (its last frame) or ``(D,)`` features; None: free.
+        blend: seconds of signal cross-fade across each join.
+    """
+
+    def __init__(self, generator: PhaseGenerator, segments: Sequence, fps: float = 30.0, seed: int = 0,
+                 guidance: float | None = None, start_pose=None, blend: float = 0.5):
+        self.generator = generator
+        self.base = generator.fps
+        self.segments = check_request(segments, fps, self.base)
+        if not math.isfinite(blend) or blend < 0:
+            raise SynthesisError(f"blend must be 0 or more seconds, got {blend}")
+        self.fps = float(fps)
+        self.seed = int(seed)
+        self.guidance = guidance
+        self.blend = float(blend) * self.base  # base frames
+        self.skeleton = generator.autoencoder.skeleton
+        self.start_pose = self._start_features(start_pose)
+        self.frames = int(round(sum(s.seconds for s in self.segments) * self.fps))
+        self.result: SynthesisResult | None = None
+
+    def _start_features(self, pose) -> torch.Tensor | None:
+        if pose is None:
+            return None
+        if isinstance(pose, Motion):
+            if pose.skeleton.num_joints != self.skeleton.num_joints:
+                raise SynthesisError(f"the start pose has {pose.skeleton.num_joints} joints; the model's rig "
+                                     f"has {self.skeleton.num_joints}")
+            tail = pose.slice(max(0, pose.num_frames - 2), pose.num_frames).resampled(self.base) \
+                if pose.fps != self.base else pose.slice(max(0, pose.num_frames - 2), pose.num_frames)
+            pose = encode(tail)[-1]
+        f = torch.as_tensor(np.asarray(pose, np.float32))
+        if f.shape != (self.generator.autoencoder.feature_dim,):
+            raise SynthesisError(f"a start pose is a Motion or ({self.generator.autoencoder.feature_dim},) "
+                                 f"features, got shape {tuple(f.shape)}")
+        return f
+
+    # --- planning and sampling --------------------------------------------------------
+    def _cycles(self) -> list[float]:
+        """Seconds per period of each segment (a loop's divides its length)."""
+        todo = [i for i, s in enumerate(self.segments) if s.cycle is None]
+        predicted = self.generator.predicted_cycle([self.segments[i].prompt for i in todo]) if todo else []
+        cycles = [s.cycle for s in self.segments]
+        for i, c in zip(todo, predicted):
+            cycles[i] = float(c)
+        out = []
+        for s, c in zip(self.segments, cycles):
+            if s.loop:
+                c = s.seconds / max(1, round(s.seconds / c))
+            out.append(float(c))
+        return out
+
+    def _end_pose(self, piece: Piece) -> torch.Tensor:
+        """Unnormalised features ``(D,)`` of the last frame of ``piece`` played alone."""
+        end = piece.start + piece.frames
+        t = end - MARGIN + torch.arange(MARGIN + 1 + MARGIN, dtype=torch.float64)  # over its end and past it
+        s = latent_signal(piece.z[None], self.generator.autoencoder.F, ((t - piece.start) / piece.cycle)[None],
+                          self.generator.autoencoder.config.use_cos)
+        return self.generator.autoencoder.decode(s)[0, MARGIN]
+
+    def run(self) -> Iterator[tuple[int, int]]:
+        gen, base = self.generator, self.base
+        cycles = self._cycles()
+        plan = []  # (segment, start, frames, cycle) in base frames
+        t = 0.0
+        for i, (s, c) in enumerate(zip(self.segments, cycles)):
+            length, cyc = s.seconds * base, c * base
+            if s.mode == "repeat":
+                plan.append((i, t, length, cyc))
+            else:
+                n = max(1, math.ceil(length / cyc - 1e-9))
+                plan += [(i, t + j * cyc, min(cyc, length - j * cyc), cyc) for j in range(n)]
+            t += length
+        total = len(plan) + 1
+        yield 0, total
+        pieces: list[Piece] = []
+        pose = self.start_pose
+        for j, (i, start, frames, cyc) in enumerate(plan):
+            seg = self.segments[i]
+            z, _ = gen.latents([seg.prompt], [self.seed + j], cycle=[cyc / base],
+                               pose=None if pose is None else pose[None], guidance=self.guidance)
+            piece = Piece(i, z[0], start, frames, cyc)
+            pieces.append(piece)
+            pose = self._end_pose(piece)
+            yield j + 1, total
+        features = self._decode(pieces)
+        motion = self._to_motion(features)
+        segs, t = [], 0.0
+        for i, (s, c) in enumerate(zip(self.segments, cycles)):
+            start = int(round(t * self.fps))
+            t += s.seconds
+            segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "start_frame": start,
+                         "frames": int(round(t * self.fps)) - start, "cycle_s": c, "periods": s.seconds / c,
+                         "pieces": sum(1 for p in pieces if p.segment == i)})
+        self.result = SynthesisResult(motion, features, self.fps, segs, pieces)
+        yield total, total
+
+    # --- decoding -----------------------------------------------------------------------
+    def _weights(self, pieces: list[Piece], t: torch.Tensor) -> torch.Tensor:
+        """``(P, K)`` cross-fade weights of each piece at base times ``t (K,)``; columns sum to 1."""
+        P = len(pieces)
+        w = torch.ones(P, len(t), dtype=torch.float64)
+        for j in range(1, P):
+            join = pieces[j].start
+            half = min(self.blend, pieces[j - 1].frames, pieces[j].frames) / 2
+            if half <= 0:
+                up = (t >= join).double()
+            else:
+                up = _smoothstep((t - (join - half)) / (2 * half)).double()
+            w[:j] *= (1 - up)[None]
+            w[j] *= up
+        return w / w.sum(0, keepdim=True).clamp(min=1e-12)
+
+    @torch.no_grad()
+    def _decode_times(self, pieces: list[Piece], t: torch.Tensor) -> torch.Tensor:
+        """Unnormalised features ``(K, D)`` of the blended signal at evenly spaced base times ``t``."""
+        ae = self.generator.autoencoder
+        w = self._weights(pieces, t)
+        signal = None
+        for j, p in enumerate(pieces):
+            cols = w[j] > 0
+            if not torch.any(cols):
+                continue
+            s = latent_signal(p.z[None], ae.F, ((t[cols] - p.start) / p.cycle)[None], ae.config.use_cos)[0]
+            part = torch.zeros(s.shape[0], len(t))
+            part[:, cols] = s * w[j][cols].float()[None]
+            signal = part if signal is None else signal + part
+        return ae.decode(signal[None])[0]
+
+    def _decode(self, pieces: list[Piece]) -> np.ndarray:
+        """Features ``(T, D)`` at the output rate, velocities per output frame."""
+        Q, exact = density(self.base, self.fps)
+        n = torch.arange(self.frames, dtype=torch.float64)
+        t_out = n * (self.base / self.fps)  # (T,) base frames
+        last = float(t_out[-1]) if self.frames else 0.0
+        grid_n = int(math.floor(last)) + 2  # base frames covered per offset
+        dense = []
+        for q in range(Q):
+            t = q / Q + torch.arange(-MARGIN, grid_n + MARGIN, dtype=torch.float64)
+            dense.append(self._decode_times(pieces, t)[MARGIN: MARGIN + grid_n])  # (grid_n, D)
+        grid = torch.stack(dense, 1).reshape(grid_n * Q, -1)  # interleaved: index = frame * Q + q
+        u = t_out * Q
+        lo = torch.floor(u + (1e-6 if exact else 0.0)).long().clamp(0, len(grid) - 1)
+        frac = (u - lo.double()).clamp(0, 1).float()[:, None]
+        if exact:
+            frac = torch.zeros_like(frac)
+        hi = (lo + 1).clamp(max=len(grid) - 1)
+        feats = grid[lo] * (1 - frac) + grid[hi] * frac
+        feats = feats.numpy().astype(np.float64)
+        lay = layout_for(self.skeleton)
+        scale = self.base / self.fps  # per base frame -> per output frame
+        for key in ("yaw_velocity", "root_velocity", "velocities"):
+            if key in lay.slices:
+                feats[:, lay.slices[key]] *= scale
+        return feats.astype(np.float32)
+
+    def _to_motion(self, features: np.ndarray) -> Motion:
+        return decode(features, self.skeleton, self.fps)
+
+
+def generate(segments: Sequence, fps: float = 30.0, seed: int = 0, guidance: float | None = None,
+             start_pose=None, generator: PhaseGenerator | None = None, blend: float = 0.5,
+             progress=None) -> SynthesisResult:
+    """Make the motion of ``segments`` (see :class:`Synthesis`); ``progress(done, total)`` is called as it goes."""
+    gen = generator or PhaseGenerator.shipped()
+    run = Synthesis(gen, segments, fps, seed, guidance, start_pose, blend)
+    for done, total in run.run():
+        if progress is not None:
+            progress(done, total)
+    return run.result

@@ -1,0 +1,301 @@
+"""Training the phase diffusion (``python -m core train diffusion --config NAME``).
+
+The frozen autoencoder turns every train clip's top-W primary segments
+(the periodicity-based augmentation of §3.1) into latents ``X^0 = E(J^{t_s:t_e})``
+once, before the loop.  Each sample is one such segment with one of its
+clip's captions, the pose at ``t_s`` as the start-pose condition and the
+segment's length as the cycle condition.  The loss is Eq. 9 on the
+standardised latent, plus ``motion_weight`` times the MSE between the
+motion the frozen decoder makes of ``X̂^0`` (one period from ``k = 0``) and
+the real frames of the segment, plus the cycle head's squared error in log
+seconds.  Text is dropped with probability ``text_drop`` (classifier-free
+guidance) and the pose with ``pose_drop`` (pose-free generation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from core.autoencoder import PhaseAutoencoder
+from core.data.dataset import MotionDataset
+from core.diffusion import CONFIGS as MODEL_CONFIGS
+from core.diffusion import DiffusionConfig, PhaseDiffusion, latent_from_phases, masked_mse, motion_loss_signal
+from core.errors import ConfigError, DatasetError
+from core.text import text_encoder
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
+
+
+@dataclass(frozen=True)
+class DiffusionTrainConfig(TrainConfig):
+    """:class:`TrainConfig` plus what the diffusion adds.
+
+    Attributes:
+        ema_decay: decay of the weights' moving average that is validated and shipped (0: none).
+        motion_items: samples per batch that also get the decoded-motion term (it is the costly part).
+        motion_frames: most frames of a period the motion term decodes.
+        cycle_weight: weight of the cycle head's loss.
+        val_items: val segments scored at each validation.
+    """
+
+    steps: int = 10000
+    batch_size: int = 128
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    warmup: int = 500
+    val_every: int = 1000
+    ema_decay: float = 0.999
+    motion_items: int = 32
+    motion_frames: int = 48
+    cycle_weight: float = 1.0
+    val_items: int = 512
+
+
+TRAIN_CONFIGS = {
+    "tiny": DiffusionTrainConfig(steps=30, batch_size=16, warmup=5, val_every=10, ema_decay=0.9, motion_items=4,
+                                 motion_frames=16, val_items=16),
+    "default": DiffusionTrainConfig(),
+    "paper": DiffusionTrainConfig(steps=200000, batch_size=128, lr=1e-4, warmup=2000, val_every=5000,
+                                  ema_decay=0.9999, motion_items=128, motion_frames=64),
+}
+
+
+def named_config(name: str) -> tuple[DiffusionConfig, DiffusionTrainConfig]:
+    """Model and training configs called ``name`` (``tiny``, ``default``, ``paper``)."""
+    return pick_config("diffusion", name, MODEL_CONFIGS, TRAIN_CONFIGS)
+
+
+@dataclass
+class SegmentTable:
+    """Every (clip, primary segment) pair of a split, with what training needs of it.
+
+    Attributes:
+        clip: ``(N,)`` index into ``clips``.
+        t_s, t_e: ``(N,)`` segment frames.
+        latent: ``(N, 3, M)`` ``X^0`` of the frozen encoder, as :func:`latent_from_phases`.
+        pose: ``(N, D)`` normalised features at ``t_s``.
+        cycle: ``(N,)`` segment length in seconds.
+    """
+
+    clips: list
+    clip: np.ndarray
+    t_s: np.ndarray
+    t_e: np.ndarray
+    latent: torch.Tensor
+    pose: torch.Tensor
+    cycle: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.clip)
+
+
+@torch.no_grad()
+def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | None = None,
+                  batch: int = 256) -> SegmentTable:
+    """Encode the top-``top`` segments (all when None) of ``clips`` with the frozen encoder."""
+    rows = [(i, a, b) for i, c in enumerate(clips) for a, b in (c.segments if top is None else c.segments[:top])]
+    if not rows:
+        raise DatasetError("no clip has a primary segment to train on")
+    latents, poses = [], []
+    for start in range(0, len(rows), batch):
+        part = rows[start:start + batch]
+        crops = [clips[i].features[a:b + 1] for i, a, b in part]
+        T = max(len(c) for c in crops)
+        x = torch.zeros(len(part), T, crops[0].shape[1])
+        for j, c in enumerate(crops):
+            x[j, : len(c)] = torch.from_numpy(np.array(c, np.float32))
+            x[j, len(c):] = x[j, len(c) - 1]
+        t_e = torch.tensor([b - a for _, a, b in part])
+        X = autoencoder.encode(x, torch.zeros_like(t_e), t_e)
+        latents.append(latent_from_phases(X))
+        poses.append(autoencoder.normalize(x[:, 0]))
+    idx = np.array([r[0] for r in rows])
+    t_s = np.array([r[1] for r in rows])
+    t_e = np.array([r[2] for r in rows])
+    return SegmentTable(clips, idx, t_s, t_e, torch.cat(latents), torch.cat(poses),
+                        torch.from_numpy((t_e - t_s) / fps).float())
+
+
+def latent_statistics(latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-channel ``mean, std (3, M)`` of latents ``(N, 3, M)``; a near-constant channel gets a floor.
+
+    The floor (1% of the median std) keeps a phase the encoder left unused from
+    being blown up to unit variance and then sampled as noise.
+    """
+    mean = latent.mean(0)
+    std = latent.std(0)
+    return mean, std.clamp(min=float(std.median()) * 0.01 + 1e-8)
+
+
+class DiffusionTraining(Trainer):
+    """One training run; :meth:`run` yields ``(step, steps)``; the best (EMA) model ends in ``self.model``.
+
+    Args:
+        autoencoder: the frozen autoencoder (default: the shipped one).
+        text_weights: weights file of a text encoder that takes one (``clip``).
+    """
+
+    def __init__(self, dataset: MotionDataset, model_config: DiffusionConfig, train_config: DiffusionTrainConfig,
+                 resume_path: str | None = None, autoencoder: PhaseAutoencoder | None = None,
+                 text_weights: str | None = None):
+        super().__init__(dataset, model_config, train_config, resume_path)
+        if autoencoder is None:
+            from core.checkpoint import shipped
+
+            autoencoder = PhaseAutoencoder.load(shipped("autoencoder"))
+        self.autoencoder = autoencoder.eval().requires_grad_(False)
+        if autoencoder.config.phase_model != "fixed":
+            raise ConfigError("the diffusion needs an autoencoder with fixed integer frequencies")
+        if model_config.feature_dim == 0:  # "tiny": take the data's width
+            model_config = dataclasses.replace(model_config, feature_dim=autoencoder.feature_dim)
+        if model_config.num_phases != autoencoder.config.num_phases:
+            model_config = dataclasses.replace(model_config, num_phases=autoencoder.config.num_phases)
+        if model_config.feature_dim != autoencoder.feature_dim:
+            raise ConfigError(f"feature_dim={model_config.feature_dim} but the autoencoder works on "
+                              f"{autoencoder.feature_dim}-D features")
+        self.mcfg = model_config
+        self.text = text_encoder(model_config.text_encoder, text_weights)
+        if self.text.dim != model_config.text_dim:
+            raise ConfigError(f"text_dim={model_config.text_dim} but the {self.text.name} encoder gives "
+                              f"{self.text.dim}-D embeddings")
+        self.train_table = segment_table(dataset.clips("train", mirror=train_config.mirror), autoencoder, dataset.fps)
+        val_clips = dataset.clips("val", mirror=False)
+        if not val_clips:
+            raise DatasetError(f"{dataset.root} has no val clips")
+        self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
+        mean, std = latent_statistics(self.train_table.latent)
+        torch.manual_seed(train_config.seed)
+        self.model = PhaseDiffusion(model_config, mean, std, ema_decay=train_config.ema_decay)
+        self._captions = {}
+        self._embed_captions(self.train_table.clips + self.val_table.clips)
+        self._val_batch = self._fixed_val_batch()
+
+    # --- data ---------------------------------------------------------------------
+    def _embed_captions(self, clips) -> None:
+        captions = sorted({c for clip in clips for c in clip.captions})
+        emb = self.text.encode(captions)
+        self._captions = dict(zip(captions, emb))
+
+    def _batch(self, table: SegmentTable, rows: np.ndarray, rng: np.random.Generator) -> dict:
+        text = torch.stack([self._captions[table.clips[table.clip[r]].captions[
+            int(rng.integers(len(table.clips[table.clip[r]].captions)))]] for r in rows])
+        return {"rows": rows, "z0": self.model.standardize(table.latent[rows]), "text": text,
+                "pose": table.pose[rows], "cycle": table.cycle[rows]}
+
+    def _fixed_val_batch(self) -> dict:
+        rng = np.random.default_rng(12345)
+        rows = np.arange(min(len(self.val_table), self.cfg.val_items))
+        batch = self._batch(self.val_table, rows, rng)
+        g = torch.Generator().manual_seed(12345)
+        B = len(rows)
+        batch["n"] = torch.randint(0, self.mcfg.diffusion_steps, (B,), generator=g)
+        batch["noise"] = torch.randn(batch["z0"].shape, generator=g)
+        batch["text_mask"] = torch.ones(B, dtype=torch.bool)
+        batch["pose_mask"] = torch.rand(B, generator=g) > self.mcfg.pose_drop
+        return batch
+
+    def _motion_target(self, table: SegmentTable, rows: np.ndarray, frames: int):
+        """Normalised real frames ``(B, frames, D)`` from each ``t_s`` and the mask of frames in the segment."""
+        D = self.autoencoder.feature_dim
+        x = torch.zeros(len(rows), frames, D)
+        mask = torch.zeros(len(rows), frames, dtype=torch.bool)
+        for j, r in enumerate(rows):
+            f = table.clips[table.clip[r]].features
+            a, b = int(table.t_s[r]), int(table.t_e[r])
+            n = min(frames, b - a + 1)
+            x[j, :n] = torch.from_numpy(np.array(f[a:a + n], np.float32))
+            mask[j, :n] = True
+        return self.autoencoder.normalize(x), mask
+
+    def losses(self, net, batch: dict, table: SegmentTable, motion_rows: int) -> dict[str, torch.Tensor]:
+        """The three loss terms on one batch (``batch`` holds ``n, noise, text_mask, pose_mask``)."""
+        model, cfg = self.model, self.mcfg
+        zn = model.schedule.q_sample(batch["z0"], batch["n"], batch["noise"])
+        pred = net(zn, batch["n"], batch["text"], batch["text_mask"], batch["pose"], batch["pose_mask"],
+                   batch["cycle"])
+        out = {"latent": ((pred - batch["z0"]) ** 2).mean()}
+        loss = out["latent"]
+        if cfg.motion_weight > 0 and motion_rows > 0:
+            k = min(motion_rows, len(pred))
+            rows = batch["rows"][:k]
+            frames = int(min(self.cfg.motion_frames, int((table.t_e[rows] - table.t_s[rows]).max()) + 1))
+            target, mask = self._motion_target(table, rows, frames)
+            cycle_frames = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.float64))
+            ae = self.autoencoder
+            s = motion_loss_signal(model.unstandardize(pred[:k]), ae.F, cycle_frames, frames, ae.config.use_cos)
+            out["motion"] = masked_mse(ae.decoder(s), target, mask)
+            loss = loss + cfg.motion_weight * out["motion"]
+        out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
+        out["loss"] = loss + self.cfg.cycle_weight * out["cycle"]
+        return out
+
+    # --- Trainer hooks ------------------------------------------------------------
+    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+        rows = rng.choice(len(self.train_table), self.cfg.batch_size)
+        batch = self._batch(self.train_table, rows, rng)
+        B, cfg = len(rows), self.mcfg
+        batch["n"] = torch.randint(0, cfg.diffusion_steps, (B,))
+        batch["noise"] = torch.randn(batch["z0"].shape)
+        batch["text_mask"] = torch.rand(B) >= cfg.text_drop
+        batch["pose_mask"] = torch.rand(B) >= cfg.pose_drop
+        return self.losses(self.model.denoiser, batch, self.train_table, self.cfg.motion_items)["loss"]
+
+    def after_step(self, step: int) -> None:
+        self.model.update_ema()
+
+    @torch.no_grad()
+    def validate(self) -> dict:
+        parts = self.losses(self.model.sampling_net, self._val_batch, self.val_table, len(self.val_table))
+        out = {f"val_{k}": float(v) for k, v in parts.items()}
+        if self.model.ema is not None:  # the raw weights too, to see what the EMA buys
+            raw = self.losses(self.model.denoiser, self._val_batch, self.val_table, 0)
+            out["val_latent_raw"] = float(raw["latent"])
+        return out
+
+    def score(self, record: dict) -> float:
+        return record.get("val_loss", record["loss"])
+
+    def summary(self) -> dict:
+        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
+                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
+                "train_clips": len(self.train_table.clips), "val_clips": len(self.val_table.clips),
+                "train_segments": len(self.train_table), "autoencoder_sha256": self.autoencoder.meta.get("weights_sha256")
+                if hasattr(self.autoencoder, "meta") else None}
+
+
+def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,
+               evaluation: dict | None = None) -> str:
+    """The checkpoint's ``README.md``."""
+    best = summary.get("best") or {}
+    cfg = summary["model_config"]
+    lines = [
+        "# DiffusionPhase text- and pose-conditioned phase diffusion",
+        "",
+        f"Denoiser T(j, c, n, X^n) of paper §3.3: a {cfg['layers']}-layer, {cfg['width']}-wide transformer over "
+        f"{cfg['num_phases']} phases ({cfg['phases_per_token']} per token), conditioned on the "
+        f"`{cfg['text_encoder']}` text embedding, the start pose, the step and the cycle length; x0 objective, "
+        f"{cfg['schedule']} schedule with {cfg['diffusion_steps']} steps; guidance {cfg['guidance']} by default. "
+        "See `core/diffusion.py`. It works with the autoencoder it was trained on "
+        f"(weights sha256 `{summary.get('autoencoder_sha256')}`), shipped in `models/autoencoder`.",
+        "",
+        LICENCE_NOTE,
+        "",
+        *card_training_lines(summary, dataset, command, config_name),
+        f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",
+        f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f} "
+        f"(latent {best.get('val_latent', float('nan')):.4f}, motion {best.get('val_motion', float('nan')):.4f}, "
+        f"cycle {best.get('val_cycle', float('nan')):.4f}).",
+    ]
+    if evaluation is not None:
+        lines += ["", "## Evaluation", ""]
+        lines += [f"- {k}: {v}" for k, v in evaluation.items()]
+    lines += ["", "## Files", "", "`config.json` (sizes, training summary) and `model.safetensors` (the EMA "
+              "weights, the cycle head and the latent statistics). Load with "
+              "`core.diffusion.PhaseDiffusion.load(folder)`.", ""]
+    return "\n".join(lines)
+
+
+__all__ = ["DiffusionTrainConfig", "DiffusionTraining", "named_config", "segment_table", "model_card"]

@@ -1,0 +1,261 @@
+"""The phase diffusion: latent form, schedules, samplers, guidance, training, checkpoint."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from core.autoencoder import CONFIGS as AE_CONFIGS
+from core.autoencoder import PhaseAutoencoder
+from core.diffusion import (CONFIGS, NoiseSchedule, PhaseDiffusion, check_compatible, latent_from_phases,
+                            latent_signal, phases_from_latent)
+from core.errors import CheckpointError, ConfigError
+from core.phase import frequency_set, periodic_signal
+from core.train.diffusion import TRAIN_CONFIGS, DiffusionTraining, latent_statistics
+
+TINY = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-bow", text_dim=16)
+TINY_BOW = dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16)
+
+
+@pytest.fixture(scope="module")
+def tiny_ae(tiny_dataset):
+    torch.manual_seed(0)
+    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
+                          tiny_dataset.skeleton)
+    return ae.eval()
+
+
+def tiny_model(**kw):
+    torch.manual_seed(0)
+    return PhaseDiffusion(dataclasses.replace(TINY, **kw)).eval()
+
+
+def conditions(B, cfg=TINY, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.randn(B, cfg.text_dim, generator=g), torch.randn(B, cfg.feature_dim, generator=g),
+            torch.rand(B, generator=g) + 0.5)
+
+
+def test_latent_round_trip_and_signal_match_eq2():
+    g = torch.Generator().manual_seed(1)
+    X = {"a": torch.rand(3, 8, generator=g) + 0.1, "p": torch.rand(3, 8, generator=g),
+         "o": torch.randn(3, 8, generator=g)}
+    back = phases_from_latent(latent_from_phases(X))
+    torch.testing.assert_close(back["a"], X["a"])
+    torch.testing.assert_close(back["o"], X["o"])
+    dp = (back["p"] - X["p"]) % 1.0  # the same angle: p is defined modulo 1
+    assert torch.all((dp < 1e-5) | (dp > 1 - 1e-5))
+    F = frequency_set(6, 8)
+    k = torch.linspace(0, 2.5, 37)[None].expand(3, -1)
+    want = periodic_signal(X["a"], X["p"], X["o"], F, k, cos=True)
+    torch.testing.assert_close(latent_signal(latent_from_phases(X), F, k, cos=True), want, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(latent_signal(latent_from_phases(X), F, k, cos=False), want[:, :8],
+                               atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["cosine", "linear"])
+def test_schedule_invariants(name):
+    s = NoiseSchedule(name, 1000)
+    ab = s.alpha_bar
+    assert ab.shape == (1000,) and torch.all(ab[1:] < ab[:-1]) and torch.all((ab > 0) & (ab < 1))
+    assert ab[0] > 0.999 and ab[-1] < 0.01
+    ts = s.timesteps(50)
+    assert len(ts) == 50 and ts[0] == 999 and ts[-1] == 0 and ts == sorted(ts, reverse=True)
+    assert s.timesteps(5000) == list(range(999, -1, -1))
+    with pytest.raises(ConfigError):
+        s.timesteps(0)
+    with pytest.raises(ConfigError, match="unknown noise schedule"):
+        NoiseSchedule("quadratic", 10)
+    # q(X^n | X^0): mean sqrt(ab) x0 and variance 1 - ab.
+    x0 = torch.full((20000, 1), 2.0)
+    n = torch.full((20000,), 300)
+    xn = s.q_sample(x0, n, torch.randn(20000, 1, generator=torch.Generator().manual_seed(0)))
+    assert abs(float(xn.mean()) - 2 * math.sqrt(ab[300])) < 0.03
+    assert abs(float(xn.var()) - (1 - ab[300])) < 0.03
+
+
+def test_ddim_step_with_the_true_x0_lands_on_the_same_noise_path():
+    s = NoiseSchedule("cosine", 100)
+    g = torch.Generator().manual_seed(0)
+    x0, eps = torch.randn(4, 3, 8, generator=g), torch.randn(4, 3, 8, generator=g)
+    xn = s.q_sample(x0, torch.full((4,), 70), eps)
+    stepped = s.step(xn, x0, 70, 40, eta=0.0, generator=None)
+    torch.testing.assert_close(stepped, s.q_sample(x0, torch.full((4,), 40), eps), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(s.step(xn, x0, 70, -1, 0.0, None), x0)
+    # DDPM (eta 1, one step) adds the posterior variance beta~ = (1 - ab_prev) / (1 - ab) * beta.
+    draws = torch.stack([s.step(xn, x0, 70, 69, 1.0, torch.Generator().manual_seed(i)) for i in range(400)])
+    ab, ab_p = float(s.alpha_bar[70]), float(s.alpha_bar[69])
+    beta_tilde = (1 - ab_p) / (1 - ab) * (1 - ab / ab_p)
+    assert abs(float(draws.var(0).mean()) - beta_tilde) < 0.2 * beta_tilde
+
+
+class ConstantNet(torch.nn.Module):
+    """A dummy denoiser: predicts ``target`` with text, ``-target`` without."""
+
+    def __init__(self, target):
+        super().__init__()
+        self.target = target
+
+    def forward(self, zn, n, text, text_mask, pose, pose_mask, cycle):
+        sign = torch.where(text_mask, 1.0, -1.0)[:, None, None]
+        return self.target.expand_as(zn) * sign
+
+
+def test_sampler_with_a_dummy_denoiser_and_seeds():
+    model = tiny_model()
+    target = torch.randn(1, 3, TINY.num_phases)
+    model.denoiser = ConstantNet(target)
+    text, pose, cycle = conditions(2)
+    for sampler in ("ddim", "ddpm"):
+        z = model.sample(text, cycle, guidance=1.0, sampler=sampler, generator=torch.Generator().manual_seed(3))
+        torch.testing.assert_close(z, model.unstandardize(target.expand(2, -1, -1)))
+    # guidance s mixes T(j, ∅) + s (T(j, c) - T(j, ∅)): here -t + s (t + t) = (2s - 1) t
+    z = model.sample(text, cycle, guidance=2.5, steps=3, generator=torch.Generator().manual_seed(3))
+    torch.testing.assert_close(z, model.unstandardize(4.0 * target.expand(2, -1, -1)))
+
+
+def test_same_seed_same_latent_and_real_denoiser_shapes():
+    model = tiny_model()
+    text, pose, cycle = conditions(3)
+    runs = [model.sample(text, cycle, pose=pose, sampler=s, steps=4, generator=torch.Generator().manual_seed(7))
+            for s in ("ddim", "ddim", "ddpm", "ddpm")]
+    assert runs[0].shape == (3, 3, TINY.num_phases)
+    torch.testing.assert_close(runs[0], runs[1], atol=0, rtol=0)
+    torch.testing.assert_close(runs[2], runs[3], atol=0, rtol=0)
+    other = model.sample(text, cycle, pose=pose, steps=4, generator=torch.Generator().manual_seed(8))
+    assert not torch.allclose(other, runs[0])
+    calls = []
+    model.sample(text, cycle, steps=4, progress=lambda i, n: calls.append((i, n)))
+    assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    with pytest.raises(ConfigError, match="sampler"):
+        model.sample(text, cycle, sampler="euler")
+
+
+def test_guidance_scale_one_is_the_conditional_prediction():
+    model = tiny_model()
+    text, pose, cycle = conditions(2)
+    zn = torch.randn(2, 3, TINY.num_phases)
+    n = torch.tensor([5, 30])
+    on = torch.ones(2, dtype=torch.bool)
+    net = model.denoiser
+    cond = net(zn, n, text, on, pose, on, cycle)
+    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0), cond)
+    uncond = net(zn, n, text, ~on, pose, on, cycle)
+    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 3.0), uncond + 3.0 * (cond - uncond),
+                               atol=1e-5, rtol=1e-5)
+    # A dropped condition ignores its input.
+    other_text = torch.randn_like(text)
+    torch.testing.assert_close(net(zn, n, text, ~on, pose, on, cycle), net(zn, n, other_text, ~on, pose, on, cycle))
+    torch.testing.assert_close(net(zn, n, text, on, pose, ~on, cycle), net(zn, n, text, on, pose * 3, ~on, cycle))
+
+
+def test_config_checks():
+    with pytest.raises(ConfigError, match="divide num_phases"):
+        dataclasses.replace(TINY, phases_per_token=3)
+    with pytest.raises(ConfigError, match="schedule"):
+        dataclasses.replace(TINY, schedule="sigmoid")
+
+
+def test_latent_statistics_floor_unused_phases():
+    z = torch.randn(100, 3, 8)
+    z[:, :, 0] = 0.5  # a phase the encoder never uses
+    mean, std = latent_statistics(z)
+    assert torch.all(std[:, 0] > 0) and torch.all(std[:, 0] < 0.05)
+    torch.testing.assert_close(mean[:, 0], torch.full((3,), 0.5))
+
+
+def test_training_overfits_and_checkpoint_round_trips(tiny_dataset, tiny_ae, tmp_path):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=80, lr=3e-3, ema_decay=0.0, val_every=80)
+    training = DiffusionTraining(tiny_dataset, TINY_BOW, cfg, autoencoder=tiny_ae)
+    assert training.mcfg.feature_dim == 257 and training.train_table.latent.shape[1:] == (3, 8)
+    # Each train clip offers its top-W segments, each with the pose at its own t_s.
+    assert len(training.train_table) > len(training.train_table.clips)
+    first = training.val_table
+    torch.testing.assert_close(first.pose[0], tiny_ae.normalize(torch.from_numpy(
+        np.array(first.clips[0].features[first.t_s[0]], np.float32))))
+    start = training.validate()
+    list(training.run())
+    end = training.validate()
+    assert end["val_latent"] < 0.7 * start["val_latent"] and end["val_cycle"] < start["val_cycle"]
+    assert set(start) >= {"val_loss", "val_latent", "val_motion", "val_cycle"}
+    training.model.meta = {}
+    training.model.save(str(tmp_path / "diff"), card="# card\n", extra={"autoencoder_sha256": "abc"})
+    back = PhaseDiffusion.load(str(tmp_path / "diff"))
+    text, pose, cycle = conditions(2, training.mcfg)
+    a = training.model.sample(text, cycle, pose=pose, steps=3, generator=torch.Generator().manual_seed(0))
+    b = back.sample(text, cycle, pose=pose, steps=3, generator=torch.Generator().manual_seed(0))
+    torch.testing.assert_close(a, b, atol=0, rtol=0)
+    torch.testing.assert_close(back.predict_cycle(text), training.model.predict_cycle(text))
+    tiny_ae.meta = {"weights_sha256": "def"}
+    with pytest.raises(CheckpointError, match="another autoencoder"):
+        check_compatible(back, tiny_ae)
+    tiny_ae.meta = {"weights_sha256": "abc"}
+    check_compatible(back, tiny_ae)
+
+
+def test_ema_weights_are_what_is_saved(tmp_path):
+    model = PhaseDiffusion(TINY, ema_decay=0.5)
+    with torch.no_grad():
+        for p in model.denoiser.parameters():
+            p.add_(1.0)
+    model.update_ema()
+    e = next(model.ema.parameters())
+    d = next(model.denoiser.parameters())
+    torch.testing.assert_close(e, d - 0.5)
+    model.save(str(tmp_path / "m"))
+    back = PhaseDiffusion.load(str(tmp_path / "m"))
+    torch.testing.assert_close(next(back.denoiser.parameters()), e)
+    assert back.ema is None
+
+
+def test_corrupt_checkpoints_are_refused(tmp_path):
+    model = tiny_model()
+    model.save(str(tmp_path / "m"))
+    with pytest.raises(CheckpointError, match="does not exist"):
+        PhaseDiffusion.load(str(tmp_path / "missing"))
+    (tmp_path / "m" / "model.safetensors").write_bytes(b"not a safetensors file")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        PhaseDiffusion.load(str(tmp_path / "m"))
+    model.save(str(tmp_path / "ae"))
+    with pytest.raises(CheckpointError, match="not 'autoencoder'"):
+        PhaseAutoencoder.load(str(tmp_path / "ae"))
+
+
+def test_cli_train_diffusion_and_resume(tiny_cache, tiny_ae, tmp_path, capsys):
+    from core.cli import main as cli_main
+
+    tiny_ae.save(str(tmp_path / "ae"))
+    out, work = tmp_path / "diff", tmp_path / "work"
+    args = ["train", "diffusion", "--config", "tiny", "--set", "steps=4", "--set", "val_every=2",
+            "--set", "text_encoder=test-bow", "--set", "text_dim=16", "--autoencoder", str(tmp_path / "ae"),
+            "--dataset", tiny_cache, "--out", str(out), "--work", str(work)]
+    assert cli_main(args) == 0
+    card = (out / "README.md").read_text()
+    assert "non-commercial" in card and "--config tiny" in card and "train segments" in card
+    model = PhaseDiffusion.load(str(out))
+    assert model.meta["training"]["best"]["step"] in (2, 4) and model.config.feature_dim == 257
+    ae = PhaseAutoencoder.load(str(tmp_path / "ae"))
+    check_compatible(model, ae)  # trained on this one
+    before = (out / "model.safetensors").read_bytes()
+    assert cli_main(args) == 0  # resuming a finished run changes nothing
+    assert (out / "model.safetensors").read_bytes() == before
+    assert "best val loss" in capsys.readouterr().out
+    missing = args[:args.index("--autoencoder") + 1] + [str(tmp_path / "nope")] + args[args.index("--dataset"):]
+    assert cli_main(missing) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_set_default_guidance_rewrites_only_the_config(tmp_path):
+    from core.diffusion import set_default_guidance
+
+    model = tiny_model()
+    model.save(str(tmp_path / "m"))
+    weights = (tmp_path / "m" / "model.safetensors").read_bytes()
+    set_default_guidance(str(tmp_path / "m"), 3.5, {"split": "val"})
+    back = PhaseDiffusion.load(str(tmp_path / "m"))
+    assert back.config.guidance == 3.5 and back.meta["guidance_selection"] == {"split": "val"}
+    assert (tmp_path / "m" / "model.safetensors").read_bytes() == weights
+    with pytest.raises(CheckpointError):
+        set_default_guidance(str(tmp_path / "nothing"), 2.0)

@@ -1,0 +1,175 @@
+"""The phase synthesizer: lengths, loops, transitions, frame rates, determinism, bad requests."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from core.autoencoder import CONFIGS as AE_CONFIGS
+from core.autoencoder import PhaseAutoencoder
+from core.diffusion import CONFIGS, PhaseDiffusion
+from core.errors import PromptError, SynthesisError
+from core.features import layout_for
+from core.generator import PhaseGenerator
+from core.synthesis import Segment, Synthesis, density, generate
+
+TINY = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-bow", text_dim=16)
+
+
+@pytest.fixture(scope="module")
+def gen(tiny_dataset):
+    torch.manual_seed(0)
+    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
+                          tiny_dataset.skeleton).eval()
+    return PhaseGenerator(PhaseDiffusion(TINY).eval(), ae, fps=20.0)
+
+
+def rotations(result):
+    return result.features[:, layout_for(result.motion.skeleton).slices["rotations"]]
+
+
+@pytest.mark.parametrize("seconds, fps, frames", [(1 / 30, 30, 1), (2.5, 24, 60), (2.5, 29.97, 75),
+                                                  (1.37, 60, 82), (3.0, 25, 75), (2.0, 20, 40)])
+def test_frame_counts(gen, seconds, fps, frames):
+    r = generate([("a person walks forward", seconds)], fps=fps, generator=gen)
+    assert r.motion.num_frames == frames and r.features.shape == (frames, 257) and r.motion.fps == fps
+    assert np.isfinite(r.motion.positions()).all()
+
+
+def test_density():
+    assert density(20, 20) == (1, True) and density(20, 60) == (3, True) and density(20, 24) == (6, True)
+    assert density(20, 25) == (5, True) and density(20, 30) == (3, True) and density(20, 15) == (3, True)
+    assert density(20, 29.97) == (12, False)
+
+
+def test_phase_interpolation_interleaves_base_rate_decodes(gen):
+    """At 60 fps every third frame is the 20 fps frame: the dense signal sets are decoded at base rate."""
+    seg = [Segment("a person jogs", 2.0, cycle=0.7)]
+    base = generate(seg, fps=20, seed=4, generator=gen)
+    up = generate(seg, fps=60, seed=4, generator=gen)
+    np.testing.assert_allclose(rotations(up)[::3], rotations(base), atol=1e-5)
+    # The root covers the same ground at either rate (up to the integration step: under 1 cm in 2 m).
+    np.testing.assert_allclose(up.motion.root_positions[::3][:, [0, 2]], base.motion.root_positions[:, [0, 2]],
+                               atol=1e-2)
+
+
+def test_repetition_lengths_not_divisible_by_the_cycle(gen):
+    r = generate([Segment("a person walks forward", 3.3, cycle=0.7)], fps=20, seed=1, generator=gen)
+    rot = rotations(r)
+    np.testing.assert_allclose(rot[:36], rot[14:50], atol=1e-5)  # 14 frames a period, k running past 1
+    assert r.segments[0]["periods"] == pytest.approx(3.3 / 0.7) and r.segments[0]["pieces"] == 1
+
+
+def test_loop_seam_is_an_ordinary_frame_step(gen):
+    one = generate([Segment("a person waves", 3.0, loop=True, cycle=1.1)], fps=30, seed=2, generator=gen)
+    two = generate([Segment("a person waves", 6.0, loop=True, cycle=1.0)], fps=30, seed=2, generator=gen)
+    assert one.segments[0]["cycle_s"] == pytest.approx(1.0)  # snapped so 3 periods fill the loop
+    a, b = rotations(one), rotations(two)
+    np.testing.assert_allclose(a, b[:90], atol=1e-5)
+    np.testing.assert_allclose(b[:90], b[90:], atol=1e-5)  # the frame after the last is the first
+    seam = np.abs(a[0] - a[-1]).max()
+    steps = np.abs(np.diff(a, axis=0)).max(axis=1)
+    assert seam <= steps.max() + 1e-6
+
+
+def test_transition_keeps_the_root_continuous(gen):
+    r = generate([("a person walks forward", 2.0), ("a person waves", 2.0), ("a person jumps", 1.5)],
+                 fps=30, seed=3, generator=gen)
+    steps = np.linalg.norm(np.diff(r.motion.root_positions, axis=0), axis=1)
+    joins = [s["start_frame"] for s in r.segments[1:]]
+    assert joins == [60, 120] and [s["frames"] for s in r.segments] == [60, 60, 45]
+    others = np.delete(steps, [j - 1 for j in joins])
+    for j in joins:
+        assert steps[j - 1] <= 1.5 * others.max() + 1e-6
+    # Each later piece was sampled from the pose the previous one ends in.
+    assert len(r.pieces) == 3
+
+
+def test_generate_mode_samples_each_period(gen):
+    r = generate([Segment("a person walks forward", 2.0, mode="generate", cycle=0.6)], fps=20, generator=gen)
+    assert r.segments[0]["pieces"] == 4 and r.motion.num_frames == 40
+
+
+def test_same_seed_same_motion(gen):
+    req = [("a person walks forward", 1.5), ("a person turns left", 1.0)]
+    a = generate(req, fps=24, seed=7, generator=gen)
+    b = generate(req, fps=24, seed=7, generator=gen)
+    c = generate(req, fps=24, seed=8, generator=gen)
+    np.testing.assert_array_equal(a.features, b.features)
+    assert not np.allclose(a.features, c.features)
+
+
+def test_start_pose_conditions_the_first_piece(gen, tiny_dataset):
+    clip = tiny_dataset.clips("train")[0]
+    start = tiny_dataset.motion(clip)
+    r = generate([("a person walks forward", 1.0)], fps=20, seed=0, start_pose=start, generator=gen)
+    free = generate([("a person walks forward", 1.0)], fps=20, seed=0, generator=gen)
+    assert not np.allclose(r.features, free.features)
+    with pytest.raises(SynthesisError, match="start pose"):
+        generate([("a person walks forward", 1.0)], start_pose=np.zeros(5), generator=gen)
+
+
+def test_progress_is_reported(gen):
+    run = Synthesis(gen, [("a person walks forward", 1.0), ("a person waves", 1.0)], fps=30)
+    steps = list(run.run())
+    assert steps[0] == (0, 3) and steps[-1] == (3, 3) and run.result is not None
+
+
+@pytest.mark.parametrize("segments, fps, message", [
+    ([], 30, "no segments"),
+    ([("a person walks", 0)], 30, "more than 0 seconds"),
+    ([("a person walks", -2)], 30, "more than 0 seconds"),
+    ([("a person walks", float("nan"))], 30, "more than 0 seconds"),
+    ([("a person walks", 1800), ("a person waves", 1900)], 30, "an hour"),
+    ([("a person walks", 2)], 0, "frame rate"),
+    ([("a person walks", 2)], 1000, "frame rate"),
+    ([("a person walks", 0.001)], 30, "less than one frame"),
+    ([("a person walks", 2, "dance")], 30, "mode"),
+    ([("a person walks", 2, "generate", True)], 30, "needs mode 'repeat'"),
+    ([("a person walks", 2, "repeat", False, 0.01)], 30, "cycle"),
+])
+def test_bad_requests_fail_before_any_work(gen, segments, fps, message):
+    with pytest.raises(SynthesisError, match=message):
+        Synthesis(gen, segments, fps=fps)
+
+
+def test_an_empty_prompt_in_a_list_is_refused(gen):
+    with pytest.raises(PromptError):
+        Synthesis(gen, [("a person walks", 2), ("  ", 2)], fps=30)
+
+
+def test_cli_generate_writes_bvh_npz_and_previews(gen, tmp_path, monkeypatch, capsys):
+    from core.bvh import read_bvh
+    from core.cli import main as cli_main
+    from core.generator import PhaseGenerator
+    from core.motion import Motion
+
+    monkeypatch.setattr(PhaseGenerator, "shipped", classmethod(lambda cls, *a, **k: gen))
+    out = tmp_path / "walk.bvh"
+    args = ["generate", "a person walks forward", "--seconds", "2.5", "--fps", "24", "--out", str(out),
+            "--preview", str(tmp_path / "walk.png"), "--preview", str(tmp_path / "walk.gif"), "--seed", "3"]
+    assert cli_main(args) == 0
+    bvh = read_bvh(out)
+    assert bvh.values.shape[0] == 60 and abs(bvh.frame_time - 1 / 24) < 1e-9
+    back = Motion.read(out)
+    assert back.num_frames == 60 and back.fps == 24
+    assert (tmp_path / "walk.png").stat().st_size > 1000 and (tmp_path / "walk.gif").read_bytes()[:3] == b"GIF"
+    npz = tmp_path / "chain.npz"
+    assert cli_main(["generate", "--segment", "walk forward:1.5", "--segment", "wave both hands:1",
+                     "--fps", "30", "--out", str(npz)]) == 0
+    m = Motion.load_npz(npz)
+    assert m.num_frames == 75
+    printed = capsys.readouterr().out
+    assert "'walk forward'" in printed and "'wave both hands'" in printed
+    for bad, message in [(["generate", "--out", str(tmp_path / "x.bvh")], "give a prompt"),
+                         (["generate", "walk", "--out", str(tmp_path / "x.txt")], "file type"),
+                         (["generate", "walk", "--seconds", "0", "--out", str(tmp_path / "x.bvh")], "more than 0"),
+                         (["generate", "walk", "--fps", "0", "--out", str(tmp_path / "x.bvh")], "frame rate"),
+                         (["generate", "--segment", "walk:2", "--segment", "wave:x", "--out",
+                           str(tmp_path / "x.bvh")], "PROMPT:SECONDS"),
+                         (["generate", "--segment", "walk:2", "--segment", "wave:2", "--loop", "--out",
+                           str(tmp_path / "x.bvh")], "loop")]:
+        assert cli_main(bad) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "x.bvh").exists()
