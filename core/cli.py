@@ -218,7 +218,7 @@ def _generate(args: argparse.Namespace) -> int:
 
     from core.errors import SynthesisError
     from core.generator import PhaseGenerator
-    from core.synthesis import Segment, Synthesis
+    from core.synthesis import Segment, Synthesis, check_request
 
     pairs = [(args.prompt, 10.0 if args.seconds is None else args.seconds)] if args.prompt is not None else []
     pairs += [parse_segment(t, args.seconds) for t in args.segment]
@@ -231,6 +231,7 @@ def _generate(args: argparse.Namespace) -> int:
         if os.path.splitext(path)[1].lower() not in kinds:
             raise SynthesisError(f"{path}: the file type must be one of {', '.join(kinds)}")
     segments = [Segment(p, s, args.mode, args.loop, args.cycle) for p, s in pairs]
+    check_request(segments, args.fps)  # before the models load
     generator = PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
                                        text_weights=args.clip_weights)
     run = Synthesis(generator, segments, fps=args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend)

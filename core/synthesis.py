@@ -31,6 +31,7 @@ results interleaved; ``Q`` is the denominator of ``base / fps`` (24 fps:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Iterator, Sequence
@@ -168,10 +169,13 @@ class Synthesis:
         guidance: classifier-free guidance scale (None: the model's default).
         start_pose: a :class:`Motion` to continue from (its last frame) or ``(D,)`` features; None: free.
         blend: seconds of signal cross-fade across each join.
+        join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
+            piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
+            from at random (the comparisons of the paper's Fig. 5).
     """
 
     def __init__(self, generator: PhaseGenerator, segments: Sequence, fps: float = 30.0, seed: int = 0,
-                 guidance: float | None = None, start_pose=None, blend: float = 0.5):
+                 guidance: float | None = None, start_pose=None, blend: float = 0.5, join_pose="last"):
         self.generator = generator
         self.base = generator.fps
         self.segments = check_request(segments, fps, self.base)
@@ -184,6 +188,15 @@ class Synthesis:
         self.skeleton = generator.autoencoder.skeleton
         self.start_pose = self._start_features(start_pose)
         self.frames = int(round(sum(s.seconds for s in self.segments) * self.fps))
+        if isinstance(join_pose, str):
+            if join_pose not in ("last", "none"):
+                raise SynthesisError(f"join_pose must be 'last', 'none' or an array of poses, not {join_pose!r}")
+        else:
+            join_pose = torch.as_tensor(np.asarray(join_pose, np.float32))
+            if join_pose.ndim != 2 or join_pose.shape[1] != generator.autoencoder.feature_dim or not len(join_pose):
+                raise SynthesisError(f"join poses must be (N, {generator.autoencoder.feature_dim}) features")
+        self.join_pose = join_pose
+        self.timings = {"diffusion_s": 0.0, "decode_s": 0.0}
         self.result: SynthesisResult | None = None
 
     def _start_features(self, pose) -> torch.Tensor | None:
@@ -242,16 +255,24 @@ class Synthesis:
         yield 0, total
         pieces: list[Piece] = []
         pose = self.start_pose
+        pick = np.random.default_rng(self.seed)
         for j, (i, start, frames, cyc) in enumerate(plan):
             seg = self.segments[i]
+            t0 = time.perf_counter()
             z, _ = gen.latents([seg.prompt], [self.seed + j], cycle=[cyc / base],
                                pose=None if pose is None else pose[None], guidance=self.guidance)
             piece = Piece(i, z[0], start, frames, cyc)
             pieces.append(piece)
-            pose = self._end_pose(piece)
+            if isinstance(self.join_pose, str):
+                pose = self._end_pose(piece) if self.join_pose == "last" else None
+            else:
+                pose = self.join_pose[int(pick.integers(len(self.join_pose)))]
+            self.timings["diffusion_s"] += time.perf_counter() - t0
             yield j + 1, total
+        t0 = time.perf_counter()
         features = self._decode(pieces)
         motion = self._to_motion(features)
+        self.timings["decode_s"] += time.perf_counter() - t0
         segs, t = [], 0.0
         for i, (s, c) in enumerate(zip(self.segments, cycles)):
             start = int(round(t * self.fps))
@@ -327,10 +348,12 @@ class Synthesis:
 
 def generate(segments: Sequence, fps: float = 30.0, seed: int = 0, guidance: float | None = None,
              start_pose=None, generator: PhaseGenerator | None = None, blend: float = 0.5,
-             progress=None) -> SynthesisResult:
+             progress=None, join_pose="last") -> SynthesisResult:
     """Make the motion of ``segments`` (see :class:`Synthesis`); ``progress(done, total)`` is called as it goes."""
+    if generator is None:
+        check_request(segments, fps)  # a bad request fails before the models load
     gen = generator or PhaseGenerator.shipped()
-    run = Synthesis(gen, segments, fps, seed, guidance, start_pose, blend)
+    run = Synthesis(gen, segments, fps, seed, guidance, start_pose, blend, join_pose)
     for done, total in run.run():
         if progress is not None:
             progress(done, total)

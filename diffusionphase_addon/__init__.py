@@ -73,6 +73,35 @@ def import_core():
     return core
 
 
+_core_status: tuple[bool, str] | None = None
+
+
+def core_status() -> tuple[bool, str]:
+    """``(ok, message)``: can ``core`` (torch and all) be imported and do the shipped models exist?
+
+    Cached (the panel draws often); :func:`forget_core_status` clears it after a settings change.
+    """
+    global _core_status
+    if _core_status is None:
+        try:
+            import_core()
+            from core.checkpoint import shipped
+
+            missing = [k for k in ("autoencoder", "diffusion")
+                       if not os.path.isfile(os.path.join(shipped(k), "model.safetensors"))]
+            _core_status = (False, f"the shipped model(s) {', '.join(missing)} are missing from "
+                                   f"{os.path.dirname(shipped('diffusion'))}; reinstall the extension") \
+                if missing else (True, "")
+        except CoreUnavailableError as err:
+            _core_status = (False, str(err))
+    return _core_status
+
+
+def forget_core_status() -> None:
+    global _core_status
+    _core_status = None
+
+
 class DIFFPHASE_OperatorBase:
     """Mixin with a hardened ``execute``: subclasses implement ``run(context)``.
 
@@ -166,15 +195,28 @@ def _menu_import(self, context: bpy.types.Context) -> None:
                          text="BVH through DiffusionPhase (.bvh)")
 
 
-_classes = (DIFFPHASE_OT_import_bvh,)
+def _classes() -> tuple:
+    from . import generate, prefs, ui
+
+    return (DIFFPHASE_OT_import_bvh, *prefs.classes, *generate.classes, *ui.classes)
 
 
 def register() -> None:
-    """Register the add-on's classes and menu entries (safe to call twice)."""
+    """Register the add-on's classes, settings and menu entries (safe to call twice).
+
+    Nothing here needs torch: without it the panel says what to install.
+    """
+    from . import prefs, props
+
     _ensure_core_importable()
-    for cls in _classes:
+    props.register()
+    for cls in _classes():
         if not getattr(cls, "is_registered", False):
             bpy.utils.register_class(cls)
+    user = prefs.preferences()
+    if user is not None and user.site_packages:
+        prefs.add_site_packages(user.site_packages)
+    forget_core_status()
     bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
     bpy.types.TOPBAR_MT_file_import.append(_menu_import)
 
@@ -182,10 +224,13 @@ def register() -> None:
 def unregister() -> None:
     """Undo :func:`register` (safe to call when not registered)."""
     global _added_to_path
+    from . import props
+
     bpy.types.TOPBAR_MT_file_import.remove(_menu_import)
-    for cls in reversed(_classes):
+    for cls in reversed(_classes()):
         if getattr(cls, "is_registered", False):
             bpy.utils.unregister_class(cls)
+    props.unregister()
     if _added_to_path and EXTENSION_ROOT in sys.path:
         sys.path.remove(EXTENSION_ROOT)
         _added_to_path = False

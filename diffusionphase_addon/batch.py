@@ -1,11 +1,15 @@
-"""Headless main job: a corpus clip through our representation into a .blend.
+"""Headless main job: prompts (or a clip) in, a .blend with the baked armature out.
 
 Runs inside Blender or with the ``bpy`` module::
 
-    blender -b --python diffusionphase_addon/batch.py -- --clip dataset-2_walk_normal_001 --out out/walk.blend
-    .venv/bin/python -m diffusionphase_addon.batch --bvh clip.bvh --out out/clip.blend --preview out/clip.png
+    .venv/bin/python -m diffusionphase_addon.batch --segment "walk forward:6" --segment "wave:4" --out scene.blend
+    blender -b --python diffusionphase_addon/batch.py -- --prompt "a person jogs" --seconds 8 --out jog.blend
+    .venv/bin/python -m diffusionphase_addon.batch --clip dataset-2_walk_normal_001 --out out/walk.blend
 
-Steps: read the clip (a BVH file, or one member of the corpus archive,
+With ``--prompt`` / ``--segment`` the shipped models generate the motion
+(:func:`core.synthesis.generate`) at ``--fps`` (default 30, by phase
+interpolation), which is baked as it is.  With ``--bvh`` / ``--clip``:
+read the clip (a BVH file, or one member of the corpus archive,
 streamed out of the ``.tar.xz`` without unpacking the rest) -> canonical
 :class:`core.motion.Motion` -> canonicalized -> resampled to ``--fps`` ->
 ``core.features.encode`` -> ``decode`` (the round trip every generated
@@ -47,18 +51,42 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         description="Round-trip a motion clip through DiffusionPhase's representation "
                     "and bake it onto an armature in a .blend file.")
     source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--prompt", help='generate from a prompt, e.g. "a person walks forward"')
+    source.add_argument("--segment", action="append", metavar="PROMPT:SECONDS",
+                        help='generate a chain: --segment "walk forward:6" --segment "wave:4"')
     source.add_argument("--bvh", help="BVH file to read")
     source.add_argument("--clip", help="corpus clip name, e.g. dataset-2_walk_normal_001")
+    parser.add_argument("--seconds", type=float, default=10.0, help="length of --prompt (default 10)")
+    parser.add_argument("--mode", choices=["repeat", "generate"], default="repeat")
+    parser.add_argument("--loop", action="store_true", help="make the generated motion a seamless loop")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--guidance", type=float, default=None)
     parser.add_argument("--corpus", default=DEFAULT_CORPUS,
                         help="corpus archive (.tar.xz) for --clip (default: %(default)s)")
-    parser.add_argument("--fps", type=float, default=20.0,
-                        help="frame rate of the representation (default: %(default)s)")
+    parser.add_argument("--fps", type=float, default=None,
+                        help="frame rate (default: 30 for generated motion, 20 for a clip)")
     parser.add_argument("--out", required=True, help=".blend file to write")
     parser.add_argument("--preview", help="optional PNG filmstrip of the decoded motion")
     args = parser.parse_args(argv)
+    generating = args.prompt is not None or args.segment
+    if args.fps is None:
+        args.fps = 30.0 if generating else 20.0
     if not args.fps > 0:
         parser.error(f"--fps must be positive, got {args.fps}")
     return args
+
+
+def generate_motion(args: argparse.Namespace):
+    """The motion of ``--prompt`` / ``--segment`` from the shipped models, and a name for its action."""
+    from core.cli import parse_segment
+    from core.synthesis import Segment, generate
+
+    pairs = [(args.prompt, args.seconds)] if args.prompt is not None else [parse_segment(t) for t in args.segment]
+    segments = [Segment(p, s, args.mode, args.loop) for p, s in pairs]
+    result = generate(segments, fps=args.fps, seed=args.seed, guidance=args.guidance)
+    for s in result.segments:
+        print(f"frame {s['start_frame'] + 1:>6}: {s['frames']} frames, cycle {s['cycle_s']:.2f} s, {s['prompt']!r}")
+    return result.motion, " + ".join(p for p, _ in pairs)
 
 
 def load_motion(args: argparse.Namespace):
@@ -109,10 +137,15 @@ def run(args: argparse.Namespace) -> int:
     from core.features import round_trip
 
     started = time.perf_counter()
-    motion = load_motion(args)
-    baked, err_mm = round_trip(motion)
-    print(f"round trip: mean {err_mm.mean():.4f} mm, max {err_mm.max():.4f} mm "
-          f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
+    if args.prompt is not None or args.segment:
+        baked, name = generate_motion(args)
+        print(f"generated {baked.num_frames} frames at {baked.fps:g} fps in {time.perf_counter() - started:.2f} s")
+    else:
+        motion = load_motion(args)
+        baked, err_mm = round_trip(motion)
+        name = os.path.splitext(os.path.basename(args.bvh or args.clip))[0]
+        print(f"round trip: mean {err_mm.mean():.4f} mm, max {err_mm.max():.4f} mm "
+              f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
     if args.preview:
         write_preview(baked, args.preview)
         print(f"preview: {os.path.abspath(args.preview)}")
@@ -120,7 +153,6 @@ def run(args: argparse.Namespace) -> int:
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     obj = build_armature(scene, baked.skeleton)
-    name = os.path.splitext(os.path.basename(args.bvh or args.clip))[0]
     action = bake_motion(obj, baked, name, frame_start=1, scene=scene)
     set_scene_fps(scene, baked.fps)
     out = save_blend(args.out)

@@ -41,7 +41,7 @@ class DiffusionTrainConfig(TrainConfig):
         val_items: val segments scored at each validation.
     """
 
-    steps: int = 10000
+    steps: int = 6000
     batch_size: int = 128
     lr: float = 3e-4
     weight_decay: float = 1e-4

@@ -72,3 +72,22 @@ def test_parse_args_reads_after_double_dash(monkeypatch):
         batch.parse_args(["--out", "x.blend"])      # needs --bvh or --clip
 
 
+
+
+def test_batch_generates_a_chain_with_the_shipped_models(tmp_path):
+    out = tmp_path / "chain.blend"
+    proc = _run_batch("--segment", "a person walks forward:2", "--segment", "a person waves:1.5",
+                      "--fps", "24", "--out", str(out), "--preview", str(tmp_path / "chain.png"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    frames = 84  # 3.5 s at 24 fps
+    assert f"saved {out}: {frames} frames" in proc.stdout
+    assert "'a person walks forward'" in proc.stdout and (tmp_path / "chain.png").stat().st_size > 1000
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    action = obj.animation_data.action
+    assert tuple(action.frame_range) == (1, frames)
+    assert bpy.context.scene.render.fps / bpy.context.scene.render.fps_base == pytest.approx(24.0)
+    # A bad request fails before any work, with one line and no file.
+    bad = _run_batch("--segment", "a person walks forward:0", "--out", str(tmp_path / "no.blend"))
+    assert bad.returncode == 1 and "more than 0 seconds" in bad.stderr and "Traceback" not in bad.stderr
+    assert not (tmp_path / "no.blend").exists()

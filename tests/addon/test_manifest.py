@@ -48,7 +48,10 @@ def test_build_ships_core_and_addon_but_no_tests(built_zip):
     assert "blender_manifest.toml" in names and "__init__.py" in names
     assert "core/__init__.py" in names and "core/motion.py" in names
     assert "diffusionphase_addon/__init__.py" in names and "diffusionphase_addon/bake.py" in names
-    banned = ("tests/", "benchmarks/", ".venv/", ".ci/", "scripts/", ".git", "dist/", "out/", "cache/")
+    for kind in ("autoencoder", "diffusion", "evaluator"):  # the shipped models, cards and all
+        assert {f"models/{kind}/config.json", f"models/{kind}/model.safetensors", f"models/{kind}/README.md"} <= set(names)
+    banned = ("tests/", "benchmarks/", ".venv/", ".venv-clip/", ".ci/", "scripts/", ".git", "dist/", "out/",
+              "cache/")
     assert not [n for n in names if n.startswith(banned)]
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
 
@@ -65,6 +68,8 @@ imported = bpy.ops.diffphase.import_bvh(filepath=bvh_path)
 import core
 obj = bpy.context.active_object
 print("RESULT " + json.dumps({
+    "panel": hasattr(bpy.types, "DIFFPHASE_PT_main"),
+    "prefs": bpy.context.preferences.addons[name].preferences is not None,
     "install": sorted(result),
     "enabled": name in bpy.context.preferences.addons,
     "module": sys.modules[name].__file__,
@@ -86,7 +91,7 @@ def test_built_zip_installs_enables_and_imports(built_zip, tmp_path, bvh_path, m
     assert proc.returncode == 0, proc.stdout + proc.stderr
     (line,) = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
     info = json.loads(line[len("RESULT "):])
-    assert info["install"] == ["FINISHED"] and info["enabled"]
+    assert info["install"] == ["FINISHED"] and info["enabled"] and info["panel"] and info["prefs"]
     # Loaded from the installed copy, core included, not from this checkout.
     assert info["module"].startswith(str(user)) and info["core"].startswith(str(user))
     assert info["import"] == ["FINISHED"]

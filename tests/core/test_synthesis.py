@@ -173,3 +173,18 @@ def test_cli_generate_writes_bvh_npz_and_previews(gen, tmp_path, monkeypatch, ca
         assert cli_main(bad) == 2
         assert message in capsys.readouterr().err
         assert not (tmp_path / "x.bvh").exists()
+
+
+def test_join_pose_choices(gen, tiny_dataset):
+    req = [("a person walks forward", 1.0), ("a person waves", 1.0)]
+    last = generate(req, fps=20, seed=1, generator=gen)
+    none = generate(req, fps=20, seed=1, generator=gen, join_pose="none")
+    poses = np.concatenate([c.features[:3] for c in tiny_dataset.clips("train")[:4]])
+    rand = generate(req, fps=20, seed=1, generator=gen, join_pose=poses)
+    np.testing.assert_allclose(last.features[:5], none.features[:5], atol=1e-6)  # before the blend reaches
+    assert not np.allclose(last.features[-10:], none.features[-10:])
+    assert not np.allclose(rand.features[-10:], none.features[-10:])
+    with pytest.raises(SynthesisError, match="join_pose"):
+        Synthesis(gen, req, join_pose="previous")
+    with pytest.raises(SynthesisError, match="join poses"):
+        Synthesis(gen, req, join_pose=np.zeros((3, 4)))

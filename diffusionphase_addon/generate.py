@@ -1,0 +1,219 @@
+"""Generate & Bake: the synthesizer's progress generator driven from Blender.
+
+With a window the operator is modal: a timer takes one synthesis step per
+tick (one diffusion sample, or the final decode), the panel and the window's
+progress bar follow, and ESC cancels.  In background mode (``blender -b``,
+the ``bpy`` module) it runs to the end inside ``execute``.  Nothing in the
+scene changes until the motion is complete: then the armature is made or
+reused, the motion is baked into a new Action named after the prompts,
+the frame range is set and the segment markers are placed — one undo step.
+A cancelled or failed generation leaves the scene as it was.
+"""
+
+from __future__ import annotations
+
+import bpy
+
+from . import DIFFPHASE_OperatorBase, import_core
+from .props import scene_fps, sync_markers
+
+_GENERATOR = None
+
+
+def shared_generator(clip_weights: str | None = None):
+    """The (cached) :class:`core.generator.PhaseGenerator` of the shipped models."""
+    global _GENERATOR
+    if _GENERATOR is None:
+        from core.generator import PhaseGenerator
+
+        _GENERATOR = PhaseGenerator.shipped(text_weights=clip_weights or None)
+    return _GENERATOR
+
+
+def set_generator(generator) -> None:
+    """Use ``generator`` instead of the shipped models (tests, custom checkpoints); None resets."""
+    global _GENERATOR
+    _GENERATOR = generator
+
+
+def action_name(prompts: list[str], limit: int = 60) -> str:
+    """A readable Action name from the prompts (Blender adds ``.001`` when it is taken)."""
+    name = " + ".join(p.strip() for p in prompts)
+    return name if len(name) <= limit else name[: limit - 1] + "…"
+
+
+class Job:
+    """One generation: the request read from the scene, the synthesis, and where to bake."""
+
+    def __init__(self, context: bpy.types.Context):
+        from core.errors import SynthesisError
+        from core.synthesis import Segment, Synthesis, check_request
+
+        from .armature import armature_matches
+
+        scene = context.scene
+        settings = scene.diffusionphase
+        if not len(settings.segments):
+            raise SynthesisError("add a segment first: the list of prompts is empty")
+        segments = [Segment(s.prompt, s.seconds, s.mode, s.loop) for s in settings.segments]
+        self.prompts = [s.prompt for s in settings.segments]
+        self.loop_whole = len(segments) == 1 and segments[0].loop
+        check_request(segments, scene_fps(scene))  # a bad request fails before the models load
+        generator = shared_generator(_preferences_clip_weights(context))
+        self.skeleton = generator.autoencoder.skeleton
+        self.target = settings.target
+        if self.target is not None:
+            if self.target.type != "ARMATURE":
+                raise SynthesisError(f"{self.target.name!r} is not an armature")
+            problems = armature_matches(self.target, self.skeleton)
+            if problems:
+                raise SynthesisError(f"{self.target.name!r} cannot carry DiffusionPhase motion: "
+                                     + "; ".join(problems[:3]) + " (clear the Armature field to make a new one)")
+        guidance = None if settings.use_model_guidance else settings.guidance
+        self.synthesis = Synthesis(generator, segments, fps=scene_fps(scene), seed=settings.seed,
+                                   guidance=guidance, blend=settings.blend)
+        self.frame_start = settings.frame_start
+        self.steps = self.synthesis.run()
+
+    def bake(self, context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
+        """Put the finished motion into the scene (all or nothing)."""
+        from .armature import armature_matches, build_armature
+        from .bake import bake_motion
+
+        scene = context.scene
+        motion = self.synthesis.result.motion
+        obj, built = self.target, None
+        if obj is None:
+            reuse = [o for o in scene.objects if o.type == "ARMATURE" and o.name.startswith("DiffusionPhase")
+                     and not armature_matches(o, self.skeleton)]
+            obj = reuse[0] if reuse else None
+        if obj is None:
+            obj = built = build_armature(context, self.skeleton)
+        try:
+            action = bake_motion(obj, motion, action_name(self.prompts), frame_start=self.frame_start, scene=scene)
+            if self.loop_whole:
+                add_cycles(action)
+        except BaseException:
+            if built is not None:
+                data = built.data
+                bpy.data.objects.remove(built)
+                bpy.data.armatures.remove(data)
+            raise
+        scene.diffusionphase.target = obj
+        sync_markers(scene)
+        return obj, action
+
+
+def add_cycles(action: bpy.types.Action) -> None:
+    """A Cycles F-modifier on every F-curve: the action plays on as the loop it is."""
+    for layer in action.layers:
+        for strip in layer.strips:
+            for channelbag in strip.channelbags:
+                for fc in channelbag.fcurves:
+                    if not any(m.type == "CYCLES" for m in fc.modifiers):
+                        fc.modifiers.new("CYCLES")
+
+
+def _preferences_clip_weights(context) -> str | None:
+    from .prefs import preferences
+
+    prefs = preferences(context)
+    return getattr(prefs, "clip_weights", None) or None
+
+
+class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
+    """Generate the segments' motion with DiffusionPhase and bake it onto an armature"""
+
+    bl_idname = "diffphase.generate_bake"
+    bl_label = "Generate & Bake"
+    bl_options = {"REGISTER", "UNDO"}
+
+    _job: Job | None = None
+    _timer = None
+
+    def run(self, context: bpy.types.Context) -> set[str]:
+        """Background / scripted path: the whole generation inside ``execute``."""
+        job = Job(context)
+        for _ in job.steps:
+            pass
+        return self._finish(context, job)
+
+    def invoke(self, context: bpy.types.Context, event) -> set[str]:
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        try:
+            import_core()
+            from core.errors import DiffusionPhaseError
+        except Exception as err:  # noqa: BLE001  (CoreUnavailableError: say what to install)
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        try:
+            self._job = Job(context)
+        except DiffusionPhaseError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        settings = context.scene.diffusionphase
+        settings.running, settings.progress, settings.status = True, 0.0, "starting"
+        wm = context.window_manager
+        wm.progress_begin(0, 1000)
+        self._timer = wm.event_timer_add(0.02, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context: bpy.types.Context, event) -> set[str]:
+        from core.errors import DiffusionPhaseError
+
+        if event.type == "ESC":
+            self._stop(context, "cancelled; the scene is unchanged")
+            self.report({"WARNING"}, "DiffusionPhase: generation cancelled; nothing was changed")
+            return {"CANCELLED"}
+        if event.type != "TIMER":
+            return {"PASS_THROUGH"}
+        try:
+            done, total = next(self._job.steps)
+        except StopIteration:
+            job, self._job = self._job, None
+            self._stop(context, "")
+            try:
+                return self._finish(context, job)
+            except DiffusionPhaseError as err:
+                self.report({"ERROR"}, str(err))
+                return {"CANCELLED"}
+        except DiffusionPhaseError as err:
+            self._stop(context, "failed")
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        except Exception as err:  # noqa: BLE001
+            import traceback
+
+            traceback.print_exc()
+            self._stop(context, "failed")
+            self.report({"ERROR"}, f"DiffusionPhase failed ({type(err).__name__}: {err}); see the system console")
+            return {"CANCELLED"}
+        settings = context.scene.diffusionphase
+        settings.progress = done / max(total, 1)
+        settings.status = f"sampling {done}/{total - 1}" if done < total - 1 else "decoding"
+        context.window_manager.progress_update(int(1000 * settings.progress))
+        for area in context.screen.areas if context.screen else []:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
+        return {"RUNNING_MODAL"}
+
+    def _stop(self, context, status: str) -> None:
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        settings = context.scene.diffusionphase
+        settings.running, settings.progress, settings.status = False, 0.0, status
+
+    def _finish(self, context, job: Job) -> set[str]:
+        obj, action = job.bake(context)
+        motion = job.synthesis.result.motion
+        self.report({"INFO"}, f"DiffusionPhase: {motion.num_frames} frames at {motion.fps:g} fps baked onto "
+                              f"{obj.name!r} as action {action.name!r}")
+        return {"FINISHED"}
+
+
+classes = (DIFFPHASE_OT_generate_bake,)

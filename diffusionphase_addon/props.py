@@ -1,0 +1,127 @@
+"""The add-on's settings: one PropertyGroup on the Scene, and the add-on preferences.
+
+``scene.diffusionphase`` holds the chain of segments (prompt, seconds, mode,
+loop), the seed, the guidance scale, the target armature and the start
+frame.  The frame rate is the scene's (``render.fps / render.fps_base``).
+Each segment shows on the timeline as a marker named by its prompt at its
+start frame; editing a segment's length or prompt moves and renames the
+markers after it (:func:`sync_markers`).
+"""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
+                       PointerProperty, StringProperty)
+
+#: Timeline markers the add-on owns start with this (so the user's own markers are never touched).
+MARKER_PREFIX = "DP: "
+MAX_SECONDS = 3600.0
+
+
+def scene_fps(scene: bpy.types.Scene) -> float:
+    """The scene's frame rate, ``render.fps / render.fps_base``."""
+    return scene.render.fps / scene.render.fps_base
+
+
+def segment_frames(settings, fps: float) -> list[tuple[int, int]]:
+    """``(start_frame, frames)`` of each segment on the scene's timeline."""
+    out, t = [], 0.0
+    for seg in settings.segments:
+        start = int(round(t * fps))
+        t += seg.seconds
+        out.append((settings.frame_start + start, int(round(t * fps)) - start))
+    return out
+
+
+def sync_markers(scene: bpy.types.Scene) -> None:
+    """Make the add-on's timeline markers match the segments (the user's markers stay)."""
+    settings = scene.diffusionphase
+    ours = [m for m in scene.timeline_markers if m.name.startswith(MARKER_PREFIX)]
+    frames = segment_frames(settings, scene_fps(scene))
+    wanted = [(MARKER_PREFIX + (seg.prompt.strip() or "(empty prompt)"), start)
+              for seg, (start, _n) in zip(settings.segments, frames)]
+    for marker in ours[len(wanted):]:
+        scene.timeline_markers.remove(marker)
+    for i, (name, frame) in enumerate(wanted):
+        if i < len(ours):
+            ours[i].name, ours[i].frame = name, frame
+        else:
+            scene.timeline_markers.new(name, frame=frame)
+
+
+def _changed(self, context) -> None:
+    scene = getattr(context, "scene", None)
+    if scene is not None and hasattr(scene, "diffusionphase"):
+        sync_markers(scene)
+
+
+def _is_armature(self, obj) -> bool:
+    return obj.type == "ARMATURE"
+
+
+class DIFFPHASE_PG_segment(bpy.types.PropertyGroup):
+    """One prompt on the timeline."""
+
+    prompt: StringProperty(  # type: ignore[valid-type]
+        name="Prompt", description="What the character does, e.g. 'a person walks forward'",
+        default="a person walks forward", update=_changed)
+    seconds: FloatProperty(  # type: ignore[valid-type]
+        name="Seconds", description="How long this segment lasts", default=4.0, min=0.05,
+        max=MAX_SECONDS, soft_max=120.0, unit="TIME_ABSOLUTE", update=_changed)
+    mode: EnumProperty(  # type: ignore[valid-type]
+        name="Mode", description="How the motion is made longer than one cycle",
+        items=[("repeat", "Repeat", "Sample one cycle and repeat it (smooth, exactly periodic)"),
+               ("generate", "Generate", "Sample each cycle anew, each from the pose the last one ends in")],
+        default="repeat")
+    loop: BoolProperty(  # type: ignore[valid-type]
+        name="Loop", description="Fit whole cycles into the segment, so it ends where it starts "
+                                 "(a seamless loop when it is the whole action); Repeat mode only",
+        default=False)
+
+
+class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
+    """Everything a generation needs, stored with the scene."""
+
+    segments: CollectionProperty(type=DIFFPHASE_PG_segment)  # type: ignore[valid-type]
+    active_index: IntProperty(name="Active Segment", default=0, min=0)  # type: ignore[valid-type]
+    seed: IntProperty(  # type: ignore[valid-type]
+        name="Seed", description="The same seed and segments give the same motion", default=0, min=0)
+    use_model_guidance: BoolProperty(  # type: ignore[valid-type]
+        name="Model's Guidance", description="Use the guidance scale the model was tuned with", default=True)
+    guidance: FloatProperty(  # type: ignore[valid-type]
+        name="Guidance", description="Classifier-free guidance scale: higher follows the prompt more "
+                                     "closely, lower gives more variety (1 = none)",
+        default=2.5, min=1.0, max=10.0)
+    target: PointerProperty(  # type: ignore[valid-type]
+        name="Armature", description="Armature to bake onto (empty: a new DiffusionPhase armature)",
+        type=bpy.types.Object, poll=_is_armature)
+    frame_start: IntProperty(  # type: ignore[valid-type]
+        name="Start Frame", description="Scene frame of the motion's first frame", default=1,
+        update=_changed)
+    blend: FloatProperty(  # type: ignore[valid-type]
+        name="Blend", description="Seconds of cross-fade across each join between segments",
+        default=0.5, min=0.0, max=5.0)
+    # Shown while a generation runs.
+    progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0,  # type: ignore[valid-type]
+                            subtype="FACTOR")
+    status: StringProperty(name="Status", default="")  # type: ignore[valid-type]
+    running: BoolProperty(name="Running", default=False)  # type: ignore[valid-type]
+
+
+classes = (DIFFPHASE_PG_segment, DIFFPHASE_PG_settings)
+
+
+def register() -> None:
+    for cls in classes:
+        if not getattr(cls, "is_registered", False):
+            bpy.utils.register_class(cls)
+    bpy.types.Scene.diffusionphase = PointerProperty(type=DIFFPHASE_PG_settings)
+
+
+def unregister() -> None:
+    if hasattr(bpy.types.Scene, "diffusionphase"):
+        del bpy.types.Scene.diffusionphase
+    for cls in reversed(classes):
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)

@@ -1,0 +1,159 @@
+"""The N-panel (3D view sidebar, tab "DiffusionPhase") and the segment list operators."""
+
+from __future__ import annotations
+
+import bpy
+from bpy.props import EnumProperty
+
+from .props import scene_fps, segment_frames, sync_markers
+
+
+class DIFFPHASE_UL_segments(bpy.types.UIList):
+    """One row per segment: prompt, seconds, mode."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "prompt", text="", emboss=False, icon="OUTLINER_OB_ARMATURE")
+        sub = row.row(align=True)
+        sub.scale_x = 0.55
+        sub.prop(item, "seconds", text="")
+        row.label(text="", icon="FILE_REFRESH" if item.loop else
+                  ("MOD_ARRAY" if item.mode == "repeat" else "SHADERFX"))
+
+
+class DIFFPHASE_OT_segment_add(bpy.types.Operator):
+    """Add a segment after the selected one"""
+
+    bl_idname = "diffphase.segment_add"
+    bl_label = "Add Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        settings = context.scene.diffusionphase
+        seg = settings.segments.add()
+        if len(settings.segments) > 1:
+            seg.prompt = "a person waves"
+        new = len(settings.segments) - 1
+        at = min(settings.active_index + 1, new) if len(settings.segments) > 1 else 0
+        settings.segments.move(new, at)
+        settings.active_index = at
+        sync_markers(context.scene)
+        return {"FINISHED"}
+
+
+class DIFFPHASE_OT_segment_remove(bpy.types.Operator):
+    """Remove the selected segment"""
+
+    bl_idname = "diffphase.segment_remove"
+    bl_label = "Remove Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        settings = context.scene.diffusionphase
+        if not len(settings.segments):
+            self.report({"WARNING"}, "There is no segment to remove")
+            return {"CANCELLED"}
+        settings.segments.remove(min(settings.active_index, len(settings.segments) - 1))
+        settings.active_index = max(0, min(settings.active_index, len(settings.segments) - 1))
+        sync_markers(context.scene)
+        return {"FINISHED"}
+
+
+class DIFFPHASE_OT_segment_move(bpy.types.Operator):
+    """Move the selected segment up or down the chain"""
+
+    bl_idname = "diffphase.segment_move"
+    bl_label = "Move Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    direction: EnumProperty(items=[("UP", "Up", ""), ("DOWN", "Down", "")])  # type: ignore[valid-type]
+
+    def execute(self, context):
+        settings = context.scene.diffusionphase
+        i = settings.active_index
+        j = i - 1 if self.direction == "UP" else i + 1
+        if not (0 <= i < len(settings.segments) and 0 <= j < len(settings.segments)):
+            self.report({"WARNING"}, f"The segment cannot move {self.direction.lower()}")
+            return {"CANCELLED"}
+        settings.segments.move(i, j)
+        settings.active_index = j
+        sync_markers(context.scene)
+        return {"FINISHED"}
+
+
+class DIFFPHASE_PT_main(bpy.types.Panel):
+    bl_label = "DiffusionPhase"
+    bl_idname = "DIFFPHASE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "DiffusionPhase"
+
+    def draw(self, context):
+        from . import core_status
+
+        layout = self.layout
+        scene = context.scene
+        settings = scene.diffusionphase
+        ok, message = core_status()
+        if not ok:
+            box = layout.box()
+            box.label(text="DiffusionPhase cannot run yet:", icon="ERROR")
+            for line in _wrap(message, 48):
+                box.label(text=line)
+            box.label(text="Set Site-packages in the add-on's preferences.")
+        row = layout.row()
+        row.template_list("DIFFPHASE_UL_segments", "", settings, "segments", settings, "active_index", rows=4)
+        col = row.column(align=True)
+        col.operator("diffphase.segment_add", icon="ADD", text="")
+        col.operator("diffphase.segment_remove", icon="REMOVE", text="")
+        col.separator()
+        col.operator("diffphase.segment_move", icon="TRIA_UP", text="").direction = "UP"
+        col.operator("diffphase.segment_move", icon="TRIA_DOWN", text="").direction = "DOWN"
+        if len(settings.segments) and 0 <= settings.active_index < len(settings.segments):
+            seg = settings.segments[settings.active_index]
+            box = layout.box()
+            box.prop(seg, "prompt")
+            box.prop(seg, "seconds")
+            r = box.row()
+            r.prop(seg, "mode", expand=True)
+            r = box.row()
+            r.enabled = seg.mode == "repeat"
+            r.prop(seg, "loop")
+        fps = scene_fps(scene)
+        frames = segment_frames(settings, fps)
+        total = sum(n for _, n in frames)
+        layout.label(text=f"{len(frames)} segment(s), {total} frames at {fps:g} fps", icon="TIME")
+        col = layout.column(align=True)
+        col.prop(settings, "target")
+        col.prop(settings, "frame_start")
+        col.prop(settings, "seed")
+        col.prop(settings, "blend")
+        r = col.row(align=True)
+        r.prop(settings, "use_model_guidance")
+        sub = r.row(align=True)
+        sub.enabled = not settings.use_model_guidance
+        sub.prop(settings, "guidance")
+        if settings.running:
+            layout.progress(factor=settings.progress, text=f"{settings.status} (ESC cancels)")
+        else:
+            r = layout.row()
+            r.scale_y = 1.4
+            r.enabled = ok and len(settings.segments) > 0
+            r.operator("diffphase.generate_bake", icon="PLAY")
+            if settings.status:
+                layout.label(text=settings.status, icon="INFO")
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    words, lines, line = text.split(), [], ""
+    for w in words:
+        if line and len(line) + 1 + len(w) > width:
+            lines.append(line)
+            line = w
+        else:
+            line = f"{line} {w}".strip()
+    return lines + ([line] if line else [])
+
+
+classes = (DIFFPHASE_UL_segments, DIFFPHASE_OT_segment_add, DIFFPHASE_OT_segment_remove,
+           DIFFPHASE_OT_segment_move, DIFFPHASE_PT_main)

@@ -1,0 +1,165 @@
+"""Generate & Bake headless, with small random models in place of the shipped ones.
+
+The models are random (fast), so these tests check the plumbing: what is
+baked is what core made, key counts follow the scene's rate, loops get a
+Cycles modifier, and a cancelled or failed generation changes nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import zlib
+
+import bpy
+import numpy as np
+import pytest
+import torch
+
+import diffusionphase_addon as addon
+from diffusionphase_addon import generate as gen_mod
+from core.autoencoder import CONFIGS as AE_CONFIGS
+from core.autoencoder import PhaseAutoencoder
+from core.diffusion import CONFIGS, PhaseDiffusion
+from core.features import layout_for
+from core.generator import PhaseGenerator
+from core.synthesis import generate
+from core.text import TextEncoder, register_text_encoder
+
+
+class _Words(TextEncoder):
+    name, dim, max_tokens = "addon-test-words", 16, 64
+
+    def num_tokens(self, text):
+        return len(text.split())
+
+    def _encode(self, texts):
+        out = torch.zeros(len(texts), self.dim)
+        for i, t in enumerate(texts):
+            for w in t.split():
+                out[i, zlib.crc32(w.encode()) % self.dim] += 1.0
+        return torch.nn.functional.normalize(out + 1e-3, dim=-1)
+
+
+register_text_encoder("addon-test-words", _Words)
+
+
+@pytest.fixture(scope="module")
+def tiny_generator():
+    from conftest import bandai_like_skeleton
+
+    skel = bandai_like_skeleton()
+    D = layout_for(skel).dim
+    torch.manual_seed(0)
+    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], np.zeros(D), np.full(D, 0.05), skel).eval()
+    cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=D, text_encoder="addon-test-words", text_dim=16)
+    return PhaseGenerator(PhaseDiffusion(cfg).eval(), ae, fps=20.0)
+
+
+@pytest.fixture
+def ready(tiny_generator):
+    addon.register()
+    gen_mod.set_generator(tiny_generator)
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    s = scene.diffusionphase
+    for prompt, seconds in [("walk forward", 1.0), ("wave", 0.5)]:
+        seg = s.segments.add()
+        seg.prompt, seg.seconds = prompt, seconds
+    yield scene
+    gen_mod.set_generator(None)
+    addon.unregister()
+
+
+def snapshot(scene):
+    return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
+            (scene.frame_start, scene.frame_end), sorted((m.name, m.frame) for m in scene.timeline_markers))
+
+
+@pytest.mark.parametrize("fps, frames", [(24, 36), (30, 45), (60, 90)])
+def test_generate_and_bake_at_the_scene_rate(ready, fps, frames, tiny_generator, helpers):
+    scene = ready
+    scene.render.fps = fps
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    obj = scene.diffusionphase.target
+    assert obj is not None and obj.type == "ARMATURE" and obj.name.startswith("DiffusionPhase")
+    action = obj.animation_data.action
+    assert action.name == "walk forward + wave"
+    J = len(obj.data.bones)
+    assert tuple(action.frame_range) == (1, frames) and (scene.frame_start, scene.frame_end) == (1, frames)
+    from diffusionphase_addon.bake import count_keys
+
+    assert count_keys(action) == frames * (4 * J + 3)
+    assert sorted((m.frame, m.name) for m in scene.timeline_markers) == [(1, "DP: walk forward"),
+                                                                          (1 + frames * 2 // 3, "DP: wave")]
+    # What is baked is core's motion: bone heads after frame_set equal its FK.
+    ref = generate([("walk forward", 1.0), ("wave", 0.5)], fps=fps, seed=0, generator=tiny_generator).motion
+    for f in (0, frames // 2, frames - 1):
+        scene.frame_set(1 + f)
+        np.testing.assert_allclose(helpers.pose_heads(obj, ref.skeleton.names),
+                                   helpers.to_blender(ref.positions()[f]), atol=1e-4)
+
+
+def test_a_second_bake_reuses_the_armature_and_keeps_the_first_action(ready):
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    first = ready.diffusionphase.target.animation_data.action
+    ready.diffusionphase.seed = 3
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    assert len([o for o in bpy.data.objects if o.type == "ARMATURE"]) == 1
+    assert first.name == "walk forward + wave" and first.users >= 0
+    assert ready.diffusionphase.target.animation_data.action.name == "walk forward + wave.001"
+
+
+def test_a_looped_segment_bakes_with_cycles(ready):
+    s = ready.diffusionphase
+    s.segments.remove(1)
+    s.segments[0].loop = True
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    action = s.target.animation_data.action
+    fcurves = [fc for layer in action.layers for strip in layer.strips for cb in strip.channelbags
+               for fc in cb.fcurves]
+    assert fcurves and all(any(m.type == "CYCLES" for m in fc.modifiers) for fc in fcurves)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s, scene: s.segments.clear(), "list of prompts is empty"),
+    (lambda s, scene: setattr(s.segments[1], "prompt", "   "), "prompt is empty"),
+    (lambda s, scene: setattr(scene.render, "fps", 1000), "frame rate"),
+])
+def test_bad_requests_leave_the_scene_as_it_was(ready, change, message):
+    change(ready.diffusionphase, ready)
+    before = snapshot(ready)
+    with pytest.raises(RuntimeError, match=message):
+        bpy.ops.diffphase.generate_bake()
+    assert snapshot(ready) == before
+
+
+def test_a_mismatched_armature_is_refused(ready):
+    bpy.ops.object.armature_add()
+    other = bpy.context.active_object
+    ready.diffusionphase.target = other
+    before = snapshot(ready)
+    with pytest.raises(RuntimeError, match="cannot carry DiffusionPhase motion"):
+        bpy.ops.diffphase.generate_bake()
+    assert snapshot(ready) == before and other.animation_data is None
+
+
+def test_cancelling_midway_changes_nothing(ready):
+    """The modal path, driven by hand: a few timer ticks, then ESC."""
+    before = snapshot(ready)
+    op = types.SimpleNamespace(report=lambda *a: None, _timer=None)
+    for name in ("modal", "_stop", "_finish"):
+        setattr(op, name, types.MethodType(getattr(gen_mod.DIFFPHASE_OT_generate_bake, name), op))
+    op._job = gen_mod.Job(bpy.context)
+    tick = types.SimpleNamespace(type="TIMER")
+    assert op.modal(bpy.context, tick) == {"RUNNING_MODAL"}
+    assert op.modal(bpy.context, types.SimpleNamespace(type="ESC")) == {"CANCELLED"}
+    assert snapshot(ready) == before and not ready.diffusionphase.running
+    # Driven to the end instead, it bakes.
+    op._job = gen_mod.Job(bpy.context)
+    for ticks in range(1, 20):
+        result = op.modal(bpy.context, tick)
+        if result != {"RUNNING_MODAL"}:
+            break
+    assert result == {"FINISHED"} and ticks == 5  # start, two samples, the decode, the end: then the bake
+    assert ready.diffusionphase.target.animation_data.action.name == "walk forward + wave"
