@@ -59,6 +59,9 @@ class AutoencoderConfig:
         velocity_weight: weight of our addition to Eq. 4, the MSE of frame-to-frame joint
             displacements (metres); it penalises decoder jitter, which the position term
             barely sees (0 gives the paper's loss).
+        trajectory_weight: weight of a second addition: the MSE of the root trajectory
+            integrated from the decoded yaw and root velocities over the crop (radians and
+            metres), against the bias that makes a repeated cycle turn (0: off).
     """
 
     num_phases: int = 128
@@ -74,6 +77,7 @@ class AutoencoderConfig:
     kernel_size: int = 5
     fk_weight: float = 50.0
     velocity_weight: float = 1000.0
+    trajectory_weight: float = 0.0
 
     def __post_init__(self):
         if self.phase_model not in ("fixed", "deepphase"):

@@ -86,7 +86,8 @@ def _command(args: argparse.Namespace, kind: str) -> str:
 
 def _dataset_meta(dataset) -> dict:
     return {"source_sha256": dataset.meta.get("source_sha256"),
-            "format_version": dataset.meta.get("format_version"), "fps": dataset.fps}
+            "format_version": dataset.meta.get("format_version"), "fps": dataset.fps,
+            "rig_twist_deg": dataset.meta.get("rig_twist_deg")}
 
 
 def _run_training(args: argparse.Namespace, kind: str, module, training_cls, summary_keys: tuple[str, ...],
@@ -234,7 +235,8 @@ def _generate(args: argparse.Namespace) -> int:
     check_request(segments, args.fps)  # before the models load
     generator = PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
                                        text_weights=args.clip_weights)
-    run = Synthesis(generator, segments, fps=args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend)
+    run = Synthesis(generator, segments, fps=args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
+                    start_pose=args.start_bvh)
     _progress(run.run(), "generating", unit="sample")
     result = run.result
     motion = result.motion
@@ -318,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     g.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     g.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
+    g.add_argument("--start-bvh", metavar="FILE", help="continue from the last frame of this BVH clip")
     g.add_argument("--out", required=True, help="output file: .bvh or .npz")
     g.add_argument("--unit", choices=["m", "cm"], default="cm", help="BVH length unit (default cm)")
     g.add_argument("--preview", action="append", default=[], metavar="FILE",

@@ -31,6 +31,7 @@ results interleaved; ``Q`` is the denominator of ``base / fps`` (24 fps:
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -167,7 +168,9 @@ class Synthesis:
         fps: output frame rate.
         seed: the same seed (and request) gives the same motion.
         guidance: classifier-free guidance scale (None: the model's default).
-        start_pose: a :class:`Motion` to continue from (its last frame) or ``(D,)`` features; None: free.
+        start_pose: what to continue from (its last frame): a :class:`Motion` on the model's rig
+            (a previous result), a BVH file's path (any clip on the corpus's skeleton: it is
+            retargeted and given the rig's bone-twist corrections), or ``(D,)`` features; None: free.
         blend: seconds of signal cross-fade across each join.
         join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
             piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
@@ -202,6 +205,8 @@ class Synthesis:
     def _start_features(self, pose) -> torch.Tensor | None:
         if pose is None:
             return None
+        if isinstance(pose, (str, os.PathLike)):
+            pose = self._read_start(os.fspath(pose))
         if isinstance(pose, Motion):
             if pose.skeleton.num_joints != self.skeleton.num_joints:
                 raise SynthesisError(f"the start pose has {pose.skeleton.num_joints} joints; the model's rig "
@@ -214,6 +219,21 @@ class Synthesis:
             raise SynthesisError(f"a start pose is a Motion or ({self.generator.autoencoder.feature_dim},) "
                                  f"features, got shape {tuple(f.shape)}")
         return f
+
+    def _read_start(self, path: str) -> Motion:
+        """A BVH clip on the model's rig, in the model's bone-twist convention."""
+        from core.skeleton import apply_twist
+
+        motion = Motion.read(path)
+        if not motion.skeleton.same_topology(self.skeleton):
+            raise SynthesisError(f"{path}: its skeleton ({motion.skeleton.num_joints} joints) is not the "
+                                 f"model's ({self.skeleton.num_joints} joints: {', '.join(self.skeleton.names[:4])}, ...)")
+        motion = motion.retargeted(self.skeleton)
+        twist = (getattr(self.generator.autoencoder, "meta", {}).get("dataset") or {}).get("rig_twist_deg")
+        if twist is not None:
+            motion = Motion(motion.skeleton, apply_twist(motion.skeleton, motion.rotations, np.radians(twist)),
+                            motion.root_positions, motion.fps)
+        return motion
 
     # --- planning and sampling --------------------------------------------------------
     def _cycles(self) -> list[float]:

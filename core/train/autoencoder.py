@@ -79,6 +79,21 @@ def collate(items: list[tuple[np.ndarray, int, int]]):
     return x, t_s, t_e, lengths, mask
 
 
+def root_trajectory(features: torch.Tensor, layout) -> tuple[torch.Tensor, torch.Tensor]:
+    """Yaw ``(B, T)`` and root XZ ``(B, T, 2)`` integrated from unnormalised ``features (B, T, D)``.
+
+    The same integration as :func:`core.features.decode`: frame ``t`` has the sum of
+    the steps before it, each turned from the heading frame into the world.
+    """
+    yaw_vel = features[..., layout.slices["yaw_velocity"]][..., 0]  # (B, T)
+    yaw = torch.cumsum(yaw_vel, 1) - yaw_vel
+    vx, vz = features[..., layout.slices["root_velocity"]].unbind(-1)
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    wx, wz = c * vx + s * vz, -s * vx + c * vz
+    xz = torch.stack([torch.cumsum(wx, 1) - wx, torch.cumsum(wz, 1) - wz], -1)
+    return yaw, xz
+
+
 def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
                         layout) -> dict[str, torch.Tensor]:
     """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``."""
@@ -86,6 +101,12 @@ def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: tor
     n = m.sum() * pred.shape[-1]
     feat = (((model.normalize(pred) - model.normalize(target)) ** 2) * m).sum() / n
     out = {"features": feat, "loss": feat}
+    if model.config.trajectory_weight > 0:
+        yaw_p, xz_p = root_trajectory(pred, layout)
+        yaw_t, xz_t = root_trajectory(target, layout)
+        err = (yaw_p - yaw_t) ** 2 + ((xz_p - xz_t) ** 2).sum(-1)  # (B, T)
+        out["trajectory"] = (err * m[..., 0]).sum() / m.sum().clamp(min=1)
+        out["loss"] = out["loss"] + model.config.trajectory_weight * out["trajectory"]
     if model.config.fk_weight > 0 and model.skeleton is not None:
         sl = layout.slices["rotations"]
         J = layout.num_joints
@@ -135,7 +156,7 @@ class AutoencoderTraining(Trainer):
     @torch.no_grad()
     def validate(self) -> dict:
         """Val loss and FK RMSE (mm, root-relative) on each val clip's best segment."""
-        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0, "velocity": 0.0}
+        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0, "velocity": 0.0, "trajectory": 0.0}
         n = 0
         for i in range(0, len(self.val_clips), 64):
             items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]

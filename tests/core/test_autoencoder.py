@@ -121,3 +121,22 @@ def test_cli_train_autoencoder_and_resume(tiny_cache, tmp_path, capsys):
     assert "best val loss" in capsys.readouterr().out
     assert cli_main(["train", "autoencoder", "--config", "huge", "--dataset", tiny_cache]) == 2
     assert "unknown autoencoder config" in capsys.readouterr().err
+
+
+def test_root_trajectory_matches_feature_decoding(tiny_dataset):
+    from core.features import decode
+    from core.train.autoencoder import root_trajectory
+
+    clip = tiny_dataset.clips("train")[0]
+    f = torch.from_numpy(np.array(clip.features[None], np.float32)).double()
+    yaw, xz = root_trajectory(f, tiny_dataset.layout)
+    m = decode(clip.features, tiny_dataset.skeleton, tiny_dataset.fps)
+    np.testing.assert_allclose(xz[0].numpy(), m.root_positions[:, [0, 2]], atol=1e-4)
+    # The term is 0 on a perfect reconstruction and counts when switched on.
+    model = PhaseAutoencoder(dataclasses.replace(TINY, trajectory_weight=1.0), np.zeros(257), np.ones(257))
+    x = f.float()
+    mask = torch.ones(1, x.shape[1], dtype=torch.bool)
+    assert float(reconstruction_loss(model, x, x, mask, tiny_dataset.layout)["trajectory"]) == 0.0
+    bent = x.clone()
+    bent[..., tiny_dataset.layout.slices["yaw_velocity"]] += 0.01
+    assert float(reconstruction_loss(model, bent, x, mask, tiny_dataset.layout)["trajectory"]) > 0.0

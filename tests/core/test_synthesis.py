@@ -188,3 +188,20 @@ def test_join_pose_choices(gen, tiny_dataset):
         Synthesis(gen, req, join_pose="previous")
     with pytest.raises(SynthesisError, match="join poses"):
         Synthesis(gen, req, join_pose=np.zeros((3, 4)))
+
+
+def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
+    from core.motion import Motion
+    from core.skeleton import Skeleton
+
+    clip = tiny_dataset.clips("train")[1]
+    path = tmp_path / "start.bvh"
+    tiny_dataset.motion(clip).write_bvh(path, unit="cm")
+    r = generate([("a person walks forward", 1.0)], fps=20, seed=0, start_pose=str(path), generator=gen)
+    free = generate([("a person walks forward", 1.0)], fps=20, seed=0, generator=gen)
+    assert not np.allclose(r.features, free.features)
+    stick = Skeleton(("Hips", "Head"), (-1, 0), np.array([[0.0, 1.0, 0.0], [0.0, 0.5, 0.0]]))
+    other = tmp_path / "stick.bvh"
+    Motion(stick, np.tile(np.eye(3), (3, 2, 1, 1)), np.zeros((3, 3)), 30.0).write_bvh(other)
+    with pytest.raises(SynthesisError, match="is not the model's"):
+        generate([("a person walks forward", 1.0)], start_pose=str(other), generator=gen)
