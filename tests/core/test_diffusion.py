@@ -9,9 +9,10 @@ import torch
 
 from core.autoencoder import CONFIGS as AE_CONFIGS
 from core.autoencoder import PhaseAutoencoder
-from core.diffusion import (CONFIGS, NoiseSchedule, PhaseDiffusion, check_compatible, latent_from_phases,
+from core.diffusion import (CONFIGS, PhaseDiffusion, check_compatible, latent_from_phases,
                             latent_signal, phases_from_latent)
 from core.errors import CheckpointError, ConfigError
+from core.schedule import NoiseSchedule
 from core.phase import frequency_set, periodic_signal
 from core.train.diffusion import TRAIN_CONFIGS, DiffusionTraining, latent_statistics
 
