@@ -258,11 +258,25 @@ class DiffusionTraining(Trainer):
     def score(self, record: dict) -> float:
         return record.get("val_loss", record["loss"])
 
+    @torch.no_grad()
+    def finish(self) -> None:
+        """Keep the EMA only if it helps: ship whichever of EMA and raw weights has the lower val loss."""
+        self.ema_used = None
+        if self.model.ema is None:
+            return
+        ema = float(self.losses(self.model.ema, self._val_batch, self.val_table, len(self.val_table))["loss"])
+        raw = float(self.losses(self.model.denoiser, self._val_batch, self.val_table, len(self.val_table))["loss"])
+        self.ema_used = ema <= raw
+        self.ema_comparison = {"val_loss_ema": ema, "val_loss_raw": raw}
+        if not self.ema_used:
+            self.model.ema.load_state_dict(self.model.denoiser.state_dict())
+
     def summary(self) -> dict:
         return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
                 "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
                 "train_clips": len(self.train_table.clips), "val_clips": len(self.val_table.clips),
-                "train_segments": len(self.train_table), "autoencoder_sha256": self.autoencoder.meta.get("weights_sha256")
+                "train_segments": len(self.train_table), "ema_used": getattr(self, "ema_used", None),
+                "ema_comparison": getattr(self, "ema_comparison", None), "autoencoder_sha256": self.autoencoder.meta.get("weights_sha256")
                 if hasattr(self.autoencoder, "meta") else None}
 
 
@@ -285,6 +299,8 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "",
         *card_training_lines(summary, dataset, command, config_name),
         f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",
+        f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'} "
+        f"(val loss {summary.get('ema_comparison')}).",
         f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f} "
         f"(latent {best.get('val_latent', float('nan')):.4f}, motion {best.get('val_motion', float('nan')):.4f}, "
         f"cycle {best.get('val_cycle', float('nan')):.4f}).",
@@ -292,8 +308,8 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
     if evaluation is not None:
         lines += ["", "## Evaluation", ""]
         lines += [f"- {k}: {v}" for k, v in evaluation.items()]
-    lines += ["", "## Files", "", "`config.json` (sizes, training summary) and `model.safetensors` (the EMA "
-              "weights, the cycle head and the latent statistics). Load with "
+    lines += ["", "## Files", "", "`config.json` (sizes, training summary) and `model.safetensors` (the denoiser "
+              "that won on val, EMA or raw, the cycle head and the latent statistics). Load with "
               "`core.diffusion.PhaseDiffusion.load(folder)`.", ""]
     return "\n".join(lines)
 

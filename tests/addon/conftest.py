@@ -118,7 +118,7 @@ def bvh_path(tmp_path, motion):
     return path
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def helpers():
     """Module-level helpers for tests (conftest is not importable as a module)."""
 

@@ -45,10 +45,8 @@ register_text_encoder("addon-test-words", _Words)
 
 
 @pytest.fixture(scope="module")
-def tiny_generator():
-    from conftest import bandai_like_skeleton
-
-    skel = bandai_like_skeleton()
+def tiny_generator(helpers):
+    skel = helpers.bandai_like_skeleton()
     D = layout_for(skel).dim
     torch.manual_seed(0)
     ae = PhaseAutoencoder(AE_CONFIGS["tiny"], np.zeros(D), np.full(D, 0.05), skel).eval()

@@ -237,6 +237,7 @@ def test_cli_train_diffusion_and_resume(tiny_cache, tiny_ae, tmp_path, capsys):
     assert "non-commercial" in card and "--config tiny" in card and "train segments" in card
     model = PhaseDiffusion.load(str(out))
     assert model.meta["training"]["best"]["step"] in (2, 4) and model.config.feature_dim == 257
+    assert model.meta["training"]["ema_used"] in (True, False)  # the better of EMA and raw weights ships
     ae = PhaseAutoencoder.load(str(tmp_path / "ae"))
     check_compatible(model, ae)  # trained on this one
     before = (out / "model.safetensors").read_bytes()
