@@ -97,6 +97,7 @@ def main() -> int:
     ap.add_argument("--replications", type=int, default=5)
     ap.add_argument("--guidance", type=float, default=None, help="default: the checkpoint's")
     ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
+    ap.add_argument("--mm-prompts", type=int, default=100, help="MultiModality prompts per round (default 100)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-previews", action="store_true")
     ap.add_argument("--out", default="benchmarks/results/diffusion_default.json")
@@ -105,7 +106,7 @@ def main() -> int:
     dataset = MotionDataset(args.dataset or default_dataset_dir())
     evaluator = Evaluator.load(args.evaluator)
     gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder, guidance=args.guidance, steps=args.steps)
-    config = EvalConfig(split=args.split, replications=args.replications, seed=args.seed)
+    config = EvalConfig(split=args.split, replications=args.replications, seed=args.seed, mm_prompts=args.mm_prompts)
     rows = []
     real = Evaluation(evaluator, dataset, dataclasses.replace(config, mm_prompts=0))
     for _ in real.run():
