@@ -51,3 +51,20 @@ def tiny_dataset(tiny_cache):
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture(scope="session")
+def tiny_generator(tiny_dataset):
+    """A PhaseGenerator of small random models on the tiny dataset's rig (fast; the plumbing, not quality)."""
+    import dataclasses
+
+    from core.autoencoder import CONFIGS as AE_CONFIGS
+    from core.autoencoder import PhaseAutoencoder
+    from core.diffusion import CONFIGS, PhaseDiffusion
+    from core.generator import PhaseGenerator
+
+    torch.manual_seed(0)
+    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
+                          tiny_dataset.skeleton).eval()
+    cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-bow", text_dim=16)
+    return PhaseGenerator(PhaseDiffusion(cfg).eval(), ae, fps=20.0)

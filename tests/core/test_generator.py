@@ -16,11 +16,8 @@ TINY = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-
 
 
 @pytest.fixture(scope="module")
-def generator(tiny_dataset):
-    torch.manual_seed(0)
-    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
-                          tiny_dataset.skeleton).eval()
-    return PhaseGenerator(PhaseDiffusion(TINY).eval(), ae, fps=20.0)
+def generator(tiny_generator):
+    return tiny_generator
 
 
 def test_batches_lengths_and_seeds(generator):

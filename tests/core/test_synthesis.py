@@ -1,28 +1,16 @@
 """The phase synthesizer: lengths, loops, transitions, frame rates, determinism, bad requests."""
 
-import dataclasses
 
 import numpy as np
 import pytest
-import torch
 
-from core.autoencoder import CONFIGS as AE_CONFIGS
-from core.autoencoder import PhaseAutoencoder
-from core.diffusion import CONFIGS, PhaseDiffusion
 from core.errors import PromptError, SynthesisError
 from core.features import layout_for
-from core.generator import PhaseGenerator
 from core.synthesis import Segment, Synthesis, density, generate
 
-TINY = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-bow", text_dim=16)
-
-
 @pytest.fixture(scope="module")
-def gen(tiny_dataset):
-    torch.manual_seed(0)
-    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
-                          tiny_dataset.skeleton).eval()
-    return PhaseGenerator(PhaseDiffusion(TINY).eval(), ae, fps=20.0)
+def gen(tiny_generator):
+    return tiny_generator
 
 
 def rotations(result):
