@@ -13,7 +13,6 @@ adding jitter the position term hardly notices.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,13 +175,8 @@ class AutoencoderTraining(Trainer):
         pred = self.model(x, t_s, t_e, lengths)
         return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout)["loss"]
 
-    def score(self, record: dict) -> float:
-        return record.get("val_loss", record["loss"])
-
     def summary(self) -> dict:
-        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
-                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
-                "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}
+        return {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}
 
 
 def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,

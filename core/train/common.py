@@ -131,8 +131,16 @@ class Trainer:
         return {}
 
     def score(self, record: dict) -> float:
-        """Lower is better; the default is the mean training loss since the last validation."""
-        return record["loss"]
+        """Lower is better; the default is the val loss, or the mean training loss since the last
+        validation when there is none."""
+        return record.get("val_loss", record["loss"])
+
+    def summary(self) -> dict:
+        """What every model card and ``config.json`` records of a run (subclasses add their counts)."""
+        import dataclasses
+
+        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
+                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1)}
 
     def after_step(self, step: int) -> None:
         """Called after every optimiser step (``step`` counts from 1), e.g. to update an EMA."""

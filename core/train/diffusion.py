@@ -255,9 +255,6 @@ class DiffusionTraining(Trainer):
             out["val_latent_raw"] = float(raw["latent"])
         return out
 
-    def score(self, record: dict) -> float:
-        return record.get("val_loss", record["loss"])
-
     @torch.no_grad()
     def finish(self) -> None:
         """Keep the EMA only if it helps: ship whichever of EMA and raw weights has the lower val loss."""
@@ -272,12 +269,10 @@ class DiffusionTraining(Trainer):
             self.model.ema.load_state_dict(self.model.denoiser.state_dict())
 
     def summary(self) -> dict:
-        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
-                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
-                "train_clips": len(self.train_table.clips), "val_clips": len(self.val_table.clips),
-                "train_segments": len(self.train_table), "ema_used": getattr(self, "ema_used", None),
-                "ema_comparison": getattr(self, "ema_comparison", None), "autoencoder_sha256": self.autoencoder.meta.get("weights_sha256")
-                if hasattr(self.autoencoder, "meta") else None}
+        return {**super().summary(), "train_clips": len(self.train_table.clips),
+                "val_clips": len(self.val_table.clips), "train_segments": len(self.train_table),
+                "ema_used": getattr(self, "ema_used", None), "ema_comparison": getattr(self, "ema_comparison", None),
+                "autoencoder_sha256": getattr(self.autoencoder, "meta", {}).get("weights_sha256")}
 
 
 def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,

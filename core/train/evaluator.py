@@ -27,7 +27,6 @@ content and for style is fitted on frozen train embeddings.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -260,9 +259,7 @@ class EvaluatorTraining(Trainer):
         return out
 
     def summary(self) -> dict:
-        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
-                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1),
-                "train_clips": len(self.train_clips), "val_clips": len(self.val_clips),
+        return {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips),
                 "probe_train_accuracy": getattr(self, "probe_train_accuracy", None)}
 
 
