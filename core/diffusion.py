@@ -61,6 +61,9 @@ class DiffusionConfig:
         text_drop, pose_drop: training probabilities of dropping each condition
             (classifier-free guidance; pose-free generation).
         motion_weight: weight of the decoded-motion term of the loss.
+        travel_weight: weight of the travel term: the squared error of the net turn (radians)
+            and mean root velocity (m/s) over one whole decoded period.  A walk's yaw
+            error adds up period after period, so it must be right to the degree.
         guidance: default guidance scale ``s`` (chosen on the val split).
         sample_steps: default number of DDIM steps.
     """
@@ -80,6 +83,7 @@ class DiffusionConfig:
     text_drop: float = 0.1
     pose_drop: float = 0.25
     motion_weight: float = 1.0
+    travel_weight: float = 0.0
     guidance: float = 2.5
     sample_steps: int = 50
 
@@ -132,10 +136,11 @@ def latent_signal(z: torch.Tensor, F_: torch.Tensor, k: torch.Tensor, cos: bool 
 
 #: Named model configs (``tiny``: tests; ``default``: ships, trains on 2 CPU cores; ``paper``: §4).
 CONFIGS = {
-    "tiny": DiffusionConfig(num_phases=8, feature_dim=0, width=32, layers=2,
-                            heads=2, ff_mult=2, phases_per_token=4, diffusion_steps=50, sample_steps=5),
-    "default": DiffusionConfig(),
-    "paper": DiffusionConfig(width=512, layers=8, heads=8, phases_per_token=1, text_encoder="clip", text_dim=512),
+    "tiny": DiffusionConfig(num_phases=8, feature_dim=0, width=32, layers=2, heads=2, ff_mult=2,
+                            phases_per_token=4, diffusion_steps=50, sample_steps=5, travel_weight=1.0),
+    "default": DiffusionConfig(travel_weight=1.0),
+    "paper": DiffusionConfig(width=512, layers=8, heads=8, phases_per_token=1, text_encoder="clip", text_dim=512,
+                             travel_weight=1.0),
 }
 
 
@@ -247,15 +252,32 @@ class PhaseDiffusion(nn.Module):
     def sampling_net(self) -> Denoiser:
         return self.ema if self.ema is not None else self.denoiser
 
-    def guided(self, net: Denoiser, zn, n, text, pose, pose_mask, cycle, scale: float) -> torch.Tensor:
-        """``T(j, ∅) + s (T(j, c) - T(j, ∅))`` (``s = 1``: the conditional prediction alone)."""
+    def guided(self, net: Denoiser, zn, n, text, pose, pose_mask, cycle, scale: float,
+               pose_weight: float = 1.0) -> torch.Tensor:
+        """``T(j, ∅) + s (T(j, c) - T(j, ∅))`` (``s = 1``: the conditional prediction alone).
+
+        With ``pose_weight`` w below 1, every branch ``T(j, ·)`` is the mix
+        ``(1 - w) T(∅_pose, ·) + w T(j, ·)``: the start pose pulls less, so a new prompt can
+        leave the previous motion behind (w = 0: as if no pose were given).
+        """
         B = zn.shape[0]
         on = torch.ones(B, dtype=torch.bool)
+        mixed = pose_weight != 1.0 and bool(torch.any(pose_mask))
+        texts = [on] if scale == 1.0 else [on, ~on]
+        poses = [pose_mask, torch.zeros_like(pose_mask)] if mixed else [pose_mask]
+        combos = [(t, p) for t in texts for p in poses]
+        k = len(combos)
+        out = net(zn.repeat(k, 1, 1), n.repeat(k), text.repeat(k, 1), torch.cat([t for t, _ in combos]),
+                  pose.repeat(k, 1), torch.cat([p for _, p in combos]), cycle.repeat(k))
+        parts = out.split(B)
+        if mixed:
+            w = float(pose_weight)
+            branch = [w * parts[2 * i] + (1 - w) * parts[2 * i + 1] for i in range(len(texts))]
+        else:
+            branch = list(parts)
         if scale == 1.0:
-            return net(zn, n, text, on, pose, pose_mask, cycle)
-        both = net(torch.cat([zn, zn]), torch.cat([n, n]), torch.cat([text, text]), torch.cat([on, ~on]),
-                   torch.cat([pose, pose]), torch.cat([pose_mask, pose_mask]), torch.cat([cycle, cycle]))
-        cond, uncond = both[:B], both[B:]
+            return branch[0]
+        cond, uncond = branch
         return uncond + scale * (cond - uncond)
 
     @torch.no_grad()
@@ -267,7 +289,7 @@ class PhaseDiffusion(nn.Module):
     def sample(self, text: torch.Tensor, cycle: torch.Tensor, pose: torch.Tensor | None = None,
                guidance: float | None = None, steps: int | None = None, sampler: str = "ddim",
                generator: torch.Generator | None = None, noise: torch.Tensor | None = None,
-               progress=None) -> torch.Tensor:
+               progress=None, pose_weight: float = 1.0) -> torch.Tensor:
         """Sample clean latents ``z (B, 3, M)`` (unstandardised).
 
         Args:
@@ -282,8 +304,12 @@ class PhaseDiffusion(nn.Module):
             noise: ``(B, 3, M)`` start noise ``X^N`` (default: drawn from ``generator``), e.g.
                 drawn per sample from its own seed so a batch gives what one-by-one would.
             progress: optional callable ``(i, total)`` called after each step.
+            pose_weight: how strongly the pose conditions, from 0 (not at all) to 1 (fully);
+                see :meth:`guided`.
         """
         cfg = self.config
+        if not 0.0 <= float(pose_weight) <= 1.0:
+            raise ConfigError(f"pose_weight must lie in [0, 1], not {pose_weight}")
         if sampler not in ("ddim", "ddpm"):
             raise ConfigError(f"sampler must be 'ddim' or 'ddpm', not {sampler!r}")
         scale = cfg.guidance if guidance is None else float(guidance)
@@ -303,7 +329,7 @@ class PhaseDiffusion(nn.Module):
         z = torch.randn(B, 3, cfg.num_phases, generator=generator) if noise is None else noise.clone()
         for i, n in enumerate(ts):
             prev = ts[i + 1] if i + 1 < len(ts) else -1
-            x0 = self.guided(net, z, torch.full((B,), n), text, pose, pose_mask, cycle, scale)
+            x0 = self.guided(net, z, torch.full((B,), n), text, pose, pose_mask, cycle, scale, pose_weight)
             z = self.schedule.step(z, x0, n, prev, eta, generator)
             if progress is not None:
                 progress(i + 1, len(ts))

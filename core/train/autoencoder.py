@@ -13,6 +13,8 @@ adding jitter the position term hardly notices.
 
 from __future__ import annotations
 
+import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +23,7 @@ import torch
 from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
-from core.errors import DatasetError
+from core.errors import CheckpointError, ConfigError, DatasetError
 from core.rotations import sixd_to_matrix
 from core.skeleton import forward_kinematics
 from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
@@ -34,6 +36,9 @@ class AutoencoderTrainConfig(TrainConfig):
     Attributes:
         context: most lead-in / lead-out frames kept around a segment.
         val_clips: how many val clips to validate on (0: all).
+        init_from: a checkpoint folder to start from ("": random initialisation).
+        train_parts: ``"all"``, or ``"decoder"`` to keep the encoder fixed, so the phase
+            space (and any diffusion trained on it) stays valid while the decoder is refined.
     """
 
     steps: int = 3500
@@ -42,6 +47,8 @@ class AutoencoderTrainConfig(TrainConfig):
     val_every: int = 500
     context: int = 40
     val_clips: int = 0
+    init_from: str = ""
+    train_parts: str = "all"
 
 
 TRAIN_CONFIGS = {
@@ -93,6 +100,21 @@ def root_trajectory(features: torch.Tensor, layout) -> tuple[torch.Tensor, torch
     return yaw, xz
 
 
+def period_travel(features: torch.Tensor, lengths: torch.Tensor, layout) -> torch.Tensor:
+    """Net turn (radians) and root travel (metres, in the start's heading frame) over the first
+    ``lengths (B,)`` frames of unnormalised ``features (B, T, D)``: ``(B, 3)`` as (yaw, x, z).
+
+    Frame ``t``'s step is turned by the yaw summed over the frames before it, as in
+    :func:`root_trajectory`; frames from ``lengths`` on do not count.
+    """
+    keep = (torch.arange(features.shape[1])[None, :] < lengths[:, None]).to(features.dtype)  # (B, T)
+    yaw_vel = features[..., layout.slices["yaw_velocity"]][..., 0] * keep
+    yaw = torch.cumsum(yaw_vel, 1) - yaw_vel
+    vx, vz = (features[..., layout.slices["root_velocity"]] * keep[..., None]).unbind(-1)
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    return torch.stack([yaw_vel.sum(1), (c * vx + s * vz).sum(1), (-s * vx + c * vz).sum(1)], -1)
+
+
 def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
                         layout) -> dict[str, torch.Tensor]:
     """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``."""
@@ -140,9 +162,18 @@ class AutoencoderTraining(Trainer):
             self.val_clips = self.val_clips[: train_config.val_clips]
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")
+        if train_config.train_parts not in ("all", "decoder"):
+            raise ConfigError(f"train_parts must be 'all' or 'decoder', not {train_config.train_parts!r}")
+        if train_config.train_parts == "decoder" and not train_config.init_from:
+            raise ConfigError("train_parts=decoder needs init_from=<autoencoder folder> to take the encoder from")
         torch.manual_seed(train_config.seed)
         self.model = PhaseAutoencoder(model_config, dataset.normalizer.mean, dataset.normalizer.std,
                                       dataset.skeleton)
+        self.base: dict | None = None
+        if train_config.init_from:
+            self.base = start_from(self.model, train_config.init_from)
+        if train_config.train_parts == "decoder":
+            self.model.encoder.requires_grad_(False)
 
     def _sample(self, rng: np.random.Generator):
         items = []
@@ -176,7 +207,52 @@ class AutoencoderTraining(Trainer):
         return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout)["loss"]
 
     def summary(self) -> dict:
-        return {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}
+        out = {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}
+        if self.base is not None:
+            out["init_from"] = self.base
+        return out
+
+
+def start_from(model: PhaseAutoencoder, folder: str) -> dict:
+    """Load the weights of the checkpoint in ``folder`` into ``model`` (same sizes, same data statistics).
+
+    Returns what the new checkpoint records of it: folder, weights sha256, the command and
+    minutes that trained it.
+    """
+    base = PhaseAutoencoder.load(folder)
+    if base.feature_dim != model.feature_dim:
+        raise CheckpointError(f"{folder} works on {base.feature_dim}-D features, this dataset on "
+                              f"{model.feature_dim}-D")
+    if not torch.allclose(base.mean, model.mean) or not torch.allclose(base.std, model.std):
+        raise CheckpointError(f"{folder} was trained on other data (its feature statistics differ from this "
+                              "dataset's); start from a checkpoint of the same dataset cache")
+    try:
+        missing, unexpected = model.load_state_dict(base.state_dict(), strict=False)
+    except RuntimeError as err:
+        raise CheckpointError(f"{folder} has other sizes than this config ({str(err).splitlines()[0]})") from None
+    if unexpected or missing:
+        raise CheckpointError(f"{folder} does not match this config (missing {missing}, unexpected {unexpected})")
+    card = os.path.join(folder, "README.md")
+    command = None
+    if os.path.exists(card):
+        found = re.search(r"- Command: `([^`]*)`", open(card, encoding="utf-8").read())
+        command = found.group(1) if found else None
+    training = base.meta.get("training") or {}
+    return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": command,
+            "seconds": training.get("seconds"), "init_from": training.get("init_from")}
+
+
+def base_lines(summary: dict) -> list[str]:
+    """Card lines on the checkpoint(s) a run started from, oldest last."""
+    lines, base = [], summary.get("init_from")
+    parts = summary["train_config"].get("train_parts", "all")
+    while base:
+        minutes = f", {base['seconds'] / 60:.1f} min" if base.get("seconds") is not None else ""
+        lines.append(f"- Started from `{base['folder']}` (weights sha256 `{base['weights_sha256'][:12]}…`{minutes}"
+                     f"), trained by `{base.get('command')}`" + (", its encoder kept fixed (only the decoder was "
+                                                                 "trained)" if parts == "decoder" else "") + ".")
+        base, parts = base.get("init_from"), "all"
+    return lines
 
 
 def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,
@@ -195,6 +271,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         LICENCE_NOTE,
         "",
         *card_training_lines(summary, dataset, command, config_name),
+        *base_lines(summary),
         f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f}, "
         f"FK RMSE {best.get('val_fk_rmse_mm', float('nan')):.1f} mm (root-relative).",
     ]

@@ -7,8 +7,10 @@ clip's captions, the pose at ``t_s`` as the start-pose condition and the
 segment's length as the cycle condition.  The loss is Eq. 9 on the
 standardised latent, plus ``motion_weight`` times the MSE between the
 motion the frozen decoder makes of ``X̂^0`` (one period from ``k = 0``) and
-the real frames of the segment, plus the cycle head's squared error in log
-seconds.  Text is dropped with probability ``text_drop`` (classifier-free
+the real frames of the segment, plus ``travel_weight`` times the squared
+error of the net turn and mean root velocity over the whole decoded period
+(so a walk goes straight and at its speed), plus the cycle head's squared
+error in log seconds.  Text is dropped with probability ``text_drop`` (classifier-free
 guidance) and the pose with ``pose_drop`` (pose-free generation).
 """
 
@@ -23,9 +25,11 @@ import torch
 from core.autoencoder import PhaseAutoencoder
 from core.data.dataset import MotionDataset
 from core.diffusion import CONFIGS as MODEL_CONFIGS
-from core.diffusion import DiffusionConfig, PhaseDiffusion, latent_from_phases, masked_mse, motion_loss_signal
+from core.diffusion import (DiffusionConfig, PhaseDiffusion, latent_from_phases, latent_signal, masked_mse,
+                            motion_loss_signal)
 from core.errors import ConfigError, DatasetError
 from core.text import text_encoder
+from core.train.autoencoder import period_travel
 from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
 
 
@@ -119,6 +123,30 @@ def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | N
                         torch.from_numpy((t_e - t_s) / fps).float())
 
 
+def real_travel(table: SegmentTable, layout) -> torch.Tensor:
+    """``(N, 3)`` net turn and root travel over each real segment's ``t_e - t_s`` frames (one period)."""
+    out = torch.zeros(len(table), 3)
+    for r in range(len(table)):
+        a, b = int(table.t_s[r]), int(table.t_e[r])
+        f = torch.from_numpy(np.array(table.clips[table.clip[r]].features[a:b], np.float32))[None]
+        out[r] = period_travel(f, torch.tensor([b - a]), layout)[0]
+    return out
+
+
+def decoded_travel(autoencoder: PhaseAutoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, layout) -> torch.Tensor:
+    """``(B, 3)`` net turn and root travel over one whole period of latents ``z (B, 3, M)``.
+
+    The period is decoded with a margin of the signal's own continuation either side, so
+    the decoder's end padding never touches the frames that count.
+    """
+    margin = len(autoencoder.decoder.convs) * autoencoder.decoder.pad
+    frames = int(cycle_frames.max()) + 2 * margin
+    t = torch.arange(frames, dtype=torch.float64)[None, :] - margin
+    s = latent_signal(z, autoencoder.F, t / cycle_frames.double()[:, None], autoencoder.config.use_cos)
+    feats = autoencoder.decode(s)[:, margin:]
+    return period_travel(feats, cycle_frames, layout)
+
+
 def latent_statistics(latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-channel ``mean, std (3, M)`` of latents ``(N, 3, M)``; a near-constant channel gets a floor.
 
@@ -166,6 +194,8 @@ class DiffusionTraining(Trainer):
         if not val_clips:
             raise DatasetError(f"{dataset.root} has no val clips")
         self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
+        self.layout = dataset.layout
+        self._travel = {id(t): real_travel(t, dataset.layout) for t in (self.train_table, self.val_table)}
         mean, std = latent_statistics(self.train_table.latent)
         torch.manual_seed(train_config.seed)
         self.model = PhaseDiffusion(model_config, mean, std, ema_decay=train_config.ema_decay)
@@ -228,6 +258,16 @@ class DiffusionTraining(Trainer):
             s = motion_loss_signal(model.unstandardize(pred[:k]), ae.F, cycle_frames, frames, ae.config.use_cos)
             out["motion"] = masked_mse(ae.decoder(s), target, mask)
             loss = loss + cfg.motion_weight * out["motion"]
+        if cfg.travel_weight > 0 and motion_rows > 0:
+            k = min(motion_rows, len(pred))
+            rows = batch["rows"][:k]
+            L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
+            got = decoded_travel(self.autoencoder, model.unstandardize(pred[:k]), L, self.layout)
+            want = self._travel[id(table)][torch.from_numpy(np.asarray(rows))]
+            seconds = (L.float() / self.dataset.fps)[:, None]
+            err = got - want
+            out["travel"] = (err[:, 0] ** 2 + ((err[:, 1:] / seconds) ** 2).sum(-1)).mean()
+            loss = loss + cfg.travel_weight * out["travel"]
         out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
         out["loss"] = loss + self.cfg.cycle_weight * out["cycle"]
         return out

@@ -140,3 +140,66 @@ def test_root_trajectory_matches_feature_decoding(tiny_dataset):
     bent = x.clone()
     bent[..., tiny_dataset.layout.slices["yaw_velocity"]] += 0.01
     assert float(reconstruction_loss(model, bent, x, mask, tiny_dataset.layout)["trajectory"]) > 0.0
+
+
+def test_period_travel_is_where_feature_decoding_ends_up(tiny_dataset):
+    from core.features import decode
+    from core.train.autoencoder import period_travel
+
+    clip = tiny_dataset.clips("train")[0]
+    f = torch.from_numpy(np.array(clip.features[None], np.float64))
+    m = decode(clip.features, tiny_dataset.skeleton, tiny_dataset.fps)
+    yaw = tiny_dataset.layout.slices["yaw_velocity"]
+    for L in (1, 7, f.shape[1] - 1):
+        travel = period_travel(f, torch.tensor([L]), tiny_dataset.layout)[0].numpy()
+        # After L frames the root stands where frame L starts, turned by the first L yaw steps.
+        np.testing.assert_allclose(travel[1:], m.root_positions[L, [0, 2]], atol=1e-6)
+        np.testing.assert_allclose(travel[0], clip.features[:L, yaw].sum(), atol=1e-6)
+    # Frames past the length do not count, per row.
+    two = period_travel(f.expand(2, -1, -1), torch.tensor([3, 5]), tiny_dataset.layout)
+    np.testing.assert_allclose(two[1].numpy(), period_travel(f[:, :5], torch.tensor([5]), tiny_dataset.layout)[0])
+
+
+def test_decoder_only_training_keeps_the_encoder(tiny_dataset, tmp_path):
+    base = AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=4))
+    list(base.run())
+    base.model.save(str(tmp_path / "base"), card="# x\n\n- Command: `python -m core train autoencoder --x`\n",
+                    extra={"training": {"seconds": 60.0}})
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=6, lr=1e-2, init_from=str(tmp_path / "base"),
+                              train_parts="decoder")
+    tuned = AutoencoderTraining(tiny_dataset, dataclasses.replace(TINY, trajectory_weight=1.0), cfg)
+    start = {k: v.clone() for k, v in tuned.model.state_dict().items()}
+    for k, v in base.model.state_dict().items():  # it starts from the checkpoint
+        torch.testing.assert_close(start[k], v)
+    list(tuned.run())
+    end = tuned.model.state_dict()
+    assert all(torch.equal(end[k], start[k]) for k in start if k.startswith("encoder."))
+    assert any(not torch.equal(end[k], start[k]) for k in start if k.startswith("decoder."))
+    summary = tuned.summary()
+    assert summary["init_from"]["command"] == "python -m core train autoencoder --x"
+    from core.train.autoencoder import model_card
+    card = model_card(summary, tiny_dataset, "python -m core train autoencoder --y", "tiny")
+    assert "Started from" in card and "only the decoder" in card and "--x" in card
+
+
+def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
+    from core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="needs init_from"):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"], train_parts="decoder"))
+    with pytest.raises(ConfigError, match="train_parts"):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"], train_parts="enc"))
+    with pytest.raises(CheckpointError):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
+                                                                   init_from=str(tmp_path / "nothing")))
+    other = PhaseAutoencoder(dataclasses.replace(TINY, decoder_width=TINY.decoder_width * 2),
+                             tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std, tiny_dataset.skeleton)
+    other.save(str(tmp_path / "wide"))
+    with pytest.raises(CheckpointError, match="sizes|match"):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
+                                                                   init_from=str(tmp_path / "wide")))
+    stranger = PhaseAutoencoder(TINY, tiny_dataset.normalizer.mean + 1, tiny_dataset.normalizer.std)
+    stranger.save(str(tmp_path / "stranger"))
+    with pytest.raises(CheckpointError, match="other data"):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
+                                                                   init_from=str(tmp_path / "stranger")))

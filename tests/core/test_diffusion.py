@@ -152,6 +152,33 @@ def test_guidance_scale_one_is_the_conditional_prediction():
     torch.testing.assert_close(net(zn, n, text, on, pose, ~on, cycle), net(zn, n, text, on, pose * 3, ~on, cycle))
 
 
+def test_pose_weight_mixes_the_pose_free_prediction_into_every_branch():
+    model = tiny_model()
+    text, pose, cycle = conditions(2)
+    zn = torch.randn(2, 3, TINY.num_phases)
+    n = torch.tensor([5, 30])
+    on = torch.ones(2, dtype=torch.bool)
+    net = model.denoiser
+    c_p, c_0 = net(zn, n, text, on, pose, on, cycle), net(zn, n, text, on, pose, ~on, cycle)
+    u_p, u_0 = net(zn, n, text, ~on, pose, on, cycle), net(zn, n, text, ~on, pose, ~on, cycle)
+    close = dict(atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0, 0.0), c_0, **close)
+    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0, 0.25), 0.25 * c_p + 0.75 * c_0,
+                               **close)
+    cond, uncond = 0.5 * c_p + 0.5 * c_0, 0.5 * u_p + 0.5 * u_0
+    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 2.0, 0.5),
+                               uncond + 2.0 * (cond - uncond), **close)
+    # Weight 1, or no pose to weigh, is the plain guided prediction.
+    torch.testing.assert_close(model.guided(net, zn, n, text, pose, ~on, cycle, 2.0, 0.5),
+                               model.guided(net, zn, n, text, pose, ~on, cycle, 2.0), **close)
+    noise = torch.randn(2, 3, TINY.num_phases)
+    a = model.sample(text, cycle, pose=pose, steps=3, noise=noise, pose_weight=0.0)
+    b = model.sample(text, cycle, steps=3, noise=noise)
+    torch.testing.assert_close(a, b, **close)
+    with pytest.raises(ConfigError, match="pose_weight"):
+        model.sample(text, cycle, pose=pose, steps=3, pose_weight=1.5)
+
+
 def test_config_checks():
     with pytest.raises(ConfigError, match="divide num_phases"):
         dataclasses.replace(TINY, phases_per_token=3)
@@ -180,7 +207,7 @@ def test_training_overfits_and_checkpoint_round_trips(tiny_dataset, tiny_ae, tmp
     list(training.run())
     end = training.validate()
     assert end["val_latent"] < 0.7 * start["val_latent"] and end["val_cycle"] < start["val_cycle"]
-    assert set(start) >= {"val_loss", "val_latent", "val_motion", "val_cycle"}
+    assert set(start) >= {"val_loss", "val_latent", "val_motion", "val_travel", "val_cycle"}
     training.model.meta = {}
     training.model.save(str(tmp_path / "diff"), card="# card\n", extra={"autoencoder_sha256": "abc"})
     back = PhaseDiffusion.load(str(tmp_path / "diff"))
@@ -261,3 +288,40 @@ def test_set_default_guidance_rewrites_only_the_config(tmp_path):
     assert (tmp_path / "m" / "model.safetensors").read_bytes() == weights
     with pytest.raises(CheckpointError):
         set_default_guidance(str(tmp_path / "nothing"), 2.0)
+
+
+def test_decoded_travel_is_one_period_of_the_repeated_motion(tiny_dataset, tiny_ae):
+    from core.train.autoencoder import period_travel
+    from core.train.diffusion import decoded_travel
+
+    torch.manual_seed(1)
+    z = torch.randn(2, 3, tiny_ae.config.num_phases)
+    L = torch.tensor([9, 14])
+    got = decoded_travel(tiny_ae, z, L, tiny_dataset.layout)
+    for i in range(2):  # the middle period of three, far from the decoder's ends, starts at its own heading
+        n = int(L[i])
+        k = (torch.arange(3 * n, dtype=torch.float64) / n)[None]
+        feats = tiny_ae.decode(latent_signal(z[i:i + 1], tiny_ae.F, k, tiny_ae.config.use_cos))
+        want = period_travel(feats[:, n:2 * n], torch.tensor([n]), tiny_dataset.layout)[0]
+        torch.testing.assert_close(got[i], want, atol=1e-4, rtol=1e-4)
+
+
+def test_travel_term_targets_the_real_period_and_switches_off(tiny_dataset, tiny_ae):
+    from core.train.diffusion import real_travel
+
+    training = DiffusionTraining(tiny_dataset, TINY_BOW, dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=1),
+                                 autoencoder=tiny_ae)
+    table = training.val_table
+    travel = real_travel(table, tiny_dataset.layout)
+    r = 0
+    f = table.clips[table.clip[r]].features
+    a, b = int(table.t_s[r]), int(table.t_e[r])
+    yaw = tiny_dataset.layout.slices["yaw_velocity"]
+    np.testing.assert_allclose(float(travel[r, 0]), f[a:b, yaw].sum(), atol=1e-5)
+    batch = training._val_batch
+    with torch.no_grad():
+        parts = training.losses(training.model.denoiser, batch, table, len(table))
+    assert float(parts["travel"]) > 0
+    off = dataclasses.replace(training.mcfg, travel_weight=0.0)
+    training.mcfg = off
+    assert "travel" not in training.losses(training.model.denoiser, batch, table, len(table))
