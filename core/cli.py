@@ -107,7 +107,7 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
     summary = training.summary()
     evaluation = evaluate(training.model, dataset) if evaluate is not None else None
     card = module.model_card(summary, dataset, _command(args, kind), args.config, evaluation)
-    training.model.save(out, card=card, extra={"training": {k: summary[k] for k in summary_keys},
+    training.model.save(out, card=card, extra={"training": {k: summary[k] for k in summary_keys if k in summary},
                                                "dataset": _dataset_meta(dataset), **(extra or {})})
     print(f"{kind}: {out} (best at step {(summary['best'] or {}).get('step')}, {summary['seconds'] / 60:.1f} min)")
     return summary["best"] or {}
@@ -135,7 +135,7 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     from core.train import autoencoder as module
 
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
-                         ("best", "seconds", "train_clips", "val_clips"))
+                         ("best", "seconds", "train_clips", "val_clips", "init_from"))
     print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
     return 0
 
@@ -236,7 +236,7 @@ def _generate(args: argparse.Namespace) -> int:
     generator = PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
                                        text_weights=args.clip_weights)
     run = Synthesis(generator, segments, fps=args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
-                    start_pose=args.start_bvh)
+                    start_pose=args.start_bvh, switch_pose_weight=args.switch_pose_weight)
     _progress(run.run(), "generating", unit="sample")
     result = run.result
     motion = result.motion
@@ -320,6 +320,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     g.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     g.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
+    g.add_argument("--switch-pose-weight", type=float, default=None, metavar="W",
+                   help="how strongly a new prompt follows the pose the last one ends in, 0 to 1 "
+                        "(default: the synthesizer's, chosen by benchmarks/chained_prompts.py)")
     g.add_argument("--start-bvh", metavar="FILE", help="continue from the last frame of this BVH clip")
     g.add_argument("--out", required=True, help="output file: .bvh or .npz")
     g.add_argument("--unit", choices=["m", "cm"], default="cm", help="BVH length unit (default cm)")

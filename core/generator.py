@@ -64,13 +64,14 @@ class PhaseGenerator:
     @torch.no_grad()
     def latents(self, prompts: Sequence[str], seeds: Sequence[int], cycle: Sequence[float] | None = None,
                 pose: torch.Tensor | None = None, guidance: float | None = None,
-                progress=None) -> tuple[torch.Tensor, np.ndarray]:
+                progress=None, pose_weight: float = 1.0) -> tuple[torch.Tensor, np.ndarray]:
         """Sample ``z (B, 3, M)`` and return it with the cycle lengths (seconds) it was conditioned on.
 
         Args:
             prompts, seeds: one per sample; sample ``i`` depends only on its own seed.
             cycle: seconds per period (default: :meth:`predicted_cycle`).
             pose: ``(B, D)`` unnormalised start poses (features), or None.
+            pose_weight: how strongly the pose conditions (see :meth:`PhaseDiffusion.guided`).
         """
         if len(prompts) != len(seeds):
             raise ConfigError(f"{len(prompts)} prompts but {len(seeds)} seeds")
@@ -85,7 +86,7 @@ class PhaseGenerator:
         z = self.diffusion.sample(text, cyc, pose=norm_pose, guidance=self.guidance if guidance is None else guidance,
                                   steps=self.steps, sampler=self.sampler, noise=noise,
                                   generator=torch.Generator().manual_seed(int(seeds[0]) if len(seeds) else 0),
-                                  progress=progress)
+                                  progress=progress, pose_weight=pose_weight)
         return z, cyc.numpy().astype(np.float64)
 
     @torch.no_grad()

@@ -54,6 +54,7 @@ MODES = ("repeat", "generate")
 MARGIN = 16
 #: Densest grid used for frame rates with no small exact factor.
 MAX_DENSITY = 12
+SWITCH_POSE_WEIGHT = 1.0  # how strongly a new prompt follows the last pose (benchmarks/chained_prompts.py)
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,10 @@ def density(base_fps: float, fps: float) -> tuple[int, bool]:
     return MAX_DENSITY, False
 
 
+def _same_prompt(a: str, b: str) -> bool:
+    return " ".join(a.lower().split()) == " ".join(b.lower().split())
+
+
 def _smoothstep(x: torch.Tensor) -> torch.Tensor:
     x = x.clamp(0, 1)
     return x * x * (3 - 2 * x)
@@ -175,10 +180,16 @@ class Synthesis:
         join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
             piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
             from at random (the comparisons of the paper's Fig. 5).
+        switch_pose_weight: how strongly a piece whose prompt differs from the one before is
+            held to that pose, from 0 to 1 (same-prompt pieces and the first piece always 1).
+            Below 1 a new prompt can leave the old motion (a walk can stop to wave); the
+            cross-fade keeps the join smooth either way.  The default is chosen by
+            ``benchmarks/chained_prompts.py``.
     """
 
     def __init__(self, generator: PhaseGenerator, segments: Sequence, fps: float = 30.0, seed: int = 0,
-                 guidance: float | None = None, start_pose=None, blend: float = 0.5, join_pose="last"):
+                 guidance: float | None = None, start_pose=None, blend: float = 0.5, join_pose="last",
+                 switch_pose_weight: float | None = None):
         self.generator = generator
         self.base = generator.fps
         self.segments = check_request(segments, fps, self.base)
@@ -199,6 +210,11 @@ class Synthesis:
             if join_pose.ndim != 2 or join_pose.shape[1] != generator.autoencoder.feature_dim or not len(join_pose):
                 raise SynthesisError(f"join poses must be (N, {generator.autoencoder.feature_dim}) features")
         self.join_pose = join_pose
+        if switch_pose_weight is None:
+            switch_pose_weight = SWITCH_POSE_WEIGHT
+        if not 0.0 <= float(switch_pose_weight) <= 1.0:
+            raise SynthesisError(f"switch_pose_weight must lie between 0 and 1, got {switch_pose_weight}")
+        self.switch_pose_weight = float(switch_pose_weight)
         self.timings = {"diffusion_s": 0.0, "decode_s": 0.0}
         self.result: SynthesisResult | None = None
 
@@ -279,8 +295,10 @@ class Synthesis:
         for j, (i, start, frames, cyc) in enumerate(plan):
             seg = self.segments[i]
             t0 = time.perf_counter()
+            switch = j > 0 and not _same_prompt(seg.prompt, self.segments[plan[j - 1][0]].prompt)
             z, _ = gen.latents([seg.prompt], [self.seed + j], cycle=[cyc / base],
-                               pose=None if pose is None else pose[None], guidance=self.guidance)
+                               pose=None if pose is None else pose[None], guidance=self.guidance,
+                               pose_weight=self.switch_pose_weight if switch else 1.0)
             piece = Piece(i, z[0], start, frames, cyc)
             pieces.append(piece)
             if isinstance(self.join_pose, str):
@@ -368,12 +386,12 @@ class Synthesis:
 
 def generate(segments: Sequence, fps: float = 30.0, seed: int = 0, guidance: float | None = None,
              start_pose=None, generator: PhaseGenerator | None = None, blend: float = 0.5,
-             progress=None, join_pose="last") -> SynthesisResult:
+             progress=None, join_pose="last", switch_pose_weight: float | None = None) -> SynthesisResult:
     """Make the motion of ``segments`` (see :class:`Synthesis`); ``progress(done, total)`` is called as it goes."""
     if generator is None:
         check_request(segments, fps)  # a bad request fails before the models load
     gen = generator or PhaseGenerator.shipped()
-    run = Synthesis(gen, segments, fps, seed, guidance, start_pose, blend, join_pose)
+    run = Synthesis(gen, segments, fps, seed, guidance, start_pose, blend, join_pose, switch_pose_weight)
     for done, total in run.run():
         if progress is not None:
             progress(done, total)

@@ -178,6 +178,26 @@ def test_join_pose_choices(gen, tiny_dataset):
         Synthesis(gen, req, join_pose=np.zeros((3, 4)))
 
 
+def test_switch_pose_weight_acts_only_where_the_prompt_changes(gen):
+    chain = [("a person walks forward", 1.0), ("a person waves", 1.0)]
+    full = generate(chain, fps=20, seed=1, generator=gen, switch_pose_weight=1.0)
+    free = generate(chain, fps=20, seed=1, generator=gen, switch_pose_weight=0.0)
+    none = generate(chain, fps=20, seed=1, generator=gen, join_pose="none")
+    np.testing.assert_allclose(free.features, none.features, atol=1e-5)  # weight 0: the pose does not count
+    assert not np.allclose(full.features[-10:], free.features[-10:])
+    # Same prompt (a repeated segment, or generate mode's periods): always the full pose.
+    same = [("a person walks forward", 1.0), ("  A person walks  forward", 1.0)]
+    a = generate(same, fps=20, seed=1, generator=gen, switch_pose_weight=1.0)
+    b = generate(same, fps=20, seed=1, generator=gen, switch_pose_weight=0.0)
+    np.testing.assert_allclose(a.features, b.features, atol=0)
+    periods = [Segment("a person walks forward", 2.0, "generate", cycle=0.5)]
+    np.testing.assert_allclose(generate(periods, fps=20, seed=2, generator=gen, switch_pose_weight=0.0).features,
+                               generate(periods, fps=20, seed=2, generator=gen).features, atol=0)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(SynthesisError, match="switch_pose_weight"):
+            Synthesis(gen, chain, switch_pose_weight=bad)
+
+
 def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
     from core.motion import Motion
     from core.skeleton import Skeleton
