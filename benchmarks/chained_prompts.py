@@ -12,13 +12,15 @@ for each w the benchmark reports
 * **A is untouched**: the probe on A's part (before the cross-fade);
 * **the join stays smooth**: the largest frame-to-frame pose change in the
   second around the join, against the median change elsewhere in the clip
-  (root-relative joint positions in the heading frame, mm per frame).
+  (root-relative joint positions in the heading frame, mm per frame).  Real
+  motion has such peaks too: the same ratio over every second of the test
+  clips gives its 90th percentile, and a join above it counts as *rough*.
 
 Rows are also split into *stop*: locomotion (walk, run, turns) followed by an
 in-place action (waves, raises), the case a strong pose condition gets wrong.
 With ``--apply`` the rule below picks ``core.synthesis.SWITCH_POSE_WEIGHT``
 (the script prints it; the constant is set by hand): the highest B probe
-accuracy among the weights whose join change is within 15% of w = 1's.
+accuracy among the weights with at most 10 points more rough joins than w = 1.
 
     .venv/bin/python benchmarks/chained_prompts.py [--pairs 40] [--weights 1 0.5 0.25 0]
 
@@ -103,18 +105,31 @@ def main() -> int:
         if joins:
             row["join_max_step_mm"] = float(np.mean([j[0] for j in joins]) * 1000)
             row["ordinary_step_mm"] = float(np.mean([j[1] for j in joins]) * 1000)
-            row["join_ratio"] = row["join_max_step_mm"] / row["ordinary_step_mm"]
+            ratios = np.array([j[0] / j[1] for j in joins])
+            row["join_ratio_median"] = float(np.median(ratios))
+            row["rough_joins"] = float(np.mean(ratios > real_p90))
         return row
 
+    real_ratios = []  # the same peak-to-median ratio in every second of real test motion
+    for c in clips:
+        d = pose_steps(c.features, dataset)
+        if len(d) > 4 * half:
+            med = float(np.median(d))
+            real_ratios += [float(d[i:i + 2 * half].max()) / med for i in range(0, len(d) - 2 * half, half)]
+    real_p90 = float(np.percentile(real_ratios, 90))
+
     report = {"pairs": len(pairs), "stop_pairs": int(sum(s for _, _, s in pairs)), "seconds": args.seconds,
-              "fps": gen.fps, "rows": {}}
+              "fps": gen.fps, "real_peak_ratio_median": float(np.median(real_ratios)),
+              "real_peak_ratio_p90": real_p90, "rows": {}}
     t0 = time.perf_counter()
     alone = [synthesize(gen, [Segment(b.captions[0], args.seconds)], args.seed + i, 1.0)[0]
              for i, (_, b, _) in enumerate(pairs)]
     report["rows"]["B alone"] = score([f[int(blend):] for f in alone], None, [])
     print(f"{'pose weight':<12}{'B probe':>9}{'(stop)':>8}{'(other)':>9}{'B MM-Dist':>11}{'A probe':>9}"
-          f"{'join max step':>15}{'ordinary':>10}")
+          f"{'join max step':>15}{'ordinary':>10}{'peak ratio':>12}{'rough':>7}")
     r = report["rows"]["B alone"]
+    print(f"real motion: peak-to-median step ratio in a second, median {np.median(real_ratios):.2f}, "
+          f"90th percentile {real_p90:.2f}")
     print(f"{'B alone':<12}{r['b_probe']:>9.3f}{r['b_probe_stop']:>8.3f}{r['b_probe_other']:>9.3f}"
           f"{r['b_mm_dist']:>11.3f}")
     for w in args.weights:
@@ -132,13 +147,13 @@ def main() -> int:
         report["rows"][f"{w:g}"] = row
         print(f"{w:<12g}{row['b_probe']:>9.3f}{row['b_probe_stop']:>8.3f}{row['b_probe_other']:>9.3f}"
               f"{row['b_mm_dist']:>11.3f}{row['a_probe']:>9.3f}{row['join_max_step_mm']:>13.1f}mm"
-              f"{row['ordinary_step_mm']:>8.1f}mm")
-    base = report["rows"][f"{args.weights[0]:g}"] if 1.0 in args.weights else None
+              f"{row['ordinary_step_mm']:>8.1f}mm{row['join_ratio_median']:>12.2f}{row['rough_joins']:>7.2f}")
+    base = report["rows"]["1"] if 1.0 in args.weights else None
     if base is not None:
-        ok = [w for w in args.weights if report["rows"][f"{w:g}"]["join_ratio"] <= 1.15 * base["join_ratio"]]
+        ok = [w for w in args.weights if report["rows"][f"{w:g}"]["rough_joins"] <= base["rough_joins"] + 0.1]
         pick = max(ok, key=lambda w: (report["rows"][f"{w:g}"]["b_probe"], w))
         report["chosen_weight"] = pick
-        report["rule"] = "highest B probe accuracy among weights whose join max step / ordinary step is within 15% of w=1's"
+        report["rule"] = "highest B probe accuracy among weights with at most 10 points more rough joins than w=1"
         print(f"chosen pose weight at prompt changes: {pick:g}")
     report["seconds_taken"] = round(time.perf_counter() - t0, 1)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)

@@ -61,6 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--loop", action="store_true", help="make the generated motion a seamless loop")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--guidance", type=float, default=None)
+    parser.add_argument("--switch-pose-weight", type=float, default=None, metavar="W",
+                        help="how strongly a new prompt follows the pose the last one ends in, 0 to 1")
     parser.add_argument("--corpus", default=DEFAULT_CORPUS,
                         help="corpus archive (.tar.xz) for --clip (default: %(default)s)")
     parser.add_argument("--fps", type=float, default=None,
@@ -83,7 +85,8 @@ def generate_motion(args: argparse.Namespace):
 
     pairs = [(args.prompt, args.seconds)] if args.prompt is not None else [parse_segment(t) for t in args.segment]
     segments = [Segment(p, s, args.mode, args.loop) for p, s in pairs]
-    result = generate(segments, fps=args.fps, seed=args.seed, guidance=args.guidance)
+    result = generate(segments, fps=args.fps, seed=args.seed, guidance=args.guidance,
+                      switch_pose_weight=args.switch_pose_weight)
     for s in result.segments:
         print(f"frame {s['start_frame'] + 1:>6}: {s['frames']} frames, cycle {s['cycle_s']:.2f} s, {s['prompt']!r}")
     return result.motion, " + ".join(p for p, _ in pairs)

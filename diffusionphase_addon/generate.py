@@ -71,7 +71,8 @@ class Job:
                                      + "; ".join(problems[:3]) + " (clear the Armature field to make a new one)")
         guidance = None if settings.use_model_guidance else settings.guidance
         self.synthesis = Synthesis(generator, segments, fps=scene_fps(scene), seed=settings.seed,
-                                   guidance=guidance, blend=settings.blend)
+                                   guidance=guidance, blend=settings.blend,
+                                   switch_pose_weight=settings.follow_pose)
         self.frame_start = settings.frame_start
         self.steps = self.synthesis.run()
 

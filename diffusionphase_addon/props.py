@@ -102,6 +102,11 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
     blend: FloatProperty(  # type: ignore[valid-type]
         name="Blend", description="Seconds of cross-fade across each join between segments",
         default=0.5, min=0.0, max=5.0)
+    follow_pose: FloatProperty(  # type: ignore[valid-type]
+        name="Follow Pose", description="How strongly a segment with a new prompt starts from the pose the last "
+                                        "one ends in: 1 carries the old motion on, lower lets the new prompt take "
+                                        "over sooner (the blend keeps the join smooth)",
+        default=1.0, min=0.0, max=1.0, subtype="FACTOR")
     # Shown while a generation runs.
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0,  # type: ignore[valid-type]
                             subtype="FACTOR")

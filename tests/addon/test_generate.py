@@ -108,6 +108,30 @@ def test_a_second_bake_reuses_the_armature_and_keeps_the_first_action(ready):
     assert ready.diffusionphase.target.animation_data.action.name == "walk forward + wave.001"
 
 
+def test_one_undo_takes_the_whole_bake_back_and_redo_brings_it_again(ready):
+    bpy.ops.ed.undo_push(message="before the bake")
+    before = snapshot(ready)
+    # As a button press does: the operator runs with an undo push (its UNDO option).
+    assert bpy.ops.diffphase.generate_bake("EXEC_DEFAULT", True) == {"FINISHED"}
+    after = snapshot(bpy.context.scene)
+    assert after != before and "walk forward + wave" in after[1]
+    bpy.ops.ed.undo()
+    assert snapshot(bpy.context.scene) == before
+    assert bpy.context.scene.diffusionphase.target is None
+    bpy.ops.ed.redo()
+    assert snapshot(bpy.context.scene) == after
+    assert bpy.context.scene.diffusionphase.target.animation_data.action.name == "walk forward + wave"
+
+
+def test_the_panel_settings_reach_the_synthesizer(ready):
+    s = ready.diffusionphase
+    s.follow_pose, s.blend, s.seed, s.use_model_guidance, s.guidance = 0.3, 0.25, 7, False, 3.5
+    job = gen_mod.Job(bpy.context)
+    syn = job.synthesis
+    assert syn.switch_pose_weight == pytest.approx(0.3) and syn.blend == pytest.approx(0.25 * syn.base)
+    assert syn.seed == 7 and syn.guidance == pytest.approx(3.5) and syn.fps == 30
+
+
 def test_a_looped_segment_bakes_with_cycles(ready):
     s = ready.diffusionphase
     s.segments.remove(1)

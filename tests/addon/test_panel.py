@@ -32,6 +32,14 @@ def test_register_adds_the_settings_and_unregister_removes_them(registered):
     assert hasattr(bpy.types.Scene, "diffusionphase")
 
 
+def test_defaults_are_the_synthesizers(registered):
+    from core.synthesis import SWITCH_POSE_WEIGHT
+
+    settings = bpy.context.scene.diffusionphase
+    assert settings.follow_pose == pytest.approx(SWITCH_POSE_WEIGHT)
+    assert settings.blend == pytest.approx(0.5)
+
+
 def test_segment_operators_and_markers(registered):
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = 24, 1.0
