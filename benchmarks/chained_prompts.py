@@ -30,7 +30,6 @@ writes ``benchmarks/results/chained_prompts.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -46,6 +45,9 @@ from core.data.dataset import MotionDataset  # noqa: E402
 from core.evaluator import Evaluator  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
 from core.synthesis import Segment, Synthesis  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
 
 LOCOMOTION = ("walk", "run", "walk-turn-left", "walk-turn-right", "walk-back", "walk-left", "walk-right")
 IN_PLACE = ("wave-both-hands", "wave-left-hand", "wave-right-hand", "raise-up-both-hands", "raise-up-left-hand",
@@ -156,10 +158,7 @@ def main() -> int:
         report["rule"] = "highest B probe accuracy among weights with at most 10 points more rough joins than w=1"
         print(f"chosen pose weight at prompt changes: {pick:g}")
     report["seconds_taken"] = round(time.perf_counter() - t0, 1)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(report, fh, indent=1)
-    print(f"results: {args.out}")
+    write_results(report, args.out)
     return 0
 
 

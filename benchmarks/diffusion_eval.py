@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
@@ -38,6 +37,9 @@ from core.evaluator import Evaluator  # noqa: E402
 from core.features import decode  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
 from core.preview import filmstrip  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
 
 PREVIEW_PROMPTS = [
     "a person walks forward",
@@ -146,10 +148,7 @@ def main() -> int:
               "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps or gen.diffusion.config.sample_steps,
               "split": args.split, "replications": args.replications, "generation_seconds": round(seconds, 1),
               "real": rows[0], "generated": rows[1], "cycle_and_speed": cycles, "previews": previews}
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(report, fh, indent=1)
-    print(f"results: {args.out}")
+    write_results(report, args.out)
     return 0
 
 

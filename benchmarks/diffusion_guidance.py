@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 
@@ -31,6 +30,9 @@ from core.diffusion import set_default_guidance  # noqa: E402
 from core.eval import EvalConfig, Evaluation, format_table  # noqa: E402
 from core.evaluator import Evaluator  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
 
 
 def mean(row: dict, key: str) -> float:
@@ -78,9 +80,7 @@ def main() -> int:
     print(f"chosen guidance scale (val split, mean rank of R@3, FID, MM-Dist, Diversity gap): {chosen:g}")
     report = {"split": "val", "replications": args.replications, "rule": "best mean rank of R@3 (up), FID, "
               "MM-Dist and |Diversity - real| (down)", "chosen": chosen, "real": real.result, "rows": rows}
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(report, fh, indent=1)
+    write_results(report, args.out)
     if args.apply:
         set_default_guidance(args.diffusion, chosen, {"split": "val", "rule": report["rule"],
                                                       "scales": args.scales, "result_file": args.out})

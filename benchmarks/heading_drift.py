@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import sys
 
@@ -37,6 +36,9 @@ from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
 from core.train.autoencoder import period_travel  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
 
 
 def travel(features: np.ndarray, layout) -> np.ndarray:
@@ -111,10 +113,7 @@ def main() -> int:
               f"{row['real_speed_m_s']:>9.2f}")
     report["reconstruction_turn_error_deg_all"] = float(np.median(np.abs(all_rec)))
     print(f"all contents: reconstruction turn error {report['reconstruction_turn_error_deg_all']:.1f}° per period")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(report, fh, indent=1)
-    print(f"results: {args.out}")
+    write_results(report, args.out)
     return 0
 
 

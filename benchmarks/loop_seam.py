@@ -25,7 +25,6 @@ writes ``benchmarks/results/loop_seam.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -41,6 +40,9 @@ from core.features import layout_for  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
 from core.metrics import seam_discontinuity  # noqa: E402
 from core.synthesis import Segment, Synthesis  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
 
 
 def wrap_ratio(x: np.ndarray) -> tuple[float, float, float]:
@@ -103,10 +105,7 @@ def main() -> int:
               f"{summary['median_root_velocity_ratio']:>16.2f}{summary['median_turn_rate_ratio']:>12.2f}"
               f"{summary['median_step_rank']:>11.2f}")
     report["seconds_taken"] = round(time.perf_counter() - t0, 1)
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(report, fh, indent=1)
-    print(f"results: {args.out}")
+    write_results(report, args.out)
     return 0
 
 

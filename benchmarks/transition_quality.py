@@ -5,7 +5,9 @@ then prompt B for 3 s) with the next segment conditioned on
 
 * ``last``: the pose the previous segment ends in (§3.4, what the product does),
 * ``random``: a random real pose from the test split,
-* ``none``: no pose.
+* ``none``: no pose;
+* ``last, w=…``: the last pose at a pose weight below 1 (``--pose-weights``;
+  the synthesizer's ``switch_pose_weight`` at a prompt change).
 
 The 2 s around each join are passed through the autoencoder (E on the whole
 window, then D) and the per-frame reconstruction error (mm, root-relative
@@ -22,7 +24,6 @@ writes ``benchmarks/results/transition_quality.json``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -36,6 +37,9 @@ from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
 from core.synthesis import Segment, Synthesis  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
 
 HALF = 20  # frames each side of the join (at 20 fps: 1 s)
 
@@ -51,6 +55,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--dataset", default=None)
+    ap.add_argument("--pose-weights", type=float, nargs="*", default=[],
+                    help="also condition on the last pose at these weights below 1")
     ap.add_argument("--out", default="benchmarks/results/transition_quality.json")
     args = ap.parse_args()
 
@@ -64,14 +70,15 @@ def main() -> int:
         if clips[a].content != clips[b].content:
             pairs.append((clips[a].captions[0], clips[b].captions[0]))
     real_poses = np.concatenate([c.features[:: 10] for c in clips])
-    conditions = {"last": "last", "random": real_poses, "none": "none"}
+    conditions = {"last": ("last", 1.0), "random": (real_poses, 1.0), "none": ("none", 1.0)}
+    conditions.update({f"last, w={w:g}": ("last", w) for w in args.pose_weights if w != 1.0})
     report = {"pairs": args.pairs, "seconds": args.seconds, "window_frames": 2 * HALF, "fps": gen.fps}
-    print(f"{'condition':<10}{'recon at join':>15}{'recon elsewhere':>17}{'jump at join':>14}{'ordinary step':>15}")
-    for name, cond in conditions.items():
+    print(f"{'condition':<12}{'recon at join':>15}{'recon elsewhere':>17}{'jump at join':>14}{'ordinary step':>15}")
+    for name, (cond, weight) in conditions.items():
         errors, jumps, steps = [], [], []
         for i, (pa, pb) in enumerate(pairs):
             run = Synthesis(gen, [Segment(pa, args.seconds), Segment(pb, args.seconds)], fps=gen.fps,
-                            seed=args.seed + i, join_pose=cond)
+                            seed=args.seed + i, join_pose=cond, switch_pose_weight=weight)
             for _ in run.run():
                 pass
             f = run.result.features
@@ -91,11 +98,9 @@ def main() -> int:
                "reconstruction_far_from_join_mm": far, "jump_at_join_mm": float(np.mean(jumps) * 1000),
                "ordinary_step_mm": float(np.mean(steps) * 1000)}
         report[name] = row
-        print(f"{name:<10}{near:>13.1f}mm{far:>15.1f}mm{row['jump_at_join_mm']:>12.1f}mm"
+        print(f"{name:<12}{near:>13.1f}mm{far:>15.1f}mm{row['jump_at_join_mm']:>12.1f}mm"
               f"{row['ordinary_step_mm']:>13.1f}mm")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(report, fh, indent=1)
+    write_results(report, args.out)
     try:
         import matplotlib
 
@@ -113,7 +118,6 @@ def main() -> int:
         fig.savefig(os.path.splitext(args.out)[0] + ".png", dpi=80)
     except ImportError:
         pass
-    print(f"results: {args.out}")
     return 0
 
 
