@@ -315,6 +315,12 @@ class DiffusionTraining(Trainer):
                 "autoencoder_sha256": getattr(self.autoencoder, "meta", {}).get("weights_sha256")}
 
 
+def _ema_note(comparison: dict | None) -> str:
+    if not comparison:
+        return ""
+    return f" (val loss {comparison['val_loss_ema']:.4f} with the EMA, {comparison['val_loss_raw']:.4f} raw)"
+
+
 def model_card(summary: dict, dataset: MotionDataset, command: str, config_name: str,
                evaluation: dict | None = None) -> str:
     """The checkpoint's ``README.md``."""
@@ -334,11 +340,14 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "",
         *card_training_lines(summary, dataset, command, config_name),
         f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",
-        f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'} "
-        f"(val loss {summary.get('ema_comparison')}).",
-        f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f} "
-        f"(latent {best.get('val_latent', float('nan')):.4f}, motion {best.get('val_motion', float('nan')):.4f}, "
-        f"cycle {best.get('val_cycle', float('nan')):.4f}).",
+        f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'}"
+        + _ema_note(summary.get("ema_comparison")) + ".",
+        f"- Selected on the val split at step {best.get('step')}"
+        + (" (EMA weights)" if summary.get("ema_comparison") else "") + ": loss "
+        f"{best.get('val_loss', float('nan')):.4f} = latent {best.get('val_latent', float('nan')):.4f} + motion "
+        f"{best.get('val_motion', float('nan')):.4f}"
+        + (f" + travel {best['val_travel']:.4f}" if "val_travel" in best else "")
+        + f" + cycle {best.get('val_cycle', float('nan')):.4f}.",
     ]
     if evaluation is not None:
         lines += ["", "## Evaluation", ""]
