@@ -19,8 +19,11 @@ for each w the benchmark reports
 Rows are also split into *stop*: locomotion (walk, run, turns) followed by an
 in-place action (waves, raises), the case a strong pose condition gets wrong.
 With ``--apply`` the rule below picks ``core.synthesis.SWITCH_POSE_WEIGHT``
-(the script prints it; the constant is set by hand): the highest B probe
-accuracy among the weights with at most 10 points more rough joins than w = 1.
+(the script prints it; the constant is set by hand): the new prompt must
+happen about as often as it does alone (B probe within 5 points of "B
+alone"), and among the weights that manage it the largest, which keeps the
+most of the pose.  (Roughness is reported, not used: a change of content is
+a change of motion, and the within-clip reference has no such changes.)
 
     .venv/bin/python benchmarks/chained_prompts.py [--pairs 40] [--weights 1 0.5 0.25 0]
 
@@ -150,12 +153,13 @@ def main() -> int:
         print(f"{w:<12g}{row['b_probe']:>9.3f}{row['b_probe_stop']:>8.3f}{row['b_probe_other']:>9.3f}"
               f"{row['b_mm_dist']:>11.3f}{row['a_probe']:>9.3f}{row['join_max_step_mm']:>13.1f}mm"
               f"{row['ordinary_step_mm']:>8.1f}mm{row['join_ratio_median']:>12.2f}{row['rough_joins']:>7.2f}")
-    base = report["rows"]["1"] if 1.0 in args.weights else None
-    if base is not None:
-        ok = [w for w in args.weights if report["rows"][f"{w:g}"]["rough_joins"] <= base["rough_joins"] + 0.1]
-        pick = max(ok, key=lambda w: (report["rows"][f"{w:g}"]["b_probe"], w))
+    if args.weights:
+        alone = report["rows"]["B alone"]["b_probe"]
+        ok = [w for w in args.weights if report["rows"][f"{w:g}"]["b_probe"] >= alone - 0.05] or [min(args.weights)]
+        pick = max(ok)
         report["chosen_weight"] = pick
-        report["rule"] = "highest B probe accuracy among weights with at most 10 points more rough joins than w=1"
+        report["rule"] = ("the largest weight whose B probe accuracy is within 0.05 of B generated alone "
+                          "(the smallest weight when none is)")
         print(f"chosen pose weight at prompt changes: {pick:g}")
     report["seconds_taken"] = round(time.perf_counter() - t0, 1)
     write_results(report, args.out)

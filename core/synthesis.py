@@ -54,7 +54,7 @@ MODES = ("repeat", "generate")
 MARGIN = 16
 #: Densest grid used for frame rates with no small exact factor.
 MAX_DENSITY = 12
-SWITCH_POSE_WEIGHT = 1.0  # how strongly a new prompt follows the last pose (benchmarks/chained_prompts.py)
+SWITCH_POSE_WEIGHT = 0.25  # how strongly a new prompt follows the last pose (benchmarks/chained_prompts.py)
 
 
 @dataclass(frozen=True)

@@ -106,7 +106,7 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
         name="Follow Pose", description="How strongly a segment with a new prompt starts from the pose the last "
                                         "one ends in: 1 carries the old motion on, lower lets the new prompt take "
                                         "over sooner (the blend keeps the join smooth)",
-        default=1.0, min=0.0, max=1.0, subtype="FACTOR")
+        default=0.25, min=0.0, max=1.0, subtype="FACTOR")
     # Shown while a generation runs.
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0,  # type: ignore[valid-type]
                             subtype="FACTOR")
