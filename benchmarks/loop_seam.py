@@ -12,7 +12,10 @@ heading frame, as the decoder gives them):
 * **root**: the change of root velocity (m/s) and turn rate (°/s) across
   the wrap against the median change from one frame to the next.
 
-and the wrap's *rank* among the clip's own frame steps (0: smaller than
+the **continuation error**: the same segment looped for twice as long (same
+cycle), its second half against the first (max abs feature difference; 0
+means the frame after the last *is* the first), and the wrap's *rank* among
+the clip's own frame steps (0: smaller than
 all, 1: larger than all).  An exact loop's wrap is just another step of the
 periodic motion: ratios near 1 and ranks spread around 0.5, never a wrap
 that stands out at rank 1 by a large ratio.
@@ -71,7 +74,7 @@ def main() -> int:
     report = {"prompts": prompts, "seconds": args.seconds, "fps": {}}
     t0 = time.perf_counter()
     print(f"{'fps':>5}{'clips':>7}{'step ratio':>12}{'(worst)':>9}{'accel ratio':>13}{'(worst)':>9}"
-          f"{'root vel ratio':>16}{'turn ratio':>12}{'step rank':>11}")
+          f"{'root vel ratio':>16}{'turn ratio':>12}{'step rank':>11}{'continuation':>14}")
     for fps in args.fps:
         rows = []
         for i, prompt in enumerate(prompts):
@@ -80,6 +83,12 @@ def main() -> int:
                 for _ in run.run():
                     pass
                 f = run.result.features.astype(np.float64)
+                cycle = run.result.segments[0]["cycle_s"]
+                twice = Synthesis(gen, [Segment(prompt, 2 * seconds, loop=True, cycle=cycle)], fps=fps, seed=i)
+                for _ in twice.run():
+                    pass
+                g = twice.result.features.astype(np.float64)
+                continuation = float(np.abs(g[len(f): 2 * len(f)] - f).max())
                 pos = f[:, lay.slices["positions"]].reshape(len(f), -1, 3)
                 seam = seam_discontinuity(pos)
                 steps = np.linalg.norm(np.diff(pos, axis=0), axis=-1).mean(-1) * 1000  # mm, as seam's
@@ -87,7 +96,7 @@ def main() -> int:
                 vel, vel_typ, vel_rank = wrap_ratio(f[:, lay.slices["root_velocity"]] * fps)
                 turn, turn_typ, turn_rank = wrap_ratio(np.degrees(f[:, lay.slices["yaw_velocity"]]) * fps)
                 rows.append({"prompt": prompt, "seconds": seconds, "frames": len(f),
-                             "cycle_s": run.result.segments[0]["cycle_s"], **seam,
+                             "cycle_s": cycle, "continuation_max_abs": continuation, **seam,
                              "step_ratio": seam["step_mm"] / max(seam["typical_step_mm"], 1e-9),
                              "accel_ratio": seam["accel_mm"] / max(seam["typical_accel_mm"], 1e-9),
                              "root_velocity_ratio": vel / max(vel_typ, 1e-9),
@@ -97,13 +106,14 @@ def main() -> int:
                 "root_velocity_rank", "turn_rate_rank")
         summary = {f"median_{k}": float(np.median([r[k] for r in rows])) for k in keys}
         summary.update({f"worst_{k}": float(np.max([r[k] for r in rows])) for k in keys})
+        summary["worst_continuation_max_abs"] = float(np.max([r["continuation_max_abs"] for r in rows]))
         summary["median_step_mm"] = float(np.median([r["step_mm"] for r in rows]))
         summary["median_typical_step_mm"] = float(np.median([r["typical_step_mm"] for r in rows]))
         report["fps"][f"{fps:g}"] = {"summary": summary, "clips": rows}
         print(f"{fps:>5g}{len(rows):>7}{summary['median_step_ratio']:>12.2f}{summary['worst_step_ratio']:>9.2f}"
               f"{summary['median_accel_ratio']:>13.2f}{summary['worst_accel_ratio']:>9.2f}"
               f"{summary['median_root_velocity_ratio']:>16.2f}{summary['median_turn_rate_ratio']:>12.2f}"
-              f"{summary['median_step_rank']:>11.2f}")
+              f"{summary['median_step_rank']:>11.2f}{summary['worst_continuation_max_abs']:>14.1e}")
     report["seconds_taken"] = round(time.perf_counter() - t0, 1)
     write_results(report, args.out)
     return 0
