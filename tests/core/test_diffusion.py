@@ -134,13 +134,16 @@ def test_same_seed_same_latent_and_real_denoiser_shapes():
         model.sample(text, cycle, sampler="euler")
 
 
-def test_guidance_scale_one_is_the_conditional_prediction():
+def denoiser_inputs():
+    """A tiny model, its denoiser and one batch of two: ``model, net, zn, n, text, pose, on, cycle``."""
     model = tiny_model()
     text, pose, cycle = conditions(2)
-    zn = torch.randn(2, 3, TINY.num_phases)
-    n = torch.tensor([5, 30])
-    on = torch.ones(2, dtype=torch.bool)
-    net = model.denoiser
+    return model, model.denoiser, torch.randn(2, 3, TINY.num_phases), torch.tensor([5, 30]), text, pose, \
+        torch.ones(2, dtype=torch.bool), cycle
+
+
+def test_guidance_scale_one_is_the_conditional_prediction():
+    model, net, zn, n, text, pose, on, cycle = denoiser_inputs()
     cond = net(zn, n, text, on, pose, on, cycle)
     torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0), cond)
     uncond = net(zn, n, text, ~on, pose, on, cycle)
@@ -153,12 +156,7 @@ def test_guidance_scale_one_is_the_conditional_prediction():
 
 
 def test_pose_weight_mixes_the_pose_free_prediction_into_every_branch():
-    model = tiny_model()
-    text, pose, cycle = conditions(2)
-    zn = torch.randn(2, 3, TINY.num_phases)
-    n = torch.tensor([5, 30])
-    on = torch.ones(2, dtype=torch.bool)
-    net = model.denoiser
+    model, net, zn, n, text, pose, on, cycle = denoiser_inputs()
     c_p, c_0 = net(zn, n, text, on, pose, on, cycle), net(zn, n, text, on, pose, ~on, cycle)
     u_p, u_0 = net(zn, n, text, ~on, pose, on, cycle), net(zn, n, text, ~on, pose, ~on, cycle)
     close = dict(atol=1e-5, rtol=1e-5)
