@@ -104,15 +104,13 @@ def period_travel(features: torch.Tensor, lengths: torch.Tensor, layout) -> torc
     """Net turn (radians) and root travel (metres, in the start's heading frame) over the first
     ``lengths (B,)`` frames of unnormalised ``features (B, T, D)``: ``(B, 3)`` as (yaw, x, z).
 
-    Frame ``t``'s step is turned by the yaw summed over the frames before it, as in
-    :func:`root_trajectory`; frames from ``lengths`` on do not count.
+    Where :func:`root_trajectory` puts the root after those frames (their steps summed, each
+    turned by the yaw before it); frames from ``lengths`` on do not count.
     """
     keep = (torch.arange(features.shape[1])[None, :] < lengths[:, None]).to(features.dtype)  # (B, T)
-    yaw_vel = features[..., layout.slices["yaw_velocity"]][..., 0] * keep
-    yaw = torch.cumsum(yaw_vel, 1) - yaw_vel
-    vx, vz = (features[..., layout.slices["root_velocity"]] * keep[..., None]).unbind(-1)
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack([yaw_vel.sum(1), (c * vx + s * vz).sum(1), (-s * vx + c * vz).sum(1)], -1)
+    steps = torch.cat([features * keep[..., None], torch.zeros_like(features[:, :1])], 1)  # one frame past the end
+    yaw, xz = root_trajectory(steps, layout)
+    return torch.cat([yaw[:, -1:], xz[:, -1]], -1)
 
 
 def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,

@@ -82,6 +82,8 @@ class SegmentTable:
         latent: ``(N, 3, M)`` ``X^0`` of the frozen encoder, as :func:`latent_from_phases`.
         pose: ``(N, D)`` normalised features at ``t_s``.
         cycle: ``(N,)`` segment length in seconds.
+        travel: ``(N, 3)`` net turn and root travel of each real period (:func:`real_travel`),
+            filled in by the training when its loss needs it.
     """
 
     clips: list
@@ -91,6 +93,7 @@ class SegmentTable:
     latent: torch.Tensor
     pose: torch.Tensor
     cycle: torch.Tensor
+    travel: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.clip)
@@ -195,7 +198,9 @@ class DiffusionTraining(Trainer):
             raise DatasetError(f"{dataset.root} has no val clips")
         self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
         self.layout = dataset.layout
-        self._travel = {id(t): real_travel(t, dataset.layout) for t in (self.train_table, self.val_table)}
+        if model_config.travel_weight > 0:
+            for table in (self.train_table, self.val_table):
+                table.travel = real_travel(table, dataset.layout)
         mean, std = latent_statistics(self.train_table.latent)
         torch.manual_seed(train_config.seed)
         self.model = PhaseDiffusion(model_config, mean, std, ema_decay=train_config.ema_decay)
@@ -263,7 +268,7 @@ class DiffusionTraining(Trainer):
             rows = batch["rows"][:k]
             L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
             got = decoded_travel(self.autoencoder, model.unstandardize(pred[:k]), L, self.layout)
-            want = self._travel[id(table)][torch.from_numpy(np.asarray(rows))]
+            want = table.travel[torch.from_numpy(np.asarray(rows))]
             seconds = (L.float() / self.dataset.fps)[:, None]
             err = got - want
             out["travel"] = (err[:, 0] ** 2 + ((err[:, 1:] / seconds) ** 2).sum(-1)).mean()
