@@ -154,14 +154,14 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
     def run(self, context: bpy.types.Context) -> set[str]:
         from core.motion import Motion
 
-        from .armature import armature_matches, build_armature
+        from .armature import armature_problems, build_armature
         from .bake import bake_motion
 
         motion = Motion.read(self.filepath)
         scene = context.scene
         obj = context.active_object
         built = None
-        if obj is None or armature_matches(obj, motion.skeleton, rest_tolerance=1e-4):
+        if obj is None or armature_problems(obj, motion.skeleton, rest_tolerance=1e-4):
             obj = built = build_armature(context, motion.skeleton)
         name = os.path.splitext(os.path.basename(self.filepath))[0] or "DiffusionPhase"
         try:

@@ -172,7 +172,7 @@ def build_armature(context_or_scene, skeleton, name: str = "DiffusionPhase") -> 
                 _write_edit_bones(data, skeleton, heads, tails, z_axes, connected)
             finally:
                 bpy.ops.object.mode_set(mode="OBJECT")
-        missing = armature_matches(obj, skeleton)
+        missing = armature_problems(obj, skeleton)
         if missing:
             raise RuntimeError("Blender did not keep the bones: " + "; ".join(missing))
     except BaseException:
@@ -201,7 +201,7 @@ def _write_edit_bones(data: bpy.types.Armature, skeleton, heads, tails, z_axes, 
             made[j].use_connect = bool(connected[j])
 
 
-def armature_matches(obj: bpy.types.Object, skeleton, rest_tolerance: float | None = None) -> list[str]:
+def armature_problems(obj: bpy.types.Object, skeleton, rest_tolerance: float | None = None) -> list[str]:
     """What keeps ``obj`` from carrying motion of ``skeleton`` (empty if nothing).
 
     Args:

@@ -40,7 +40,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from .armature import AXIS_CHANGE, armature_matches
+from .armature import AXIS_CHANGE, armature_problems
 
 #: ``FCurve.keyframe_points[i].interpolation`` enum value of 'LINEAR'
 #: (``CONSTANT=0, LINEAR=1, BEZIER=2`` in ``rna_curves.cc``).
@@ -189,7 +189,7 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
     from core.errors import SkeletonError
 
     skeleton = motion.skeleton
-    problems = armature_matches(obj, skeleton)
+    problems = armature_problems(obj, skeleton)
     if problems:
         name = obj.name if obj is not None else "the object"
         raise SkeletonError(f"{name} cannot carry this motion: " + "; ".join(problems))

@@ -49,7 +49,7 @@ class Job:
         from core.errors import SynthesisError
         from core.synthesis import Segment, Synthesis, check_request
 
-        from .armature import armature_matches
+        from .armature import armature_problems
 
         scene = context.scene
         settings = scene.diffusionphase
@@ -65,7 +65,7 @@ class Job:
         if self.target is not None:
             if self.target.type != "ARMATURE":
                 raise SynthesisError(f"{self.target.name!r} is not an armature")
-            problems = armature_matches(self.target, self.skeleton)
+            problems = armature_problems(self.target, self.skeleton)
             if problems:
                 raise SynthesisError(f"{self.target.name!r} cannot carry DiffusionPhase motion: "
                                      + "; ".join(problems[:3]) + " (clear the Armature field to make a new one)")
@@ -78,7 +78,7 @@ class Job:
 
     def bake(self, context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
         """Put the finished motion into the scene (all or nothing)."""
-        from .armature import armature_matches, build_armature
+        from .armature import armature_problems, build_armature
         from .bake import bake_motion
 
         scene = context.scene
@@ -86,7 +86,7 @@ class Job:
         obj, built = self.target, None
         if obj is None:
             reuse = [o for o in scene.objects if o.type == "ARMATURE" and o.name.startswith("DiffusionPhase")
-                     and not armature_matches(o, self.skeleton)]
+                     and not armature_problems(o, self.skeleton)]
             obj = reuse[0] if reuse else None
         if obj is None:
             obj = built = build_armature(context, self.skeleton)

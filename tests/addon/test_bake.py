@@ -20,7 +20,7 @@ from core.errors import SkeletonError
 from core.motion import Motion
 from core.skeleton import Skeleton
 from diffusionphase_addon import bake
-from diffusionphase_addon.armature import AXIS_CHANGE, armature_matches, bone_layout, build_armature
+from diffusionphase_addon.armature import AXIS_CHANGE, armature_problems, bone_layout, build_armature
 from diffusionphase_addon.bake import bake_motion, count_keys, pose_keys, pose_rotations, root_locations
 
 
@@ -37,7 +37,7 @@ def _channelbag(action):
 def test_armature_rest_pose_is_the_tpose_in_blender_axes(skeleton, helpers):
     obj = build_armature(bpy.context, skeleton)
     assert obj.type == "ARMATURE" and obj.mode == "OBJECT"
-    assert armature_matches(obj, skeleton, rest_tolerance=1e-6) == []
+    assert armature_problems(obj, skeleton, rest_tolerance=1e-6) == []
     bones = obj.data.bones
     heads = np.array([np.array(bones[n].head_local) for n in skeleton.names])
     np.testing.assert_allclose(heads, helpers.to_blender(skeleton.rest_positions()), atol=1e-6)
@@ -61,20 +61,20 @@ def test_armature_rest_pose_is_the_tpose_in_blender_axes(skeleton, helpers):
         np.testing.assert_allclose(z_axis(name), [0, 0, 1], atol=1e-6)
 
 
-def test_armature_matches_reports_mismatches(skeleton):
+def test_armature_problems_reports_mismatches(skeleton):
     obj = build_armature(bpy.context.scene, skeleton)
     names = list(skeleton.names)
     names[4] = "Skull"
     renamed = Skeleton(names, skeleton.parents, skeleton.offsets)
-    problems = armature_matches(obj, renamed)
+    problems = armature_problems(obj, renamed)
     assert any("missing bones: Skull" in p for p in problems)
     assert any("extra bones: Head" in p for p in problems)
     parents = list(skeleton.parents)
     parents[5] = 1   # Shoulder_L under Spine
-    problems = armature_matches(obj, Skeleton(skeleton.names, parents, skeleton.offsets))
+    problems = armature_problems(obj, Skeleton(skeleton.names, parents, skeleton.offsets))
     assert problems == ["bone 'Shoulder_L' has parent 'Chest', expected 'Spine'"]
-    assert armature_matches(obj, skeleton.scaled(1.1), rest_tolerance=1e-4)
-    assert armature_matches(None, skeleton) == ["expected an armature, got nothing"]
+    assert armature_problems(obj, skeleton.scaled(1.1), rest_tolerance=1e-4)
+    assert armature_problems(None, skeleton) == ["expected an armature, got nothing"]
 
 
 def test_build_armature_from_another_objects_edit_mode(skeleton):
