@@ -154,7 +154,7 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
     def run(self, context: bpy.types.Context) -> set[str]:
         from core.motion import Motion
 
-        from .armature import armature_problems, build_armature
+        from .armature import armature_problems, build_armature, remove_armature
         from .bake import bake_motion
 
         motion = Motion.read(self.filepath)
@@ -168,9 +168,7 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
             action = bake_motion(obj, motion, name, frame_start=self.frame_start, scene=scene)
         except BaseException:
             if built is not None:
-                data = built.data
-                bpy.data.objects.remove(built)
-                bpy.data.armatures.remove(data)
+                remove_armature(built)
             raise
         if self.update_scene_fps:
             set_scene_fps(scene, motion.fps)

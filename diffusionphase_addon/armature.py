@@ -176,13 +176,23 @@ def build_armature(context_or_scene, skeleton, name: str = "DiffusionPhase") -> 
         if missing:
             raise RuntimeError("Blender did not keep the bones: " + "; ".join(missing))
     except BaseException:
-        bpy.data.objects.remove(obj)
-        bpy.data.armatures.remove(data)
+        remove_armature(obj)
         if previous is not None and previous.name in view_layer.objects:
             view_layer.objects.active = previous
         raise
     obj.show_in_front = True
     return obj
+
+
+def remove_armature(obj: bpy.types.Object) -> None:
+    """Delete an armature object and its armature datablock from ``bpy.data``.
+
+    For an armature we built and no longer want (a bake that failed); the
+    datablock goes too, so no orphan ``Armature`` is left behind.
+    """
+    data = obj.data
+    bpy.data.objects.remove(obj)
+    bpy.data.armatures.remove(data)
 
 
 def _write_edit_bones(data: bpy.types.Armature, skeleton, heads, tails, z_axes, connected) -> None:

@@ -78,7 +78,7 @@ class Job:
 
     def bake(self, context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
         """Put the finished motion into the scene (all or nothing)."""
-        from .armature import armature_problems, build_armature
+        from .armature import armature_problems, build_armature, remove_armature
         from .bake import bake_motion
 
         scene = context.scene
@@ -96,9 +96,7 @@ class Job:
                 add_cycles(action)
         except BaseException:
             if built is not None:
-                data = built.data
-                bpy.data.objects.remove(built)
-                bpy.data.armatures.remove(data)
+                remove_armature(built)
             raise
         scene.diffusionphase.target = obj
         sync_markers(scene)

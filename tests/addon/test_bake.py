@@ -20,7 +20,8 @@ from core.errors import SkeletonError
 from core.motion import Motion
 from core.skeleton import Skeleton
 from diffusionphase_addon import bake
-from diffusionphase_addon.armature import AXIS_CHANGE, armature_problems, bone_layout, build_armature
+from diffusionphase_addon.armature import (AXIS_CHANGE, armature_problems, bone_layout, build_armature,
+                                           remove_armature)
 from diffusionphase_addon.bake import bake_motion, count_keys, pose_keys, pose_rotations, root_locations
 
 
@@ -87,6 +88,15 @@ def test_build_armature_from_another_objects_edit_mode(skeleton):
     assert obj.mode == "OBJECT" and mesh.mode == "OBJECT"
     assert bpy.context.view_layer.objects.active == obj and bpy.context.mode == "OBJECT"
     assert len(obj.data.bones) == skeleton.num_joints
+
+
+def test_remove_armature_removes_the_object_and_its_data(skeleton):
+    obj = build_armature(bpy.context, skeleton, name="Doomed")
+    obj_name, data_name = obj.name, obj.data.name
+    assert obj_name in bpy.data.objects and data_name in bpy.data.armatures
+    remove_armature(obj)
+    assert obj_name not in bpy.data.objects
+    assert data_name not in bpy.data.armatures
 
 
 def test_bone_layout_of_a_single_joint_has_a_length():
