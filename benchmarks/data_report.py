@@ -95,7 +95,7 @@ def main() -> int:
         bvh = parse_bvh(text, member)
         motion = Motion.from_bvh(bvh)
         # Rig conversion at the source rate.
-        sk, R, root = bvh.to_motion()
+        sk, R, root = bvh.to_arrays()
         P_src, _ = forward_kinematics(sk.scaled(0.01), R, root * 0.01)
         rig_err.append(float(np.linalg.norm(P_src - motion.positions(), axis=-1).max() * 1000))
         # Features round trip at the dataset rate.

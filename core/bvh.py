@@ -5,10 +5,13 @@ joint), End Sites and any frame time; writes files that Blender's own
 importer reads.  The file's channel values are kept as read
 (:attr:`BVH.values`), so write -> read is exact to the printed precision.
 
-Conversion to our motion arrays (:meth:`BVH.to_motion`) and back
-(:meth:`BVH.from_motion`) goes through rotation matrices; the BVH meaning
-of a rotation channel order ``Zrotation Xrotation Yrotation`` is the
-intrinsic product ``R = Rz @ Rx @ Ry`` (see :mod:`core.rotations`).
+Conversion to arrays in file units (:meth:`BVH.to_arrays`: the skeleton,
+local rotation matrices and root trajectory) and back (:meth:`BVH.from_motion`)
+goes through rotation matrices; the BVH meaning of a rotation channel order
+``Zrotation Xrotation Yrotation`` is the intrinsic product ``R = Rz @ Rx @ Ry``
+(see :mod:`core.rotations`).  The canonical :class:`core.motion.Motion`
+(metres, T-pose rig) is :meth:`core.motion.Motion.from_bvh`, built on
+:meth:`BVH.to_arrays`.
 """
 
 from __future__ import annotations
@@ -79,8 +82,11 @@ class BVH:
 
     # --- to and from motion arrays -------------------------------------
 
-    def to_motion(self, fold_dummy_root: bool = True) -> tuple[Skeleton, np.ndarray, np.ndarray]:
-        """Local rotations and root trajectory of every frame.
+    def to_arrays(self, fold_dummy_root: bool = True) -> tuple[Skeleton, np.ndarray, np.ndarray]:
+        """The skeleton, local rotations and root trajectory of every frame, in file units.
+
+        Not a :class:`core.motion.Motion`: no unit scaling, no T-pose rig
+        (that is :meth:`core.motion.Motion.from_bvh`, which starts here).
 
         Position channels below the root replace that joint's OFFSET (the
         first frame's value is used; BVH exporters such as Maya's write the

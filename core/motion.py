@@ -87,7 +87,7 @@ class Motion:
             unit: file length unit, one of ``m, cm, mm, inch`` or ``auto``
                 (guessed from the rest height of the skeleton).
         """
-        skeleton, rotations, root = bvh.to_motion()
+        skeleton, rotations, root = bvh.to_arrays()
         scale = unit_scale(skeleton, unit, bvh.path)
         rig, rig_rot = to_tpose_rig(skeleton.scaled(scale), rotations)
         rest_root = np.array([0.0, rig.offsets[0, 1], 0.0])  # rest pose stands above the origin

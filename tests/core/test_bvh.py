@@ -14,9 +14,9 @@ def test_bandai_like_reads_with_static_root_folded():
     bvh = parse_bvh(format_bvh(synth.bandai_like_bvh()), "walk.bvh")
     assert len(bvh.names) == 22 and all(len(c) == 6 for c in bvh.channels)
     assert bvh.has_end_site.sum() == 5
-    sk, R, root = bvh.to_motion()
+    sk, R, root = bvh.to_arrays()
     assert sk.names[0] == "Hips" and sk.num_joints == 21
-    full, R_full, _ = bvh.to_motion(fold_dummy_root=False)
+    full, R_full, _ = bvh.to_arrays(fold_dummy_root=False)
     assert full.num_joints == 22
     # joint_Root never moves, so the folded root is exactly Hips' own channels.
     hips = bvh.channel_slices()[1][0]

@@ -102,7 +102,7 @@ def test_tpose_rig_of_bandai_hierarchy():
 
 def test_tpose_rig_keeps_positions():
     bvh = synth.bandai_like_bvh(frames=10)
-    sk, R, root = bvh.to_motion()
+    sk, R, root = bvh.to_arrays()
     P, _ = forward_kinematics(sk, R, root)
     rig, R2 = to_tpose_rig(sk, R, symmetrize=False)
     P2, _ = forward_kinematics(rig, R2, root)
