@@ -84,12 +84,6 @@ def axis_angle_to_matrix(rotvec: torch.Tensor) -> torch.Tensor:
     return roma.rotvec_to_rotmat(rotvec)
 
 
-@_numpy_compatible
-def matrix_to_axis_angle(m: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices ``(..., 3, 3)`` -> rotation vectors ``(..., 3)``."""
-    return roma.rotmat_to_rotvec(m)
-
-
 def quat_slerp(q0: torch.Tensor, q1: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Spherical interpolation of (w, x, y, z) quaternions along the short arc.
 
