@@ -98,14 +98,44 @@ def test_generate_and_bake_at_the_scene_rate(ready, fps, frames, tiny_generator,
                                    helpers.to_blender(ref.positions()[f]), atol=1e-4)
 
 
+def keyframes(action):
+    """Every F-curve's keys of ``action``: {(data path, index): (K, 2) array of (frame, value)}."""
+    out = {}
+    for layer in action.layers:
+        for strip in layer.strips:
+            for channelbag in strip.channelbags:
+                for fc in channelbag.fcurves:
+                    co = np.zeros(2 * len(fc.keyframe_points))
+                    fc.keyframe_points.foreach_get("co", co)
+                    out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
+    return out
+
+
 def test_a_second_bake_reuses_the_armature_and_keeps_the_first_action(ready):
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
-    first = ready.diffusionphase.target.animation_data.action
+    obj = ready.diffusionphase.target
+    first = obj.animation_data.action
+    assert first.users == 1  # the armature plays it
+    first_keys = keyframes(first)
     ready.diffusionphase.seed = 3
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
-    assert len([o for o in bpy.data.objects if o.type == "ARMATURE"]) == 1
-    assert first.name == "walk forward + wave" and first.users >= 0
-    assert ready.diffusionphase.target.animation_data.action.name == "walk forward + wave.001"
+    # The same armature object carries the new bake; no second one is built.
+    assert [o for o in bpy.data.objects if o.type == "ARMATURE"] == [obj]
+    assert ready.diffusionphase.target == obj
+    second = obj.animation_data.action
+    assert second != first and second.name == "walk forward + wave.001"
+    # The first action is still there under its name, no longer played, its keys untouched
+    # (it was neither removed, reused nor overwritten by the second bake).
+    assert bpy.data.actions.get("walk forward + wave") == first and first.name == "walk forward + wave"
+    assert first.users - first.use_fake_user == 0  # nothing plays it any more
+    after = keyframes(first)
+    assert after.keys() == first_keys.keys() and len(after) == 4 * len(obj.data.bones) + 3
+    for key, co in first_keys.items():
+        np.testing.assert_array_equal(after[key], co, err_msg=str(key))
+    # The second bake is another motion (seed 3), on the same channels.
+    second_keys = keyframes(second)
+    assert second_keys.keys() == first_keys.keys()
+    assert any(not np.array_equal(second_keys[k], first_keys[k]) for k in first_keys)
 
 
 def test_one_undo_takes_the_whole_bake_back_and_redo_brings_it_again(ready):
