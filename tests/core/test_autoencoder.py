@@ -41,17 +41,91 @@ def test_shapes_and_parameter_ranges():
         m.encode(torch.zeros(1, 10, 100), torch.tensor([0]), torch.tensor([9]))
 
 
-def test_ablation_variants_shapes():
-    for cfg in (dataclasses.replace(TINY, use_cos=False), dataclasses.replace(TINY, phase_model="deepphase")):
-        m = tiny_model(cfg)
-        x = torch.randn(2, 24, 257)
-        X = m.encode(x, torch.tensor([2, 3]), torch.tensor([20, 21]))
-        s = m.signal(X, torch.tensor([2, 3]), torch.tensor([20, 21]), torch.tensor([24, 24]), 24)
-        assert s.shape == (2, TINY.num_phases, 24)
-        assert m.decode(s).shape == (2, 24, 257)
-    X = tiny_model(dataclasses.replace(TINY, phase_model="deepphase")).encode(
-        torch.randn(1, 24, 257), torch.tensor([0]), torch.tensor([23]))
-    assert "f" in X and (X["f"] > 0).all()
+def eq2(X, F, k, cos):
+    """Eq. 2 by hand, in float64: ``(B, C, K)`` from ``X`` ``(B, M)``, ``F`` ``(M,)`` or ``(B, M)``, ``k`` ``(K,)``."""
+    a, p, o = (X[n].double().numpy()[:, :, None] for n in "apo")
+    f = np.broadcast_to(F.double().numpy(), a.shape[:2])[:, :, None]
+    angle = 2 * np.pi * (f * k.numpy()[None, None, :] + p)
+    parts = [a * np.sin(angle) + o] + ([a * np.cos(angle) + o] if cos else [])
+    return np.concatenate(parts, axis=1)
+
+
+# A clip of 24 frames whose primary segment is frames [2, 20]: k = (t - 2) / 18 there.
+_T_S, _T_E, _T = torch.tensor([2, 2]), torch.tensor([20, 20]), torch.tensor([24, 24])
+_K = (torch.arange(2, 21, dtype=torch.float64) - 2) / 18
+
+
+@pytest.mark.parametrize("changes", [{}, {"use_cos": False}, {"max_frequency": 12, "num_phases": 12},
+                                     {"max_frequency": 5, "num_phases": 3, "use_cos": False}],
+                         ids=["tiny", "sin-only", "F12-M12", "F5-M3-sin-only"])
+@torch.no_grad()
+def test_fixed_variants_are_eq2_at_the_divisors_of_max_frequency(changes):
+    cfg = dataclasses.replace(TINY, **changes)
+    m = tiny_model(cfg)
+    M = cfg.num_phases
+    divisors = [d for d in range(1, cfg.max_frequency + 1) if cfg.max_frequency % d == 0]
+    # F: M integer frequencies, ascending, taking every divisor of max_frequency and nothing else.
+    F = m.F.tolist()
+    assert len(F) == M and F == sorted(F) and set(F) == set(map(float, divisors))
+    X = m.encode(torch.randn(2, 24, 257), _T_S, _T_E)
+    assert set(X) == {"a", "p", "o"} and all(v.shape == (2, M) for v in X.values())
+    C = 2 * M if cfg.use_cos else M
+    assert cfg.signal_channels == C and m.decoder.convs[0].in_channels == C
+    s = m.signal(X, _T_S, _T_E, _T, 24)
+    assert s.shape == (2, C, 24)
+    # Over the segment the signal is Eq. 2 with those frequencies (sin, then cos if use_cos) ...
+    np.testing.assert_allclose(s[..., 2:21].double().numpy(), eq2(X, m.F, _K, cfg.use_cos), atol=1e-5)
+    # ... so it repeats: the segment's last frame (k = 1) is its first (k = 0), and one period on
+    # (phase repetition, k -> k + 1) is the same signal again.
+    torch.testing.assert_close(s[..., 20], s[..., 2], atol=1e-5, rtol=0)
+    k = torch.linspace(0, 1, 7, dtype=torch.float64)[None].expand(2, -1)
+    torch.testing.assert_close(periodic_signal(X["a"], X["p"], X["o"], m.F, k + 1, cfg.use_cos),
+                               periodic_signal(X["a"], X["p"], X["o"], m.F, k, cfg.use_cos), atol=1e-5, rtol=0)
+    assert m.decode(s).shape == (2, 24, 257)
+
+
+@torch.no_grad()
+def test_sin_only_is_the_sin_half_of_sin_and_cos():
+    both = tiny_model()
+    sin_only = tiny_model(dataclasses.replace(TINY, use_cos=False))
+    M = TINY.num_phases
+    X = both.encode(torch.randn(2, 24, 257), _T_S, _T_E)
+    s2 = both.signal(X, _T_S, _T_E, _T, 24)
+    s1 = sin_only.signal(X, _T_S, _T_E, _T, 24)  # the same X: the lead-in and lead-out too
+    assert s1.shape == (2, M, 24) and s2.shape == (2, 2 * M, 24)
+    torch.testing.assert_close(s1, s2[:, :M], atol=0, rtol=0)
+    assert not torch.allclose(s2[:, M:], s2[:, :M], atol=1e-3)  # the cos half is something else
+
+
+@torch.no_grad()
+def test_deepphase_learns_a_frequency_per_sample_and_does_not_repeat():
+    cfg = dataclasses.replace(TINY, phase_model="deepphase")
+    m = tiny_model(cfg)
+    M = cfg.num_phases
+    X = m.encode(torch.randn(2, 24, 257), _T_S, _T_E)
+    assert set(X) == {"a", "p", "o", "f"} and all(v.shape == (2, M) for v in X.values())
+    assert (X["f"] > 0).all() and not torch.equal(X["f"][0], X["f"][1])  # per sample, from the input
+    assert m.encoder.head.out_features == 5 * M
+    # Sin only, M channels, whatever use_cos says.
+    assert cfg.signal_channels == M and m.decoder.convs[0].in_channels == M
+    s = m.signal(X, _T_S, _T_E, _T, 24)
+    assert s.shape == (2, M, 24)
+    # Over the segment: Eq. 2's sin with the learned per-sample frequencies, not the fixed set F.
+    np.testing.assert_allclose(s[..., 2:21].double().numpy(), eq2(X, X["f"], _K, cos=False), atol=1e-5)
+    assert not np.allclose(s[..., 2:21].double().numpy(), eq2(X, m.F, _K, cos=False), atol=1e-3)
+    # Generic (non-integer) frequencies: the signal at k = 1 is not the one at k = 0 ...
+    f = X["f"].double()
+    moving = (f - f.round()).abs() > 0.05  # channels whose frequency is far from an integer
+    assert moving.any()
+    gap = (s[..., 20] - s[..., 2]).abs()
+    assert (gap[moving] > 1e-4).any()
+    # ... so phase repetition is refused.
+    from core.autoencoder import decode_periods
+    from core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="integer frequencies"):
+        decode_periods(m, X, 10)
+    assert m.decode(s).shape == (2, 24, 257)
 
 
 def test_decoding_k_in_1_2_gives_the_motion_of_k_in_0_1():
