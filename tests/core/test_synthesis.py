@@ -3,10 +3,12 @@
 
 import numpy as np
 import pytest
+import torch
 
 from core.errors import PromptError, SynthesisError
 from core.features import layout_for
-from core.synthesis import Segment, Synthesis, density, generate
+from core.synthesis import SWITCH_POSE_WEIGHT, Segment, Synthesis, density, generate
+
 
 @pytest.fixture(scope="module")
 def gen(tiny_generator):
@@ -15,6 +17,49 @@ def gen(tiny_generator):
 
 def rotations(result):
     return result.features[:, layout_for(result.motion.skeleton).slices["rotations"]]
+
+
+def spy_latents(gen, monkeypatch):
+    """Record every ``gen.latents`` call: its prompts, ``pose`` and ``pose_weight``, and the ``z`` it returned."""
+    calls = []
+    real = gen.latents
+
+    def latents(prompts, seeds, *args, **kw):
+        z, cyc = real(prompts, seeds, *args, **kw)
+        pose = kw.get("pose")
+        calls.append({"prompts": list(prompts), "pose": None if pose is None else pose.clone(),
+                      "pose_weight": kw.get("pose_weight", 1.0), "z": z.clone()})
+        return z, cyc
+
+    monkeypatch.setattr(gen, "latents", latents)
+    return calls
+
+
+def check_chained(gen, result, calls, start=None, past=24):
+    """Piece 1 was sampled from ``start``; every later one from the last frame of the piece before, played alone.
+
+    That frame is decoded here independently of the synthesizer: the previous piece's latents
+    (as sampled) repeated from its own ``k = 0`` over its frames and ``past`` frames beyond, the
+    frame at its end taken.
+    """
+    pieces = result.pieces
+    assert len(calls) == len(pieces) and all(len(c["prompts"]) == 1 for c in calls)
+    for c, p in zip(calls, pieces):
+        torch.testing.assert_close(c["z"][0], p.z, atol=0, rtol=0)  # the pieces are what was sampled
+    if start is None:
+        assert calls[0]["pose"] is None
+    else:
+        np.testing.assert_allclose(calls[0]["pose"].numpy(), np.asarray(start, np.float32)[None], atol=0)
+    for j in range(1, len(pieces)):
+        prev, pose = pieces[j - 1], calls[j]["pose"]
+        assert pose is not None and pose.shape == (1, gen.autoencoder.feature_dim), f"piece {j}"
+        end = int(prev.frames)
+        assert end == prev.frames and pieces[j].start == pytest.approx(prev.start + prev.frames)
+        alone = gen.decode(prev.z[None], np.array([prev.cycle / gen.fps]), end + 1 + past)[0, end]
+        torch.testing.assert_close(pose[0], alone, atol=1e-5, rtol=0, msg=lambda m: f"piece {j}: {m}")
+        # The pose holds fully within a prompt and at the switch weight where the prompt changes.
+        switch = result.segments[prev.segment]["prompt"] != result.segments[pieces[j].segment]["prompt"]
+        assert calls[j]["pose_weight"] == (SWITCH_POSE_WEIGHT if switch else 1.0)
 
 
 @pytest.mark.parametrize("seconds, fps, frames", [(1 / 30, 30, 1), (2.5, 24, 60), (2.5, 29.97, 75),
@@ -61,7 +106,8 @@ def test_loop_seam_is_an_ordinary_frame_step(gen):
     assert seam <= steps.max() + 1e-6
 
 
-def test_transition_keeps_the_root_continuous(gen):
+def test_transition_keeps_the_root_continuous(gen, monkeypatch):
+    calls = spy_latents(gen, monkeypatch)
     r = generate([("a person walks forward", 2.0), ("a person waves", 2.0), ("a person jumps", 1.5)],
                  fps=30, seed=3, generator=gen)
     steps = np.linalg.norm(np.diff(r.motion.root_positions, axis=0), axis=1)
@@ -72,11 +118,27 @@ def test_transition_keeps_the_root_continuous(gen):
         assert steps[j - 1] <= 1.5 * others.max() + 1e-6
     # Each later piece was sampled from the pose the previous one ends in.
     assert len(r.pieces) == 3
+    check_chained(gen, r, calls)
 
 
-def test_generate_mode_samples_each_period(gen):
+def test_generate_mode_samples_each_period(gen, monkeypatch):
+    calls = spy_latents(gen, monkeypatch)
     r = generate([Segment("a person walks forward", 2.0, mode="generate", cycle=0.6)], fps=20, generator=gen)
     assert r.segments[0]["pieces"] == 4 and r.motion.num_frames == 40
+    # 12 base frames a period: three whole periods and the 4 frames left, each a new sample
+    # from the pose the period before ends in.
+    assert [(p.start, p.frames, p.cycle) for p in r.pieces] == [(0, 12, 12), (12, 12, 12), (24, 12, 12), (36, 4, 12)]
+    assert len({c["z"].numpy().tobytes() for c in calls}) == 4
+    check_chained(gen, r, calls)
+
+
+def test_a_start_pose_conditions_the_first_piece_and_the_chain_goes_on(gen, tiny_dataset, monkeypatch):
+    calls = spy_latents(gen, monkeypatch)
+    start = np.array(tiny_dataset.clips("train")[0].features[5])
+    r = generate([("a person walks forward", 1.0), Segment("a person waves", 1.2, mode="generate", cycle=0.5)],
+                 fps=24, seed=5, start_pose=start, generator=gen)
+    assert len(r.pieces) == 1 + 3
+    check_chained(gen, r, calls, start=start)
 
 
 def test_same_seed_same_motion(gen):
