@@ -11,7 +11,7 @@ import torch
 from core.checkpoint import load_checkpoint
 from core.cli import main as cli_main
 from core.eval import EvalConfig, Evaluation, RetrievalGenerator, evaluate, sanity_generators
-from core.evaluator import CONFIGS, Evaluator, movement_lengths, pad_batch
+from core.evaluator import CONFIGS, Evaluator, EvaluatorConfig, movement_lengths, pad_batch
 from core.errors import CheckpointError, ConfigError, GeneratorError, MotionError
 from core.train.evaluator import EvaluatorTraining, TRAIN_CONFIGS, contrastive_loss, label_of, named_config
 
@@ -60,20 +60,48 @@ def test_wrong_feature_width_and_empty_input_are_clear_errors():
         pad_batch([])
 
 
-def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
-    m = tiny_model()
+def randomize(model, seed=0):
+    """Every parameter and buffer random (std buffers positive): a load that skips or rounds one shows."""
+    g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        m.probe_content.weight.normal_()
+        for name, t in model.state_dict().items():
+            r = torch.randn(t.shape, generator=g, dtype=torch.float64).to(t.dtype)
+            t.copy_(r.abs() + 0.5 if name.endswith("std") else r)
+    return model
+
+
+#: Every field off its default (asserted below), so that a field the checkpoint drops shows.
+OFF_DEFAULT = EvaluatorConfig(text_encoder="test-bow", text_dim=16, conv_width=12, gru_width=10, text_width=24,
+                              embed_dim=6, dropout=0.05)
+
+
+@pytest.mark.parametrize("name", [*sorted(CONFIGS), "off-default"])
+def test_checkpoint_round_trip_gives_identical_outputs(tmp_path, name):
+    """Every named size, as it ships (MiniLM-sized text input; the text encoder itself is not needed)."""
+    config = OFF_DEFAULT if name == "off-default" else CONFIGS[name]
+    if name == "off-default":
+        default = EvaluatorConfig()
+        assert all(getattr(config, f.name) != getattr(default, f.name) for f in dataclasses.fields(config))
+    m = randomize(Evaluator(config, np.zeros(257), np.ones(257), 4, ("walk", "wave", "jump"), ("normal", "old")))
+    m.eval()
     rng = np.random.default_rng(2)
     clips = [rng.standard_normal((n, 257)).astype(np.float32) for n in (20, 33)]
     m.save(str(tmp_path / "ev"), card="# card\n")
     assert sorted(os.listdir(tmp_path / "ev")) == ["README.md", "config.json", "model.safetensors"]
     back = Evaluator.load(str(tmp_path / "ev"))
-    np.testing.assert_array_equal(back.embed_features(clips), m.embed_features(clips))
-    s = torch.randn(2, 16)
-    torch.testing.assert_close(back.embed_sentences(s), m.embed_sentences(s))
-    assert back.classify(m.embed_features(clips)) == m.classify(m.embed_features(clips))
-    assert back.config == m.config and back.contents == ("walk", "wave")
+    assert back.config == config and not back.training
+    assert (back.feature_dim, back.contact_dims, back.contents, back.styles) == \
+        (257, 4, ("walk", "wave", "jump"), ("normal", "old"))
+    mine, theirs = m.state_dict(), back.state_dict()
+    assert theirs.keys() == mine.keys()
+    for k, v in mine.items():
+        assert theirs[k].dtype == v.dtype and torch.equal(theirs[k], v), k
+    emb = m.embed_features(clips)
+    np.testing.assert_array_equal(back.embed_features(clips), emb)
+    s = torch.randn(2, config.text_dim)
+    with torch.no_grad():
+        torch.testing.assert_close(back.embed_sentences(s), m.embed_sentences(s), atol=0, rtol=0)
+    assert back.classify(emb) == m.classify(emb)
 
 
 def test_missing_or_corrupt_checkpoint_is_a_clear_error(tmp_path):
