@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from core.autoencoder import CONFIGS, PhaseAutoencoder, resample_segments
+from core.autoencoder import CONFIGS, AutoencoderConfig, PhaseAutoencoder, resample_segments
 from core.errors import CheckpointError, MotionError
 from core.phase import periodic_signal
 from core.train.autoencoder import TRAIN_CONFIGS, AutoencoderTraining, collate, reconstruction_loss
@@ -163,15 +163,45 @@ def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
     assert loss_now() < 0.3 * before
 
 
-def test_checkpoint_round_trip(tmp_path, tiny_dataset):
-    m = PhaseAutoencoder(TINY, tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std, tiny_dataset.skeleton)
+#: Every field off its default (asserted below), so that a field the checkpoint drops shows.
+OFF_DEFAULT = AutoencoderConfig(num_phases=6, max_frequency=4, use_cos=False, phase_model="deepphase",
+                                segment_frames=12, input_channels=3, encoder_width=24, encoder_layers=3,
+                                decoder_width=12, decoder_layers=3, kernel_size=3, fk_weight=5.0,
+                                velocity_weight=10.0, trajectory_weight=2.0)
+
+
+@pytest.mark.parametrize("name", [*sorted(CONFIGS), "off-default"])
+def test_checkpoint_round_trip(tmp_path, tiny_dataset, name):
+    config = OFF_DEFAULT if name == "off-default" else CONFIGS[name]
+    if name == "off-default":
+        default = AutoencoderConfig()
+        assert all(getattr(config, f.name) != getattr(default, f.name) for f in dataclasses.fields(config))
+    # Copies: the model's mean/std buffers share memory with float32 arrays passed in, and they are
+    # overwritten below (the session's dataset statistics must stay as they are).
+    norm = tiny_dataset.normalizer
+    m = PhaseAutoencoder(config, np.array(norm.mean), np.array(norm.std), tiny_dataset.skeleton)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():  # every weight and the statistics random: a load that skips or rounds one shows
+        for k, t in m.state_dict().items():
+            if k != "F":  # F follows from the config (it is not saved)
+                r = torch.randn(t.shape, generator=g, dtype=torch.float64).to(t.dtype)
+                t.copy_(r.abs() + 0.5 if k == "std" else r)
+    m.eval()
     x = torch.from_numpy(np.array(tiny_dataset.clips("train")[0].features[None]))
     args = (x, torch.tensor([2]), torch.tensor([x.shape[1] - 3]), torch.tensor([x.shape[1]]))
     m.save(str(tmp_path / "ae"), card="# card\n")
     back = PhaseAutoencoder.load(str(tmp_path / "ae"))
+    assert back.config == config and not back.training and back.feature_dim == m.feature_dim
+    sk, sk0 = back.skeleton, tiny_dataset.skeleton
+    assert sk.names == sk0.names and tuple(sk.parents) == tuple(sk0.parents)
+    np.testing.assert_array_equal(sk.offsets, sk0.offsets)
+    np.testing.assert_array_equal(sk.end_sites, sk0.end_sites)
+    mine, theirs = m.state_dict(), back.state_dict()
+    assert theirs.keys() == mine.keys()
+    for k, v in mine.items():
+        assert theirs[k].dtype == v.dtype and torch.equal(theirs[k], v), k
     with torch.no_grad():
-        torch.testing.assert_close(back(*args), m.eval()(*args), atol=0, rtol=0)
-    assert back.skeleton.names == tiny_dataset.skeleton.names and back.config == TINY
+        torch.testing.assert_close(back(*args), m(*args), atol=0, rtol=0)
     with pytest.raises(CheckpointError, match="'autoencoder' checkpoint, not 'evaluator'|not 'autoencoder'"):
         from core.evaluator import Evaluator
         Evaluator.load(str(tmp_path / "ae"))
