@@ -34,7 +34,7 @@ from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.evaluator import Evaluator  # noqa: E402
 from core.features import decode  # noqa: E402
-from core.phase import periodic_signal  # noqa: E402
+from core.phase import frame_times, latent_from_phases  # noqa: E402
 from core.preview import filmstrip  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -74,11 +74,9 @@ def main() -> int:
         with torch.no_grad():
             X = model.encode(x, torch.tensor([t_s]), torch.tensor([t_e]))
             L = t_e - t_s
-            k = (torch.arange(3 * L, dtype=torch.float64) / L)[None]
-            s = periodic_signal(X["a"], X["p"], X["o"], model.F, k, model.config.use_cos)
-            feats = model.decode(s)[0].numpy()
-        edge = len(model.decoder.convs) * model.decoder.pad
-        period_err.append(float(np.abs(feats[L + edge:2 * L] - feats[edge:L]).max()))
+            source = model.periodic_source(latent_from_phases(X), float(L))
+            feats = model.play(source, frame_times(2 * L), "continue")[0].numpy()  # two periods, mid-stream
+        period_err.append(float(np.abs(feats[L:] - feats[:L]).max()))
         loop = decode_periods(model, X, L, 1, loop=True)[0].numpy()
         seams.append(metrics.seam_discontinuity(rel_positions(loop, ds)))
         real_seams.append(metrics.seam_discontinuity(rel_positions(c.features[t_s:t_e], ds)))

@@ -3,7 +3,7 @@
 Pairs of test captions of different content are chained (prompt A for
 ``--seconds``, then prompt B for as long).  Prompt B's diffusion is
 conditioned on the pose A ends in with a *pose weight* w (see
-``PhaseDiffusion.guided``: w = 1 is the paper's §3.4, w = 0 no pose at all);
+``DiffusionProcess.guided``: w = 1 is the paper's §3.4, w = 0 no pose at all);
 for each w the benchmark reports
 
 * **B follows its prompt**: the evaluator's content probe on B's part

@@ -144,8 +144,8 @@ def main() -> int:
         print(f"previews: {folder}")
 
     report = {"diffusion": os.path.relpath(args.diffusion), "autoencoder": os.path.relpath(args.autoencoder),
-              "diffusion_training": gen.diffusion.meta.get("training", {}).get("seconds"),
-              "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps or gen.diffusion.config.sample_steps,
+              "diffusion_training": gen.denoiser.meta.get("training", {}).get("seconds"),
+              "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps,
               "split": args.split, "replications": args.replications, "generation_seconds": round(seconds, 1),
               "real": rows[0], "generated": rows[1], "cycle_and_speed": cycles, "previews": previews}
     write_results(report, args.out)

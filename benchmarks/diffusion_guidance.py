@@ -26,7 +26,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from core.checkpoint import shipped  # noqa: E402
 from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
-from core.diffusion import set_default_guidance  # noqa: E402
+from core.checkpoint import update_config  # noqa: E402
 from core.eval import EvalConfig, Evaluation, format_table  # noqa: E402
 from core.evaluator import Evaluator  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
@@ -82,8 +82,10 @@ def main() -> int:
               "MM-Dist and |Diversity - real| (down)", "chosen": chosen, "real": real.result, "rows": rows}
     write_results(report, args.out)
     if args.apply:
-        set_default_guidance(args.diffusion, chosen, {"split": "val", "rule": report["rule"],
-                                                      "scales": args.scales, "result_file": args.out})
+        update_config(args.diffusion, "diffusion", {
+            "config.guidance": float(chosen),
+            "guidance_selection": {"split": "val", "rule": report["rule"], "scales": args.scales,
+                                   "result_file": args.out}})
         print(f"{args.diffusion}: default guidance {chosen:g}")
     return 0
 

@@ -38,6 +38,7 @@ from core.data.build import BuildConfig, _rig_motion, default_dataset_dir  # noq
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.data.sources import RawClip, default_archive, iter_archive_bvh  # noqa: E402
 from core.features import encode  # noqa: E402
+from core.phase import frame_times  # noqa: E402
 
 
 def positions(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
@@ -50,10 +51,8 @@ def phase_dense(ae: PhaseAutoencoder, feats: np.ndarray, t_s: int, t_e: int, den
     x = torch.from_numpy(np.array(feats, np.float32))[None]
     T = x.shape[1]
     X = ae.encode(x, torch.tensor([t_s]), torch.tensor([t_e]))
-    sets = []
-    for q in range(density):
-        s = ae.signal(X, torch.tensor([t_s]), torch.tensor([t_e]), torch.tensor([T]), T, offset=q / density)
-        sets.append(ae.decode(s)[0])
+    source = ae.clip_source(X, torch.tensor([t_s]), torch.tensor([t_e]), torch.tensor([T]))
+    sets = [ae.play(source, frame_times(T, offset=q / density), "replicate")[0] for q in range(density)]
     return torch.stack(sets, 1).reshape(T * density, -1).numpy()
 
 

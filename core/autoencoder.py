@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Callable, ClassVar
 
 import numpy as np
 import torch
@@ -37,14 +38,18 @@ from torch import nn
 
 from core.checkpoint import config_from_dict, load_checkpoint, save_checkpoint
 from core.errors import CheckpointError, ConfigError, MotionError
-from core.phase import clip_signal, frequency_set
+from core.phase import clip_signal, frame_times, frequency_set, latent_from_phases, periodic_signal
 
 KIND = "autoencoder"
+EDGES = ("continue", "replicate", "circular")
+#: A phase signal as a function of float64 frame times ``(K,)``: ``(B, C, K)``.
+Signal = Callable[[torch.Tensor], torch.Tensor]
 
 
 @dataclass(frozen=True)
 class AutoencoderConfig:
-    """Sizes and choices of the phase autoencoder.
+    """Sizes and choices of the phase autoencoder (architecture only; the loss weights are
+    :class:`core.train.autoencoder.AutoencoderTrainConfig`'s).
 
     Attributes:
         num_phases: ``M``.
@@ -55,13 +60,6 @@ class AutoencoderConfig:
         input_channels: per-frame width after the input convolution.
         encoder_width, encoder_layers: the MLP.
         decoder_width, decoder_layers, kernel_size: the convolutional decoder.
-        fk_weight: ``λ`` of Eq. 4 (positions in metres).
-        velocity_weight: weight of our addition to Eq. 4, the MSE of frame-to-frame joint
-            displacements (metres); it penalises decoder jitter, which the position term
-            barely sees (0 gives the paper's loss).
-        trajectory_weight: weight of a second addition: the MSE of the root trajectory
-            integrated from the decoded yaw and root velocities over the crop (radians and
-            metres), against the bias that makes a repeated cycle turn (0: off).
     """
 
     num_phases: int = 128
@@ -75,9 +73,9 @@ class AutoencoderConfig:
     decoder_width: int = 128
     decoder_layers: int = 4
     kernel_size: int = 5
-    fk_weight: float = 50.0
-    velocity_weight: float = 1000.0
-    trajectory_weight: float = 0.0
+
+    #: Fields of older checkpoints' configs that are training settings now (ignored on load).
+    TRAINING_FIELDS: ClassVar[tuple[str, ...]] = ("fk_weight", "velocity_weight", "trajectory_weight")
 
     def __post_init__(self):
         if self.phase_model not in ("fixed", "deepphase"):
@@ -154,6 +152,11 @@ class PhaseDecoder(nn.Module):
         self.convs = nn.ModuleList(nn.Conv1d(a, b, k) for a, b in zip(chans[:-1], chans[1:]))
         self.pad = k // 2
 
+    @property
+    def reach(self) -> int:
+        """Signal samples either side that one output frame depends on (layers × half kernel)."""
+        return len(self.convs) * self.pad
+
     def forward(self, s: torch.Tensor, padding: str = "replicate") -> torch.Tensor:
         h = s
         for i, conv in enumerate(self.convs):
@@ -177,8 +180,8 @@ class PhaseAutoencoder(nn.Module):
         self.config = config
         self.feature_dim = int(len(mean))
         self.skeleton = skeleton
-        self.register_buffer("mean", torch.as_tensor(np.asarray(mean, np.float32)))
-        self.register_buffer("std", torch.as_tensor(np.asarray(std, np.float32)))
+        self.register_buffer("mean", torch.tensor(np.asarray(mean, np.float32)))  # a copy, never the caller's
+        self.register_buffer("std", torch.tensor(np.asarray(std, np.float32)))  # a copy, never the caller's
         self.register_buffer("F", frequency_set(config.max_frequency, config.num_phases))
         self.encoder = PhaseEncoder(self.feature_dim, config)
         self.decoder = PhaseDecoder(self.feature_dim, config)
@@ -196,24 +199,64 @@ class PhaseAutoencoder(nn.Module):
         seg = resample_segments(self.normalize(features), t_s, t_e, self.config.segment_frames)
         return self.encoder(seg, (t_e - t_s).float())
 
-    def signal(self, X: dict[str, torch.Tensor], t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor,
-               frames: int, step: float = 1.0, offset: float = 0.0) -> torch.Tensor:
-        """The time-domain signal ``(B, C, frames)`` of whole clips (see :func:`core.phase.clip_signal`)."""
+    # --- the one way from phases to motion ---------------------------------------------
+    def clip_source(self, X: dict[str, torch.Tensor], t_s: torch.Tensor, t_e: torch.Tensor,
+                    lengths: torch.Tensor) -> Signal:
+        """The signal of whole clips (Eq. 3 lead-in, Eq. 2 segment, Eq. 3 lead-out) of encoder
+        output ``X``, as a :data:`Signal` of frame times (see :func:`core.phase.clip_signal`)."""
         if self.config.phase_model == "deepphase":
-            return clip_signal(X["a"], X["p"], X["o"], X["f"], t_s, t_e, lengths, frames, cos=False,
-                               step=step, offset=offset)
-        return clip_signal(X["a"], X["p"], X["o"], self.F, t_s, t_e, lengths, frames, self.config.use_cos,
-                           step=step, offset=offset)
+            z, F_, cos = latent_from_phases(X), X["f"], False
+        else:
+            z, F_, cos = latent_from_phases(X), self.F, self.config.use_cos
+        return lambda t: clip_signal(z, F_, t_s, t_e, lengths, t, cos)
 
-    def decode(self, s: torch.Tensor, padding: str = "replicate") -> torch.Tensor:
-        """Unnormalised features ``(B, T, D)`` from a signal ``(B, C, T)``."""
-        return self.denormalize(self.decoder(s, padding))
+    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0) -> Signal:
+        """Phase repetition of latents ``z (B, 3, M)``: ``k = (t - start) / cycle_frames`` at frame
+        times ``t``, running past 1 as long as asked (``cycle_frames`` and ``start``: scalars or ``(B,)``)."""
+        if self.config.phase_model != "fixed":
+            raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
+        cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)
+        t0 = torch.as_tensor(start, dtype=torch.float64).reshape(-1, 1)
+        B = z.shape[0]
+        return lambda t: periodic_signal(z, self.F, ((t.double()[None, :] - t0) / cyc).expand(B, -1),
+                                         self.config.use_cos)
+
+    def play(self, signal: Signal, times: torch.Tensor, edges: str = "continue", normalized: bool = False,
+             step: float | None = None) -> torch.Tensor:
+        """Features ``(B, K, D)`` of ``signal`` at evenly spaced frame times ``times (K,)``: the one
+        way from phases to motion (every decode in the project comes through here).
+
+        Args:
+            signal: a callable from float64 frame times ``(K',)`` to a signal ``(B, C, K')``
+                (:meth:`clip_source`, :meth:`periodic_source`, or a blend of them).
+            edges: what the decoder sees past the first and last time:
+                ``"continue"``, the signal's own continuation over the decoder's :attr:`~PhaseDecoder.reach`
+                (so no padding touches the result: a frame is the same whatever window it is
+                decoded in); ``"replicate"``, the edge samples repeated (a clip that begins and
+                ends there, as in training); ``"circular"``, the times are one whole loop.
+            normalized: return the decoder's normalised features (the training losses) instead.
+            step: the spacing of ``times`` when it has one sample (default 1 frame).
+        """
+        if edges not in EDGES:
+            raise ConfigError(f"edges must be one of {', '.join(EDGES)}, not {edges!r}")
+        times = torch.as_tensor(times, dtype=torch.float64)
+        if times.ndim != 1 or len(times) < 1:
+            raise ConfigError(f"need at least 1 frame time, got shape {tuple(times.shape)}")
+        if edges == "continue":
+            m = self.decoder.reach
+            dt = float(times[1] - times[0]) if len(times) > 1 else (1.0 if step is None else float(step))
+            extra = dt * torch.arange(1, m + 1, dtype=torch.float64)
+            wide = torch.cat([times[0] - extra.flip(0), times, times[-1] + extra])  # (K + 2m,)
+            out = self.decoder(signal(wide), "replicate")[:, m: m + len(times)]
+        else:
+            out = self.decoder(signal(times), edges)
+        return out if normalized else self.denormalize(out)
 
     def forward(self, features: torch.Tensor, t_s: torch.Tensor, t_e: torch.Tensor,
                 lengths: torch.Tensor) -> torch.Tensor:
         """Reconstruction ``(B, T, D)`` (unnormalised) of clips ``features (B, T, D)``."""
         X = self.encode(features, t_s, t_e)
-        return self.decode(self.signal(X, t_s, t_e, lengths, features.shape[1]))
+        return self.play(self.clip_source(X, t_s, t_e, lengths), frame_times(features.shape[1]), "replicate")
 
     # --- checkpoint --------------------------------------------------------
     def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:
@@ -228,7 +271,7 @@ class PhaseAutoencoder(nn.Module):
 
         meta, tensors = load_checkpoint(folder, KIND)
         try:
-            config = config_from_dict(AutoencoderConfig, meta["config"])
+            config = config_from_dict(AutoencoderConfig, meta["config"], ignore=AutoencoderConfig.TRAINING_FIELDS)
             skel = Skeleton.from_dict(meta["skeleton"]) if meta.get("skeleton") else None
             model = cls(config, np.zeros(meta["feature_dim"]), np.ones(meta["feature_dim"]), skel)
             missing, unexpected = model.load_state_dict(tensors, strict=False)
@@ -260,12 +303,6 @@ def decode_periods(model: PhaseAutoencoder, X: dict[str, torch.Tensor], frames_p
     Returns:
         ``(B, round(periods * frames_per_period), D)`` unnormalised features.
     """
-    from core.phase import periodic_signal
-
-    if model.config.phase_model != "fixed":
-        raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
     frames = int(round(periods * frames_per_period))
-    B = X["a"].shape[0]
-    k = (torch.arange(frames, dtype=torch.float64) / frames_per_period)[None].expand(B, -1)  # (B, K)
-    s = periodic_signal(X["a"], X["p"], X["o"], model.F, k, model.config.use_cos)
-    return model.decode(s, padding="circular" if loop else "replicate")
+    source = model.periodic_source(latent_from_phases(X), float(frames_per_period))
+    return model.play(source, frame_times(frames), "circular" if loop else "replicate")

@@ -18,11 +18,12 @@ import json
 import os
 import shutil
 import tempfile
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from core.errors import CheckpointError, ConfigError
+
+if TYPE_CHECKING:  # torch is needed only by the functions that read or write weights
+    import torch
 
 FORMAT_VERSION = 1
 CONFIG_FILE = "config.json"
@@ -74,6 +75,23 @@ def save_checkpoint(folder: str | os.PathLike, kind: str, config: dict[str, Any]
         raise
 
 
+def read_config(folder: str | os.PathLike, kind: str) -> dict[str, Any]:
+    """The ``config.json`` of the checkpoint of ``kind`` in ``folder``, read without torch (the add-on's
+    panel shows a model's defaults before torch is loaded)."""
+    path = os.path.join(os.fspath(folder), CONFIG_FILE)
+    try:
+        with open(path) as fh:
+            meta = json.load(fh)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint folder {folder} has no {CONFIG_FILE}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"{path} is not valid JSON ({err}); the checkpoint is corrupt") from None
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        got = meta.get("kind") if isinstance(meta, dict) else None
+        raise CheckpointError(f"{folder} holds a {got!r} checkpoint, not {kind!r}")
+    return meta
+
+
 def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """``(config, tensors)`` of the checkpoint in ``folder``; ``config["weights_sha256"]`` is added.
 
@@ -92,14 +110,7 @@ def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any
     for path in (cfg_path, w_path):
         if not os.path.isfile(path):
             raise CheckpointError(f"checkpoint folder {folder} has no {os.path.basename(path)}")
-    try:
-        with open(cfg_path) as fh:
-            meta = json.load(fh)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CheckpointError(f"{cfg_path} is not valid JSON ({err}); the checkpoint is corrupt") from None
-    if not isinstance(meta, dict) or meta.get("kind") != kind:
-        got = meta.get("kind") if isinstance(meta, dict) else None
-        raise CheckpointError(f"{folder} holds a {got!r} checkpoint, not {kind!r}")
+    meta = read_config(folder, kind)
     if meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{folder} has checkpoint format {meta.get('format_version')}; "
                               f"this version reads format {FORMAT_VERSION}")
@@ -109,6 +120,33 @@ def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any
         raise CheckpointError(f"{w_path} cannot be read ({err}); the checkpoint is corrupt") from None
     meta["weights_sha256"] = weights_sha256(folder)
     return meta, tensors
+
+
+def update_config(folder: str | os.PathLike, kind: str, changes: dict[str, Any]) -> None:
+    """Rewrite entries of a checkpoint's ``config.json`` atomically (its weights are untouched).
+
+    ``changes`` maps top-level keys to new values; a key ``"config.NAME"`` sets one field of the
+    model config.  The folder must hold a readable checkpoint of ``kind``.
+    """
+    meta, _ = load_checkpoint(folder, kind)
+    meta.pop("weights_sha256", None)
+    for key, value in changes.items():
+        head, _, field = key.partition(".")
+        if field:
+            meta[head][field] = value
+        else:
+            meta[key] = value
+    path = os.path.join(os.fspath(folder), CONFIG_FILE)
+    fd, tmp = tempfile.mkstemp(prefix=".config-", dir=os.fspath(folder))
+    try:
+        with os.fdopen(fd, "w") as fh:
+            json.dump(meta, fh, indent=1)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
 
 
 def weights_sha256(folder: str | os.PathLike) -> str:
@@ -122,9 +160,14 @@ def weights_sha256(folder: str | os.PathLike) -> str:
     return digest.hexdigest()
 
 
-def config_from_dict(cls, data: dict[str, Any]):
-    """A frozen config dataclass from a dict (JSON lists become tuples); unknown fields are refused."""
+def config_from_dict(cls, data: dict[str, Any], ignore: tuple[str, ...] = ()):
+    """A frozen config dataclass from a dict (JSON lists become tuples); unknown fields are refused.
+
+    ``ignore``: fields older checkpoints carry that the class no longer has (settings that moved
+    to the training config); they are dropped.
+    """
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    data = {k: v for k, v in data.items() if k not in ignore}
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"{cls.__name__} has no field(s) {', '.join(unknown)}")

@@ -56,14 +56,35 @@ def _dataset(path: str | None):
     return MotionDataset(path or default_dataset_dir())
 
 
-def _split_overrides(model_cfg, train_cfg, assignments: list[str]):
-    """Apply ``--set key=value`` to whichever of the two configs has the field."""
-    from core.checkpoint import override
+def split_overrides(model_cfg, train_cfg, assignments: list[str]):
+    """Apply ``--set [model.|train.]key=value`` to the config it names.
 
-    model_keys = {f.name for f in dataclasses.fields(model_cfg)}
-    model_cfg = override(model_cfg, [a for a in assignments if a.partition("=")[0].strip() in model_keys])
-    train_cfg = override(train_cfg, [a for a in assignments if a.partition("=")[0].strip() not in model_keys])
-    return model_cfg, train_cfg
+    ``model.KEY`` targets the model config (what the checkpoint ships: sizes, inference
+    defaults), ``train.KEY`` the training config (steps, learning rate, loss weights).  A bare
+    ``KEY`` is taken where exactly one of the two has it.
+    """
+    from core.checkpoint import override
+    from core.errors import ConfigError
+
+    configs = {"model": model_cfg, "train": train_cfg}
+    fields = {name: {f.name for f in dataclasses.fields(cfg)} for name, cfg in configs.items()}
+    routed: dict[str, list[str]] = {"model": [], "train": []}
+    for item in assignments:
+        key, sep, value = item.partition("=")
+        head, dot, field = key.strip().partition(".")
+        if dot and head in configs:
+            target = head
+        else:
+            field = key.strip()
+            owners = [name for name in configs if field in fields[name]]
+            if len(owners) != 1:
+                where = "both configs" if owners else "neither config"
+                raise ConfigError(f"bad override {item!r}: {field!r} is in {where}; write model.{field}=... "
+                                  f"or train.{field}=... (model: {', '.join(sorted(fields['model']))}; "
+                                  f"train: {', '.join(sorted(fields['train']))})")
+            target = owners[0]
+        routed[target].append(f"{field}{sep}{value}")
+    return override(model_cfg, routed["model"]), override(train_cfg, routed["train"])
 
 
 def _resume_file(args: argparse.Namespace, kind: str) -> str:
@@ -98,7 +119,7 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
     """
     from core.checkpoint import shipped
 
-    model_cfg, train_cfg = _split_overrides(*module.named_config(args.config), args.set)
+    model_cfg, train_cfg = split_overrides(*module.named_config(args.config), args.set)
     dataset = _dataset(args.dataset)
     out = args.out or shipped(kind)
     training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind),
@@ -126,7 +147,8 @@ def _train_evaluator(args: argparse.Namespace) -> int:
         return run.result
 
     best = _run_training(args, "evaluator", module, module.EvaluatorTraining,
-                         ("best", "seconds", "train_clips", "val_clips", "probe_train_accuracy"), real_row)
+                         ("best", "seconds", "train_clips", "val_clips", "probe_train_accuracy", "train_config"),
+                         real_row)
     print(f"best val R-precision {best.get('r_precision')}, val loss {best.get('val_loss')}")
     return 0
 
@@ -135,7 +157,7 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     from core.train import autoencoder as module
 
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
-                         ("best", "seconds", "train_clips", "val_clips", "init_from"))
+                         ("best", "seconds", "train_clips", "val_clips", "init_from", "train_config"))
     print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
     return 0
 
@@ -147,7 +169,8 @@ def _train_diffusion(args: argparse.Namespace) -> int:
 
     autoencoder = PhaseAutoencoder.load(args.autoencoder or shipped("autoencoder"))
     best = _run_training(args, "diffusion", module, module.DiffusionTraining,
-                         ("best", "seconds", "train_clips", "val_clips", "train_segments", "ema_used", "ema_comparison"),
+                         ("best", "seconds", "train_clips", "val_clips", "train_segments", "ema_used", "ema_comparison",
+                          "train_config"),
                          training_kwargs={"autoencoder": autoencoder, "text_weights": args.clip_weights},
                          extra={"autoencoder_sha256": autoencoder.meta["weights_sha256"]})
     print(f"best val loss {best.get('val_loss')} (latent {best.get('val_latent')}, motion {best.get('val_motion')})")
@@ -212,31 +235,82 @@ def parse_segment(text: str, default_seconds: float | None = None):
 
 OUTPUT_TYPES = (".bvh", ".npz")
 PREVIEW_TYPES = (".png", ".gif")
+DEFAULT_SECONDS = 10.0
 
 
-def _generate(args: argparse.Namespace) -> int:
-    import os
+def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False) -> None:
+    """The arguments of a generation request, shared by ``python -m core generate`` and the batch.
 
+    ``prompt_flag``: the prompt is ``--prompt TEXT`` (the batch) instead of a positional argument.
+    """
+    if prompt_flag:
+        p.add_argument("--prompt", help='generate from a prompt, e.g. "a person walks forward"')
+    else:
+        p.add_argument("prompt", nargs="?", help='what the character does, e.g. "a person walks forward"')
+    p.add_argument("--seconds", type=float, default=None,
+                   help=f"length of the prompt (default {DEFAULT_SECONDS:g}), and of --segment items that give none")
+    p.add_argument("--segment", action="append", default=[], metavar="PROMPT:SECONDS",
+                   help='a segment of a chain, e.g. --segment "walk forward:6" --segment "wave both hands:4"')
+    p.add_argument("--mode", choices=["repeat", "generate"], default="repeat",
+                   help="repeat one sample's period (default) or sample each period anew")
+    p.add_argument("--loop", action="store_true", help="make the motion a seamless loop (one segment)")
+    p.add_argument("--cycle", type=float, default=None, help="seconds per period (default: predicted from the text)")
+    p.add_argument("--fps", type=float, default=None, help="output frame rate (default 30)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
+    p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
+    p.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
+    p.add_argument("--switch-pose-weight", type=float, default=None, metavar="W",
+                   help="how strongly a new prompt follows the pose the last one ends in, 0 to 1 "
+                        "(default: the synthesizer's, chosen by benchmarks/chained_prompts.py)")
+    p.add_argument("--start-bvh", metavar="FILE", help="continue from the last frame of this BVH clip")
+    p.add_argument("--diffusion", help="diffusion checkpoint folder (default: models/diffusion)")
+    p.add_argument("--autoencoder", help="autoencoder checkpoint folder (default: models/autoencoder)")
+    p.add_argument("--clip-weights", help="ViT-B/32 weights file, for a model trained with the clip encoder")
+
+
+def request_from_args(args: argparse.Namespace):
+    """``(segments, options)`` of a generation request's arguments (see :func:`add_request_arguments`),
+    checked before any model loads."""
     from core.errors import SynthesisError
-    from core.generator import PhaseGenerator
-    from core.synthesis import Segment, Synthesis, check_request
+    from core.synthesis import SWITCH_POSE_WEIGHT, Segment, SynthesisOptions, check_request
 
-    pairs = [(args.prompt, 10.0 if args.seconds is None else args.seconds)] if args.prompt is not None else []
+    seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
+    pairs = [(args.prompt, seconds)] if args.prompt is not None else []
     pairs += [parse_segment(t, args.seconds) for t in args.segment]
     if not pairs:
         raise SynthesisError('give a prompt, e.g. python -m core generate "a person walks forward" --seconds 10, '
                              'or --segment "walk forward:6" --segment "wave:4"')
     if args.loop and len(pairs) > 1:
         raise SynthesisError("--loop makes one segment loop; a chain of prompts cannot end where it began")
+    segments = [Segment(p, s, args.mode, args.loop, args.cycle) for p, s in pairs]
+    options = SynthesisOptions(
+        fps=30.0 if args.fps is None else args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
+        switch_pose_weight=SWITCH_POSE_WEIGHT if args.switch_pose_weight is None else args.switch_pose_weight,
+        start_pose=args.start_bvh)
+    check_request(segments, options.fps)
+    return segments, options
+
+
+def generator_from_args(args: argparse.Namespace):
+    """The :class:`core.generator.PhaseGenerator` a request's arguments name."""
+    from core.generator import PhaseGenerator
+
+    return PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
+                                  text_weights=args.clip_weights)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    import os
+
+    from core.errors import SynthesisError
+    from core.synthesis import Synthesis
+
+    segments, options = request_from_args(args)
     for path, kinds in [(args.out, OUTPUT_TYPES)] + [(p, PREVIEW_TYPES) for p in args.preview]:
         if os.path.splitext(path)[1].lower() not in kinds:
             raise SynthesisError(f"{path}: the file type must be one of {', '.join(kinds)}")
-    segments = [Segment(p, s, args.mode, args.loop, args.cycle) for p, s in pairs]
-    check_request(segments, args.fps)  # before the models load
-    generator = PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
-                                       text_weights=args.clip_weights)
-    run = Synthesis(generator, segments, fps=args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
-                    start_pose=args.start_bvh, switch_pose_weight=args.switch_pose_weight)
+    run = Synthesis(generator_from_args(args), segments, options)
     _progress(run.run(), "generating", unit="sample")
     result = run.result
     motion = result.motion
@@ -258,7 +332,7 @@ def _generate(args: argparse.Namespace) -> int:
         if path.lower().endswith(".gif"):
             animation(motion, path, title=None)
         else:
-            filmstrip(motion, path, frames=8, title=f"{title} (seed {args.seed})")
+            filmstrip(motion, path, frames=8, title=f"{title} (seed {options.seed})")
     for s in result.segments:
         print(f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  {s['mode']}"
               f"{' loop' if s['loop'] else ''}  {s['prompt']!r}")
@@ -269,8 +343,10 @@ def _generate(args: argparse.Namespace) -> int:
 
 def _train_arguments(p: argparse.ArgumentParser, kind: str) -> None:
     p.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a model or training config field (repeatable), e.g. --set steps=2000")
+    p.add_argument("--set", action="append", default=[], metavar="[model.|train.]KEY=VALUE",
+                   help="override a field of the model config (model.KEY) or the training config (train.KEY), "
+                        "repeatable, e.g. --set train.steps=2000 --set model.width=128; a bare KEY goes to the "
+                        "one config that has it")
     p.add_argument("--dataset", help="dataset cache folder (default: the one `data build` writes)")
     p.add_argument("--out", help=f"checkpoint folder to write (default: models/{kind}, the shipped one)")
     p.add_argument("--work", help=f"folder of the resume file (default: $DIFFPHASE_CACHE/runs/{kind}-NAME)")
@@ -306,31 +382,11 @@ def build_parser() -> argparse.ArgumentParser:
     td.set_defaults(func=_train_diffusion)
 
     g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
-    g.add_argument("prompt", nargs="?", help='what the character does, e.g. "a person walks forward"')
-    g.add_argument("--seconds", type=float, default=None,
-                   help="length of the prompt (default 10), and of --segment items that give none")
-    g.add_argument("--segment", action="append", default=[], metavar="PROMPT:SECONDS",
-                   help='a segment of a chain, e.g. --segment "walk forward:6" --segment "wave both hands:4"')
-    g.add_argument("--mode", choices=["repeat", "generate"], default="repeat",
-                   help="repeat one sample's period (default) or sample each period anew")
-    g.add_argument("--loop", action="store_true", help="make the motion a seamless loop (one segment)")
-    g.add_argument("--cycle", type=float, default=None, help="seconds per period (default: predicted from the text)")
-    g.add_argument("--fps", type=float, default=30.0, help="output frame rate (default 30)")
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
-    g.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
-    g.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
-    g.add_argument("--switch-pose-weight", type=float, default=None, metavar="W",
-                   help="how strongly a new prompt follows the pose the last one ends in, 0 to 1 "
-                        "(default: the synthesizer's, chosen by benchmarks/chained_prompts.py)")
-    g.add_argument("--start-bvh", metavar="FILE", help="continue from the last frame of this BVH clip")
+    add_request_arguments(g)
     g.add_argument("--out", required=True, help="output file: .bvh or .npz")
     g.add_argument("--unit", choices=["m", "cm"], default="cm", help="BVH length unit (default cm)")
     g.add_argument("--preview", action="append", default=[], metavar="FILE",
                    help="also draw the skeleton: a filmstrip .png or an animated .gif (repeatable)")
-    g.add_argument("--diffusion", help="diffusion checkpoint folder (default: models/diffusion)")
-    g.add_argument("--autoencoder", help="autoencoder checkpoint folder (default: models/autoencoder)")
-    g.add_argument("--clip-weights", help="ViT-B/32 weights file, for a model trained with the clip encoder")
     g.set_defaults(func=_generate)
 
     ev = sub.add_parser("eval", help="evaluate motion").add_subparsers(dest="eval_command", required=True)

@@ -143,8 +143,8 @@ class Evaluator(nn.Module):
         self.contact_dims = int(contact_dims)
         self.contents = tuple(contents)
         self.styles = tuple(styles)
-        self.register_buffer("mean", torch.as_tensor(np.asarray(mean, np.float32)))
-        self.register_buffer("std", torch.as_tensor(np.asarray(std, np.float32)))
+        self.register_buffer("mean", torch.tensor(np.asarray(mean, np.float32)))  # a copy, never the caller's
+        self.register_buffer("std", torch.tensor(np.asarray(std, np.float32)))  # a copy, never the caller's
         self.motion = MotionEncoder(self.feature_dim - self.contact_dims, config)
         self.text = TextHead(config)
         self.logit_scale = nn.Parameter(torch.tensor(math.log(1 / 0.07)))

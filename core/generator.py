@@ -1,7 +1,8 @@
 """Prompt → motion with the shipped models: diffusion samples ``X``, the frozen decoder plays it.
 
 :class:`PhaseGenerator` is the one object the evaluation, the benchmarks and
-the synthesizer (:mod:`core.synthesis`) sample through.  One period of the
+the synthesizer (:mod:`core.synthesis`) sample through, and the one place
+the sampling defaults (guidance scale, steps) are resolved.  One period of the
 sampled phases is ``cycle`` seconds long (the prompt's predicted cycle unless
 given); longer motions repeat it by letting ``k`` run past 1 (§3.4,
 Repetition mode).
@@ -9,14 +10,17 @@ Repetition mode).
 
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
 import torch
 
 from core.autoencoder import PhaseAutoencoder
-from core.diffusion import PhaseDiffusion, check_compatible, latent_signal
+from core.denoiser import PhaseDenoiser, check_compatible
+from core.diffusion import SAMPLERS, DiffusionProcess
 from core.errors import ConfigError
+from core.phase import frame_times
 from core.text import check_prompt, text_encoder
 
 
@@ -24,30 +28,45 @@ class PhaseGenerator:
     """Sampling with a diffusion model and the autoencoder it was trained on.
 
     Args:
-        diffusion, autoencoder: loaded models (see :meth:`shipped`).
+        denoiser, autoencoder: loaded models (see :meth:`shipped`).
         fps: the frame rate of the features (the dataset's; 20 for the shipped models).
-        guidance, steps, sampler: sampling defaults (None: the diffusion config's).
+        guidance, steps, sampler: sampling defaults (None: the denoiser config's ``guidance`` and
+            ``sample_steps``, and DDIM).
         text_weights: weights file of a text encoder that takes one (``clip``).
     """
 
-    def __init__(self, diffusion: PhaseDiffusion, autoencoder: PhaseAutoencoder, fps: float = 20.0,
+    def __init__(self, denoiser: PhaseDenoiser, autoencoder: PhaseAutoencoder, fps: float = 20.0,
                  guidance: float | None = None, steps: int | None = None, sampler: str = "ddim",
                  text_weights: str | None = None):
-        check_compatible(diffusion, autoencoder)
-        self.diffusion = diffusion.eval()
+        check_compatible(denoiser, autoencoder)
+        self.denoiser = denoiser.eval()
+        self.process = DiffusionProcess.from_config(denoiser.config)
         self.autoencoder = autoencoder.eval()
-        self.text = text_encoder(diffusion.config.text_encoder, text_weights)
+        self.text = text_encoder(denoiser.config.text_encoder, text_weights)
         self.fps = float(fps)
-        self.guidance = diffusion.config.guidance if guidance is None else float(guidance)
-        self.steps = steps
+        if sampler not in SAMPLERS:
+            raise ConfigError(f"sampler must be 'ddim' or 'ddpm', not {sampler!r}")
         self.sampler = sampler
+        self.guidance = self.resolve_guidance(guidance)
+        if steps is None:
+            steps = denoiser.config.sample_steps if sampler == "ddim" else denoiser.config.diffusion_steps
+        if int(steps) < 1:
+            raise ConfigError(f"the sampler needs at least 1 step, got {steps}")
+        self.steps = int(steps)
+
+    def resolve_guidance(self, guidance: float | None) -> float:
+        """The guidance scale to sample with: ``guidance``, or the model's default when None."""
+        scale = self.denoiser.config.guidance if guidance is None else guidance
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale < 0:
+            raise ConfigError(f"the guidance scale must be a number of 0 or more, got {scale!r}")
+        return float(scale)
 
     @classmethod
     def shipped(cls, diffusion: str | None = None, autoencoder: str | None = None, **kw) -> "PhaseGenerator":
         """The generator of the shipped checkpoints (or the folders given)."""
         from core.checkpoint import shipped
 
-        d = PhaseDiffusion.load(diffusion or shipped("diffusion"))
+        d = PhaseDenoiser.load(diffusion or shipped("diffusion"))
         a = PhaseAutoencoder.load(autoencoder or shipped("autoencoder"))
         fps = float((d.meta.get("dataset") or {}).get("fps") or 20.0)
         return cls(d, a, fps=fps, **kw)
@@ -59,7 +78,7 @@ class PhaseGenerator:
 
     def predicted_cycle(self, prompts: Sequence[str]) -> np.ndarray:
         """The typical cycle length in seconds ``(B,)`` the model predicts for each prompt."""
-        return self.diffusion.predict_cycle(self.embed(prompts)).numpy().astype(np.float64)
+        return self.denoiser.predict_cycle(self.embed(prompts)).numpy().astype(np.float64)
 
     @torch.no_grad()
     def latents(self, prompts: Sequence[str], seeds: Sequence[int], cycle: Sequence[float] | None = None,
@@ -68,43 +87,46 @@ class PhaseGenerator:
         """Sample ``z (B, 3, M)`` and return it with the cycle lengths (seconds) it was conditioned on.
 
         Args:
-            prompts, seeds: one per sample; sample ``i`` depends only on its own seed.
+            prompts, seeds: one per sample.  Each sample's start noise is drawn from its own
+                seed, so with DDIM (the default) sample ``i`` depends only on its prompt, seed,
+                cycle and pose, whatever else is in the batch; DDPM draws its per-step noise for
+                the whole batch from ``seeds[0]``, so there a sample depends on the batch too.
             cycle: seconds per period (default: :meth:`predicted_cycle`).
             pose: ``(B, D)`` unnormalised start poses (features), or None.
-            pose_weight: how strongly the pose conditions (see :meth:`PhaseDiffusion.guided`).
+            guidance: guidance scale (None: the generator's, :meth:`resolve_guidance`).
+            progress: optional callable ``(done, total)`` after each reverse step.
+            pose_weight: how strongly the pose conditions (see :meth:`core.diffusion.DiffusionProcess.guided`).
         """
         if len(prompts) != len(seeds):
             raise ConfigError(f"{len(prompts)} prompts but {len(seeds)} seeds")
         text = self.embed(prompts)
-        cyc = self.diffusion.predict_cycle(text) if cycle is None else torch.as_tensor(
+        cyc = self.denoiser.predict_cycle(text) if cycle is None else torch.as_tensor(
             np.asarray(cycle, np.float64), dtype=torch.float32)
         if torch.any(~torch.isfinite(cyc)) or torch.any(cyc * self.fps < 2):
             raise ConfigError(f"a cycle must last at least 2 frames ({2 / self.fps:.2f} s at {self.fps:g} fps)")
-        M = self.diffusion.config.num_phases
+        scale = self.guidance if guidance is None else self.resolve_guidance(guidance)
+        M = self.denoiser.config.num_phases
         noise = torch.stack([torch.randn(3, M, generator=torch.Generator().manual_seed(int(s))) for s in seeds])
         norm_pose = None if pose is None else self.autoencoder.normalize(torch.as_tensor(pose, dtype=torch.float32))
-        z = self.diffusion.sample(text, cyc, pose=norm_pose, guidance=self.guidance if guidance is None else guidance,
-                                  steps=self.steps, sampler=self.sampler, noise=noise,
-                                  generator=torch.Generator().manual_seed(int(seeds[0]) if len(seeds) else 0),
-                                  progress=progress, pose_weight=pose_weight)
-        return z, cyc.numpy().astype(np.float64)
+        z = self.process.sample(self.denoiser.sampling_net.eval(), noise, text, cyc, norm_pose, scale, self.steps,
+                                self.sampler, torch.Generator().manual_seed(int(seeds[0]) if len(seeds) else 0),
+                                pose_weight, progress)
+        return self.denoiser.unstandardize(z), cyc.numpy().astype(np.float64)
 
     @torch.no_grad()
     def decode(self, z: torch.Tensor, cycle_seconds: np.ndarray, frames: int, offset: float = 0.0,
                step: float = 1.0, loop: bool = False) -> torch.Tensor:
         """Features ``(B, frames, D)`` of latents repeated from ``k = offset`` (frame units of ``step``).
 
-        Frame ``n`` is at ``k = (offset + n * step) / cycle_frames``; ``loop=True`` pads the
-        decoder circularly (for a whole number of periods, so the end flows into the start).
+        Frame ``n`` is at ``k = (offset + n * step) / cycle_frames``.  The clip begins and ends
+        there (the decoder repeats its edge samples), or with ``loop=True`` (for a whole number
+        of periods) it pads circularly, so the end flows into the start.
         """
         if frames < 1:
             raise ConfigError(f"need at least 1 frame, got {frames}")
         ae = self.autoencoder
-        cyc = torch.as_tensor(np.asarray(cycle_seconds, np.float64) * self.fps)
-        t = offset + step * torch.arange(frames, dtype=torch.float64)[None, :]
-        k = t / cyc[:, None]
-        s = latent_signal(z, ae.F, k, ae.config.use_cos)
-        return ae.decode(s, padding="circular" if loop else "replicate")
+        source = ae.periodic_source(z, np.asarray(cycle_seconds, np.float64) * self.fps)
+        return ae.play(source, frame_times(frames, step, offset), "circular" if loop else "replicate")
 
     # --- the core.eval generator protocol ---------------------------------------------
     def __call__(self, prompt: str, length: int, seed: int) -> np.ndarray:

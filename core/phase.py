@@ -27,8 +27,13 @@ Because every frequency is an integer, ``s(k + 1) = s(k)`` exactly: letting
 are the divisors of ``max(F)``, so ``max(F)`` is a common multiple of all of
 them and ``min(F) = 1`` (paper: ``max(F) = 30``, ``M = 128``).
 
-Shapes: ``a, p, o`` are ``(B, M)``; a signal is ``(B, C, K)`` with
-``C = 2M`` (sin and cos) or ``M`` (sin only); ``k`` is ``(B, K)``.
+Eq. 2 is written once, in the *latent* form ``z = [a cos 2πp, a sin 2πp, o]``
+(:func:`latent_from_phases`), in which it is linear: the autoencoder's
+encoder output and the diffusion's samples go through the same function.
+
+Shapes: ``a, p, o`` are ``(B, M)``; a latent ``z`` is ``(B, 3, M)``; a signal
+is ``(B, C, K)`` with ``C = 2M`` (sin and cos) or ``M`` (sin only); ``k`` is
+``(B, K)``.
 """
 
 from __future__ import annotations
@@ -56,50 +61,60 @@ def frequency_set(max_frequency: int, num_phases: int) -> torch.Tensor:
     return torch.tensor([float(divisors[j]) for j in idx])
 
 
-def periodic_signal(a: torch.Tensor, p: torch.Tensor, o: torch.Tensor, F: torch.Tensor, k: torch.Tensor,
-                    cos: bool = True) -> torch.Tensor:
-    """Eq. 2 at times ``k (B, K)``: ``(B, 2M, K)`` ([sin; cos]) or ``(B, M, K)``.
+def latent_from_phases(X: dict[str, torch.Tensor]) -> torch.Tensor:
+    """``z (B, 3, M) = [a cos 2πp, a sin 2πp, o]`` from ``X = {a, p, o}`` each ``(B, M)``."""
+    angle = 2 * math.pi * X["p"]
+    return torch.stack([X["a"] * torch.cos(angle), X["a"] * torch.sin(angle), X["o"]], dim=1)
 
+
+def phases_from_latent(z: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Inverse of :func:`latent_from_phases`: ``{a, p, o}`` each ``(B, M)``, ``p`` in ``(-1/2, 1/2]``."""
+    c, s, o = z[:, 0], z[:, 1], z[:, 2]
+    return {"a": torch.sqrt(c * c + s * s), "p": torch.atan2(s, c) / (2 * math.pi), "o": o}
+
+
+def periodic_signal(z: torch.Tensor, F: torch.Tensor, k: torch.Tensor, cos: bool = True) -> torch.Tensor:
+    """Eq. 2 at times ``k (B, K)`` of latents ``z (B, 3, M)``: ``(B, 2M, K)`` ([sin; cos]) or ``(B, M, K)``.
+
+    With ``c = a cos 2πp`` and ``s = a sin 2πp``, ``a sin(θ + 2πp) + o = c sin θ + s cos θ + o`` and
+    ``a cos(θ + 2πp) + o = c cos θ - s sin θ + o`` for ``θ = 2π f k``: the signal is linear in ``z``.
     ``F`` is ``(M,)``, or ``(B, M)`` for per-sample frequencies (the DeepPhase baseline).
     """
     Fb = F[None, :, None] if F.ndim == 1 else F[:, :, None]  # (1 or B, M, 1)
     # The cycle count f k grows without bound in phase repetition: reduce it modulo 1 in float64,
     # so that k and k + n give the same angle to float32 precision however large k gets.
     cycles = Fb.double() * k.double()[:, None, :]  # (B, M, K)
-    cycles = cycles - torch.floor(cycles)
-    angle = (2 * math.pi * (cycles + p.double()[:, :, None])).to(a.dtype)  # (B, M, K)
-    parts = [a[:, :, None] * torch.sin(angle) + o[:, :, None]]
+    theta = (2 * math.pi * (cycles - torch.floor(cycles))).to(z.dtype)  # (B, M, K)
+    c, s, o = z[:, 0, :, None], z[:, 1, :, None], z[:, 2, :, None]  # (B, M, 1) each
+    sin_t, cos_t = torch.sin(theta), torch.cos(theta)
+    parts = [c * sin_t + s * cos_t + o]
     if cos:
-        parts.append(a[:, :, None] * torch.cos(angle) + o[:, :, None])
+        parts.append(c * cos_t - s * sin_t + o)
     return torch.cat(parts, dim=1)
 
 
-def linear_signal(a: torch.Tensor, p: torch.Tensor, o: torch.Tensor, k: torch.Tensor,
-                  cos: bool = True) -> torch.Tensor:
-    """Eq. 3 at ramps ``k (B, K)``: ``(B, 2M, K)`` or ``(B, M, K)``."""
-    angle = 2 * math.pi * p  # (B, M)
-    parts = [(a * torch.sin(angle) + o)[:, :, None] * k[:, None, :]]
+def linear_signal(z: torch.Tensor, k: torch.Tensor, cos: bool = True) -> torch.Tensor:
+    """Eq. 3 at ramps ``k (B, K)``: ``k`` times the periodic signal at ``θ = 0``, ``(B, 2M, K)`` or ``(B, M, K)``."""
+    c, s, o = z[:, 0, :, None], z[:, 1, :, None], z[:, 2, :, None]  # (B, M, 1) each
+    parts = [(s + o) * k[:, None, :]]  # a sin 2πp + o
     if cos:
-        parts.append((a * torch.cos(angle) + o)[:, :, None] * k[:, None, :])
+        parts.append((c + o) * k[:, None, :])  # a cos 2πp + o
     return torch.cat(parts, dim=1)
 
 
-def clip_time(t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor, frames: int,
-              step: float = 1.0, offset: float = 0.0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-frame control values of whole clips.
-
-    Frame ``n`` sits at time ``t = offset + n * step`` (frame units; ``step < 1``
-    samples more densely, for frame-rate upsampling).
+def clip_time(t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor,
+              t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Control values of whole clips at frame times ``t (K,)`` (float64 frame units; fractions
+    sample between frames, for frame-rate upsampling).
 
     Args:
         t_s, t_e: ``(B,)`` segment start and end frames, ``t_s < t_e``.
         lengths: ``(B,)`` clip lengths ``T``.
-        frames: how many samples to make.
     Returns:
-        ``(k_periodic, k_linear, is_periodic)``, each ``(B, frames)``; ``k_periodic`` is float64.
+        ``(k_periodic, k_linear, is_periodic)``, each ``(B, K)``; ``k_periodic`` is float64.
     """
     # float64: k grows without bound in phase repetition (see periodic_signal).
-    t = offset + step * torch.arange(frames, dtype=torch.float64)[None, :]  # (1, K)
+    t = t.double()[None, :]  # (1, K)
     ts, te = t_s.double()[:, None], t_e.double()[:, None]
     last = (lengths.double() - 1)[:, None]
     k_per = (t - ts) / (te - ts)
@@ -110,11 +125,15 @@ def clip_time(t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor, frame
     return k_per, k_lin, is_per
 
 
-def clip_signal(a: torch.Tensor, p: torch.Tensor, o: torch.Tensor, F: torch.Tensor, t_s: torch.Tensor,
-                t_e: torch.Tensor, lengths: torch.Tensor, frames: int, cos: bool = True,
-                step: float = 1.0, offset: float = 0.0) -> torch.Tensor:
-    """``[S^{0:t_s}, S^{t_s:t_e}, S^{t_e:T}]`` sampled at ``frames`` times: ``(B, C, frames)``."""
-    k_per, k_lin, is_per = clip_time(t_s, t_e, lengths, frames, step, offset)
-    periodic = periodic_signal(a, p, o, F, k_per, cos)
-    linear = linear_signal(a, p, o, k_lin, cos)
+def clip_signal(z: torch.Tensor, F: torch.Tensor, t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor,
+                t: torch.Tensor, cos: bool = True) -> torch.Tensor:
+    """``[S^{0:t_s}, S^{t_s:t_e}, S^{t_e:T}]`` of latents ``z (B, 3, M)`` at frame times ``t (K,)``: ``(B, C, K)``."""
+    k_per, k_lin, is_per = clip_time(t_s, t_e, lengths, t)
+    periodic = periodic_signal(z, F, k_per, cos)
+    linear = linear_signal(z, k_lin, cos)
     return torch.where(is_per[:, None, :], periodic, linear)
+
+
+def frame_times(frames: int, step: float = 1.0, offset: float = 0.0) -> torch.Tensor:
+    """``(frames,)`` float64 times ``offset + n step`` of ``frames`` evenly spaced samples (frame units)."""
+    return offset + step * torch.arange(frames, dtype=torch.float64)

@@ -55,10 +55,6 @@ class NoiseSchedule:
         ab = self._at(self.alpha_bar, n, x0)
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
 
-    def eps_from_x0(self, xn: torch.Tensor, n: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
-        ab = self._at(self.alpha_bar, n, xn)
-        return (xn - ab.sqrt() * x0) / (1 - ab).sqrt()
-
     def timesteps(self, count: int) -> list[int]:
         """``count`` step indices from ``N - 1`` down to 0, evenly spaced (respacing)."""
         if count < 1:

@@ -31,6 +31,7 @@ results interleaved; ``Q`` is the denominator of ``base / fps`` (24 fps:
 from __future__ import annotations
 
 import math
+import numbers
 import os
 import time
 from dataclasses import dataclass, field
@@ -40,18 +41,16 @@ from typing import Iterator, Sequence
 import numpy as np
 import torch
 
-from core.diffusion import latent_signal
 from core.errors import SynthesisError
 from core.features import decode, encode, layout_for
 from core.generator import PhaseGenerator
 from core.motion import Motion
 from core.text import check_prompt
+from core.timeline import segment_frames
 
 MAX_SECONDS = 3600.0
 MAX_FPS = 240.0
 MODES = ("repeat", "generate")
-#: Base frames of the signal's continuation decoded beyond each end (over the decoder's reach).
-MARGIN = 16
 #: Densest grid used for frame rates with no small exact factor.
 MAX_DENSITY = 12
 SWITCH_POSE_WEIGHT = 0.25  # how strongly a new prompt follows the last pose (benchmarks/chained_prompts.py)
@@ -75,6 +74,54 @@ class Segment:
     mode: str = "repeat"
     loop: bool = False
     cycle: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class SynthesisOptions:
+    """How a request is played: everything but the segments and the models.
+
+    The CLI (``python -m core generate``), the batch and the add-on each build one of these.
+
+    Attributes:
+        fps: output frame rate (above 0, at most ``MAX_FPS``).
+        seed: the same seed (and request) gives the same motion.
+        guidance: classifier-free guidance scale (None: the model's default).
+        blend: seconds of signal cross-fade across each join.
+        switch_pose_weight: how strongly a piece whose prompt differs from the one before is
+            held to that pose, from 0 to 1 (same-prompt pieces and the first piece always 1).
+            Below 1 a new prompt can leave the old motion (a walk can stop to wave); the
+            cross-fade keeps the join smooth either way.  The default is chosen by
+            ``benchmarks/chained_prompts.py``.
+        start_pose: what to continue from (its last frame): a :class:`Motion` on the model's rig
+            (a previous result), a BVH file's path (any clip on the corpus's skeleton: it is
+            retargeted and given the rig's bone-twist corrections), or ``(D,)`` features; None: free.
+        join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
+            piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
+            from at random (the comparisons of the paper's Fig. 5).
+    """
+
+    fps: float = 30.0
+    seed: int = 0
+    guidance: float | None = None
+    blend: float = 0.5
+    switch_pose_weight: float = SWITCH_POSE_WEIGHT
+    start_pose: object = None
+    join_pose: object = "last"
+
+    def __post_init__(self):
+        fps = self.fps
+        if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not math.isfinite(fps) \
+                or fps <= 0 or fps > MAX_FPS:
+            raise SynthesisError(f"the frame rate must be above 0 and at most {MAX_FPS:g} fps, got {fps}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
+            raise SynthesisError(f"the seed must be a whole number, got {self.seed!r}")
+        if not isinstance(self.blend, numbers.Real) or not math.isfinite(self.blend) or self.blend < 0:
+            raise SynthesisError(f"blend must be 0 or more seconds, got {self.blend}")
+        w = self.switch_pose_weight
+        if not isinstance(w, numbers.Real) or not 0.0 <= float(w) <= 1.0:
+            raise SynthesisError(f"switch_pose_weight must lie between 0 and 1, got {w}")
+        if isinstance(self.join_pose, str) and self.join_pose not in ("last", "none"):
+            raise SynthesisError(f"join_pose must be 'last', 'none' or an array of poses, not {self.join_pose!r}")
 
 
 @dataclass
@@ -122,8 +169,7 @@ def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> lis
         raise SynthesisError(f"a segment is (prompt, seconds[, mode, loop, cycle]): {err}") from None
     if not segs:
         raise SynthesisError("no segments: give at least one (prompt, seconds)")
-    if not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0 or fps > MAX_FPS:
-        raise SynthesisError(f"the frame rate must be above 0 and at most {MAX_FPS:g} fps, got {fps}")
+    fps = SynthesisOptions(fps=fps).fps  # one frame-rate rule
     total = 0.0
     out = []
     for i, s in enumerate(segs):
@@ -170,51 +216,31 @@ class Synthesis:
     Args:
         generator: the models (see :meth:`PhaseGenerator.shipped`).
         segments: :class:`Segment` items (or ``(prompt, seconds, ...)`` tuples / dicts).
-        fps: output frame rate.
-        seed: the same seed (and request) gives the same motion.
-        guidance: classifier-free guidance scale (None: the model's default).
-        start_pose: what to continue from (its last frame): a :class:`Motion` on the model's rig
-            (a previous result), a BVH file's path (any clip on the corpus's skeleton: it is
-            retargeted and given the rig's bone-twist corrections), or ``(D,)`` features; None: free.
-        blend: seconds of signal cross-fade across each join.
-        join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
-            piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
-            from at random (the comparisons of the paper's Fig. 5).
-        switch_pose_weight: how strongly a piece whose prompt differs from the one before is
-            held to that pose, from 0 to 1 (same-prompt pieces and the first piece always 1).
-            Below 1 a new prompt can leave the old motion (a walk can stop to wave); the
-            cross-fade keeps the join smooth either way.  The default is chosen by
-            ``benchmarks/chained_prompts.py``.
+        options: how to play them (:class:`SynthesisOptions`; default: its defaults).
     """
 
-    def __init__(self, generator: PhaseGenerator, segments: Sequence, fps: float = 30.0, seed: int = 0,
-                 guidance: float | None = None, start_pose=None, blend: float = 0.5, join_pose="last",
-                 switch_pose_weight: float | None = None):
+    def __init__(self, generator: PhaseGenerator, segments: Sequence, options: SynthesisOptions | None = None):
+        options = SynthesisOptions() if options is None else options
+        if not isinstance(options, SynthesisOptions):
+            raise SynthesisError(f"options must be SynthesisOptions, not {type(options).__name__}")
         self.generator = generator
+        self.options = options
         self.base = generator.fps
-        self.segments = check_request(segments, fps, self.base)
-        if not math.isfinite(blend) or blend < 0:
-            raise SynthesisError(f"blend must be 0 or more seconds, got {blend}")
-        self.fps = float(fps)
-        self.seed = int(seed)
-        self.guidance = guidance
-        self.blend = float(blend) * self.base  # base frames
+        self.segments = check_request(segments, options.fps, self.base)
+        self.fps = float(options.fps)
+        self.seed = int(options.seed)
+        self.guidance = generator.resolve_guidance(options.guidance)
+        self.blend = float(options.blend) * self.base  # base frames
         self.skeleton = generator.autoencoder.skeleton
-        self.start_pose = self._start_features(start_pose)
+        self.start_pose = self._start_features(options.start_pose)
         self.frames = int(round(sum(s.seconds for s in self.segments) * self.fps))
-        if isinstance(join_pose, str):
-            if join_pose not in ("last", "none"):
-                raise SynthesisError(f"join_pose must be 'last', 'none' or an array of poses, not {join_pose!r}")
-        else:
+        join_pose = options.join_pose
+        if not isinstance(join_pose, str):
             join_pose = torch.as_tensor(np.asarray(join_pose, np.float32))
             if join_pose.ndim != 2 or join_pose.shape[1] != generator.autoencoder.feature_dim or not len(join_pose):
                 raise SynthesisError(f"join poses must be (N, {generator.autoencoder.feature_dim}) features")
         self.join_pose = join_pose
-        if switch_pose_weight is None:
-            switch_pose_weight = SWITCH_POSE_WEIGHT
-        if not 0.0 <= float(switch_pose_weight) <= 1.0:
-            raise SynthesisError(f"switch_pose_weight must lie between 0 and 1, got {switch_pose_weight}")
-        self.switch_pose_weight = float(switch_pose_weight)
+        self.switch_pose_weight = float(options.switch_pose_weight)
         self.timings = {"diffusion_s": 0.0, "decode_s": 0.0}
         self.result: SynthesisResult | None = None
 
@@ -230,7 +256,7 @@ class Synthesis:
             tail = pose.slice(max(0, pose.num_frames - 2), pose.num_frames).resampled(self.base) \
                 if pose.fps != self.base else pose.slice(max(0, pose.num_frames - 2), pose.num_frames)
             pose = encode(tail)[-1]
-        f = torch.as_tensor(np.asarray(pose, np.float32))
+        f = torch.tensor(np.asarray(pose, np.float32))  # a copy (the caller's may be read-only)
         if f.shape != (self.generator.autoencoder.feature_dim,):
             raise SynthesisError(f"a start pose is a Motion or ({self.generator.autoencoder.feature_dim},) "
                                  f"features, got shape {tuple(f.shape)}")
@@ -266,13 +292,15 @@ class Synthesis:
             out.append(float(c))
         return out
 
+    def _source(self, piece: Piece):
+        """The signal of ``piece`` played from its start, as a function of base-frame times."""
+        return self.generator.autoencoder.periodic_source(piece.z[None], piece.cycle, piece.start)
+
+    @torch.no_grad()
     def _end_pose(self, piece: Piece) -> torch.Tensor:
         """Unnormalised features ``(D,)`` of the last frame of ``piece`` played alone."""
-        end = piece.start + piece.frames
-        t = end - MARGIN + torch.arange(MARGIN + 1 + MARGIN, dtype=torch.float64)  # over its end and past it
-        s = latent_signal(piece.z[None], self.generator.autoencoder.F, ((t - piece.start) / piece.cycle)[None],
-                          self.generator.autoencoder.config.use_cos)
-        return self.generator.autoencoder.decode(s)[0, MARGIN]
+        end = torch.tensor([piece.start + piece.frames], dtype=torch.float64)
+        return self.generator.autoencoder.play(self._source(piece), end, "continue")[0, 0]
 
     def run(self) -> Iterator[tuple[int, int]]:
         gen, base = self.generator, self.base
@@ -311,12 +339,11 @@ class Synthesis:
         features = self._decode(pieces)
         motion = self._to_motion(features)
         self.timings["decode_s"] += time.perf_counter() - t0
-        segs, t = [], 0.0
-        for i, (s, c) in enumerate(zip(self.segments, cycles)):
-            start = int(round(t * self.fps))
-            t += s.seconds
+        segs = []
+        frames = segment_frames([s.seconds for s in self.segments], self.fps)
+        for i, (s, c, (start, n)) in enumerate(zip(self.segments, cycles, frames)):
             segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "start_frame": start,
-                         "frames": int(round(t * self.fps)) - start, "cycle_s": c, "periods": s.seconds / c,
+                         "frames": n, "cycle_s": c, "periods": s.seconds / c,
                          "pieces": sum(1 for p in pieces if p.segment == i)})
         self.result = SynthesisResult(motion, features, self.fps, segs, pieces)
         yield total, total
@@ -339,19 +366,19 @@ class Synthesis:
 
     @torch.no_grad()
     def _decode_times(self, pieces: list[Piece], t: torch.Tensor) -> torch.Tensor:
-        """Unnormalised features ``(K, D)`` of the blended signal at evenly spaced base times ``t``."""
+        """Unnormalised features ``(K, D)`` of the blended signal at evenly spaced base times ``t (K,)``."""
         ae = self.generator.autoencoder
-        w = self._weights(pieces, t)
-        signal = None
-        for j, p in enumerate(pieces):
-            cols = w[j] > 0
-            if not torch.any(cols):
-                continue
-            s = latent_signal(p.z[None], ae.F, ((t[cols] - p.start) / p.cycle)[None], ae.config.use_cos)[0]
-            part = torch.zeros(s.shape[0], len(t))
-            part[:, cols] = s * w[j][cols].float()[None]
-            signal = part if signal is None else signal + part
-        return ae.decode(signal[None])[0]
+
+        def blended(times: torch.Tensor) -> torch.Tensor:  # (K',) -> (1, C, K')
+            w = self._weights(pieces, times)  # (P, K')
+            signal = torch.zeros(1, ae.config.signal_channels, len(times))
+            for j, p in enumerate(pieces):
+                cols = w[j] > 0
+                if torch.any(cols):
+                    signal[:, :, cols] += self._source(p)(times[cols]) * w[j][cols].float()
+            return signal
+
+        return ae.play(blended, t, "continue")[0]
 
     def _decode(self, pieces: list[Piece]) -> np.ndarray:
         """Features ``(T, D)`` at the output rate, velocities per output frame."""
@@ -362,8 +389,8 @@ class Synthesis:
         grid_n = int(math.floor(last)) + 2  # base frames covered per offset
         dense = []
         for q in range(Q):
-            t = q / Q + torch.arange(-MARGIN, grid_n + MARGIN, dtype=torch.float64)
-            dense.append(self._decode_times(pieces, t)[MARGIN: MARGIN + grid_n])  # (grid_n, D)
+            t = q / Q + torch.arange(grid_n, dtype=torch.float64)
+            dense.append(self._decode_times(pieces, t))  # (grid_n, D)
         grid = torch.stack(dense, 1).reshape(grid_n * Q, -1)  # interleaved: index = frame * Q + q
         u = t_out * Q
         lo = torch.floor(u + (1e-6 if exact else 0.0)).long().clamp(0, len(grid) - 1)
@@ -384,14 +411,13 @@ class Synthesis:
         return decode(features, self.skeleton, self.fps)
 
 
-def generate(segments: Sequence, fps: float = 30.0, seed: int = 0, guidance: float | None = None,
-             start_pose=None, generator: PhaseGenerator | None = None, blend: float = 0.5,
-             progress=None, join_pose="last", switch_pose_weight: float | None = None) -> SynthesisResult:
+def generate(segments: Sequence, options: SynthesisOptions | None = None, generator: PhaseGenerator | None = None,
+             progress=None) -> SynthesisResult:
     """Make the motion of ``segments`` (see :class:`Synthesis`); ``progress(done, total)`` is called as it goes."""
+    options = SynthesisOptions() if options is None else options
     if generator is None:
-        check_request(segments, fps)  # a bad request fails before the models load
-    gen = generator or PhaseGenerator.shipped()
-    run = Synthesis(gen, segments, fps, seed, guidance, start_pose, blend, join_pose, switch_pose_weight)
+        check_request(segments, options.fps)  # a bad request fails before the models load
+    run = Synthesis(generator or PhaseGenerator.shipped(), segments, options)
     for done, total in run.run():
         if progress is not None:
             progress(done, total)

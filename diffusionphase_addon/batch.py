@@ -41,55 +41,53 @@ class BatchError(Exception):
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    """Parse ``argv`` (default: ``sys.argv``, only what follows ``--`` if present)."""
+    """Parse ``argv`` (default: ``sys.argv``, only what follows ``--`` if present).
+
+    The generation arguments are ``python -m core generate``'s (:func:`core.cli.add_request_arguments`).
+    """
+    from core.cli import add_request_arguments
+
     if argv is None:
         argv = sys.argv[1:]
         if "--" in sys.argv:
             argv = sys.argv[sys.argv.index("--") + 1:]
     parser = argparse.ArgumentParser(
         prog="diffusionphase_addon.batch",
-        description="Round-trip a motion clip through DiffusionPhase's representation "
-                    "and bake it onto an armature in a .blend file.")
-    source = parser.add_mutually_exclusive_group(required=True)
-    source.add_argument("--prompt", help='generate from a prompt, e.g. "a person walks forward"')
-    source.add_argument("--segment", action="append", metavar="PROMPT:SECONDS",
-                        help='generate a chain: --segment "walk forward:6" --segment "wave:4"')
-    source.add_argument("--bvh", help="BVH file to read")
-    source.add_argument("--clip", help="corpus clip name, e.g. dataset-2_walk_normal_001")
-    parser.add_argument("--seconds", type=float, default=10.0, help="length of --prompt (default 10)")
-    parser.add_argument("--mode", choices=["repeat", "generate"], default="repeat")
-    parser.add_argument("--loop", action="store_true", help="make the generated motion a seamless loop")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--guidance", type=float, default=None)
-    parser.add_argument("--switch-pose-weight", type=float, default=None, metavar="W",
-                        help="how strongly a new prompt follows the pose the last one ends in, 0 to 1")
+        description="Generate a motion from prompts (or round-trip a motion clip through DiffusionPhase's "
+                    "representation) and bake it onto an armature in a .blend file.")
+    add_request_arguments(parser, prompt_flag=True)
+    parser.add_argument("--bvh", help="BVH file to read (instead of prompts)")
+    parser.add_argument("--clip", help="corpus clip name, e.g. dataset-2_walk_normal_001 (instead of prompts)")
     parser.add_argument("--corpus", default=DEFAULT_CORPUS,
                         help="corpus archive (.tar.xz) for --clip (default: %(default)s)")
-    parser.add_argument("--fps", type=float, default=None,
-                        help="frame rate (default: 30 for generated motion, 20 for a clip)")
     parser.add_argument("--out", required=True, help=".blend file to write")
-    parser.add_argument("--preview", help="optional PNG filmstrip of the decoded motion")
+    parser.add_argument("--preview", help="optional PNG filmstrip of the motion")
     args = parser.parse_args(argv)
-    generating = args.prompt is not None or args.segment
-    if args.fps is None:
-        args.fps = 30.0 if generating else 20.0
-    if not args.fps > 0:
+    sources = [name for name, given in (("--prompt/--segment", args.prompt is not None or args.segment),
+                                        ("--bvh", args.bvh), ("--clip", args.clip)) if given]
+    if len(sources) != 1:
+        parser.error("give exactly one of --prompt/--segment, --bvh or --clip"
+                     + (f" (got {', '.join(sources)})" if sources else ""))
+    if args.fps is None and not (args.prompt is not None or args.segment):
+        args.fps = 20.0  # a clip plays at the model's rate unless asked otherwise
+    if args.fps is not None and not args.fps > 0:
         parser.error(f"--fps must be positive, got {args.fps}")
     return args
 
 
 def generate_motion(args: argparse.Namespace):
-    """The motion of ``--prompt`` / ``--segment`` from the shipped models, and a name for its action."""
-    from core.cli import parse_segment
-    from core.synthesis import Segment, generate
+    """The motion of ``--prompt`` / ``--segment`` from the shipped models, and a name for its action.
 
-    pairs = [(args.prompt, args.seconds)] if args.prompt is not None else [parse_segment(t) for t in args.segment]
-    segments = [Segment(p, s, args.mode, args.loop) for p, s in pairs]
-    result = generate(segments, fps=args.fps, seed=args.seed, guidance=args.guidance,
-                      switch_pose_weight=args.switch_pose_weight)
+    The request is built and checked exactly as ``python -m core generate`` builds it.
+    """
+    from core.cli import generator_from_args, request_from_args
+    from core.synthesis import generate
+
+    segments, options = request_from_args(args)
+    result = generate(segments, options, generator_from_args(args))
     for s in result.segments:
         print(f"frame {s['start_frame'] + 1:>6}: {s['frames']} frames, cycle {s['cycle_s']:.2f} s, {s['prompt']!r}")
-    return result.motion, " + ".join(p for p, _ in pairs)
+    return result.motion, " + ".join(s.prompt for s in segments)
 
 
 def load_motion(args: argparse.Namespace):

@@ -47,7 +47,7 @@ class Job:
 
     def __init__(self, context: bpy.types.Context):
         from core.errors import SynthesisError
-        from core.synthesis import Segment, Synthesis, check_request
+        from core.synthesis import Segment, Synthesis, SynthesisOptions, check_request
 
         from .armature import armature_problems
 
@@ -58,7 +58,10 @@ class Job:
         segments = [Segment(s.prompt, s.seconds, s.mode, s.loop) for s in settings.segments]
         self.prompts = [s.prompt for s in settings.segments]
         self.loop_whole = len(segments) == 1 and segments[0].loop
-        check_request(segments, scene_fps(scene))  # a bad request fails before the models load
+        options = SynthesisOptions(fps=scene_fps(scene), seed=settings.seed,
+                                   guidance=None if settings.use_model_guidance else settings.guidance,
+                                   blend=settings.blend, switch_pose_weight=settings.follow_pose)
+        check_request(segments, options.fps)  # a bad request fails before the models load
         generator = shared_generator(_preferences_clip_weights(context))
         self.skeleton = generator.autoencoder.skeleton
         self.target = settings.target
@@ -69,10 +72,7 @@ class Job:
             if problems:
                 raise SynthesisError(f"{self.target.name!r} cannot carry DiffusionPhase motion: "
                                      + "; ".join(problems[:3]) + " (clear the Armature field to make a new one)")
-        guidance = None if settings.use_model_guidance else settings.guidance
-        self.synthesis = Synthesis(generator, segments, fps=scene_fps(scene), seed=settings.seed,
-                                   guidance=guidance, blend=settings.blend,
-                                   switch_pose_weight=settings.follow_pose)
+        self.synthesis = Synthesis(generator, segments, options)
         self.frame_start = settings.frame_start
         self.steps = self.synthesis.run()
 

@@ -10,6 +10,8 @@ markers after it (:func:`sync_markers`).
 
 from __future__ import annotations
 
+import functools
+
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty,
                        PointerProperty, StringProperty)
@@ -25,13 +27,22 @@ def scene_fps(scene: bpy.types.Scene) -> float:
 
 
 def segment_frames(settings, fps: float) -> list[tuple[int, int]]:
-    """``(start_frame, frames)`` of each segment on the scene's timeline."""
-    out, t = [], 0.0
-    for seg in settings.segments:
-        start = int(round(t * fps))
-        t += seg.seconds
-        out.append((settings.frame_start + start, int(round(t * fps)) - start))
-    return out
+    """``(start_frame, frames)`` of each segment on the scene's timeline (core's placement)."""
+    from core.timeline import segment_frames as place
+
+    return place([seg.seconds for seg in settings.segments], fps, settings.frame_start)
+
+
+@functools.lru_cache(maxsize=1)
+def model_guidance() -> float | None:
+    """The shipped diffusion model's default guidance scale (read from its ``config.json``
+    without torch), or None when the model cannot be read (the panel then says what is wrong)."""
+    try:
+        from core.checkpoint import read_config, shipped
+
+        return float(read_config(shipped("diffusion"), "diffusion")["config"]["guidance"])
+    except Exception:  # noqa: BLE001  (a broken install must not stop the add-on registering)
+        return None
 
 
 def sync_markers(scene: bpy.types.Scene) -> None:
@@ -92,7 +103,7 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
     guidance: FloatProperty(  # type: ignore[valid-type]
         name="Guidance", description="Classifier-free guidance scale: higher follows the prompt more "
                                      "closely, lower gives more variety (1 = none)",
-        default=2.5, min=1.0, max=10.0)
+        default=model_guidance() or 1.0, min=1.0, max=10.0)
     target: PointerProperty(  # type: ignore[valid-type]
         name="Armature", description="Armature to bake onto (empty: a new DiffusionPhase armature)",
         type=bpy.types.Object, poll=_is_armature)

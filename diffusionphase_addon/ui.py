@@ -5,7 +5,7 @@ from __future__ import annotations
 import bpy
 from bpy.props import EnumProperty
 
-from .props import scene_fps, segment_frames, sync_markers
+from .props import model_guidance, scene_fps, segment_frames, sync_markers
 
 
 class DIFFPHASE_UL_segments(bpy.types.UIList):
@@ -132,8 +132,11 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
         r = col.row(align=True)
         r.prop(settings, "use_model_guidance")
         sub = r.row(align=True)
-        sub.enabled = not settings.use_model_guidance
-        sub.prop(settings, "guidance")
+        if settings.use_model_guidance:
+            shipped = model_guidance()
+            sub.label(text=f"Guidance {shipped:g}" if shipped is not None else "Guidance: the model's")
+        else:
+            sub.prop(settings, "guidance")
         if settings.running:
             layout.progress(factor=settings.progress, text=f"{settings.status} (ESC cancels)")
         else:

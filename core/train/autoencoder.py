@@ -24,16 +24,22 @@ from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
-from core.rotations import sixd_to_matrix
-from core.skeleton import forward_kinematics
 from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
+from core.train.losses import reconstruction_loss
 
 
 @dataclass(frozen=True)
 class AutoencoderTrainConfig(TrainConfig):
-    """:class:`TrainConfig` plus the crops.
+    """:class:`TrainConfig` plus the crops and the loss weights.
 
     Attributes:
+        fk_weight: ``λ`` of Eq. 4 (positions in metres).
+        velocity_weight: weight of our addition to Eq. 4, the MSE of frame-to-frame joint
+            displacements (metres); it penalises decoder jitter, which the position term
+            barely sees (0 gives the paper's loss).
+        trajectory_weight: weight of a second addition: the MSE of the root trajectory
+            integrated from the decoded yaw and root velocities over the crop (radians and
+            metres), against the bias that makes a repeated cycle turn (0: off).
         context: most lead-in / lead-out frames kept around a segment.
         val_clips: how many val clips to validate on (0: all).
         init_from: a checkpoint folder to start from ("": random initialisation).
@@ -49,6 +55,9 @@ class AutoencoderTrainConfig(TrainConfig):
     val_clips: int = 0
     init_from: str = ""
     train_parts: str = "all"
+    fk_weight: float = 50.0
+    velocity_weight: float = 1000.0
+    trajectory_weight: float = 0.0
 
 
 TRAIN_CONFIGS = {
@@ -83,69 +92,6 @@ def collate(items: list[tuple[np.ndarray, int, int]]):
     t_e = torch.tensor([b for _, _, b in items])
     mask = torch.arange(T)[None, :] < lengths[:, None]
     return x, t_s, t_e, lengths, mask
-
-
-def root_trajectory(features: torch.Tensor, layout) -> tuple[torch.Tensor, torch.Tensor]:
-    """Yaw ``(B, T)`` and root XZ ``(B, T, 2)`` integrated from unnormalised ``features (B, T, D)``.
-
-    The same integration as :func:`core.features.decode`: frame ``t`` has the sum of
-    the steps before it, each turned from the heading frame into the world.
-    """
-    yaw_vel = features[..., layout.slices["yaw_velocity"]][..., 0]  # (B, T)
-    yaw = torch.cumsum(yaw_vel, 1) - yaw_vel
-    vx, vz = features[..., layout.slices["root_velocity"]].unbind(-1)
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    wx, wz = c * vx + s * vz, -s * vx + c * vz
-    xz = torch.stack([torch.cumsum(wx, 1) - wx, torch.cumsum(wz, 1) - wz], -1)
-    return yaw, xz
-
-
-def period_travel(features: torch.Tensor, lengths: torch.Tensor, layout) -> torch.Tensor:
-    """Net turn (radians) and root travel (metres, in the start's heading frame) over the first
-    ``lengths (B,)`` frames of unnormalised ``features (B, T, D)``: ``(B, 3)`` as (yaw, x, z).
-
-    Where :func:`root_trajectory` puts the root after those frames (their steps summed, each
-    turned by the yaw before it); frames from ``lengths`` on do not count.
-    """
-    keep = (torch.arange(features.shape[1])[None, :] < lengths[:, None]).to(features.dtype)  # (B, T)
-    steps = torch.cat([features * keep[..., None], torch.zeros_like(features[:, :1])], 1)  # one frame past the end
-    yaw, xz = root_trajectory(steps, layout)
-    return torch.cat([yaw[:, -1:], xz[:, -1]], -1)
-
-
-def reconstruction_loss(model: PhaseAutoencoder, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
-                        layout) -> dict[str, torch.Tensor]:
-    """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``."""
-    m = mask.float()[..., None]
-    n = m.sum() * pred.shape[-1]
-    feat = (((model.normalize(pred) - model.normalize(target)) ** 2) * m).sum() / n
-    out = {"features": feat, "loss": feat}
-    if model.config.trajectory_weight > 0:
-        yaw_p, xz_p = root_trajectory(pred, layout)
-        yaw_t, xz_t = root_trajectory(target, layout)
-        err = (yaw_p - yaw_t) ** 2 + ((xz_p - xz_t) ** 2).sum(-1)  # (B, T)
-        out["trajectory"] = (err * m[..., 0]).sum() / m.sum().clamp(min=1)
-        out["loss"] = out["loss"] + model.config.trajectory_weight * out["trajectory"]
-    if model.config.fk_weight > 0 and model.skeleton is not None:
-        sl = layout.slices["rotations"]
-        J = layout.num_joints
-
-        def positions(f):
-            rot = sixd_to_matrix(f[..., sl].reshape(*f.shape[:2], J, 6))  # (B, T, J, 3, 3)
-            pos, _ = forward_kinematics(model.skeleton, rot, torch.zeros(*f.shape[:2], 3))
-            return pos  # (B, T, J, 3), root at the origin, heading frame
-
-        p_pred, p_true = positions(pred), positions(target)
-        fk = (((p_pred - p_true) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
-        out["fk"] = fk
-        out["loss"] = feat + model.config.fk_weight * fk
-        if model.config.velocity_weight > 0 and pred.shape[1] > 1:
-            pair = m[:, 1:] * m[:, :-1]  # (B, T - 1, 1): both frames real
-            dv = (p_pred[:, 1:] - p_pred[:, :-1]) - (p_true[:, 1:] - p_true[:, :-1])
-            vel = ((dv ** 2).sum(-1) * pair).sum() / (pair.sum() * J).clamp(min=1)
-            out["velocity"] = vel
-            out["loss"] = out["loss"] + model.config.velocity_weight * vel
-    return out
 
 
 class AutoencoderTraining(Trainer):
@@ -190,7 +136,7 @@ class AutoencoderTraining(Trainer):
             items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]
             x, t_s, t_e, lengths, mask = collate(items)
             pred = self.model(x, t_s, t_e, lengths)
-            parts = reconstruction_loss(self.model, pred, x, mask, self.dataset.layout)
+            parts = reconstruction_loss(self.model, pred, x, mask, self.dataset.layout, self.cfg)
             for k in totals:
                 if k in parts:
                     totals[k] += float(parts[k]) * len(items)
@@ -202,7 +148,7 @@ class AutoencoderTraining(Trainer):
     def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
         x, t_s, t_e, lengths, mask = self._sample(rng)
         pred = self.model(x, t_s, t_e, lengths)
-        return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout)["loss"]
+        return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout, self.cfg)["loss"]
 
     def summary(self) -> dict:
         out = {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}

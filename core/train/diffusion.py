@@ -16,7 +16,6 @@ guidance) and the pose with ``pose_drop`` (pose-free generation).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,13 +23,14 @@ import torch
 
 from core.autoencoder import PhaseAutoencoder
 from core.data.dataset import MotionDataset
-from core.diffusion import CONFIGS as MODEL_CONFIGS
-from core.diffusion import (DiffusionConfig, PhaseDiffusion, latent_from_phases, latent_signal, masked_mse,
-                            motion_loss_signal)
+from core.denoiser import CONFIGS as MODEL_CONFIGS
+from core.denoiser import DiffusionConfig, PhaseDenoiser
+from core.diffusion import DiffusionProcess
 from core.errors import ConfigError, DatasetError
+from core.phase import latent_from_phases
 from core.text import text_encoder
-from core.train.autoencoder import period_travel
 from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
+from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,12 @@ class DiffusionTrainConfig(TrainConfig):
     """:class:`TrainConfig` plus what the diffusion adds.
 
     Attributes:
+        text_drop, pose_drop: probabilities of dropping each condition (classifier-free
+            guidance; pose-free generation).
+        motion_weight: weight of the decoded-motion term of the loss.
+        travel_weight: weight of the travel term: the squared error of the net turn (radians)
+            and mean root velocity (m/s) over one whole decoded period.  A walk's yaw
+            error adds up period after period, so it must be right to the degree.
         ema_decay: decay of the weights' moving average that is validated and shipped (0: none).
         motion_items: samples per batch that also get the decoded-motion term (it is the costly part).
         motion_frames: most frames of a period the motion term decodes.
@@ -56,6 +62,10 @@ class DiffusionTrainConfig(TrainConfig):
     motion_frames: int = 48
     cycle_weight: float = 1.0
     val_items: int = 512
+    text_drop: float = 0.1
+    pose_drop: float = 0.25
+    motion_weight: float = 1.0
+    travel_weight: float = 1.0
 
 
 TRAIN_CONFIGS = {
@@ -82,7 +92,7 @@ class SegmentTable:
         latent: ``(N, 3, M)`` ``X^0`` of the frozen encoder, as :func:`latent_from_phases`.
         pose: ``(N, D)`` normalised features at ``t_s``.
         cycle: ``(N,)`` segment length in seconds.
-        travel: ``(N, 3)`` net turn and root travel of each real period (:func:`real_travel`),
+        travel: ``(N, 3)`` net turn and root travel of each real period (:func:`core.train.losses.real_travel`),
             filled in by the training when its loss needs it.
     """
 
@@ -126,30 +136,6 @@ def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | N
                         torch.from_numpy((t_e - t_s) / fps).float())
 
 
-def real_travel(table: SegmentTable, layout) -> torch.Tensor:
-    """``(N, 3)`` net turn and root travel over each real segment's ``t_e - t_s`` frames (one period)."""
-    out = torch.zeros(len(table), 3)
-    for r in range(len(table)):
-        a, b = int(table.t_s[r]), int(table.t_e[r])
-        f = torch.from_numpy(np.array(table.clips[table.clip[r]].features[a:b], np.float32))[None]
-        out[r] = period_travel(f, torch.tensor([b - a]), layout)[0]
-    return out
-
-
-def decoded_travel(autoencoder: PhaseAutoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, layout) -> torch.Tensor:
-    """``(B, 3)`` net turn and root travel over one whole period of latents ``z (B, 3, M)``.
-
-    The period is decoded with a margin of the signal's own continuation either side, so
-    the decoder's end padding never touches the frames that count.
-    """
-    margin = len(autoencoder.decoder.convs) * autoencoder.decoder.pad
-    frames = int(cycle_frames.max()) + 2 * margin
-    t = torch.arange(frames, dtype=torch.float64)[None, :] - margin
-    s = latent_signal(z, autoencoder.F, t / cycle_frames.double()[:, None], autoencoder.config.use_cos)
-    feats = autoencoder.decode(s)[:, margin:]
-    return period_travel(feats, cycle_frames, layout)
-
-
 def latent_statistics(latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-channel ``mean, std (3, M)`` of latents ``(N, 3, M)``; a near-constant channel gets a floor.
 
@@ -180,13 +166,11 @@ class DiffusionTraining(Trainer):
         self.autoencoder = autoencoder.eval().requires_grad_(False)
         if autoencoder.config.phase_model != "fixed":
             raise ConfigError("the diffusion needs an autoencoder with fixed integer frequencies")
-        if model_config.feature_dim == 0:  # "tiny": take the data's width
-            model_config = dataclasses.replace(model_config, feature_dim=autoencoder.feature_dim)
-        if model_config.num_phases != autoencoder.config.num_phases:
-            model_config = dataclasses.replace(model_config, num_phases=autoencoder.config.num_phases)
-        if model_config.feature_dim != autoencoder.feature_dim:
-            raise ConfigError(f"feature_dim={model_config.feature_dim} but the autoencoder works on "
-                              f"{autoencoder.feature_dim}-D features")
+        for field, want in (("num_phases", autoencoder.config.num_phases), ("feature_dim", autoencoder.feature_dim)):
+            if getattr(model_config, field) != want:
+                raise ConfigError(f"the diffusion config has {field}={getattr(model_config, field)} but the "
+                                  f"autoencoder it trains on has {want}; set --set model.{field}={want} "
+                                  "or train on a matching autoencoder")
         self.mcfg = model_config
         self.text = text_encoder(model_config.text_encoder, text_weights)
         if self.text.dim != model_config.text_dim:
@@ -198,12 +182,13 @@ class DiffusionTraining(Trainer):
             raise DatasetError(f"{dataset.root} has no val clips")
         self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
         self.layout = dataset.layout
-        if model_config.travel_weight > 0:
+        if train_config.travel_weight > 0:
             for table in (self.train_table, self.val_table):
-                table.travel = real_travel(table, dataset.layout)
+                table.travel = real_travel(table.clips, list(zip(table.clip, table.t_s, table.t_e)), dataset.layout)
         mean, std = latent_statistics(self.train_table.latent)
         torch.manual_seed(train_config.seed)
-        self.model = PhaseDiffusion(model_config, mean, std, ema_decay=train_config.ema_decay)
+        self.model = PhaseDenoiser(model_config, mean, std, ema_decay=train_config.ema_decay)
+        self.process = DiffusionProcess.from_config(model_config)
         self._captions = {}
         self._embed_captions(self.train_table.clips + self.val_table.clips)
         self._val_batch = self._fixed_val_batch()
@@ -226,10 +211,10 @@ class DiffusionTraining(Trainer):
         batch = self._batch(self.val_table, rows, rng)
         g = torch.Generator().manual_seed(12345)
         B = len(rows)
-        batch["n"] = torch.randint(0, self.mcfg.diffusion_steps, (B,), generator=g)
+        batch["n"] = torch.randint(0, self.process.steps, (B,), generator=g)
         batch["noise"] = torch.randn(batch["z0"].shape, generator=g)
         batch["text_mask"] = torch.ones(B, dtype=torch.bool)
-        batch["pose_mask"] = torch.rand(B, generator=g) > self.mcfg.pose_drop
+        batch["pose_mask"] = torch.rand(B, generator=g) > self.cfg.pose_drop
         return batch
 
     def _motion_target(self, table: SegmentTable, rows: np.ndarray, frames: int):
@@ -246,46 +231,47 @@ class DiffusionTraining(Trainer):
         return self.autoencoder.normalize(x), mask
 
     def losses(self, net, batch: dict, table: SegmentTable, motion_rows: int) -> dict[str, torch.Tensor]:
-        """The three loss terms on one batch (``batch`` holds ``n, noise, text_mask, pose_mask``)."""
-        model, cfg = self.model, self.mcfg
-        zn = model.schedule.q_sample(batch["z0"], batch["n"], batch["noise"])
-        pred = net(zn, batch["n"], batch["text"], batch["text_mask"], batch["pose"], batch["pose_mask"],
-                   batch["cycle"])
-        out = {"latent": ((pred - batch["z0"]) ** 2).mean()}
-        loss = out["latent"]
-        if cfg.motion_weight > 0 and motion_rows > 0:
-            k = min(motion_rows, len(pred))
-            rows = batch["rows"][:k]
-            frames = int(min(self.cfg.motion_frames, int((table.t_e[rows] - table.t_s[rows]).max()) + 1))
+        """The loss terms on one batch (``batch`` holds ``n, noise, text_mask, pose_mask``)."""
+        model, tc = self.model, self.cfg
+        cond = {k: batch[k] for k in ("text", "text_mask", "pose", "pose_mask", "cycle")}
+        out = self.process.training_losses(net, batch["z0"], batch["n"], batch["noise"], cond,
+                                           lambda pred: self._decoded_terms(pred, batch, table, motion_rows))
+        out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
+        out["loss"] = out["loss"] + tc.cycle_weight * out["cycle"]
+        return out
+
+    def _decoded_terms(self, pred: torch.Tensor, batch: dict, table: SegmentTable,
+                       motion_rows: int) -> dict[str, tuple[float, torch.Tensor]]:
+        """The motion and travel terms of the first ``motion_rows`` predictions ``(B, 3, M)`` (standardised)."""
+        tc, terms = self.cfg, {}
+        k = min(motion_rows, len(pred))
+        if k <= 0:
+            return terms
+        rows = batch["rows"][:k]
+        z = self.model.unstandardize(pred[:k])
+        L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
+        if tc.motion_weight > 0:
+            frames = int(min(tc.motion_frames, int(L.max()) + 1))
             target, mask = self._motion_target(table, rows, frames)
-            cycle_frames = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.float64))
-            ae = self.autoencoder
-            s = motion_loss_signal(model.unstandardize(pred[:k]), ae.F, cycle_frames, frames, ae.config.use_cos)
-            out["motion"] = masked_mse(ae.decoder(s), target, mask)
-            loss = loss + cfg.motion_weight * out["motion"]
-        if cfg.travel_weight > 0 and motion_rows > 0:
-            k = min(motion_rows, len(pred))
-            rows = batch["rows"][:k]
-            L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
-            got = decoded_travel(self.autoencoder, model.unstandardize(pred[:k]), L, self.layout)
+            terms["motion"] = (tc.motion_weight, masked_mse(decoded_motion(self.autoencoder, z, L, frames),
+                                                            target, mask))
+        if tc.travel_weight > 0:
+            got = decoded_travel(self.autoencoder, z, L, self.layout)
             want = table.travel[torch.from_numpy(np.asarray(rows))]
             seconds = (L.float() / self.dataset.fps)[:, None]
             err = got - want
-            out["travel"] = (err[:, 0] ** 2 + ((err[:, 1:] / seconds) ** 2).sum(-1)).mean()
-            loss = loss + cfg.travel_weight * out["travel"]
-        out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
-        out["loss"] = loss + self.cfg.cycle_weight * out["cycle"]
-        return out
+            terms["travel"] = (tc.travel_weight, (err[:, 0] ** 2 + ((err[:, 1:] / seconds) ** 2).sum(-1)).mean())
+        return terms
 
     # --- Trainer hooks ------------------------------------------------------------
     def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
         rows = rng.choice(len(self.train_table), self.cfg.batch_size)
         batch = self._batch(self.train_table, rows, rng)
-        B, cfg = len(rows), self.mcfg
-        batch["n"] = torch.randint(0, cfg.diffusion_steps, (B,))
+        B, tc = len(rows), self.cfg
+        batch["n"] = torch.randint(0, self.process.steps, (B,))
         batch["noise"] = torch.randn(batch["z0"].shape)
-        batch["text_mask"] = torch.rand(B) >= cfg.text_drop
-        batch["pose_mask"] = torch.rand(B) >= cfg.pose_drop
+        batch["text_mask"] = torch.rand(B) >= tc.text_drop
+        batch["pose_mask"] = torch.rand(B) >= tc.pose_drop
         return self.losses(self.model.denoiser, batch, self.train_table, self.cfg.motion_items)["loss"]
 
     def after_step(self, step: int) -> None:
@@ -338,7 +324,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         f"{cfg['num_phases']} phases ({cfg['phases_per_token']} per token), conditioned on the "
         f"`{cfg['text_encoder']}` text embedding, the start pose, the step and the cycle length; x0 objective, "
         f"{cfg['schedule']} schedule with {cfg['diffusion_steps']} steps; guidance {cfg['guidance']} by default. "
-        "See `core/diffusion.py`. It works with the autoencoder it was trained on "
+        "See `core/denoiser.py` and `core/diffusion.py`. It works with the autoencoder it was trained on "
         f"(weights sha256 `{summary.get('autoencoder_sha256')}`), shipped in `models/autoencoder`.",
         "",
         LICENCE_NOTE,
@@ -359,7 +345,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         lines += [f"- {k}: {v}" for k, v in evaluation.items()]
     lines += ["", "## Files", "", "`config.json` (sizes, training summary) and `model.safetensors` (the denoiser "
               "that won on val, EMA or raw, the cycle head and the latent statistics). Load with "
-              "`core.diffusion.PhaseDiffusion.load(folder)`.", ""]
+              "`core.denoiser.PhaseDenoiser.load(folder)`.", ""]
     return "\n".join(lines)
 
 

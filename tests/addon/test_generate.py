@@ -20,10 +20,10 @@ import diffusionphase_addon as addon
 from diffusionphase_addon import generate as gen_mod
 from core.autoencoder import CONFIGS as AE_CONFIGS
 from core.autoencoder import PhaseAutoencoder
-from core.diffusion import CONFIGS, PhaseDiffusion
+from core.denoiser import CONFIGS, PhaseDenoiser
 from core.features import layout_for
 from core.generator import PhaseGenerator
-from core.synthesis import generate
+from core.synthesis import SynthesisOptions, generate
 from core.text import TextEncoder, register_text_encoder
 
 
@@ -51,7 +51,7 @@ def tiny_generator(helpers):
     torch.manual_seed(0)
     ae = PhaseAutoencoder(AE_CONFIGS["tiny"], np.zeros(D), np.full(D, 0.05), skel).eval()
     cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=D, text_encoder="addon-test-words", text_dim=16)
-    return PhaseGenerator(PhaseDiffusion(cfg).eval(), ae, fps=20.0)
+    return PhaseGenerator(PhaseDenoiser(cfg).eval(), ae, fps=20.0)
 
 
 @pytest.fixture
@@ -91,7 +91,7 @@ def test_generate_and_bake_at_the_scene_rate(ready, fps, frames, tiny_generator,
     assert sorted((m.frame, m.name) for m in scene.timeline_markers) == [(1, "DP: walk forward"),
                                                                           (1 + frames * 2 // 3, "DP: wave")]
     # What is baked is core's motion: bone heads after frame_set equal its FK.
-    ref = generate([("walk forward", 1.0), ("wave", 0.5)], fps=fps, seed=0, generator=tiny_generator).motion
+    ref = generate([("walk forward", 1.0), ("wave", 0.5)], SynthesisOptions(fps=fps, seed=0), tiny_generator).motion
     for f in (0, frames // 2, frames - 1):
         scene.frame_set(1 + f)
         np.testing.assert_allclose(helpers.pose_heads(obj, ref.skeleton.names),

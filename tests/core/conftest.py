@@ -60,11 +60,11 @@ def tiny_generator(tiny_dataset):
 
     from core.autoencoder import CONFIGS as AE_CONFIGS
     from core.autoencoder import PhaseAutoencoder
-    from core.diffusion import CONFIGS, PhaseDiffusion
+    from core.denoiser import CONFIGS, PhaseDenoiser
     from core.generator import PhaseGenerator
 
     torch.manual_seed(0)
     ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
                           tiny_dataset.skeleton).eval()
     cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-bow", text_dim=16)
-    return PhaseGenerator(PhaseDiffusion(cfg).eval(), ae, fps=20.0)
+    return PhaseGenerator(PhaseDenoiser(cfg).eval(), ae, fps=20.0)

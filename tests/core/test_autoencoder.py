@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from core.autoencoder import CONFIGS, AutoencoderConfig, PhaseAutoencoder, resample_segments
-from core.errors import CheckpointError, MotionError
-from core.phase import periodic_signal
-from core.train.autoencoder import TRAIN_CONFIGS, AutoencoderTraining, collate, reconstruction_loss
+from core.errors import CheckpointError, ConfigError, MotionError
+from core.phase import frame_times, latent_from_phases, periodic_signal
+from core.train.autoencoder import TRAIN_CONFIGS, AutoencoderTraining, collate
+from core.train.losses import period_travel, reconstruction_loss, root_trajectory
 
 TINY = CONFIGS["tiny"]
 
@@ -33,9 +34,9 @@ def test_shapes_and_parameter_ranges():
     X = m.encode(x, t_s, t_e)
     assert set(X) == {"a", "p", "o"} and all(v.shape == (3, TINY.num_phases) for v in X.values())
     assert (X["a"] >= 0).all() and (X["p"] >= -0.5).all() and (X["p"] <= 0.5).all()
-    s = m.signal(X, t_s, t_e, T, 30)
-    assert s.shape == (3, 2 * TINY.num_phases, 30)
-    assert m.decode(s).shape == (3, 30, 257)
+    source = m.clip_source(X, t_s, t_e, T)
+    assert source(frame_times(30)).shape == (3, 2 * TINY.num_phases, 30)
+    assert m.play(source, frame_times(30), "replicate").shape == (3, 30, 257)
     assert m(x, t_s, t_e, T).shape == (3, 30, 257)
     with pytest.raises(MotionError, match="257-D"):
         m.encode(torch.zeros(1, 10, 100), torch.tensor([0]), torch.tensor([9]))
@@ -71,7 +72,7 @@ def test_fixed_variants_are_eq2_at_the_divisors_of_max_frequency(changes):
     assert set(X) == {"a", "p", "o"} and all(v.shape == (2, M) for v in X.values())
     C = 2 * M if cfg.use_cos else M
     assert cfg.signal_channels == C and m.decoder.convs[0].in_channels == C
-    s = m.signal(X, _T_S, _T_E, _T, 24)
+    s = m.clip_source(X, _T_S, _T_E, _T)(frame_times(24))
     assert s.shape == (2, C, 24)
     # Over the segment the signal is Eq. 2 with those frequencies (sin, then cos if use_cos) ...
     np.testing.assert_allclose(s[..., 2:21].double().numpy(), eq2(X, m.F, _K, cfg.use_cos), atol=1e-5)
@@ -79,9 +80,10 @@ def test_fixed_variants_are_eq2_at_the_divisors_of_max_frequency(changes):
     # (phase repetition, k -> k + 1) is the same signal again.
     torch.testing.assert_close(s[..., 20], s[..., 2], atol=1e-5, rtol=0)
     k = torch.linspace(0, 1, 7, dtype=torch.float64)[None].expand(2, -1)
-    torch.testing.assert_close(periodic_signal(X["a"], X["p"], X["o"], m.F, k + 1, cfg.use_cos),
-                               periodic_signal(X["a"], X["p"], X["o"], m.F, k, cfg.use_cos), atol=1e-5, rtol=0)
-    assert m.decode(s).shape == (2, 24, 257)
+    z = latent_from_phases(X)
+    torch.testing.assert_close(periodic_signal(z, m.F, k + 1, cfg.use_cos), periodic_signal(z, m.F, k, cfg.use_cos),
+                               atol=1e-5, rtol=0)
+    assert m.play(m.clip_source(X, _T_S, _T_E, _T), frame_times(24), "replicate").shape == (2, 24, 257)
 
 
 @torch.no_grad()
@@ -90,8 +92,8 @@ def test_sin_only_is_the_sin_half_of_sin_and_cos():
     sin_only = tiny_model(dataclasses.replace(TINY, use_cos=False))
     M = TINY.num_phases
     X = both.encode(torch.randn(2, 24, 257), _T_S, _T_E)
-    s2 = both.signal(X, _T_S, _T_E, _T, 24)
-    s1 = sin_only.signal(X, _T_S, _T_E, _T, 24)  # the same X: the lead-in and lead-out too
+    s2 = both.clip_source(X, _T_S, _T_E, _T)(frame_times(24))
+    s1 = sin_only.clip_source(X, _T_S, _T_E, _T)(frame_times(24))  # the same X: the lead-in and lead-out too
     assert s1.shape == (2, M, 24) and s2.shape == (2, 2 * M, 24)
     torch.testing.assert_close(s1, s2[:, :M], atol=0, rtol=0)
     assert not torch.allclose(s2[:, M:], s2[:, :M], atol=1e-3)  # the cos half is something else
@@ -108,7 +110,7 @@ def test_deepphase_learns_a_frequency_per_sample_and_does_not_repeat():
     assert m.encoder.head.out_features == 5 * M
     # Sin only, M channels, whatever use_cos says.
     assert cfg.signal_channels == M and m.decoder.convs[0].in_channels == M
-    s = m.signal(X, _T_S, _T_E, _T, 24)
+    s = m.clip_source(X, _T_S, _T_E, _T)(frame_times(24))
     assert s.shape == (2, M, 24)
     # Over the segment: Eq. 2's sin with the learned per-sample frequencies, not the fixed set F.
     np.testing.assert_allclose(s[..., 2:21].double().numpy(), eq2(X, X["f"], _K, cos=False), atol=1e-5)
@@ -121,27 +123,49 @@ def test_deepphase_learns_a_frequency_per_sample_and_does_not_repeat():
     assert (gap[moving] > 1e-4).any()
     # ... so phase repetition is refused.
     from core.autoencoder import decode_periods
-    from core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="integer frequencies"):
         decode_periods(m, X, 10)
-    assert m.decode(s).shape == (2, 24, 257)
+    assert m.play(m.clip_source(X, _T_S, _T_E, _T), frame_times(24), "replicate").shape == (2, 24, 257)
 
 
 def test_decoding_k_in_1_2_gives_the_motion_of_k_in_0_1():
     m = tiny_model()
     X = m.encode(torch.randn(1, 40, 257), torch.tensor([0]), torch.tensor([39]))
+    z = latent_from_phases(X)
     L = 40  # frames per period
     k = torch.arange(3 * L, dtype=torch.float32)[None] / L  # k in [0, 3)
-    s = periodic_signal(X["a"], X["p"], X["o"], m.F, k)
+    s = periodic_signal(z, m.F, k)
     torch.testing.assert_close(s[..., L:2 * L], s[..., :L], atol=2e-5, rtol=0)  # the signal: float precision
+    source = m.periodic_source(z, float(L))
     with torch.no_grad():
-        out = m.decode(s)  # (1, 3L, D)
-        edge = len(m.decoder.convs) * m.decoder.pad  # frames the end padding can reach
+        out = m.play(source, frame_times(3 * L), "replicate")  # (1, 3L, D)
+        edge = m.decoder.reach  # frames the end padding can reach
+        assert edge == len(m.decoder.convs) * (TINY.kernel_size // 2)
         torch.testing.assert_close(out[:, L + edge:2 * L], out[:, edge:L], atol=1e-4, rtol=0)
         # One period decoded with circular padding is exactly the steady state of the long decode.
-        loop = m.decode(s[..., :L], padding="circular")
+        loop = m.play(source, frame_times(L), "circular")
         torch.testing.assert_close(loop, out[:, L:2 * L], atol=1e-4, rtol=0)
+        # "continue" decodes amid the signal's own continuation: the middle period of the long decode.
+        torch.testing.assert_close(m.play(source, frame_times(L, offset=L), "continue"), out[:, L:2 * L],
+                                   atol=1e-5, rtol=0)
+
+
+def test_continue_gives_a_frame_whatever_window_it_is_decoded_in():
+    m = tiny_model()
+    z = latent_from_phases(m.encode(torch.randn(2, 30, 257), torch.tensor([0, 3]), torch.tensor([29, 20])))
+    source = m.periodic_source(z, torch.tensor([13.0, 17.5]), start=torch.tensor([0.0, 4.0]))
+    with torch.no_grad():
+        long = m.play(source, frame_times(40, step=0.5, offset=-3.0), "continue")  # (2, 40, D)
+        for n in (0, 7, 39):  # the first, a middle and the last frame, each alone
+            one = m.play(source, frame_times(1, offset=-3.0 + 0.5 * n), "continue", step=0.5)
+            torch.testing.assert_close(one[:, 0], long[:, n], atol=1e-5, rtol=0)
+        # Replicate padding does touch the edges: it is a different (clip-like) decode there.
+        edge = m.play(source, frame_times(40, step=0.5, offset=-3.0), "replicate")
+        assert not torch.allclose(edge[:, 0], long[:, 0], atol=1e-4)
+        torch.testing.assert_close(edge[:, 20], long[:, 20], atol=1e-5, rtol=0)
+    with pytest.raises(ConfigError, match="edges"):
+        m.play(source, frame_times(4), "reflect")
 
 
 def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
@@ -155,7 +179,7 @@ def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
         training.model.eval()
         with torch.no_grad():
             pred = training.model(x, t_s, t_e, lengths)
-            return float(reconstruction_loss(training.model, pred, x, mask, tiny_dataset.layout)["loss"])
+            return float(reconstruction_loss(training.model, pred, x, mask, tiny_dataset.layout, cfg)["loss"])
 
     before = loss_now()
     training.cfg = dataclasses.replace(cfg, context=1000)
@@ -166,8 +190,7 @@ def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
 #: Every field off its default (asserted below), so that a field the checkpoint drops shows.
 OFF_DEFAULT = AutoencoderConfig(num_phases=6, max_frequency=4, use_cos=False, phase_model="deepphase",
                                 segment_frames=12, input_channels=3, encoder_width=24, encoder_layers=3,
-                                decoder_width=12, decoder_layers=3, kernel_size=3, fk_weight=5.0,
-                                velocity_weight=10.0, trajectory_weight=2.0)
+                                decoder_width=12, decoder_layers=3, kernel_size=3)
 
 
 @pytest.mark.parametrize("name", [*sorted(CONFIGS), "off-default"])
@@ -176,10 +199,9 @@ def test_checkpoint_round_trip(tmp_path, tiny_dataset, name):
     if name == "off-default":
         default = AutoencoderConfig()
         assert all(getattr(config, f.name) != getattr(default, f.name) for f in dataclasses.fields(config))
-    # Copies: the model's mean/std buffers share memory with float32 arrays passed in, and they are
-    # overwritten below (the session's dataset statistics must stay as they are).
     norm = tiny_dataset.normalizer
-    m = PhaseAutoencoder(config, np.array(norm.mean), np.array(norm.std), tiny_dataset.skeleton)
+    mean_before = np.array(norm.mean)
+    m = PhaseAutoencoder(config, norm.mean, norm.std, tiny_dataset.skeleton)
     g = torch.Generator().manual_seed(0)
     with torch.no_grad():  # every weight and the statistics random: a load that skips or rounds one shows
         for k, t in m.state_dict().items():
@@ -187,6 +209,7 @@ def test_checkpoint_round_trip(tmp_path, tiny_dataset, name):
                 r = torch.randn(t.shape, generator=g, dtype=torch.float64).to(t.dtype)
                 t.copy_(r.abs() + 0.5 if k == "std" else r)
     m.eval()
+    np.testing.assert_array_equal(norm.mean, mean_before)  # the model's buffers are its own copies
     x = torch.from_numpy(np.array(tiny_dataset.clips("train")[0].features[None]))
     args = (x, torch.tensor([2]), torch.tensor([x.shape[1] - 3]), torch.tensor([x.shape[1]]))
     m.save(str(tmp_path / "ae"), card="# card\n")
@@ -229,7 +252,6 @@ def test_cli_train_autoencoder_and_resume(tiny_cache, tmp_path, capsys):
 
 def test_root_trajectory_matches_feature_decoding(tiny_dataset):
     from core.features import decode
-    from core.train.autoencoder import root_trajectory
 
     clip = tiny_dataset.clips("train")[0]
     f = torch.from_numpy(np.array(clip.features[None], np.float32)).double()
@@ -237,18 +259,20 @@ def test_root_trajectory_matches_feature_decoding(tiny_dataset):
     m = decode(clip.features, tiny_dataset.skeleton, tiny_dataset.fps)
     np.testing.assert_allclose(xz[0].numpy(), m.root_positions[:, [0, 2]], atol=1e-4)
     # The term is 0 on a perfect reconstruction and counts when switched on.
-    model = PhaseAutoencoder(dataclasses.replace(TINY, trajectory_weight=1.0), np.zeros(257), np.ones(257))
+    model = PhaseAutoencoder(TINY, np.zeros(257), np.ones(257))
+    weights = dataclasses.replace(TRAIN_CONFIGS["tiny"], trajectory_weight=1.0)
     x = f.float()
     mask = torch.ones(1, x.shape[1], dtype=torch.bool)
-    assert float(reconstruction_loss(model, x, x, mask, tiny_dataset.layout)["trajectory"]) == 0.0
+    assert float(reconstruction_loss(model, x, x, mask, tiny_dataset.layout, weights)["trajectory"]) == 0.0
     bent = x.clone()
     bent[..., tiny_dataset.layout.slices["yaw_velocity"]] += 0.01
-    assert float(reconstruction_loss(model, bent, x, mask, tiny_dataset.layout)["trajectory"]) > 0.0
+    assert float(reconstruction_loss(model, bent, x, mask, tiny_dataset.layout, weights)["trajectory"]) > 0.0
+    off = reconstruction_loss(model, bent, x, mask, tiny_dataset.layout, TRAIN_CONFIGS["tiny"])
+    assert "trajectory" not in off  # the shipped default: off
 
 
 def test_period_travel_is_where_feature_decoding_ends_up(tiny_dataset):
     from core.features import decode
-    from core.train.autoencoder import period_travel
 
     clip = tiny_dataset.clips("train")[0]
     f = torch.from_numpy(np.array(clip.features[None], np.float64))
@@ -270,8 +294,8 @@ def test_decoder_only_training_keeps_the_encoder(tiny_dataset, tmp_path):
     base.model.save(str(tmp_path / "base"), card="# x\n\n- Command: `python -m core train autoencoder --x`\n",
                     extra={"training": {"seconds": 60.0}})
     cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=6, lr=1e-2, init_from=str(tmp_path / "base"),
-                              train_parts="decoder")
-    tuned = AutoencoderTraining(tiny_dataset, dataclasses.replace(TINY, trajectory_weight=1.0), cfg)
+                              train_parts="decoder", trajectory_weight=1.0)
+    tuned = AutoencoderTraining(tiny_dataset, TINY, cfg)
     start = {k: v.clone() for k, v in tuned.model.state_dict().items()}
     for k, v in base.model.state_dict().items():  # it starts from the checkpoint
         torch.testing.assert_close(start[k], v)

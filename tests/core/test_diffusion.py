@@ -1,6 +1,7 @@
-"""The phase diffusion: latent form, schedules, samplers, guidance, training, checkpoint."""
+"""The phase diffusion: latent form, schedules, the process (samplers, guidance, loss), training, checkpoint."""
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -9,15 +10,14 @@ import torch
 
 from core.autoencoder import CONFIGS as AE_CONFIGS
 from core.autoencoder import PhaseAutoencoder
-from core.diffusion import (CONFIGS, PhaseDiffusion, check_compatible, latent_from_phases,
-                            latent_signal, phases_from_latent)
+from core.denoiser import CONFIGS, DiffusionConfig, PhaseDenoiser, check_compatible
+from core.diffusion import DiffusionProcess
 from core.errors import CheckpointError, ConfigError
+from core.phase import frame_times, frequency_set, latent_from_phases, periodic_signal, phases_from_latent
 from core.schedule import NoiseSchedule
-from core.phase import frequency_set, periodic_signal
 from core.train.diffusion import TRAIN_CONFIGS, DiffusionTraining, latent_statistics
 
-TINY = dataclasses.replace(CONFIGS["tiny"], feature_dim=257, text_encoder="test-bow", text_dim=16)
-TINY_BOW = dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16)
+TINY = dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16)
 
 
 @pytest.fixture(scope="module")
@@ -30,13 +30,25 @@ def tiny_ae(tiny_dataset):
 
 def tiny_model(**kw):
     torch.manual_seed(0)
-    return PhaseDiffusion(dataclasses.replace(TINY, **kw)).eval()
+    return PhaseDenoiser(dataclasses.replace(TINY, **kw)).eval()
 
 
 def conditions(B, cfg=TINY, seed=0):
     g = torch.Generator().manual_seed(seed)
     return (torch.randn(B, cfg.text_dim, generator=g), torch.randn(B, cfg.feature_dim, generator=g),
             torch.rand(B, generator=g) + 0.5)
+
+
+def sample(model, text, cycle, pose=None, scale=1.0, steps=None, sampler="ddim", seed=0, noise=None,
+           pose_weight=1.0, progress=None):
+    """Unstandardised latents ``(B, 3, M)`` sampled from ``model`` by its process."""
+    process = DiffusionProcess.from_config(model.config)
+    g = torch.Generator().manual_seed(seed)
+    if noise is None:
+        noise = torch.randn(text.shape[0], 3, model.config.num_phases, generator=g)
+    z = process.sample(model.sampling_net, noise, text, cycle, pose, scale, steps or model.config.sample_steps,
+                       sampler, g, pose_weight, progress)
+    return model.unstandardize(z)
 
 
 def test_latent_round_trip_and_signal_match_eq2():
@@ -48,12 +60,15 @@ def test_latent_round_trip_and_signal_match_eq2():
     torch.testing.assert_close(back["o"], X["o"])
     dp = (back["p"] - X["p"]) % 1.0  # the same angle: p is defined modulo 1
     assert torch.all((dp < 1e-5) | (dp > 1 - 1e-5))
+    # Eq. 2 as written, a sin(2π(f k + p)) + o and a cos(...) + o, computed here in float64.
     F = frequency_set(6, 8)
-    k = torch.linspace(0, 2.5, 37)[None].expand(3, -1)
-    want = periodic_signal(X["a"], X["p"], X["o"], F, k, cos=True)
-    torch.testing.assert_close(latent_signal(latent_from_phases(X), F, k, cos=True), want, atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(latent_signal(latent_from_phases(X), F, k, cos=False), want[:, :8],
-                               atol=1e-5, rtol=1e-5)
+    k = torch.linspace(0, 2.5, 37, dtype=torch.float64)[None].expand(3, -1)
+    angle = 2 * math.pi * (F.double()[None, :, None] * k[:, None, :] + X["p"].double()[:, :, None])
+    a, o = X["a"].double()[:, :, None], X["o"].double()[:, :, None]
+    want = torch.cat([a * torch.sin(angle) + o, a * torch.cos(angle) + o], 1).float()
+    z = latent_from_phases(X)
+    torch.testing.assert_close(periodic_signal(z, F, k, cos=True), want, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(periodic_signal(z, F, k, cos=False), want[:, :8], atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("name", ["cosine", "linear"])
@@ -92,62 +107,79 @@ def test_ddim_step_with_the_true_x0_lands_on_the_same_noise_path():
     assert abs(float(draws.var(0).mean()) - beta_tilde) < 0.2 * beta_tilde
 
 
-class ConstantNet(torch.nn.Module):
-    """A dummy denoiser: predicts ``target`` with text, ``-target`` without."""
+class OnPathNet(torch.nn.Module):
+    """A dummy denoiser that reads its input: it predicts the ``X̂^0`` whose implied noise is ``eps``,
+    ``(zn - √(1 - ᾱ_n) eps) / √ᾱ_n`` (and ``-X̂^0`` without text).  Started on the noise path of
+    ``x0`` and ``eps``, a correct DDIM loop stays on it and ends at ``x0`` exactly; a step that
+    feeds the wrong ``X^n`` or step index to the network, or combines the estimates wrongly, does not."""
 
-    def __init__(self, target):
+    def __init__(self, schedule, eps, config):
         super().__init__()
-        self.target = target
+        self.schedule, self.eps, self.config = schedule, eps, config
+        self.seen = []
 
     def forward(self, zn, n, text, text_mask, pose, pose_mask, cycle):
-        sign = torch.where(text_mask, 1.0, -1.0)[:, None, None]
-        return self.target.expand_as(zn) * sign
+        self.seen.append(int(n[0]))
+        ab = self.schedule.alpha_bar[n.long()].float()[:, None, None]
+        eps = self.eps.repeat(zn.shape[0] // self.eps.shape[0], 1, 1)  # every guidance branch in one batch
+        x0 = (zn - (1 - ab).sqrt() * eps) / ab.sqrt()
+        return x0 * torch.where(text_mask, 1.0, -1.0)[:, None, None]
 
 
-def test_sampler_with_a_dummy_denoiser_and_seeds():
-    model = tiny_model()
-    target = torch.randn(1, 3, TINY.num_phases)
-    model.denoiser = ConstantNet(target)
+def test_ddim_loop_with_a_denoiser_that_reads_its_input_lands_on_x0():
+    process = DiffusionProcess(NoiseSchedule("cosine", 50))
+    g = torch.Generator().manual_seed(3)
+    x0, eps = torch.randn(2, 3, 8, generator=g), torch.randn(2, 3, 8, generator=g)
+    net = OnPathNet(process.schedule, eps, TINY)
+    steps = process.schedule.timesteps(7)
+    start = process.q_sample(x0, torch.full((2,), steps[0]), eps)
     text, pose, cycle = conditions(2)
-    for sampler in ("ddim", "ddpm"):
-        z = model.sample(text, cycle, guidance=1.0, sampler=sampler, generator=torch.Generator().manual_seed(3))
-        torch.testing.assert_close(z, model.unstandardize(target.expand(2, -1, -1)))
-    # guidance s mixes T(j, ∅) + s (T(j, c) - T(j, ∅)): here -t + s (t + t) = (2s - 1) t
-    z = model.sample(text, cycle, guidance=2.5, steps=3, generator=torch.Generator().manual_seed(3))
-    torch.testing.assert_close(z, model.unstandardize(4.0 * target.expand(2, -1, -1)))
+    trace = list(process.sample_progressive(net, start, text, cycle, None, 1.0, 7))
+    assert [(s.done, s.total) for s in trace] == [(i, 7) for i in range(1, 8)]
+    assert net.seen == steps  # every step asked at its own index, from N - 1 down
+    for s, prev in zip(trace[:-1], steps[1:]):  # each intermediate X^prev is on the path
+        torch.testing.assert_close(s.z, process.q_sample(x0, torch.full((2,), prev), eps), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(trace[-1].z, x0, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(process.sample(net, start, text, cycle, None, 1.0, 7), trace[-1].z, atol=0, rtol=0)
+    # Guidance s: T(j, ∅) + s (T(j, c) - T(j, ∅)) = -x0 + s (2 x0) = (2s - 1) x0 (one step, from index 0).
+    assert process.schedule.timesteps(1) == [0]
+    start = process.q_sample(x0, torch.zeros(2, dtype=torch.long), eps)
+    guided = process.sample(net, start, text, cycle, None, 2.5, 1)
+    torch.testing.assert_close(guided, 4.0 * x0, atol=1e-4, rtol=1e-4)
 
 
 def test_same_seed_same_latent_and_real_denoiser_shapes():
     model = tiny_model()
     text, pose, cycle = conditions(3)
-    runs = [model.sample(text, cycle, pose=pose, sampler=s, steps=4, generator=torch.Generator().manual_seed(7))
+    runs = [sample(model, text, cycle, pose=pose, sampler=s, steps=4, seed=7)
             for s in ("ddim", "ddim", "ddpm", "ddpm")]
     assert runs[0].shape == (3, 3, TINY.num_phases)
     torch.testing.assert_close(runs[0], runs[1], atol=0, rtol=0)
     torch.testing.assert_close(runs[2], runs[3], atol=0, rtol=0)
-    other = model.sample(text, cycle, pose=pose, steps=4, generator=torch.Generator().manual_seed(8))
+    assert not torch.allclose(runs[0], runs[2])  # DDPM adds fresh noise on the way
+    other = sample(model, text, cycle, pose=pose, steps=4, seed=8)
     assert not torch.allclose(other, runs[0])
     calls = []
-    model.sample(text, cycle, steps=4, progress=lambda i, n: calls.append((i, n)))
+    sample(model, text, cycle, steps=4, progress=lambda i, n: calls.append((i, n)))
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     with pytest.raises(ConfigError, match="sampler"):
-        model.sample(text, cycle, sampler="euler")
+        sample(model, text, cycle, sampler="euler")
 
 
 def denoiser_inputs():
-    """A tiny model, its denoiser and one batch of two: ``model, net, zn, n, text, pose, on, cycle``."""
+    """The tiny model's process, its denoiser and one batch of two: ``process, net, zn, n, text, pose, on, cycle``."""
     model = tiny_model()
     text, pose, cycle = conditions(2)
-    return model, model.denoiser, torch.randn(2, 3, TINY.num_phases), torch.tensor([5, 30]), text, pose, \
-        torch.ones(2, dtype=torch.bool), cycle
+    zn, n, on = torch.randn(2, 3, TINY.num_phases), torch.tensor([5, 30]), torch.ones(2, dtype=torch.bool)
+    return DiffusionProcess.from_config(model.config), model.denoiser, zn, n, text, pose, on, cycle
 
 
 def test_guidance_scale_one_is_the_conditional_prediction():
-    model, net, zn, n, text, pose, on, cycle = denoiser_inputs()
+    process, net, zn, n, text, pose, on, cycle = denoiser_inputs()
     cond = net(zn, n, text, on, pose, on, cycle)
-    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0), cond)
+    torch.testing.assert_close(process.guided(net, zn, n, text, pose, on, cycle, 1.0), cond)
     uncond = net(zn, n, text, ~on, pose, on, cycle)
-    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 3.0), uncond + 3.0 * (cond - uncond),
+    torch.testing.assert_close(process.guided(net, zn, n, text, pose, on, cycle, 3.0), uncond + 3.0 * (cond - uncond),
                                atol=1e-5, rtol=1e-5)
     # A dropped condition ignores its input.
     other_text = torch.randn_like(text)
@@ -156,25 +188,26 @@ def test_guidance_scale_one_is_the_conditional_prediction():
 
 
 def test_pose_weight_mixes_the_pose_free_prediction_into_every_branch():
-    model, net, zn, n, text, pose, on, cycle = denoiser_inputs()
+    process, net, zn, n, text, pose, on, cycle = denoiser_inputs()
     c_p, c_0 = net(zn, n, text, on, pose, on, cycle), net(zn, n, text, on, pose, ~on, cycle)
     u_p, u_0 = net(zn, n, text, ~on, pose, on, cycle), net(zn, n, text, ~on, pose, ~on, cycle)
     close = dict(atol=1e-5, rtol=1e-5)
-    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0, 0.0), c_0, **close)
-    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 1.0, 0.25), 0.25 * c_p + 0.75 * c_0,
+    torch.testing.assert_close(process.guided(net, zn, n, text, pose, on, cycle, 1.0, 0.0), c_0, **close)
+    torch.testing.assert_close(process.guided(net, zn, n, text, pose, on, cycle, 1.0, 0.25), 0.25 * c_p + 0.75 * c_0,
                                **close)
     cond, uncond = 0.5 * c_p + 0.5 * c_0, 0.5 * u_p + 0.5 * u_0
-    torch.testing.assert_close(model.guided(net, zn, n, text, pose, on, cycle, 2.0, 0.5),
+    torch.testing.assert_close(process.guided(net, zn, n, text, pose, on, cycle, 2.0, 0.5),
                                uncond + 2.0 * (cond - uncond), **close)
     # Weight 1, or no pose to weigh, is the plain guided prediction.
-    torch.testing.assert_close(model.guided(net, zn, n, text, pose, ~on, cycle, 2.0, 0.5),
-                               model.guided(net, zn, n, text, pose, ~on, cycle, 2.0), **close)
+    torch.testing.assert_close(process.guided(net, zn, n, text, pose, ~on, cycle, 2.0, 0.5),
+                               process.guided(net, zn, n, text, pose, ~on, cycle, 2.0), **close)
     noise = torch.randn(2, 3, TINY.num_phases)
-    a = model.sample(text, cycle, pose=pose, steps=3, noise=noise, pose_weight=0.0)
-    b = model.sample(text, cycle, steps=3, noise=noise)
+    denoiser = tiny_model()
+    a = sample(denoiser, text, cycle, pose=pose, scale=2.0, steps=3, noise=noise, pose_weight=0.0)
+    b = sample(denoiser, text, cycle, scale=2.0, steps=3, noise=noise)
     torch.testing.assert_close(a, b, **close)
     with pytest.raises(ConfigError, match="pose_weight"):
-        model.sample(text, cycle, pose=pose, steps=3, pose_weight=1.5)
+        sample(denoiser, text, cycle, pose=pose, steps=3, pose_weight=1.5)
 
 
 def test_config_checks():
@@ -182,6 +215,8 @@ def test_config_checks():
         dataclasses.replace(TINY, phases_per_token=3)
     with pytest.raises(ConfigError, match="schedule"):
         dataclasses.replace(TINY, schedule="sigmoid")
+    with pytest.raises(ConfigError, match="guidance"):
+        dataclasses.replace(TINY, guidance=float("nan"))
 
 
 def test_latent_statistics_floor_unused_phases():
@@ -192,9 +227,9 @@ def test_latent_statistics_floor_unused_phases():
     torch.testing.assert_close(mean[:, 0], torch.full((3,), 0.5))
 
 
-def test_training_overfits_and_checkpoint_round_trips(tiny_dataset, tiny_ae, tmp_path):
+def test_training_overfits(tiny_dataset, tiny_ae):
     cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=80, lr=3e-3, ema_decay=0.0, val_every=80)
-    training = DiffusionTraining(tiny_dataset, TINY_BOW, cfg, autoencoder=tiny_ae)
+    training = DiffusionTraining(tiny_dataset, TINY, cfg, autoencoder=tiny_ae)
     assert training.mcfg.feature_dim == 257 and training.train_table.latent.shape[1:] == (3, 8)
     # Each train clip offers its top-W segments, each with the pose at its own t_s.
     assert len(training.train_table) > len(training.train_table.clips)
@@ -206,23 +241,88 @@ def test_training_overfits_and_checkpoint_round_trips(tiny_dataset, tiny_ae, tmp
     end = training.validate()
     assert end["val_latent"] < 0.7 * start["val_latent"] and end["val_cycle"] < start["val_cycle"]
     assert set(start) >= {"val_loss", "val_latent", "val_motion", "val_travel", "val_cycle"}
-    training.model.meta = {}
-    training.model.save(str(tmp_path / "diff"), card="# card\n", extra={"autoencoder_sha256": "abc"})
-    back = PhaseDiffusion.load(str(tmp_path / "diff"))
-    text, pose, cycle = conditions(2, training.mcfg)
-    a = training.model.sample(text, cycle, pose=pose, steps=3, generator=torch.Generator().manual_seed(0))
-    b = back.sample(text, cycle, pose=pose, steps=3, generator=torch.Generator().manual_seed(0))
-    torch.testing.assert_close(a, b, atol=0, rtol=0)
-    torch.testing.assert_close(back.predict_cycle(text), training.model.predict_cycle(text))
+
+
+def random_denoiser(config: DiffusionConfig, seed: int = 0) -> PhaseDenoiser:
+    """A denoiser of ``config`` with random weights, latent statistics and cycle head."""
+    torch.manual_seed(seed)
+    M = config.num_phases
+    model = PhaseDenoiser(config, torch.randn(3, M), torch.rand(3, M) + 0.5).eval()
+    with torch.no_grad():
+        for p in model.parameters():  # the nulls and positions start at zero; make every weight count
+            p.add_(0.01 * torch.randn_like(p))
+    return model
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_checkpoint_round_trip_of_every_named_config(name, tmp_path):
+    config = CONFIGS[name]
+    model = random_denoiser(config)
+    model.save(str(tmp_path / name), card="# card\n", extra={"autoencoder_sha256": "abc"})
+    back = PhaseDenoiser.load(str(tmp_path / name))
+    assert back.config == config and back.meta["autoencoder_sha256"] == "abc"
+    want, got = model.state_dict(), back.state_dict()
+    assert set(got) == set(want) and all(torch.equal(got[k], want[k]) for k in want)
+    text, pose, cycle = conditions(2, config)
+    zn, n = torch.randn(2, 3, config.num_phases), torch.tensor([3, 17])
+    on = torch.ones(2, dtype=torch.bool)
+    with torch.no_grad():
+        torch.testing.assert_close(back.denoiser(zn, n, text, on, pose, on, cycle),
+                                   model.denoiser(zn, n, text, on, pose, on, cycle), atol=0, rtol=0)
+    torch.testing.assert_close(back.predict_cycle(text), model.predict_cycle(text), atol=0, rtol=0)
+    a = sample(model, text, cycle, pose=pose, scale=2.0, steps=2)
+    torch.testing.assert_close(sample(back, text, cycle, pose=pose, scale=2.0, steps=2), a, atol=0, rtol=0)
+    with open(tmp_path / name / "config.json") as fh:
+        saved = json.load(fh)["config"]
+    assert not set(saved) & set(DiffusionConfig.TRAINING_FIELDS)  # training settings stay out
+
+
+def test_compatibility_with_the_autoencoder(tmp_path, tiny_ae):
+    model = tiny_model()
+    model.save(str(tmp_path / "diff"), extra={"autoencoder_sha256": "abc"})
+    back = PhaseDenoiser.load(str(tmp_path / "diff"))
     tiny_ae.meta = {"weights_sha256": "def"}
     with pytest.raises(CheckpointError, match="another autoencoder"):
         check_compatible(back, tiny_ae)
     tiny_ae.meta = {"weights_sha256": "abc"}
     check_compatible(back, tiny_ae)
+    with pytest.raises(CheckpointError, match="predicts 16 phases"):
+        check_compatible(tiny_model(num_phases=16), tiny_ae)
+
+
+def test_old_checkpoints_with_training_fields_still_load(tmp_path):
+    model = tiny_model()
+    model.save(str(tmp_path / "m"))
+    path = tmp_path / "m" / "config.json"
+    meta = json.loads(path.read_text())
+    meta["config"].update({"text_drop": 0.1, "pose_drop": 0.25, "motion_weight": 1.0, "travel_weight": 1.0})
+    path.write_text(json.dumps(meta))
+    assert PhaseDenoiser.load(str(tmp_path / "m")).config == model.config
+    meta["config"]["sharpness"] = 2.0  # but a field nobody knows is an error
+    path.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="sharpness"):
+        PhaseDenoiser.load(str(tmp_path / "m"))
+
+
+def test_shipped_configs_hold_only_architecture_and_inference_defaults():
+    from core.autoencoder import AutoencoderConfig
+    from core.checkpoint import read_config, shipped
+
+    for kind, cls in (("diffusion", DiffusionConfig), ("autoencoder", AutoencoderConfig)):
+        saved = read_config(shipped(kind), kind)["config"]
+        assert set(saved) == {f.name for f in dataclasses.fields(cls)}, kind
+
+
+def test_training_refuses_a_config_that_does_not_fit_the_autoencoder(tiny_dataset, tiny_ae):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=1)
+    with pytest.raises(ConfigError, match="feature_dim=100 but the autoencoder it trains on has 257"):
+        DiffusionTraining(tiny_dataset, dataclasses.replace(TINY, feature_dim=100), cfg, autoencoder=tiny_ae)
+    with pytest.raises(ConfigError, match="num_phases=16 but the autoencoder it trains on has 8"):
+        DiffusionTraining(tiny_dataset, dataclasses.replace(TINY, num_phases=16), cfg, autoencoder=tiny_ae)
 
 
 def test_ema_weights_are_what_is_saved(tmp_path):
-    model = PhaseDiffusion(TINY, ema_decay=0.5)
+    model = PhaseDenoiser(TINY, ema_decay=0.5)
     with torch.no_grad():
         for p in model.denoiser.parameters():
             p.add_(1.0)
@@ -231,7 +331,7 @@ def test_ema_weights_are_what_is_saved(tmp_path):
     d = next(model.denoiser.parameters())
     torch.testing.assert_close(e, d - 0.5)
     model.save(str(tmp_path / "m"))
-    back = PhaseDiffusion.load(str(tmp_path / "m"))
+    back = PhaseDenoiser.load(str(tmp_path / "m"))
     torch.testing.assert_close(next(back.denoiser.parameters()), e)
     assert back.ema is None
 
@@ -240,10 +340,10 @@ def test_corrupt_checkpoints_are_refused(tmp_path):
     model = tiny_model()
     model.save(str(tmp_path / "m"))
     with pytest.raises(CheckpointError, match="does not exist"):
-        PhaseDiffusion.load(str(tmp_path / "missing"))
+        PhaseDenoiser.load(str(tmp_path / "missing"))
     (tmp_path / "m" / "model.safetensors").write_bytes(b"not a safetensors file")
     with pytest.raises(CheckpointError, match="corrupt"):
-        PhaseDiffusion.load(str(tmp_path / "m"))
+        PhaseDenoiser.load(str(tmp_path / "m"))
     model.save(str(tmp_path / "ae"))
     with pytest.raises(CheckpointError, match="not 'autoencoder'"):
         PhaseAutoencoder.load(str(tmp_path / "ae"))
@@ -254,13 +354,13 @@ def test_cli_train_diffusion_and_resume(tiny_cache, tiny_ae, tmp_path, capsys):
 
     tiny_ae.save(str(tmp_path / "ae"))
     out, work = tmp_path / "diff", tmp_path / "work"
-    args = ["train", "diffusion", "--config", "tiny", "--set", "steps=4", "--set", "val_every=2",
-            "--set", "text_encoder=test-bow", "--set", "text_dim=16", "--autoencoder", str(tmp_path / "ae"),
+    args = ["train", "diffusion", "--config", "tiny", "--set", "train.steps=4", "--set", "val_every=2",
+            "--set", "model.text_encoder=test-bow", "--set", "text_dim=16", "--autoencoder", str(tmp_path / "ae"),
             "--dataset", tiny_cache, "--out", str(out), "--work", str(work)]
     assert cli_main(args) == 0
     card = (out / "README.md").read_text()
     assert "non-commercial" in card and "--config tiny" in card and "train segments" in card
-    model = PhaseDiffusion.load(str(out))
+    model = PhaseDenoiser.load(str(out))
     assert model.meta["training"]["best"]["step"] in (2, 4) and model.config.feature_dim == 257
     assert model.meta["training"]["ema_used"] in (True, False)  # the better of EMA and raw weights ships
     ae = PhaseAutoencoder.load(str(tmp_path / "ae"))
@@ -274,23 +374,25 @@ def test_cli_train_diffusion_and_resume(tiny_cache, tiny_ae, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
-def test_set_default_guidance_rewrites_only_the_config(tmp_path):
-    from core.diffusion import set_default_guidance
+def test_update_config_rewrites_only_the_config(tmp_path):
+    from core.checkpoint import update_config
 
     model = tiny_model()
     model.save(str(tmp_path / "m"))
     weights = (tmp_path / "m" / "model.safetensors").read_bytes()
-    set_default_guidance(str(tmp_path / "m"), 3.5, {"split": "val"})
-    back = PhaseDiffusion.load(str(tmp_path / "m"))
+    update_config(str(tmp_path / "m"), "diffusion", {"config.guidance": 3.5, "guidance_selection": {"split": "val"}})
+    back = PhaseDenoiser.load(str(tmp_path / "m"))
     assert back.config.guidance == 3.5 and back.meta["guidance_selection"] == {"split": "val"}
     assert (tmp_path / "m" / "model.safetensors").read_bytes() == weights
+    assert sorted(p.name for p in (tmp_path / "m").iterdir()) == ["config.json", "model.safetensors"]
     with pytest.raises(CheckpointError):
-        set_default_guidance(str(tmp_path / "nothing"), 2.0)
+        update_config(str(tmp_path / "nothing"), "diffusion", {"config.guidance": 2.0})
+    with pytest.raises(CheckpointError, match="not 'autoencoder'"):
+        update_config(str(tmp_path / "m"), "autoencoder", {"config.guidance": 2.0})
 
 
 def test_decoded_travel_is_one_period_of_the_repeated_motion(tiny_dataset, tiny_ae):
-    from core.train.autoencoder import period_travel
-    from core.train.diffusion import decoded_travel
+    from core.train.losses import decoded_travel, period_travel
 
     torch.manual_seed(1)
     z = torch.randn(2, 3, tiny_ae.config.num_phases)
@@ -298,19 +400,16 @@ def test_decoded_travel_is_one_period_of_the_repeated_motion(tiny_dataset, tiny_
     got = decoded_travel(tiny_ae, z, L, tiny_dataset.layout)
     for i in range(2):  # the middle period of three, far from the decoder's ends, starts at its own heading
         n = int(L[i])
-        k = (torch.arange(3 * n, dtype=torch.float64) / n)[None]
-        feats = tiny_ae.decode(latent_signal(z[i:i + 1], tiny_ae.F, k, tiny_ae.config.use_cos))
+        feats = tiny_ae.play(tiny_ae.periodic_source(z[i:i + 1], float(n)), frame_times(3 * n), "replicate")
         want = period_travel(feats[:, n:2 * n], torch.tensor([n]), tiny_dataset.layout)[0]
         torch.testing.assert_close(got[i], want, atol=1e-4, rtol=1e-4)
 
 
 def test_travel_term_targets_the_real_period_and_switches_off(tiny_dataset, tiny_ae):
-    from core.train.diffusion import real_travel
-
-    training = DiffusionTraining(tiny_dataset, TINY_BOW, dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=1),
+    training = DiffusionTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=1),
                                  autoencoder=tiny_ae)
     table = training.val_table
-    travel = real_travel(table, tiny_dataset.layout)
+    travel = table.travel
     r = 0
     f = table.clips[table.clip[r]].features
     a, b = int(table.t_s[r]), int(table.t_e[r])
@@ -320,6 +419,5 @@ def test_travel_term_targets_the_real_period_and_switches_off(tiny_dataset, tiny
     with torch.no_grad():
         parts = training.losses(training.model.denoiser, batch, table, len(table))
     assert float(parts["travel"]) > 0
-    off = dataclasses.replace(training.mcfg, travel_weight=0.0)
-    training.mcfg = off
+    training.cfg = dataclasses.replace(training.cfg, travel_weight=0.0)
     assert "travel" not in training.losses(training.model.denoiser, batch, table, len(table))

@@ -8,7 +8,7 @@ import torch
 
 from core.autoencoder import CONFIGS as AE_CONFIGS
 from core.autoencoder import PhaseAutoencoder
-from core.diffusion import CONFIGS, PhaseDiffusion
+from core.denoiser import CONFIGS, PhaseDenoiser
 from core.errors import CheckpointError, ConfigError, PromptError
 from core.generator import PhaseGenerator
 
@@ -58,4 +58,4 @@ def test_bad_input(generator):
 def test_mismatched_models_are_refused(tiny_dataset):
     ae = PhaseAutoencoder(dataclasses.replace(AE_CONFIGS["tiny"], num_phases=12), np.zeros(257), np.ones(257))
     with pytest.raises(CheckpointError, match="12"):
-        PhaseGenerator(PhaseDiffusion(TINY), ae)
+        PhaseGenerator(PhaseDenoiser(TINY), ae)

@@ -7,7 +7,7 @@ import torch
 
 from core.errors import PromptError, SynthesisError
 from core.features import layout_for
-from core.synthesis import SWITCH_POSE_WEIGHT, Segment, Synthesis, density, generate
+from core.synthesis import SWITCH_POSE_WEIGHT, Segment, Synthesis, SynthesisOptions, density, generate
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +65,7 @@ def check_chained(gen, result, calls, start=None, past=24):
 @pytest.mark.parametrize("seconds, fps, frames", [(1 / 30, 30, 1), (2.5, 24, 60), (2.5, 29.97, 75),
                                                   (1.37, 60, 82), (3.0, 25, 75), (2.0, 20, 40)])
 def test_frame_counts(gen, seconds, fps, frames):
-    r = generate([("a person walks forward", seconds)], fps=fps, generator=gen)
+    r = generate([("a person walks forward", seconds)], SynthesisOptions(fps=fps), gen)
     assert r.motion.num_frames == frames and r.features.shape == (frames, 257) and r.motion.fps == fps
     assert np.isfinite(r.motion.positions()).all()
 
@@ -79,8 +79,8 @@ def test_density():
 def test_phase_interpolation_interleaves_base_rate_decodes(gen):
     """At 60 fps every third frame is the 20 fps frame: the dense signal sets are decoded at base rate."""
     seg = [Segment("a person jogs", 2.0, cycle=0.7)]
-    base = generate(seg, fps=20, seed=4, generator=gen)
-    up = generate(seg, fps=60, seed=4, generator=gen)
+    base = generate(seg, SynthesisOptions(fps=20, seed=4), gen)
+    up = generate(seg, SynthesisOptions(fps=60, seed=4), gen)
     np.testing.assert_allclose(rotations(up)[::3], rotations(base), atol=1e-5)
     # The root covers the same ground at either rate (up to the integration step: under 1 cm in 2 m).
     np.testing.assert_allclose(up.motion.root_positions[::3][:, [0, 2]], base.motion.root_positions[:, [0, 2]],
@@ -88,15 +88,15 @@ def test_phase_interpolation_interleaves_base_rate_decodes(gen):
 
 
 def test_repetition_lengths_not_divisible_by_the_cycle(gen):
-    r = generate([Segment("a person walks forward", 3.3, cycle=0.7)], fps=20, seed=1, generator=gen)
+    r = generate([Segment("a person walks forward", 3.3, cycle=0.7)], SynthesisOptions(fps=20, seed=1), gen)
     rot = rotations(r)
     np.testing.assert_allclose(rot[:36], rot[14:50], atol=1e-5)  # 14 frames a period, k running past 1
     assert r.segments[0]["periods"] == pytest.approx(3.3 / 0.7) and r.segments[0]["pieces"] == 1
 
 
 def test_loop_seam_is_an_ordinary_frame_step(gen):
-    one = generate([Segment("a person waves", 3.0, loop=True, cycle=1.1)], fps=30, seed=2, generator=gen)
-    two = generate([Segment("a person waves", 6.0, loop=True, cycle=1.0)], fps=30, seed=2, generator=gen)
+    one = generate([Segment("a person waves", 3.0, loop=True, cycle=1.1)], SynthesisOptions(fps=30, seed=2), gen)
+    two = generate([Segment("a person waves", 6.0, loop=True, cycle=1.0)], SynthesisOptions(fps=30, seed=2), gen)
     assert one.segments[0]["cycle_s"] == pytest.approx(1.0)  # snapped so 3 periods fill the loop
     a, b = rotations(one), rotations(two)
     np.testing.assert_allclose(a, b[:90], atol=1e-5)
@@ -109,7 +109,7 @@ def test_loop_seam_is_an_ordinary_frame_step(gen):
 def test_transition_keeps_the_root_continuous(gen, monkeypatch):
     calls = spy_latents(gen, monkeypatch)
     r = generate([("a person walks forward", 2.0), ("a person waves", 2.0), ("a person jumps", 1.5)],
-                 fps=30, seed=3, generator=gen)
+                 SynthesisOptions(fps=30, seed=3), gen)
     steps = np.linalg.norm(np.diff(r.motion.root_positions, axis=0), axis=1)
     joins = [s["start_frame"] for s in r.segments[1:]]
     assert joins == [60, 120] and [s["frames"] for s in r.segments] == [60, 60, 45]
@@ -123,7 +123,7 @@ def test_transition_keeps_the_root_continuous(gen, monkeypatch):
 
 def test_generate_mode_samples_each_period(gen, monkeypatch):
     calls = spy_latents(gen, monkeypatch)
-    r = generate([Segment("a person walks forward", 2.0, mode="generate", cycle=0.6)], fps=20, generator=gen)
+    r = generate([Segment("a person walks forward", 2.0, mode="generate", cycle=0.6)], SynthesisOptions(fps=20), gen)
     assert r.segments[0]["pieces"] == 4 and r.motion.num_frames == 40
     # 12 base frames a period: three whole periods and the 4 frames left, each a new sample
     # from the pose the period before ends in.
@@ -136,16 +136,16 @@ def test_a_start_pose_conditions_the_first_piece_and_the_chain_goes_on(gen, tiny
     calls = spy_latents(gen, monkeypatch)
     start = np.array(tiny_dataset.clips("train")[0].features[5])
     r = generate([("a person walks forward", 1.0), Segment("a person waves", 1.2, mode="generate", cycle=0.5)],
-                 fps=24, seed=5, start_pose=start, generator=gen)
+                 SynthesisOptions(fps=24, seed=5, start_pose=start), gen)
     assert len(r.pieces) == 1 + 3
     check_chained(gen, r, calls, start=start)
 
 
 def test_same_seed_same_motion(gen):
     req = [("a person walks forward", 1.5), ("a person turns left", 1.0)]
-    a = generate(req, fps=24, seed=7, generator=gen)
-    b = generate(req, fps=24, seed=7, generator=gen)
-    c = generate(req, fps=24, seed=8, generator=gen)
+    a = generate(req, SynthesisOptions(fps=24, seed=7), gen)
+    b = generate(req, SynthesisOptions(fps=24, seed=7), gen)
+    c = generate(req, SynthesisOptions(fps=24, seed=8), gen)
     np.testing.assert_array_equal(a.features, b.features)
     assert not np.allclose(a.features, c.features)
 
@@ -153,15 +153,15 @@ def test_same_seed_same_motion(gen):
 def test_start_pose_conditions_the_first_piece(gen, tiny_dataset):
     clip = tiny_dataset.clips("train")[0]
     start = tiny_dataset.motion(clip)
-    r = generate([("a person walks forward", 1.0)], fps=20, seed=0, start_pose=start, generator=gen)
-    free = generate([("a person walks forward", 1.0)], fps=20, seed=0, generator=gen)
+    r = generate([("a person walks forward", 1.0)], SynthesisOptions(fps=20, seed=0, start_pose=start), gen)
+    free = generate([("a person walks forward", 1.0)], SynthesisOptions(fps=20, seed=0), gen)
     assert not np.allclose(r.features, free.features)
     with pytest.raises(SynthesisError, match="start pose"):
-        generate([("a person walks forward", 1.0)], start_pose=np.zeros(5), generator=gen)
+        generate([("a person walks forward", 1.0)], SynthesisOptions(start_pose=np.zeros(5)), gen)
 
 
 def test_progress_is_reported(gen):
-    run = Synthesis(gen, [("a person walks forward", 1.0), ("a person waves", 1.0)], fps=30)
+    run = Synthesis(gen, [("a person walks forward", 1.0), ("a person waves", 1.0)], SynthesisOptions(fps=30))
     steps = list(run.run())
     assert steps[0] == (0, 3) and steps[-1] == (3, 3) and run.result is not None
 
@@ -181,12 +181,12 @@ def test_progress_is_reported(gen):
 ])
 def test_bad_requests_fail_before_any_work(gen, segments, fps, message):
     with pytest.raises(SynthesisError, match=message):
-        Synthesis(gen, segments, fps=fps)
+        Synthesis(gen, segments, SynthesisOptions(fps=fps))
 
 
 def test_an_empty_prompt_in_a_list_is_refused(gen):
     with pytest.raises(PromptError):
-        Synthesis(gen, [("a person walks", 2), ("  ", 2)], fps=30)
+        Synthesis(gen, [("a person walks", 2), ("  ", 2)], SynthesisOptions(fps=30))
 
 
 def test_cli_generate_writes_bvh_npz_and_previews(gen, tmp_path, monkeypatch, capsys):
@@ -227,37 +227,38 @@ def test_cli_generate_writes_bvh_npz_and_previews(gen, tmp_path, monkeypatch, ca
 
 def test_join_pose_choices(gen, tiny_dataset):
     req = [("a person walks forward", 1.0), ("a person waves", 1.0)]
-    last = generate(req, fps=20, seed=1, generator=gen)
-    none = generate(req, fps=20, seed=1, generator=gen, join_pose="none")
+    last = generate(req, SynthesisOptions(fps=20, seed=1), gen)
+    none = generate(req, SynthesisOptions(fps=20, seed=1, join_pose="none"), gen)
     poses = np.concatenate([c.features[:3] for c in tiny_dataset.clips("train")[:4]])
-    rand = generate(req, fps=20, seed=1, generator=gen, join_pose=poses)
+    rand = generate(req, SynthesisOptions(fps=20, seed=1, join_pose=poses), gen)
     np.testing.assert_allclose(last.features[:5], none.features[:5], atol=1e-6)  # before the blend reaches
     assert not np.allclose(last.features[-10:], none.features[-10:])
     assert not np.allclose(rand.features[-10:], none.features[-10:])
     with pytest.raises(SynthesisError, match="join_pose"):
-        Synthesis(gen, req, join_pose="previous")
+        Synthesis(gen, req, SynthesisOptions(join_pose="previous"))
     with pytest.raises(SynthesisError, match="join poses"):
-        Synthesis(gen, req, join_pose=np.zeros((3, 4)))
+        Synthesis(gen, req, SynthesisOptions(join_pose=np.zeros((3, 4))))
 
 
 def test_switch_pose_weight_acts_only_where_the_prompt_changes(gen):
     chain = [("a person walks forward", 1.0), ("a person waves", 1.0)]
-    full = generate(chain, fps=20, seed=1, generator=gen, switch_pose_weight=1.0)
-    free = generate(chain, fps=20, seed=1, generator=gen, switch_pose_weight=0.0)
-    none = generate(chain, fps=20, seed=1, generator=gen, join_pose="none")
+    full = generate(chain, SynthesisOptions(fps=20, seed=1, switch_pose_weight=1.0), gen)
+    free = generate(chain, SynthesisOptions(fps=20, seed=1, switch_pose_weight=0.0), gen)
+    none = generate(chain, SynthesisOptions(fps=20, seed=1, join_pose="none"), gen)
     np.testing.assert_allclose(free.features, none.features, atol=1e-5)  # weight 0: the pose does not count
     assert not np.allclose(full.features[-10:], free.features[-10:])
     # Same prompt (a repeated segment, or generate mode's periods): always the full pose.
     same = [("a person walks forward", 1.0), ("  A person walks  forward", 1.0)]
-    a = generate(same, fps=20, seed=1, generator=gen, switch_pose_weight=1.0)
-    b = generate(same, fps=20, seed=1, generator=gen, switch_pose_weight=0.0)
+    a = generate(same, SynthesisOptions(fps=20, seed=1, switch_pose_weight=1.0), gen)
+    b = generate(same, SynthesisOptions(fps=20, seed=1, switch_pose_weight=0.0), gen)
     np.testing.assert_allclose(a.features, b.features, atol=0)
     periods = [Segment("a person walks forward", 2.0, "generate", cycle=0.5)]
-    np.testing.assert_allclose(generate(periods, fps=20, seed=2, generator=gen, switch_pose_weight=0.0).features,
-                               generate(periods, fps=20, seed=2, generator=gen).features, atol=0)
+    np.testing.assert_allclose(
+        generate(periods, SynthesisOptions(fps=20, seed=2, switch_pose_weight=0.0), gen).features,
+        generate(periods, SynthesisOptions(fps=20, seed=2), gen).features, atol=0)
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(SynthesisError, match="switch_pose_weight"):
-            Synthesis(gen, chain, switch_pose_weight=bad)
+            Synthesis(gen, chain, SynthesisOptions(switch_pose_weight=bad))
 
 
 def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
@@ -267,11 +268,11 @@ def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
     clip = tiny_dataset.clips("train")[1]
     path = tmp_path / "start.bvh"
     tiny_dataset.motion(clip).write_bvh(path, unit="cm")
-    r = generate([("a person walks forward", 1.0)], fps=20, seed=0, start_pose=str(path), generator=gen)
-    free = generate([("a person walks forward", 1.0)], fps=20, seed=0, generator=gen)
+    r = generate([("a person walks forward", 1.0)], SynthesisOptions(fps=20, seed=0, start_pose=str(path)), gen)
+    free = generate([("a person walks forward", 1.0)], SynthesisOptions(fps=20, seed=0), gen)
     assert not np.allclose(r.features, free.features)
     stick = Skeleton(("Hips", "Head"), (-1, 0), np.array([[0.0, 1.0, 0.0], [0.0, 0.5, 0.0]]))
     other = tmp_path / "stick.bvh"
     Motion(stick, np.tile(np.eye(3), (3, 2, 1, 1)), np.zeros((3, 3)), 30.0).write_bvh(other)
     with pytest.raises(SynthesisError, match="is not the model's"):
-        generate([("a person walks forward", 1.0)], start_pose=str(other), generator=gen)
+        generate([("a person walks forward", 1.0)], SynthesisOptions(start_pose=str(other)), gen)

@@ -1,0 +1,255 @@
+"""The networks of the phase diffusion (paper §3.3): denoiser, cycle head, their checkpoint.
+
+The diffusion runs on the autoencoder's phase parameters ``X = {a, p, o}``
+(``M`` phases), rewritten as the *latent* ``z = [a cos 2πp, a sin 2πp, o]``
+of shape ``(B, 3, M)`` (:func:`core.phase.latent_from_phases`).  The two
+forms hold the same information, but the phase ``p`` wraps around at 1
+(``p = 0.99`` and ``p = 0.01`` are neighbours) and the amplitude of a phase
+makes its ``p`` meaningless when it is near zero; Gaussian noise on ``z``
+has neither problem, and Eq. 2 is *linear* in ``z``, so the decoded motion
+loss passes gradients without an ``atan2``.  ``z`` is standardised per
+channel with statistics of the training latents.
+
+The denoiser ``T(j, c, n, X^n)`` is a transformer encoder whose tokens are
+four conditions — text embedding ``c``, start pose ``j``, diffusion step
+``n`` and cycle length — followed by the latent, ``phases_per_token`` phases
+per token (the paper's model is one token per phase, the ``paper`` config;
+the shipped CPU model groups 32 phases a token, which is what an hour of
+training on two cores buys).  It predicts ``X̂^0`` (the x0 objective of MDM).
+
+**Cycle length.**  The paper takes ``t_s, t_e`` as inference
+hyper-parameters.  Here the denoiser is conditioned on the cycle length
+(log seconds) and a small head predicts a prompt's typical cycle length from
+its text embedding, so a walk plays at walking speed unless the user asks
+for another cycle.
+
+The noise schedule, the training loss and the guided sampler are
+:mod:`core.diffusion`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import torch
+import torch.nn as nn
+
+from core.checkpoint import config_from_dict, load_checkpoint, save_checkpoint
+from core.errors import CheckpointError, ConfigError
+from core.schedule import SCHEDULES
+
+KIND = "diffusion"
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """Sizes and inference defaults of the phase diffusion (the condition dropout and loss
+    weights are :class:`core.train.diffusion.DiffusionTrainConfig`'s).
+
+    Attributes:
+        num_phases: ``M`` (must match the autoencoder).
+        feature_dim: width of a pose (the start-pose condition).
+        text_encoder, text_dim: the frozen text encoder by name and its width.
+        width, layers, heads, ff_mult, dropout: the transformer.
+        phases_per_token: phases per latent token (1: the paper's layout).
+        schedule: noise schedule, ``"cosine"`` (Nichol & Dhariwal) or ``"linear"`` (DDPM).
+        diffusion_steps: ``N``.
+        guidance: default guidance scale ``s`` (chosen on the val split).
+        sample_steps: default number of DDIM steps.
+    """
+
+    num_phases: int = 128
+    feature_dim: int = 257
+    text_encoder: str = "minilm"
+    text_dim: int = 384
+    width: int = 256
+    layers: int = 4
+    heads: int = 4
+    ff_mult: int = 4
+    dropout: float = 0.1
+    phases_per_token: int = 32
+    schedule: str = "cosine"
+    diffusion_steps: int = 1000
+    guidance: float = 2.5
+    sample_steps: int = 50
+
+    #: Fields of older checkpoints' configs that are training settings now (ignored on load).
+    TRAINING_FIELDS: ClassVar[tuple[str, ...]] = ("text_drop", "pose_drop", "motion_weight", "travel_weight")
+
+    def __post_init__(self):
+        if self.schedule not in SCHEDULES:
+            raise ConfigError(f"schedule must be one of {', '.join(SCHEDULES)}, not {self.schedule!r}")
+        if self.num_phases % self.phases_per_token:
+            raise ConfigError(f"phases_per_token={self.phases_per_token} must divide num_phases={self.num_phases}")
+        if self.width % self.heads:
+            raise ConfigError(f"heads={self.heads} must divide width={self.width}")
+        if self.diffusion_steps < 2:
+            raise ConfigError("diffusion_steps must be at least 2")
+        if not (isinstance(self.guidance, (int, float)) and math.isfinite(self.guidance) and self.guidance >= 0):
+            raise ConfigError(f"guidance must be a number of 0 or more, not {self.guidance!r}")
+
+    @property
+    def latent_tokens(self) -> int:
+        return self.num_phases // self.phases_per_token
+
+
+#: Named model configs (``tiny``: tests; ``default``: ships, trains on 2 CPU cores; ``paper``: §4).
+CONFIGS = {
+    "tiny": DiffusionConfig(num_phases=8, width=32, layers=2, heads=2, ff_mult=2, phases_per_token=4,
+                            diffusion_steps=50, sample_steps=5),
+    "default": DiffusionConfig(),
+    "paper": DiffusionConfig(width=512, layers=8, heads=8, phases_per_token=1, text_encoder="clip", text_dim=512),
+}
+
+
+# --- the denoiser ------------------------------------------------------------------
+
+def step_embedding(n: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal embedding ``(B, dim)`` of step indices ``n (B,)``."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    ang = n.float()[:, None] * freqs[None]
+    return torch.cat([torch.sin(ang), torch.cos(ang)], dim=1)
+
+
+class Denoiser(nn.Module):
+    """``T(j, c, n, X^n)``: predicts the standardised clean latent ``(B, 3, M)``.
+
+    Inputs of :meth:`forward`:
+        zn: ``(B, 3, M)`` noisy standardised latent.
+        n: ``(B,)`` step indices.
+        text: ``(B, text_dim)`` embeddings; rows with ``text_mask`` False use the learned null.
+        pose: ``(B, feature_dim)`` normalised start poses; rows with ``pose_mask`` False use the null.
+        cycle: ``(B,)`` cycle lengths in seconds.
+    """
+
+    def __init__(self, config: DiffusionConfig):
+        super().__init__()
+        self.config = config
+        w, P = config.width, config.phases_per_token
+        self.latent_in = nn.Linear(3 * P, w)
+        self.latent_out = nn.Linear(w, 3 * P)
+        self.text_in = nn.Sequential(nn.Linear(config.text_dim, w), nn.SiLU(), nn.Linear(w, w))
+        self.pose_in = nn.Sequential(nn.Linear(max(config.feature_dim, 1), w), nn.SiLU(), nn.Linear(w, w))
+        self.step_in = nn.Sequential(nn.Linear(w, w), nn.SiLU(), nn.Linear(w, w))
+        self.cycle_in = nn.Sequential(nn.Linear(1, w), nn.SiLU(), nn.Linear(w, w))
+        self.null_text = nn.Parameter(torch.zeros(w))
+        self.null_pose = nn.Parameter(torch.zeros(w))
+        self.position = nn.Parameter(torch.randn(4 + config.latent_tokens, w) * 0.02)
+        layer = nn.TransformerEncoderLayer(w, config.heads, config.ff_mult * w, config.dropout,
+                                           activation="gelu", batch_first=True, norm_first=True)
+        self.transformer = nn.TransformerEncoder(layer, config.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(w)
+
+    def forward(self, zn, n, text, text_mask, pose, pose_mask, cycle):
+        B, cfg = zn.shape[0], self.config
+        P, G = cfg.phases_per_token, cfg.latent_tokens
+        tokens = zn.reshape(B, 3, G, P).permute(0, 2, 1, 3).reshape(B, G, 3 * P)  # (B, G, 3P)
+        t_tok = torch.where(text_mask[:, None], self.text_in(text), self.null_text[None])
+        p_tok = torch.where(pose_mask[:, None], self.pose_in(pose), self.null_pose[None])
+        n_tok = self.step_in(step_embedding(n, cfg.width))
+        c_tok = self.cycle_in(torch.log(cycle.float().clamp(min=1e-3))[:, None])
+        h = torch.cat([torch.stack([t_tok, p_tok, n_tok, c_tok], 1), self.latent_in(tokens)], 1)
+        h = self.norm(self.transformer(h + self.position[None]))
+        out = self.latent_out(h[:, 4:])  # (B, G, 3P)
+        return out.reshape(B, G, 3, P).permute(0, 2, 1, 3).reshape(B, 3, cfg.num_phases)
+
+
+class CycleHead(nn.Module):
+    """A prompt's typical cycle length: text embedding ``(B, text_dim)`` → log seconds ``(B,)``."""
+
+    def __init__(self, text_dim: int, width: int = 128):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(text_dim, width), nn.SiLU(), nn.Linear(width, 1))
+
+    def forward(self, text: torch.Tensor) -> torch.Tensor:
+        return self.net(text)[:, 0]
+
+
+class PhaseDenoiser(nn.Module):
+    """The networks of the phase diffusion and what they work in: the denoiser (with its EMA
+    copy), the cycle head and the latent statistics.  The diffusion process that trains and
+    samples them is :class:`core.diffusion.DiffusionProcess`.
+
+    Args:
+        config: sizes and choices.
+        latent_mean, latent_std: ``(3, M)`` statistics of training latents.
+        ema_decay: the EMA's decay (0: no EMA copy; the weights are used as trained).
+    """
+
+    def __init__(self, config: DiffusionConfig, latent_mean=None, latent_std=None, ema_decay: float = 0.0):
+        super().__init__()
+        self.config = config
+        M = config.num_phases
+        mean = torch.zeros(3, M) if latent_mean is None else torch.as_tensor(latent_mean, dtype=torch.float32)
+        std = torch.ones(3, M) if latent_std is None else torch.as_tensor(latent_std, dtype=torch.float32)
+        self.register_buffer("latent_mean", mean.clone())
+        self.register_buffer("latent_std", std.clone())
+        self.denoiser = Denoiser(config)
+        self.cycle_head = CycleHead(config.text_dim)
+        self.ema_decay = ema_decay
+        self.ema = None
+        if ema_decay > 0:
+            self.ema = Denoiser(config)
+            self.ema.load_state_dict(self.denoiser.state_dict())
+            self.ema.requires_grad_(False)
+
+    def standardize(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.latent_mean) / self.latent_std
+
+    def unstandardize(self, z: torch.Tensor) -> torch.Tensor:
+        return z * self.latent_std + self.latent_mean
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        if self.ema is None:
+            return
+        for e, p in zip(self.ema.parameters(), self.denoiser.parameters()):
+            e.mul_(self.ema_decay).add_(p.detach(), alpha=1 - self.ema_decay)
+
+    @property
+    def sampling_net(self) -> Denoiser:
+        return self.ema if self.ema is not None else self.denoiser
+
+    @torch.no_grad()
+    def predict_cycle(self, text: torch.Tensor) -> torch.Tensor:
+        """Typical cycle length in seconds ``(B,)`` for text embeddings ``(B, text_dim)``."""
+        return torch.exp(self.cycle_head(text))
+
+    # --- checkpoint ----------------------------------------------------------------
+    def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:
+        """Write the sampling weights (the EMA copy when there is one) as the denoiser."""
+        net = self.sampling_net
+        state = {f"denoiser.{k}": v for k, v in net.state_dict().items()}
+        state.update({f"cycle_head.{k}": v for k, v in self.cycle_head.state_dict().items()})
+        state["latent_mean"], state["latent_std"] = self.latent_mean, self.latent_std
+        save_checkpoint(folder, KIND, {"config": dataclasses.asdict(self.config), **(extra or {})}, state, card)
+
+    @classmethod
+    def load(cls, folder: str) -> "PhaseDenoiser":
+        meta, tensors = load_checkpoint(folder, KIND)
+        try:
+            config = config_from_dict(DiffusionConfig, meta["config"], ignore=DiffusionConfig.TRAINING_FIELDS)
+            model = cls(config)
+            missing, unexpected = model.load_state_dict(tensors, strict=False)
+            if missing or unexpected:
+                raise RuntimeError(f"missing {missing}, unexpected {unexpected}")
+        except (KeyError, TypeError, RuntimeError, ConfigError) as err:
+            raise CheckpointError(f"{folder} does not hold a usable phase diffusion model ({err})") from None
+        model.meta = meta
+        return model.eval()
+
+
+def check_compatible(diffusion: PhaseDenoiser, autoencoder) -> None:
+    """Refuse an autoencoder whose latent the diffusion was not trained on."""
+    want = getattr(diffusion, "meta", {}).get("autoencoder_sha256")
+    have = getattr(autoencoder, "meta", {}).get("weights_sha256")
+    if diffusion.config.num_phases != autoencoder.config.num_phases:
+        raise CheckpointError(f"the diffusion model predicts {diffusion.config.num_phases} phases but the "
+                              f"autoencoder has {autoencoder.config.num_phases}")
+    if want and have and want != have:
+        raise CheckpointError("the diffusion model was trained on another autoencoder checkpoint "
+                              f"(weights {want[:12]}, this one {have[:12]}); use the pair that shipped together")

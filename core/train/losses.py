@@ -1,0 +1,118 @@
+"""The kinematic losses of the trainers: Eq. 4 of the autoencoder, the diffusion's decoded terms.
+
+They are kept apart from the noise schedule and the networks (house style: kinematic losses
+live with the losses).  Features are the unnormalised ``(B, T, D)`` of :mod:`core.features`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from core.phase import frame_times
+from core.rotations import sixd_to_matrix
+from core.skeleton import forward_kinematics
+
+
+def root_trajectory(features: torch.Tensor, layout) -> tuple[torch.Tensor, torch.Tensor]:
+    """Yaw ``(B, T)`` and root XZ ``(B, T, 2)`` integrated from unnormalised ``features (B, T, D)``.
+
+    The same integration as :func:`core.features.decode`: frame ``t`` has the sum of
+    the steps before it, each turned from the heading frame into the world.
+    """
+    yaw_vel = features[..., layout.slices["yaw_velocity"]][..., 0]  # (B, T)
+    yaw = torch.cumsum(yaw_vel, 1) - yaw_vel
+    vx, vz = features[..., layout.slices["root_velocity"]].unbind(-1)
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    wx, wz = c * vx + s * vz, -s * vx + c * vz
+    xz = torch.stack([torch.cumsum(wx, 1) - wx, torch.cumsum(wz, 1) - wz], -1)
+    return yaw, xz
+
+
+def period_travel(features: torch.Tensor, lengths: torch.Tensor, layout) -> torch.Tensor:
+    """Net turn (radians) and root travel (metres, in the start's heading frame) over the first
+    ``lengths (B,)`` frames of unnormalised ``features (B, T, D)``: ``(B, 3)`` as (yaw, x, z).
+
+    Where :func:`root_trajectory` puts the root after those frames (their steps summed, each
+    turned by the yaw before it); frames from ``lengths`` on do not count.
+    """
+    keep = (torch.arange(features.shape[1])[None, :] < lengths[:, None]).to(features.dtype)  # (B, T)
+    steps = torch.cat([features * keep[..., None], torch.zeros_like(features[:, :1])], 1)  # one frame past the end
+    yaw, xz = root_trajectory(steps, layout)
+    return torch.cat([yaw[:, -1:], xz[:, -1]], -1)
+
+
+def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, layout,
+                        weights) -> dict[str, torch.Tensor]:
+    """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``.
+
+    ``model`` is the :class:`core.autoencoder.PhaseAutoencoder` (its normalisation and skeleton);
+    ``weights`` has ``fk_weight`` (λ of Eq. 4, positions in metres), ``velocity_weight`` (our
+    addition: the MSE of frame-to-frame joint displacements, against decoder jitter the position
+    term barely sees) and ``trajectory_weight`` (the MSE of the integrated root trajectory, against
+    the bias that makes a repeated cycle turn), e.g. an ``AutoencoderTrainConfig``.
+    """
+    m = mask.float()[..., None]
+    n = m.sum() * pred.shape[-1]
+    feat = (((model.normalize(pred) - model.normalize(target)) ** 2) * m).sum() / n
+    out = {"features": feat, "loss": feat}
+    if weights.trajectory_weight > 0:
+        yaw_p, xz_p = root_trajectory(pred, layout)
+        yaw_t, xz_t = root_trajectory(target, layout)
+        err = (yaw_p - yaw_t) ** 2 + ((xz_p - xz_t) ** 2).sum(-1)  # (B, T)
+        out["trajectory"] = (err * m[..., 0]).sum() / m.sum().clamp(min=1)
+        out["loss"] = out["loss"] + weights.trajectory_weight * out["trajectory"]
+    if weights.fk_weight > 0 and model.skeleton is not None:
+        sl = layout.slices["rotations"]
+        J = layout.num_joints
+
+        def positions(f):
+            rot = sixd_to_matrix(f[..., sl].reshape(*f.shape[:2], J, 6))  # (B, T, J, 3, 3)
+            pos, _ = forward_kinematics(model.skeleton, rot, torch.zeros(*f.shape[:2], 3))
+            return pos  # (B, T, J, 3), root at the origin, heading frame
+
+        p_pred, p_true = positions(pred), positions(target)
+        fk = (((p_pred - p_true) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
+        out["fk"] = fk
+        out["loss"] = feat + weights.fk_weight * fk
+        if weights.velocity_weight > 0 and pred.shape[1] > 1:
+            pair = m[:, 1:] * m[:, :-1]  # (B, T - 1, 1): both frames real
+            dv = (p_pred[:, 1:] - p_pred[:, :-1]) - (p_true[:, 1:] - p_true[:, :-1])
+            vel = ((dv ** 2).sum(-1) * pair).sum() / (pair.sum() * J).clamp(min=1)
+            out["velocity"] = vel
+            out["loss"] = out["loss"] + weights.velocity_weight * vel
+    return out
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``(pred - target)²`` over ``mask (B, T)`` frames of ``(B, T, D)`` tensors."""
+    m = mask.float()[..., None]
+    return (((pred - target) ** 2) * m).sum() / (m.sum() * pred.shape[-1]).clamp(min=1)
+
+
+def decoded_motion(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, frames: int) -> torch.Tensor:
+    """Normalised features ``(B, frames, D)`` of latents ``z (B, 3, M)`` repeated from ``k = 0`` at
+    ``cycle_frames (B,)`` frames a period, as a clip that starts there (the motion term's prediction)."""
+    source = autoencoder.periodic_source(z, cycle_frames.double())
+    return autoencoder.play(source, frame_times(frames), "replicate", normalized=True)
+
+
+def decoded_travel(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, layout) -> torch.Tensor:
+    """``(B, 3)`` net turn and root travel over one whole period of latents ``z (B, 3, M)``.
+
+    The period is decoded amid the signal's own continuation, so the decoder's end padding
+    never touches the frames that count.
+    """
+    source = autoencoder.periodic_source(z, cycle_frames.double())
+    feats = autoencoder.play(source, frame_times(int(cycle_frames.max())), "continue")
+    return period_travel(feats, cycle_frames, layout)
+
+
+def real_travel(clips, rows: list[tuple[int, int, int]], layout) -> torch.Tensor:
+    """``(N, 3)`` net turn and root travel of real segments ``(clip, t_s, t_e)`` over ``t_e - t_s``
+    frames (one period) of ``clips[clip].features``."""
+    out = torch.zeros(len(rows), 3)
+    for r, (c, a, b) in enumerate(rows):
+        f = torch.from_numpy(np.array(clips[c].features[a:b], np.float32))[None]
+        out[r] = period_travel(f, torch.tensor([b - a]), layout)[0]
+    return out
