@@ -74,6 +74,11 @@ def split_overrides(model_cfg, train_cfg, assignments: list[str]):
         head, dot, field = key.strip().partition(".")
         if dot and head in configs:
             target = head
+            if field not in fields[target]:
+                other = "train" if target == "model" else "model"
+                hint = f" (it is a {other} setting: {other}.{field})" if field in fields[other] else ""
+                raise ConfigError(f"bad override {item!r}: the {target} config has no field {field!r}{hint}; "
+                                  f"its fields: {', '.join(sorted(fields[target]))}")
         else:
             field = key.strip()
             owners = [name for name in configs if field in fields[name]]

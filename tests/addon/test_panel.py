@@ -40,6 +40,26 @@ def test_defaults_are_the_synthesizers(registered):
     assert settings.blend == pytest.approx(0.5)
 
 
+def test_guidance_shown_is_the_shipped_models(registered):
+    from core.checkpoint import read_config, shipped
+    from core.generator import PhaseGenerator
+
+    shipped_scale = read_config(shipped("diffusion"), "diffusion")["config"]["guidance"]
+    settings = bpy.context.scene.diffusionphase
+    assert settings.guidance == pytest.approx(shipped_scale)  # unticking "Model's Guidance" starts there
+    assert PhaseGenerator.resolve_guidance(types.SimpleNamespace(denoiser=types.SimpleNamespace(
+        config=types.SimpleNamespace(guidance=shipped_scale))), None) == pytest.approx(shipped_scale)
+    log = []
+    settings.segments.add()
+    ui.DIFFPHASE_PT_main.draw(types.SimpleNamespace(layout=MockLayout(log)), bpy.context)
+    labels = [kw.get("text", "") for name, _, kw in log if name == "label"]
+    assert f"Guidance {shipped_scale:g}" in labels  # the model's scale, not a number of the panel's own
+    settings.use_model_guidance = False
+    log.clear()
+    ui.DIFFPHASE_PT_main.draw(types.SimpleNamespace(layout=MockLayout(log)), bpy.context)
+    assert any(name == "prop" and args[1:] == ("guidance",) for name, args, _ in log)
+
+
 def test_segment_operators_and_markers(registered):
     scene = bpy.context.scene
     scene.render.fps, scene.render.fps_base = 24, 1.0

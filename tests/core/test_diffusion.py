@@ -374,6 +374,22 @@ def test_cli_train_diffusion_and_resume(tiny_cache, tiny_ae, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
+def test_set_names_the_config_it_targets():
+    from core.cli import split_overrides
+    from core.train.diffusion import named_config
+
+    model, train = split_overrides(*named_config("tiny"), ["model.width=64", "train.steps=7", "lr=0.01",
+                                                           "travel_weight=0.5"])
+    assert (model.width, train.steps, train.lr, train.travel_weight) == (64, 7, 0.01, 0.5)
+    assert model == dataclasses.replace(CONFIGS["tiny"], width=64)  # nothing else moved
+    with pytest.raises(ConfigError, match="'sharpness' is in neither config"):
+        split_overrides(*named_config("tiny"), ["sharpness=2"])
+    with pytest.raises(ConfigError, match=r"'model.steps=3': the model config has no field 'steps' \(it is a train"):
+        split_overrides(*named_config("tiny"), ["model.steps=3"])  # steps is a training setting
+    with pytest.raises(ConfigError, match="takes a int"):
+        split_overrides(*named_config("tiny"), ["train.steps=many"])
+
+
 def test_update_config_rewrites_only_the_config(tmp_path):
     from core.checkpoint import update_config
 
