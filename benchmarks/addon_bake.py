@@ -32,7 +32,7 @@ def main() -> int:
     from diffusionphase_addon.armature import build_armature
     from diffusionphase_addon.bake import bake_motion, count_keys
 
-    from core.synthesis import generate
+    from core.synthesis import SynthesisOptions, generate
 
     out = {}
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -42,7 +42,7 @@ def main() -> int:
     gen.embed(["a person walks forward"])
     out["model_load_s"] = round(time.perf_counter() - t0, 2)
 
-    motion = generate([("a person walks forward", 60.0)], fps=60, generator=gen).motion
+    motion = generate([("a person walks forward", 60.0)], SynthesisOptions(fps=60), gen).motion
     scene = bpy.context.scene
     obj = build_armature(scene, motion.skeleton)
     t0 = time.perf_counter()

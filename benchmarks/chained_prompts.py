@@ -47,7 +47,7 @@ from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.evaluator import Evaluator  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
-from core.synthesis import Segment, Synthesis  # noqa: E402
+from core.synthesis import Segment, Synthesis, SynthesisOptions  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from reporting import write_results  # noqa: E402
@@ -64,7 +64,7 @@ def pose_steps(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
 
 
 def synthesize(gen: PhaseGenerator, segments: list[Segment], seed: int, weight: float) -> tuple[np.ndarray, list]:
-    run = Synthesis(gen, segments, fps=gen.fps, seed=seed, switch_pose_weight=weight)
+    run = Synthesis(gen, segments, SynthesisOptions(fps=gen.fps, seed=seed, switch_pose_weight=weight))
     for _ in run.run():
         pass
     return run.result.features, run.result.segments

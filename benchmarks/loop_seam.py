@@ -42,7 +42,7 @@ from core.data.dataset import MotionDataset  # noqa: E402
 from core.features import layout_for  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
 from core.metrics import seam_discontinuity  # noqa: E402
-from core.synthesis import Segment, Synthesis  # noqa: E402
+from core.synthesis import Segment, Synthesis, SynthesisOptions  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from reporting import write_results  # noqa: E402
@@ -79,12 +79,13 @@ def main() -> int:
         rows = []
         for i, prompt in enumerate(prompts):
             for seconds in args.seconds:
-                run = Synthesis(gen, [Segment(prompt, seconds, loop=True)], fps=fps, seed=i)
+                run = Synthesis(gen, [Segment(prompt, seconds, loop=True)], SynthesisOptions(fps=fps, seed=i))
                 for _ in run.run():
                     pass
                 f = run.result.features.astype(np.float64)
                 cycle = run.result.segments[0]["cycle_s"]
-                twice = Synthesis(gen, [Segment(prompt, 2 * seconds, loop=True, cycle=cycle)], fps=fps, seed=i)
+                twice = Synthesis(gen, [Segment(prompt, 2 * seconds, loop=True, cycle=cycle)],
+                                  SynthesisOptions(fps=fps, seed=i))
                 for _ in twice.run():
                     pass
                 g = twice.result.features.astype(np.float64)

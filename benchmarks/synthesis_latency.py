@@ -33,7 +33,7 @@ def one(seconds: float, fps: float, mode: str, prompt: str) -> dict:
     import torch
 
     from core.generator import PhaseGenerator
-    from core.synthesis import Segment, Synthesis
+    from core.synthesis import Segment, Synthesis, SynthesisOptions
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "2")))
     t0 = time.perf_counter()
@@ -41,7 +41,7 @@ def one(seconds: float, fps: float, mode: str, prompt: str) -> dict:
     gen.embed([prompt])
     load = time.perf_counter() - t0
     base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    run = Synthesis(gen, [Segment(prompt, seconds, mode)], fps=fps, seed=0)
+    run = Synthesis(gen, [Segment(prompt, seconds, mode)], SynthesisOptions(fps=fps, seed=0))
     t0 = time.perf_counter()
     for _ in run.run():
         pass

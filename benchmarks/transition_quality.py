@@ -36,7 +36,7 @@ from core.autoencoder import reconstruct  # noqa: E402
 from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
-from core.synthesis import Segment, Synthesis  # noqa: E402
+from core.synthesis import Segment, Synthesis, SynthesisOptions  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from reporting import write_results  # noqa: E402
@@ -77,8 +77,8 @@ def main() -> int:
     for name, (cond, weight) in conditions.items():
         errors, jumps, steps = [], [], []
         for i, (pa, pb) in enumerate(pairs):
-            run = Synthesis(gen, [Segment(pa, args.seconds), Segment(pb, args.seconds)], fps=gen.fps,
-                            seed=args.seed + i, join_pose=cond, switch_pose_weight=weight)
+            options = SynthesisOptions(fps=gen.fps, seed=args.seed + i, join_pose=cond, switch_pose_weight=weight)
+            run = Synthesis(gen, [Segment(pa, args.seconds), Segment(pb, args.seconds)], options)
             for _ in run.run():
                 pass
             f = run.result.features
