@@ -35,7 +35,7 @@ from core.checkpoint import shipped  # noqa: E402
 from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
-from core.train.autoencoder import period_travel  # noqa: E402
+from core.train.losses import period_travel  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from reporting import write_results  # noqa: E402
