@@ -50,7 +50,7 @@ from core import metrics
 from core.data.dataset import Clip, MotionDataset
 from core.errors import GeneratorError, MetricError
 from core.evaluator import Evaluator
-from core.features import decode
+from core.features import VELOCITY_BLOCKS, decode
 from core.motion import Motion
 
 Generator = Callable[[str, int, int], "Motion | np.ndarray"]
@@ -377,7 +377,7 @@ def sanity_generators(dataset: MotionDataset, split: str = "test") -> dict[str, 
 
     def frozen(f, rng):
         out = np.repeat(f[:1], len(f), axis=0)
-        for block in ("yaw_velocity", "root_velocity", "velocities"):
+        for block in VELOCITY_BLOCKS:
             out[:, sl[block]] = 0.0
         return out
 
@@ -386,7 +386,7 @@ def sanity_generators(dataset: MotionDataset, split: str = "test") -> dict[str, 
 
     def stutter(f, rng):
         out = np.repeat(f[::2], 2, axis=0)[: len(f)]
-        for block in ("yaw_velocity", "root_velocity", "velocities"):
+        for block in VELOCITY_BLOCKS:
             out[1::2, sl[block]] = 0.0  # the repeated frame does not move
             out[0::2, sl[block]] *= 2.0  # the shown frame covers two steps
         return out

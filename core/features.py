@@ -48,9 +48,17 @@ class FeatureConfig:
     contact_height: float = 0.06
 
 
+#: Feature blocks that are per-frame steps (root yaw and XZ, joints), so scale with the frame rate.
+VELOCITY_BLOCKS = ("yaw_velocity", "root_velocity", "velocities")
+
+
 @dataclass(frozen=True)
 class FeatureLayout:
-    """Where each block sits in a feature vector, for a given rig."""
+    """Where each block sits in a feature vector, for a given rig.
+
+    The blocks named in :data:`VELOCITY_BLOCKS` are per-frame steps: their values depend on the
+    frame rate (see :meth:`rescale_velocities`).
+    """
 
     num_joints: int
     contact_joints: tuple[int, ...]
@@ -70,6 +78,14 @@ class FeatureLayout:
     @property
     def dim(self) -> int:
         return self.slices["contacts"].stop
+
+    def rescale_velocities(self, features: np.ndarray, factor: float) -> np.ndarray:
+        """``features (..., D)`` with every per-frame step multiplied by ``factor`` (a copy): steps per
+        frame at rate ``a`` become steps per frame at rate ``b`` with ``factor = a / b``."""
+        out = np.array(features, copy=True)
+        for block in VELOCITY_BLOCKS:
+            out[..., self.slices[block]] *= factor
+        return out
 
     def to_dict(self) -> dict:
         return {"num_joints": self.num_joints, "contact_joints": list(self.contact_joints),

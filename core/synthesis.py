@@ -250,17 +250,34 @@ class Synthesis:
         if isinstance(pose, (str, os.PathLike)):
             pose = self._read_start(os.fspath(pose))
         if isinstance(pose, Motion):
-            if pose.skeleton.num_joints != self.skeleton.num_joints:
-                raise SynthesisError(f"the start pose has {pose.skeleton.num_joints} joints; the model's rig "
-                                     f"has {self.skeleton.num_joints}")
-            tail = pose.slice(max(0, pose.num_frames - 2), pose.num_frames).resampled(self.base) \
-                if pose.fps != self.base else pose.slice(max(0, pose.num_frames - 2), pose.num_frames)
-            pose = encode(tail)[-1]
+            pose = self._last_frame(pose)
         f = torch.tensor(np.asarray(pose, np.float32))  # a copy (the caller's may be read-only)
         if f.shape != (self.generator.autoencoder.feature_dim,):
             raise SynthesisError(f"a start pose is a Motion or ({self.generator.autoencoder.feature_dim},) "
                                  f"features, got shape {tuple(f.shape)}")
+        if not torch.all(torch.isfinite(f)):
+            raise SynthesisError("the start pose holds values that are not finite numbers (inf, nan, or too "
+                                 "large for the model); check the clip's last frames")
         return f
+
+    def _last_frame(self, motion: Motion) -> np.ndarray:
+        """Features ``(D,)`` of a clip's real last frame, with its real velocities, at the model's rate.
+
+        The last two frames are encoded at the clip's own rate (the last frame's steps are the
+        step into it), and the steps are rescaled to steps per model frame: a 30 fps clip's last
+        frame is the same pose and motion a 20 fps clip of it would end in.
+        """
+        if motion.skeleton.num_joints != self.skeleton.num_joints:
+            raise SynthesisError(f"the start pose has {motion.skeleton.num_joints} joints; the model's rig "
+                                 f"has {self.skeleton.num_joints}")
+        used = slice(max(0, motion.num_frames - 2), motion.num_frames)  # the frames the pose comes from
+        if not (np.all(np.isfinite(motion.rotations[used])) and np.all(np.isfinite(motion.root_positions[used]))):
+            raise SynthesisError("the start pose's last frames hold values that are not finite numbers "
+                                 "(inf or nan); check the clip's last frames")
+        tail = motion.slice(used.start, used.stop)
+        with np.errstate(over="ignore", invalid="ignore"):
+            last = encode(tail)[-1]  # float32: a value too large to hold becomes inf, refused below
+        return layout_for(self.skeleton).rescale_velocities(last, motion.fps / self.base)
 
     def _read_start(self, path: str) -> Motion:
         """A BVH clip on the model's rig, in the model's bone-twist convention."""
@@ -400,11 +417,7 @@ class Synthesis:
         hi = (lo + 1).clamp(max=len(grid) - 1)
         feats = grid[lo] * (1 - frac) + grid[hi] * frac
         feats = feats.numpy().astype(np.float64)
-        lay = layout_for(self.skeleton)
-        scale = self.base / self.fps  # per base frame -> per output frame
-        for key in ("yaw_velocity", "root_velocity", "velocities"):
-            if key in lay.slices:
-                feats[:, lay.slices[key]] *= scale
+        feats = layout_for(self.skeleton).rescale_velocities(feats, self.base / self.fps)  # per output frame
         return feats.astype(np.float32)
 
     def _to_motion(self, features: np.ndarray) -> Motion:

@@ -7,6 +7,7 @@ import torch
 
 from core.errors import PromptError, SynthesisError
 from core.features import layout_for
+from core.motion import Motion
 from core.synthesis import SWITCH_POSE_WEIGHT, Segment, Synthesis, SynthesisOptions, density, generate
 
 
@@ -276,3 +277,68 @@ def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
     Motion(stick, np.tile(np.eye(3), (3, 2, 1, 1)), np.zeros((3, 3)), 30.0).write_bvh(other)
     with pytest.raises(SynthesisError, match="is not the model's"):
         generate([("a person walks forward", 1.0)], SynthesisOptions(start_pose=str(other)), gen)
+
+
+def start_features(gen, pose):
+    """The ``(D,)`` features a request conditions its first piece on, for ``start_pose=pose``."""
+    return Synthesis(gen, [("a person walks forward", 1.0)], SynthesisOptions(start_pose=pose)).start_pose.numpy()
+
+
+@pytest.mark.parametrize("fps", [20.0, 24.0, 30.0, 60.0, 120.0])
+def test_a_start_pose_is_the_clips_real_last_frame_at_any_rate(gen, tiny_dataset, fps):
+    from core.features import decode, encode
+
+    lay = layout_for(tiny_dataset.skeleton)
+    clip = tiny_dataset.clips("train")[2]
+    at_20 = decode(clip.features, tiny_dataset.skeleton, tiny_dataset.fps)
+    motion = at_20.resampled(fps)
+    got = start_features(gen, motion)
+    last = encode(motion)[-1]
+    moving = np.ones(lay.dim, bool)
+    for block in ("yaw_velocity", "root_velocity", "velocities"):
+        moving[lay.slices[block]] = False
+    # The pose is the clip's own last frame, not one resampled away ...
+    np.testing.assert_allclose(got[moving], last[moving], atol=1e-6)
+    # ... and its velocities are the last frame's, in steps per model frame (20 fps): the same
+    # motion at 20 fps ends in nearly the same steps (the clips end within one source frame).
+    sl = lay.slices["velocities"]
+    np.testing.assert_allclose(got[sl], last[sl] * fps / 20.0, atol=1e-6)
+    ref = encode(at_20)[-1][sl]
+    assert np.abs(ref).max() > 1e-3  # the clip is moving at its end
+    assert np.abs(got[sl] - ref).max() < 0.35 * np.abs(ref).max() + 2e-3
+    # A change to the last frame is a change to the start pose (it used to be dropped at 30 fps).
+    bent = Motion(motion.skeleton, motion.rotations.copy(), motion.root_positions.copy(), motion.fps)
+    bent.root_positions[-1, 0] += 0.05
+    assert not np.allclose(start_features(gen, bent), got)
+
+
+def test_a_start_pose_with_values_that_are_not_finite_is_refused(gen, tiny_dataset, tmp_path):
+    from core.features import decode
+
+    motion = decode(tiny_dataset.clips("train")[2].features, tiny_dataset.skeleton, tiny_dataset.fps).resampled(30)
+    for bad in (np.nan, np.inf):
+        broken = Motion(motion.skeleton, motion.rotations.copy(), motion.root_positions.copy(), motion.fps)
+        broken.root_positions[-1, 1] = bad
+        with pytest.raises(SynthesisError, match="not finite"):
+            start_features(gen, broken)
+    # A BVH whose last frame holds 1e300 (finite in the file, not as a pose): refused, not played.
+    path = tmp_path / "huge.bvh"
+    motion.write_bvh(path, unit="cm")
+    lines = path.read_text().rstrip("\n").split("\n")
+    lines[-1] = " ".join(["1e300"] * len(lines[-1].split()))
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(SynthesisError, match="not finite"):
+        start_features(gen, str(path))
+
+
+def test_chaining_a_30_fps_result_starts_from_its_moving_last_frame(gen, tmp_path):
+    first = generate([("a person walks forward", 2.0)], SynthesisOptions(fps=30, seed=1), gen)
+    path = tmp_path / "first.bvh"
+    first.motion.write_bvh(path, unit="cm")
+    lay = layout_for(gen.autoencoder.skeleton)
+    got = start_features(gen, str(path))
+    from core.features import encode
+
+    want = encode(first.motion)[-1][lay.slices["velocities"]] * 30 / 20.0  # the result's own last steps
+    assert np.abs(got[lay.slices["velocities"]]).max() > 0.3 * np.abs(want).max() > 0  # not a frozen pose
+    np.testing.assert_allclose(got[lay.slices["velocities"]], want, atol=0.02 * np.abs(want).max() + 1e-4)
