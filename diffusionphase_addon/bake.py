@@ -37,10 +37,12 @@ parent's head in the rest pose, and rotate with ``C G_p C^T``, which is FK.
 
 from __future__ import annotations
 
+import traceback
+
 import bpy
 import numpy as np
 
-from .armature import AXIS_CHANGE, armature_problems
+from .armature import AXIS_CHANGE, _view_layer_for, armature_problems
 
 #: ``FCurve.keyframe_points[i].interpolation`` enum value of 'LINEAR'
 #: (``CONSTANT=0, LINEAR=1, BEZIER=2`` in ``rna_curves.cc``).
@@ -198,12 +200,7 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
     A, heads = rest_frames(obj, names)
     quats, loc = pose_keys(motion, A, heads[0])                     # (T, J, 4), (T, 3)
 
-    had_anim = obj.animation_data is not None
-    old_action = obj.animation_data.action if had_anim else None
-    old_slot = obj.animation_data.action_slot if had_anim else None
-    old_range = (scene.frame_start, scene.frame_end)
-    old_modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
-    old_pose = {pb.name: (pb.location.copy(), pb.scale.copy()) for pb in obj.pose.bones}
+    record = BakeRecord(obj, scene)
     action = None
     try:
         for pb in obj.pose.bones:
@@ -231,30 +228,126 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
         scene.frame_start = frame_start
         scene.frame_end = frame_start + motion.num_frames - 1
     except BaseException:
-        _restore(obj, scene, action, had_anim, old_action, old_slot, old_range, old_modes,
-                 old_pose)
+        record.restore(action)
         raise
     return action
 
 
-def _restore(obj, scene, action, had_anim, old_action, old_slot, old_range, old_modes,
-             old_pose) -> None:
-    """Undo a half-done bake (best effort: every step is tried)."""
-    try:
-        if had_anim:
-            obj.animation_data.action = old_action
-            if old_action is not None and old_slot is not None:
-                obj.animation_data.action_slot = old_slot
+def _attempt(steps) -> None:
+    """Run every step of a rollback even when one fails; a failing step goes to the console
+    (the error that caused the rollback is the one the user is told about)."""
+    for step in steps:
+        try:
+            step()
+        except Exception:  # noqa: BLE001
+            traceback.print_exc()
+
+
+class BakeRecord:
+    """What :func:`bake_motion` changes, recorded before it does.
+
+    The object's action and slot, its pose bones' rotation modes, locations
+    and scales, and the scene's frame range; :meth:`restore` puts them back.
+    """
+
+    def __init__(self, obj: bpy.types.Object, scene: bpy.types.Scene):
+        anim = obj.animation_data
+        self.obj, self.scene = obj, scene
+        self.had_anim = anim is not None
+        self.action = anim.action if anim is not None else None
+        self.slot = anim.action_slot if anim is not None else None
+        self.frame_range = (scene.frame_start, scene.frame_end)
+        self.modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
+        self.pose = {pb.name: (pb.location.copy(), pb.scale.copy()) for pb in obj.pose.bones}
+
+    def restore(self, new_action: bpy.types.Action | None = None) -> None:
+        """Undo a bake, whole or half done, and remove its ``new_action`` (every step is tried)."""
+        steps = [self._restore_animation, self._restore_pose, self._restore_frame_range]
+        if new_action is not None:
+            steps.append(lambda: bpy.data.actions.remove(new_action))
+        _attempt(steps)
+
+    def _restore_animation(self) -> None:
+        obj = self.obj
+        if self.had_anim:
+            obj.animation_data.action = self.action
+            if self.action is not None and self.slot is not None:
+                obj.animation_data.action_slot = self.slot
         elif obj.animation_data is not None:
             obj.animation_data_clear()
-    finally:
-        for pb in obj.pose.bones:
-            if pb.name in old_modes:
-                pb.rotation_mode = old_modes[pb.name]
-                pb.location, pb.scale = old_pose[pb.name]
-        scene.frame_start, scene.frame_end = old_range
-        if action is not None:
-            bpy.data.actions.remove(action)
+
+    def _restore_pose(self) -> None:
+        for pb in self.obj.pose.bones:
+            if pb.name in self.modes:
+                pb.rotation_mode = self.modes[pb.name]
+                pb.location, pb.scale = self.pose[pb.name]
+
+    def _restore_frame_range(self) -> None:
+        self.scene.frame_start, self.scene.frame_end = self.frame_range
+
+
+class SceneRecord:
+    """The scene as it was before an operator that bakes, and what that operator has made since.
+
+    Use it as ``with SceneRecord(scene) as record:`` around every step
+    that changes the scene.  The operator says what it makes as it goes:
+    ``record.built`` for an armature it builds, :meth:`keep` before it bakes
+    onto an object, ``record.action`` for the action the bake made.  Any
+    exception inside the block (Ctrl-C too) puts back what was recorded and
+    removes what was made, then goes on up: all or nothing.
+
+    Recorded: the frame range, and the active and selected objects of
+    the scene's view layer.
+    """
+
+    def __init__(self, scene: bpy.types.Scene):
+        self.scene = scene
+        self.view_layer = _view_layer_for(scene)
+        self.frame_range = (scene.frame_start, scene.frame_end)
+        self.active = self.view_layer.objects.active
+        self.selected = {o.name for o in scene.objects if o.select_get(view_layer=self.view_layer)}
+        self.built: bpy.types.Object | None = None
+        self.baked: BakeRecord | None = None
+        self.action: bpy.types.Action | None = None
+
+    def keep(self, obj: bpy.types.Object) -> None:
+        """Record ``obj`` before baking onto it (its action, slot and pose come back on failure)."""
+        self.baked = BakeRecord(obj, self.scene)
+
+    def __enter__(self) -> "SceneRecord":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is not None:
+            self.restore()
+        return False
+
+    def restore(self) -> None:
+        """Put the scene back as recorded and remove what was made (every step is tried)."""
+        from .armature import remove_armature
+
+        steps = []
+        if self.baked is not None:
+            steps.append(lambda: self.baked.restore(self.action))
+        elif self.action is not None:
+            steps.append(lambda: bpy.data.actions.remove(self.action))
+        if self.built is not None:
+            steps.append(lambda: remove_armature(self.built))
+        steps += [self._restore_frame_range, self._restore_selection]
+        _attempt(steps)
+        self.built = self.baked = self.action = None
+
+    def _restore_frame_range(self) -> None:
+        self.scene.frame_start, self.scene.frame_end = self.frame_range
+
+    def _restore_selection(self) -> None:
+        # scene.objects, not view_layer.objects: the view layer's list is synced lazily and
+        # can still hold an object just removed.
+        layer = self.view_layer
+        for obj in self.scene.objects:
+            obj.select_set(obj.name in self.selected, view_layer=layer)
+        if self.active is None or self.active.name in self.scene.objects:
+            layer.objects.active = self.active
 
 
 def count_keys(action: bpy.types.Action) -> int:

@@ -77,29 +77,32 @@ class Job:
         self.steps = self.synthesis.run()
 
     def bake(self, context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
-        """Put the finished motion into the scene (all or nothing)."""
-        from .armature import armature_problems, build_armature, remove_armature
-        from .bake import bake_motion
+        """Put the finished motion into the scene (all or nothing).
+
+        Every step (building the armature, the bake, the Cycles modifiers, the
+        target, the markers) runs inside one :class:`.bake.SceneRecord`: if any
+        of them fails, the scene is put back as it was and the error goes on up.
+        """
+        from .armature import armature_problems, build_armature
+        from .bake import SceneRecord, bake_motion
 
         scene = context.scene
         motion = self.synthesis.result.motion
-        obj, built = self.target, None
+        obj = self.target
         if obj is None:
             reuse = [o for o in scene.objects if o.type == "ARMATURE" and o.name.startswith("DiffusionPhase")
                      and not armature_problems(o, self.skeleton)]
             obj = reuse[0] if reuse else None
-        if obj is None:
-            obj = built = build_armature(context, self.skeleton)
-        try:
-            action = bake_motion(obj, motion, action_name(self.prompts), frame_start=self.frame_start, scene=scene)
+        with SceneRecord(scene) as record:
+            if obj is None:
+                obj = record.built = build_armature(context, self.skeleton)
+            record.keep(obj)
+            action = record.action = bake_motion(obj, motion, action_name(self.prompts),
+                                                 frame_start=self.frame_start, scene=scene)
             if self.loop_whole:
                 add_cycles(action)
-        except BaseException:
-            if built is not None:
-                remove_armature(built)
-            raise
-        scene.diffusionphase.target = obj
-        sync_markers(scene)
+            scene.diffusionphase.target = obj
+            sync_markers(scene)
         return obj, action
 
 
@@ -178,17 +181,15 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
             except DiffusionPhaseError as err:
                 self.report({"ERROR"}, str(err))
                 return {"CANCELLED"}
+            except Exception as err:  # noqa: BLE001  (the bake rolled the scene back)
+                return self._failed(err)
         except DiffusionPhaseError as err:
             self._stop(context, "failed")
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
         except Exception as err:  # noqa: BLE001
-            import traceback
-
-            traceback.print_exc()
             self._stop(context, "failed")
-            self.report({"ERROR"}, f"DiffusionPhase failed ({type(err).__name__}: {err}); see the system console")
-            return {"CANCELLED"}
+            return self._failed(err)
         settings = context.scene.diffusionphase
         settings.progress = done / max(total, 1)
         settings.status = f"sampling {done}/{total - 1}" if done < total - 1 else "decoding"
@@ -206,6 +207,14 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
         wm.progress_end()
         settings = context.scene.diffusionphase
         settings.running, settings.progress, settings.status = False, 0.0, status
+
+    def _failed(self, err: Exception) -> set[str]:
+        """Report an unexpected error as the operator base class does, and cancel."""
+        import traceback
+
+        traceback.print_exception(err)
+        self.report({"ERROR"}, f"DiffusionPhase failed ({type(err).__name__}: {err}); see the system console")
+        return {"CANCELLED"}
 
     def _finish(self, context, job: Job) -> set[str]:
         obj, action = job.bake(context)

@@ -94,6 +94,39 @@ def pose_heads(obj, names) -> np.ndarray:
     return np.array([np.array(obj.matrix_world @ obj.pose.bones[n].head) for n in names])
 
 
+def scene_snapshot(scene=None) -> tuple:
+    """Everything a bake or an import may change, by name, to compare before and after.
+
+    ``[0]`` objects, ``[1]`` actions, ``[2]`` the frame range, ``[3]`` timeline markers, then the
+    armature datablocks, the frame rate, the DiffusionPhase target, each object's animation
+    (action, slot) and pose-bone rotation modes, and the active and selected objects.
+    """
+    scene = scene or bpy.context.scene
+    view_layer = bpy.context.view_layer
+    settings = getattr(scene, "diffusionphase", None)
+    target = settings.target if settings is not None else None
+
+    def animation(obj):
+        anim = obj.animation_data
+        if anim is None:
+            return None
+        return (anim.action.name if anim.action else None,
+                anim.action_slot.identifier if anim.action_slot else None)
+
+    def modes(obj):
+        return tuple(pb.rotation_mode for pb in obj.pose.bones) if obj.pose else None
+
+    return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
+            (scene.frame_start, scene.frame_end),
+            sorted((m.name, m.frame, m.select) for m in scene.timeline_markers),
+            sorted(a.name for a in bpy.data.armatures),
+            (scene.render.fps, scene.render.fps_base),
+            target.name if target is not None else None,
+            sorted((o.name, animation(o), modes(o)) for o in bpy.data.objects),
+            view_layer.objects.active.name if view_layer.objects.active else None,
+            sorted(o.name for o in scene.objects if o.select_get(view_layer=view_layer)))
+
+
 @pytest.fixture(autouse=True)
 def fresh_file():
     bpy.ops.wm.read_homefile(use_empty=True)
@@ -127,5 +160,6 @@ def helpers():
         pose_heads = staticmethod(pose_heads)
         smooth_motion = staticmethod(smooth_motion)
         bandai_like_skeleton = staticmethod(bandai_like_skeleton)
+        snapshot = staticmethod(scene_snapshot)
 
     return _Helpers

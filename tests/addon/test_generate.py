@@ -69,9 +69,26 @@ def ready(tiny_generator):
     addon.unregister()
 
 
-def snapshot(scene):
-    return (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions),
-            (scene.frame_start, scene.frame_end), sorted((m.name, m.frame) for m in scene.timeline_markers))
+def run_operator(context, path: str = "execute") -> tuple[set[str], list]:
+    """Generate & Bake as a button press runs it: ``(result, reports)``.
+
+    ``path`` "execute" is the background path (``execute`` -> ``run``), "modal" the
+    windowed one, its timer ticks driven by hand until it ends.
+    """
+    reports = []
+    cls = gen_mod.DIFFPHASE_OT_generate_bake
+    op = types.SimpleNamespace(report=lambda kind, msg: reports.append((kind, msg)), _timer=None, _job=None)
+    for name in ("run", "modal", "_stop", "_finish", "_failed"):
+        setattr(op, name, types.MethodType(getattr(cls, name), op))
+    if path == "execute":
+        return cls.execute(op, context), reports
+    op._job = gen_mod.Job(context)
+    tick = types.SimpleNamespace(type="TIMER")
+    for _ in range(100):
+        result = op.modal(context, tick)
+        if result != {"RUNNING_MODAL"}:
+            return result, reports
+    raise AssertionError("the modal operator never ended")
 
 
 @pytest.mark.parametrize("fps, frames", [(24, 36), (30, 45), (60, 90)])
@@ -138,18 +155,18 @@ def test_a_second_bake_reuses_the_armature_and_keeps_the_first_action(ready):
     assert any(not np.array_equal(second_keys[k], first_keys[k]) for k in first_keys)
 
 
-def test_one_undo_takes_the_whole_bake_back_and_redo_brings_it_again(ready):
+def test_one_undo_takes_the_whole_bake_back_and_redo_brings_it_again(ready, helpers):
     bpy.ops.ed.undo_push(message="before the bake")
-    before = snapshot(ready)
+    before = helpers.snapshot(ready)
     # As a button press does: the operator runs with an undo push (its UNDO option).
     assert bpy.ops.diffphase.generate_bake("EXEC_DEFAULT", True) == {"FINISHED"}
-    after = snapshot(bpy.context.scene)
+    after = helpers.snapshot(bpy.context.scene)
     assert after != before and "walk forward + wave" in after[1]
     bpy.ops.ed.undo()
-    assert snapshot(bpy.context.scene) == before
+    assert helpers.snapshot(bpy.context.scene) == before
     assert bpy.context.scene.diffusionphase.target is None
     bpy.ops.ed.redo()
-    assert snapshot(bpy.context.scene) == after
+    assert helpers.snapshot(bpy.context.scene) == after
     assert bpy.context.scene.diffusionphase.target.animation_data.action.name == "walk forward + wave"
 
 
@@ -178,27 +195,27 @@ def test_a_looped_segment_bakes_with_cycles(ready):
     (lambda s, scene: setattr(s.segments[1], "prompt", "   "), "prompt is empty"),
     (lambda s, scene: setattr(scene.render, "fps", 1000), "frame rate"),
 ])
-def test_bad_requests_leave_the_scene_as_it_was(ready, change, message):
+def test_bad_requests_leave_the_scene_as_it_was(ready, change, message, helpers):
     change(ready.diffusionphase, ready)
-    before = snapshot(ready)
+    before = helpers.snapshot(ready)
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.diffphase.generate_bake()
-    assert snapshot(ready) == before
+    assert helpers.snapshot(ready) == before
 
 
-def test_a_mismatched_armature_is_refused(ready):
+def test_a_mismatched_armature_is_refused(ready, helpers):
     bpy.ops.object.armature_add()
     other = bpy.context.active_object
     ready.diffusionphase.target = other
-    before = snapshot(ready)
+    before = helpers.snapshot(ready)
     with pytest.raises(RuntimeError, match="cannot carry DiffusionPhase motion"):
         bpy.ops.diffphase.generate_bake()
-    assert snapshot(ready) == before and other.animation_data is None
+    assert helpers.snapshot(ready) == before and other.animation_data is None
 
 
-def test_cancelling_midway_changes_nothing(ready):
+def test_cancelling_midway_changes_nothing(ready, helpers):
     """The modal path, driven by hand: a few timer ticks, then ESC."""
-    before = snapshot(ready)
+    before = helpers.snapshot(ready)
     op = types.SimpleNamespace(report=lambda *a: None, _timer=None)
     for name in ("modal", "_stop", "_finish"):
         setattr(op, name, types.MethodType(getattr(gen_mod.DIFFPHASE_OT_generate_bake, name), op))
@@ -206,7 +223,7 @@ def test_cancelling_midway_changes_nothing(ready):
     tick = types.SimpleNamespace(type="TIMER")
     assert op.modal(bpy.context, tick) == {"RUNNING_MODAL"}
     assert op.modal(bpy.context, types.SimpleNamespace(type="ESC")) == {"CANCELLED"}
-    assert snapshot(ready) == before and not ready.diffusionphase.running
+    assert helpers.snapshot(ready) == before and not ready.diffusionphase.running
     # Driven to the end instead, it bakes.
     op._job = gen_mod.Job(bpy.context)
     for ticks in range(1, 20):
@@ -215,3 +232,46 @@ def test_cancelling_midway_changes_nothing(ready):
             break
     assert result == {"FINISHED"} and ticks == 5  # start, two samples, the decode, the end: then the bake
     assert ready.diffusionphase.target.animation_data.action.name == "walk forward + wave"
+
+
+# --- all or nothing after the synthesis: every step of the bake is rolled back ---------
+
+
+def _bake_once_then_change_the_scene(scene):
+    """A first bake, then the user's own edits: the armature now plays an action of its own."""
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    obj = scene.diffusionphase.target
+    obj.pose.bones["Spine"].rotation_mode = "XYZ"
+    scene.frame_start, scene.frame_end = 5, 80
+    scene.diffusionphase.seed = 4
+    return obj
+
+
+@pytest.mark.parametrize("path", ["execute", "modal"])
+@pytest.mark.parametrize("onto", ["new", "reused"])
+def test_a_failure_adding_cycles_leaves_the_scene_as_it_was(ready, helpers, monkeypatch, onto, path):
+    s = ready.diffusionphase
+    if onto == "reused":
+        _bake_once_then_change_the_scene(ready)
+    else:  # the armature built for the bake is made active and selected: that is undone too
+        cube = bpy.data.objects.new("Cube", bpy.data.meshes.new("Cube"))
+        ready.collection.objects.link(cube)
+        bpy.context.view_layer.objects.active = cube
+        cube.select_set(True)
+    s.segments.remove(1)
+    s.segments[0].loop = True
+    ready.timeline_markers.new("mine", frame=12)
+    before = helpers.snapshot(ready)
+    real = gen_mod.add_cycles
+
+    def failing(action):
+        real(action)
+        raise RuntimeError("cycles broke")
+
+    monkeypatch.setattr(gen_mod, "add_cycles", failing)
+    result, reports = run_operator(bpy.context, path)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "DiffusionPhase failed (RuntimeError: cycles broke); see the system console")]
+    assert helpers.snapshot(ready) == before
+    assert "walk forward" not in bpy.data.actions and not bpy.data.armatures.get("DiffusionPhase.001")
+
