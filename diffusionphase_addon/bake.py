@@ -296,14 +296,18 @@ class SceneRecord:
     exception inside the block (Ctrl-C too) puts back what was recorded and
     removes what was made, then goes on up: all or nothing.
 
-    Recorded: the frame range, and the active and selected objects of
-    the scene's view layer.
+    Recorded: the frame range, the timeline markers, the DiffusionPhase
+    target armature (``scene.diffusionphase.target``), and the active and
+    selected objects of the scene's view layer.
     """
 
     def __init__(self, scene: bpy.types.Scene):
         self.scene = scene
         self.view_layer = _view_layer_for(scene)
         self.frame_range = (scene.frame_start, scene.frame_end)
+        self.markers = self._markers()
+        settings = getattr(scene, "diffusionphase", None)
+        self.target = settings.target if settings is not None else None
         self.active = self.view_layer.objects.active
         self.selected = {o.name for o in scene.objects if o.select_get(view_layer=self.view_layer)}
         self.built: bpy.types.Object | None = None
@@ -331,14 +335,32 @@ class SceneRecord:
             steps.append(lambda: self.baked.restore(self.action))
         elif self.action is not None:
             steps.append(lambda: bpy.data.actions.remove(self.action))
+        steps.append(self._restore_target)   # before the armature it may point at goes
         if self.built is not None:
             steps.append(lambda: remove_armature(self.built))
-        steps += [self._restore_frame_range, self._restore_selection]
+        steps += [self._restore_frame_range, self._restore_markers, self._restore_selection]
         _attempt(steps)
         self.built = self.baked = self.action = None
 
     def _restore_frame_range(self) -> None:
         self.scene.frame_start, self.scene.frame_end = self.frame_range
+
+    def _markers(self) -> list[tuple]:
+        return [(m.name, m.frame, m.select, m.camera) for m in self.scene.timeline_markers]
+
+    def _restore_markers(self) -> None:
+        if self._markers() == self.markers:
+            return
+        markers = self.scene.timeline_markers
+        markers.clear()
+        for name, frame, select, camera in self.markers:
+            marker = markers.new(name, frame=frame)
+            marker.select, marker.camera = select, camera
+
+    def _restore_target(self) -> None:
+        settings = getattr(self.scene, "diffusionphase", None)
+        if settings is not None and settings.target != self.target:
+            settings.target = self.target
 
     def _restore_selection(self) -> None:
         # scene.objects, not view_layer.objects: the view layer's list is synced lazily and

@@ -275,3 +275,29 @@ def test_a_failure_adding_cycles_leaves_the_scene_as_it_was(ready, helpers, monk
     assert helpers.snapshot(ready) == before
     assert "walk forward" not in bpy.data.actions and not bpy.data.armatures.get("DiffusionPhase.001")
 
+
+@pytest.mark.parametrize("onto", ["new", "target"])
+def test_a_failure_placing_the_markers_leaves_the_scene_as_it_was(ready, helpers, monkeypatch, onto):
+    s = ready.diffusionphase
+    obj = _bake_once_then_change_the_scene(ready) if onto == "target" else None
+    ready.timeline_markers.new("mine", frame=12)
+    before = helpers.snapshot(ready)
+    assert [m.name for m in ready.timeline_markers if m.name.startswith("DP: ")] == ["DP: walk forward", "DP: wave"]
+
+    def failing(scene):
+        """Half the work, then a failure: one marker gone, one renamed and moved, one new."""
+        first, second = [m for m in scene.timeline_markers if m.name.startswith("DP: ")]
+        scene.timeline_markers.remove(first)
+        second.name, second.frame = "DP: waved", 99
+        scene.timeline_markers.new("DP: extra", frame=3)
+        raise RuntimeError("markers broke")
+
+    monkeypatch.setattr(gen_mod, "sync_markers", failing)
+    result, reports = run_operator(bpy.context)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "DiffusionPhase failed (RuntimeError: markers broke); see the system console")]
+    assert helpers.snapshot(ready) == before
+    assert s.target == obj
+    if obj is not None:
+        assert obj.animation_data.action.name == "walk forward + wave"
+
