@@ -152,12 +152,16 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
         default=True)
 
     def run(self, context: bpy.types.Context) -> set[str]:
+        from core.errors import MotionError
         from core.motion import Motion
 
         from .armature import armature_problems, build_armature, remove_armature
-        from .bake import bake_motion
+        from .bake import bake_motion, frame_range_problem
 
         motion = Motion.read(self.filepath)
+        problem = frame_range_problem(self.frame_start, motion.num_frames, os.path.basename(self.filepath))
+        if problem:
+            raise MotionError(problem)
         scene = context.scene
         obj = context.active_object
         built = None

@@ -163,6 +163,28 @@ def _scene_for(obj: bpy.types.Object) -> bpy.types.Scene:
     raise ValueError(f"object {obj.name!r} is in no scene")
 
 
+def frame_range_problem(frame_start: int, num_frames: int, what: str = "the motion") -> str | None:
+    """Why ``num_frames`` keys from ``frame_start`` do not fit a Blender scene's frame range, or None.
+
+    A scene's range runs from frame 0 to frame 1,048,574 (``Scene.frame_start``'s
+    hard minimum and ``frame_end``'s hard maximum); Blender would clamp the range
+    silently and leave keys outside it.  ``what`` names the motion in the message.
+    """
+    props = bpy.types.Scene.bl_rna.properties
+    first, last = props["frame_start"].hard_min, props["frame_end"].hard_max
+    end = frame_start + num_frames - 1
+    if num_frames > last - first + 1:
+        return f"{what} has {num_frames} frames, more than the {last - first + 1} a Blender scene can hold"
+    if frame_start < first:
+        return (f"{what} would start on frame {frame_start}, before frame {first}, the first frame a "
+                f"Blender scene's range can start on; set the start frame to {first} or later")
+    if end > last:
+        return (f"{what} ({num_frames} frames from frame {frame_start}) would end on frame {end}, past "
+                f"frame {last}, the last frame Blender allows; set the start frame to "
+                f"{last - num_frames + 1} or earlier")
+    return None
+
+
 def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: int = 1,
                 scene: bpy.types.Scene | None = None) -> bpy.types.Action:
     """Key ``motion`` onto the armature ``obj`` as a new Action and assign it.
@@ -187,9 +209,14 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
         The new action: ``4 J + 3`` F-curves of ``T`` keys each.
     Raises:
         core.errors.SkeletonError: the armature does not match the skeleton.
+        core.errors.MotionError: the keys would fall outside the frames a
+            Blender scene can hold (:func:`frame_range_problem`).
     """
-    from core.errors import SkeletonError
+    from core.errors import MotionError, SkeletonError
 
+    problem = frame_range_problem(frame_start, motion.num_frames)
+    if problem:
+        raise MotionError(problem)
     skeleton = motion.skeleton
     problems = armature_problems(obj, skeleton)
     if problems:

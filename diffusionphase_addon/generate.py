@@ -15,7 +15,7 @@ from __future__ import annotations
 import bpy
 
 from . import DIFFPHASE_OperatorBase, import_core
-from .props import scene_fps, sync_markers
+from .props import scene_fps, segment_frames, sync_markers
 
 _GENERATOR = None
 
@@ -50,6 +50,7 @@ class Job:
         from core.synthesis import Segment, Synthesis, SynthesisOptions, check_request
 
         from .armature import armature_problems
+        from .bake import frame_range_problem
 
         scene = context.scene
         settings = scene.diffusionphase
@@ -62,6 +63,10 @@ class Job:
                                    guidance=None if settings.use_model_guidance else settings.guidance,
                                    blend=settings.blend, switch_pose_weight=settings.follow_pose)
         check_request(segments, options.fps)  # a bad request fails before the models load
+        frames = sum(n for _start, n in segment_frames(settings, options.fps))
+        problem = frame_range_problem(settings.frame_start, frames)
+        if problem:
+            raise SynthesisError(problem)
         generator = shared_generator(_preferences_clip_weights(context))
         self.skeleton = generator.autoencoder.skeleton
         self.target = settings.target

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import diffusionphase_addon as addon
-from core.errors import SkeletonError
+from core.errors import MotionError, SkeletonError
 from core.motion import Motion
 from core.skeleton import Skeleton
 from diffusionphase_addon import bake
@@ -290,6 +290,41 @@ def test_import_operator_cancels_on_a_truncated_bvh(registered, bvh_path, tmp_pa
     ((kind, msg),) = reports
     assert kind == {"ERROR"} and "truncated.bvh" in msg and "truncated?" in msg
     assert len(bpy.data.objects) == 0 and len(bpy.data.actions) == 0
+
+
+def import_bvh(context, filepath, frame_start=1, update_scene_fps=True) -> tuple[set[str], list]:
+    """The import operator's ``execute`` itself: ``(result, reports)``."""
+    reports = []
+    op = types.SimpleNamespace(filepath=str(filepath), frame_start=frame_start, update_scene_fps=update_scene_fps,
+                               report=lambda kind, msg: reports.append((kind, msg)))
+    op.run = types.MethodType(addon.DIFFPHASE_OT_import_bvh.run, op)
+    return addon.DIFFPHASE_OT_import_bvh.execute(op, context), reports
+
+
+def test_bake_refuses_keys_blender_cannot_hold(skeleton, motion, helpers):
+    last = bpy.types.Scene.bl_rna.properties["frame_end"].hard_max
+    obj = build_armature(bpy.context, skeleton)
+    before = helpers.snapshot()
+    with pytest.raises(MotionError, match=r"^the motion \(12 frames from frame 1048570\) would end on frame "
+                                          r"1048581, past frame 1048574, the last frame Blender allows; "
+                                          r"set the start frame to 1048563 or earlier$"):
+        bake_motion(obj, motion, "late", frame_start=last - 4)
+    with pytest.raises(MotionError, match=r"would start on frame -3, before frame 0, the first frame a Blender "
+                                          r"scene's range can start on; set the start frame to 0 or later$"):
+        bake_motion(obj, motion, "early", frame_start=-3)
+    assert helpers.snapshot() == before and obj.animation_data is None
+    bake_motion(obj, motion, "last", frame_start=last - 11)          # ending on the last frame is fine
+    assert (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (last - 11, last)
+
+
+def test_import_refuses_keys_past_the_last_frame(registered, bvh_path, helpers):
+    before = helpers.snapshot()
+    result, reports = import_bvh(bpy.context, bvh_path, frame_start=1_048_570)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "synthetic_clip.bvh (12 frames from frame 1048570) would end on frame 1048581, "
+                                   "past frame 1048574, the last frame Blender allows; set the start frame to "
+                                   "1048563 or earlier")]
+    assert helpers.snapshot() == before and len(bpy.data.armatures) == 0
 
 
 _NO_TORCH = r"""

@@ -301,3 +301,24 @@ def test_a_failure_placing_the_markers_leaves_the_scene_as_it_was(ready, helpers
     if obj is not None:
         assert obj.animation_data.action.name == "walk forward + wave"
 
+
+def test_keys_past_blenders_last_frame_are_refused_up_front(ready, helpers, monkeypatch):
+    last = bpy.types.Scene.bl_rna.properties["frame_end"].hard_max
+    assert last == 1_048_574
+    s = ready.diffusionphase
+    s.segments[0].seconds = 3.0               # 3.5 s at 30 fps: 105 frames
+    s.frame_start = 1_048_500                 # would end on 1,048,604
+    before = helpers.snapshot(ready)
+    with monkeypatch.context() as m:
+        m.setattr(gen_mod, "shared_generator", lambda *a: pytest.fail("the models were loaded"))
+        result, reports = run_operator(bpy.context)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "the motion (105 frames from frame 1048500) would end on frame 1048604, "
+                                   "past frame 1048574, the last frame Blender allows; set the start frame "
+                                   "to 1048470 or earlier")]
+    assert helpers.snapshot(ready) == before
+    # Ending exactly on the last frame is fine.
+    s.frame_start = 1_048_470
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    assert (ready.frame_start, ready.frame_end) == (1_048_470, last)
+    assert tuple(s.target.animation_data.action.frame_range) == (1_048_470, last)
