@@ -152,44 +152,84 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
         default=True)
 
     def run(self, context: bpy.types.Context) -> set[str]:
+        """Read, check, then build / bake / set the frame rate as one step: all or nothing."""
         from core.errors import MotionError
         from core.motion import Motion
 
-        from .armature import armature_problems, build_armature, remove_armature
-        from .bake import bake_motion, frame_range_problem
+        from .armature import armature_problems, build_armature
+        from .bake import SceneRecord, bake_motion, frame_range_problem
 
         motion = Motion.read(self.filepath)
-        problem = frame_range_problem(self.frame_start, motion.num_frames, os.path.basename(self.filepath))
+        filename = os.path.basename(self.filepath)
+        problem = frame_range_problem(self.frame_start, motion.num_frames, filename)
         if problem:
             raise MotionError(problem)
+        if self.update_scene_fps:
+            problem = scene_fps_problem(motion.fps)
+            if problem:
+                raise MotionError(f"{filename} runs at {_rate(motion.fps)} fps, {problem}; import it with "
+                                  "Set Scene Frame Rate off to key one clip frame per scene frame")
         scene = context.scene
         obj = context.active_object
-        built = None
-        if obj is None or armature_problems(obj, motion.skeleton, rest_tolerance=1e-4):
-            obj = built = build_armature(context, motion.skeleton)
-        name = os.path.splitext(os.path.basename(self.filepath))[0] or "DiffusionPhase"
-        try:
-            action = bake_motion(obj, motion, name, frame_start=self.frame_start, scene=scene)
-        except BaseException:
-            if built is not None:
-                remove_armature(built)
-            raise
-        if self.update_scene_fps:
-            set_scene_fps(scene, motion.fps)
+        name = os.path.splitext(filename)[0] or "DiffusionPhase"
+        with SceneRecord(scene) as record:
+            if obj is None or armature_problems(obj, motion.skeleton, rest_tolerance=1e-4):
+                obj = record.built = build_armature(context, motion.skeleton)
+            record.keep(obj)
+            action = record.action = bake_motion(obj, motion, name, frame_start=self.frame_start, scene=scene)
+            if self.update_scene_fps:
+                set_scene_fps(scene, motion.fps)
         self.report({"INFO"}, f"Imported {motion.num_frames} frames onto {obj.name!r} "
                               f"as action {action.name!r}")
         return {"FINISHED"}
 
 
-def set_scene_fps(scene: bpy.types.Scene, fps: float) -> None:
-    """Set ``render.fps`` / ``fps_base`` so that ``fps / fps_base`` equals ``fps``
-    (after core's rounding of near-whole rates such as 30.00003)."""
+def _rate(fps: float) -> str:
+    """A frame rate for a message: ``100000``, ``29.97``, never ``1e+05``."""
+    return f"{fps:.3f}".rstrip("0").rstrip(".") if fps >= 0.01 else f"{fps:.3g}"
+
+
+def _scene_fps_settings(fps: float) -> tuple[int, float]:
+    """``(render.fps, render.fps_base)`` for ``fps`` (after core's snapping of near-whole rates)."""
     from core.motion import snap_fps
 
     fps = snap_fps(fps)
     whole = max(1, int(round(fps)))
-    scene.render.fps = whole
-    scene.render.fps_base = 1.0 if fps == whole else whole / fps
+    return whole, 1.0 if fps == whole else whole / fps
+
+
+def scene_fps_problem(fps: float) -> str | None:
+    """Why a Blender scene cannot run at ``fps`` as :func:`set_scene_fps` sets it, or None.
+
+    The scene's rate is a whole ``render.fps`` (at most 32767, its hard
+    maximum) over ``render.fps_base``; :func:`set_scene_fps` keeps the base
+    near 1, so the fastest rate it sets is 32767 fps.  (Generation has its
+    own, lower cap: ``core.synthesis.MAX_FPS``, 240 fps.)
+    """
+    props = bpy.types.RenderSettings.bl_rna.properties
+    whole, base = _scene_fps_settings(fps)
+    if whole > props["fps"].hard_max:
+        return f"faster than the {props['fps'].hard_max} fps a Blender scene can play"
+    if base > props["fps_base"].hard_max:
+        slowest = props["fps"].hard_min / props["fps_base"].hard_max
+        return f"slower than the {_rate(slowest)} fps a Blender scene can play"
+    return None
+
+
+def set_scene_fps(scene: bpy.types.Scene, fps: float) -> None:
+    """Set ``render.fps`` / ``fps_base`` so that ``fps / fps_base`` equals ``fps``
+    (after core's rounding of near-whole rates such as 30.00003).
+
+    Raises:
+        core.errors.MotionError: a scene cannot hold ``fps`` (:func:`scene_fps_problem`);
+            nothing is changed.
+    """
+    from core.errors import MotionError
+
+    problem = scene_fps_problem(fps)
+    if problem:
+        raise MotionError(f"cannot set the scene to {_rate(fps)} fps, {problem}")
+    scene.render.fps, scene.render.fps_base = _scene_fps_settings(fps)
 
 
 def _menu_import(self, context: bpy.types.Context) -> None:

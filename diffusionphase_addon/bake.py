@@ -323,7 +323,7 @@ class SceneRecord:
     exception inside the block (Ctrl-C too) puts back what was recorded and
     removes what was made, then goes on up: all or nothing.
 
-    Recorded: the frame range, the timeline markers, the DiffusionPhase
+    Recorded: the frame range, the frame rate, the timeline markers, the DiffusionPhase
     target armature (``scene.diffusionphase.target``), and the active and
     selected objects of the scene's view layer.
     """
@@ -332,6 +332,7 @@ class SceneRecord:
         self.scene = scene
         self.view_layer = _view_layer_for(scene)
         self.frame_range = (scene.frame_start, scene.frame_end)
+        self.fps = (scene.render.fps, scene.render.fps_base)
         self.markers = self._markers()
         settings = getattr(scene, "diffusionphase", None)
         self.target = settings.target if settings is not None else None
@@ -365,12 +366,15 @@ class SceneRecord:
         steps.append(self._restore_target)   # before the armature it may point at goes
         if self.built is not None:
             steps.append(lambda: remove_armature(self.built))
-        steps += [self._restore_frame_range, self._restore_markers, self._restore_selection]
+        steps += [self._restore_frame_range, self._restore_fps, self._restore_markers, self._restore_selection]
         _attempt(steps)
         self.built = self.baked = self.action = None
 
     def _restore_frame_range(self) -> None:
         self.scene.frame_start, self.scene.frame_end = self.frame_range
+
+    def _restore_fps(self) -> None:
+        self.scene.render.fps, self.scene.render.fps_base = self.fps
 
     def _markers(self) -> list[tuple]:
         return [(m.name, m.frame, m.select, m.camera) for m in self.scene.timeline_markers]

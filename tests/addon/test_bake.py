@@ -327,6 +327,61 @@ def test_import_refuses_keys_past_the_last_frame(registered, bvh_path, helpers):
     assert helpers.snapshot() == before and len(bpy.data.armatures) == 0
 
 
+@pytest.mark.parametrize("fps", [24.0, 25.0, 30.0, 60.0, 120.0, 240.0, 1000.0, 12.5])
+def test_import_sets_the_scene_to_the_clips_rate(registered, tmp_path, skeleton, helpers, fps):
+    path = tmp_path / "clip.bvh"
+    helpers.smooth_motion(skeleton, frames=12, fps=fps).write_bvh(path, unit="m")
+    assert bpy.ops.diffphase.import_bvh(filepath=str(path)) == {"FINISHED"}
+    scene = bpy.context.scene
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(Motion.read(path).fps, rel=1e-6)
+    assert scene.render.fps == round(fps) and (scene.render.fps_base == 1.0) == (fps == round(fps))
+
+
+def test_import_refuses_a_frame_rate_blender_cannot_hold(registered, tmp_path, skeleton, helpers):
+    assert bpy.types.RenderSettings.bl_rna.properties["fps"].hard_max == 32767
+    path = tmp_path / "fast.bvh"
+    helpers.smooth_motion(skeleton, frames=12, fps=100_000.0).write_bvh(path, unit="m")
+    assert Motion.read(path).fps == 100_000.0
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 25, 1.0
+    scene.timeline_markers.new("mine", frame=4)
+    before = helpers.snapshot()
+    result, reports = import_bvh(bpy.context, path)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "fast.bvh runs at 100000 fps, faster than the 32767 fps a Blender scene can "
+                                   "play; import it with Set Scene Frame Rate off to key one clip frame per "
+                                   "scene frame")]
+    assert helpers.snapshot() == before
+    with pytest.raises(RuntimeError, match="faster than the 32767 fps"):
+        bpy.ops.diffphase.import_bvh(filepath=str(path))
+    assert helpers.snapshot() == before
+    # With the scene's own rate kept, the clip is keyed frame by frame.
+    assert bpy.ops.diffphase.import_bvh(filepath=str(path), update_scene_fps=False) == {"FINISHED"}
+    assert (scene.render.fps, scene.render.fps_base) == (25, 1.0) and (scene.frame_start, scene.frame_end) == (1, 12)
+
+
+@pytest.mark.parametrize("onto", ["new", "reused"])
+def test_a_failure_setting_the_frame_rate_leaves_the_scene_as_it_was(registered, bvh_path, helpers, monkeypatch,
+                                                                     onto):
+    scene = bpy.context.scene
+    if onto == "reused":
+        assert bpy.ops.diffphase.import_bvh(filepath=str(bvh_path)) == {"FINISHED"}
+        bpy.context.active_object.pose.bones["Spine"].rotation_mode = "XYZ"
+    scene.frame_start, scene.frame_end = 5, 80
+    scene.render.fps, scene.render.fps_base = 25, 1.0
+    before = helpers.snapshot()
+
+    def failing(scene, fps):
+        scene.render.fps, scene.render.fps_base = 7, 2.0
+        raise RuntimeError("fps broke")
+
+    monkeypatch.setattr(addon, "set_scene_fps", failing)
+    result, reports = import_bvh(bpy.context, bvh_path)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "DiffusionPhase failed (RuntimeError: fps broke); see the system console")]
+    assert helpers.snapshot() == before
+
+
 _NO_TORCH = r"""
 import sys
 sys.modules["torch"] = None          # any "import torch" now raises ImportError
