@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import diffusionphase_addon as addon
-from core.errors import SkeletonError
+from core.errors import MotionError, SkeletonError
 from core.motion import Motion
 from core.skeleton import Skeleton
 from diffusionphase_addon import bake
@@ -290,6 +290,96 @@ def test_import_operator_cancels_on_a_truncated_bvh(registered, bvh_path, tmp_pa
     ((kind, msg),) = reports
     assert kind == {"ERROR"} and "truncated.bvh" in msg and "truncated?" in msg
     assert len(bpy.data.objects) == 0 and len(bpy.data.actions) == 0
+
+
+def import_bvh(context, filepath, frame_start=1, update_scene_fps=True) -> tuple[set[str], list]:
+    """The import operator's ``execute`` itself: ``(result, reports)``."""
+    reports = []
+    op = types.SimpleNamespace(filepath=str(filepath), frame_start=frame_start, update_scene_fps=update_scene_fps,
+                               report=lambda kind, msg: reports.append((kind, msg)))
+    op.run = types.MethodType(addon.DIFFPHASE_OT_import_bvh.run, op)
+    return addon.DIFFPHASE_OT_import_bvh.execute(op, context), reports
+
+
+def test_bake_refuses_keys_blender_cannot_hold(skeleton, motion, helpers):
+    last = bpy.types.Scene.bl_rna.properties["frame_end"].hard_max
+    obj = build_armature(bpy.context, skeleton)
+    before = helpers.snapshot()
+    with pytest.raises(MotionError, match=r"^the motion \(12 frames from frame 1048570\) would end on frame "
+                                          r"1048581, past frame 1048574, the last frame Blender allows; "
+                                          r"set the start frame to 1048563 or earlier$"):
+        bake_motion(obj, motion, "late", frame_start=last - 4)
+    with pytest.raises(MotionError, match=r"would start on frame -3, before frame 0, the first frame a Blender "
+                                          r"scene's range can start on; set the start frame to 0 or later$"):
+        bake_motion(obj, motion, "early", frame_start=-3)
+    assert helpers.snapshot() == before and obj.animation_data is None
+    bake_motion(obj, motion, "last", frame_start=last - 11)          # ending on the last frame is fine
+    assert (bpy.context.scene.frame_start, bpy.context.scene.frame_end) == (last - 11, last)
+
+
+def test_import_refuses_keys_past_the_last_frame(registered, bvh_path, helpers):
+    before = helpers.snapshot()
+    result, reports = import_bvh(bpy.context, bvh_path, frame_start=1_048_570)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "synthetic_clip.bvh (12 frames from frame 1048570) would end on frame 1048581, "
+                                   "past frame 1048574, the last frame Blender allows; set the start frame to "
+                                   "1048563 or earlier")]
+    assert helpers.snapshot() == before and len(bpy.data.armatures) == 0
+
+
+@pytest.mark.parametrize("fps", [24.0, 25.0, 30.0, 60.0, 120.0, 240.0, 1000.0, 12.5])
+def test_import_sets_the_scene_to_the_clips_rate(registered, tmp_path, skeleton, helpers, fps):
+    path = tmp_path / "clip.bvh"
+    helpers.smooth_motion(skeleton, frames=12, fps=fps).write_bvh(path, unit="m")
+    assert bpy.ops.diffphase.import_bvh(filepath=str(path)) == {"FINISHED"}
+    scene = bpy.context.scene
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(Motion.read(path).fps, rel=1e-6)
+    assert scene.render.fps == round(fps) and (scene.render.fps_base == 1.0) == (fps == round(fps))
+
+
+def test_import_refuses_a_frame_rate_blender_cannot_hold(registered, tmp_path, skeleton, helpers):
+    assert bpy.types.RenderSettings.bl_rna.properties["fps"].hard_max == 32767
+    path = tmp_path / "fast.bvh"
+    helpers.smooth_motion(skeleton, frames=12, fps=100_000.0).write_bvh(path, unit="m")
+    assert Motion.read(path).fps == 100_000.0
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 25, 1.0
+    scene.timeline_markers.new("mine", frame=4)
+    before = helpers.snapshot()
+    result, reports = import_bvh(bpy.context, path)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "fast.bvh runs at 100000 fps, faster than the 32767 fps a Blender scene can "
+                                   "play; import it with Set Scene Frame Rate off to key one clip frame per "
+                                   "scene frame")]
+    assert helpers.snapshot() == before
+    with pytest.raises(RuntimeError, match="faster than the 32767 fps"):
+        bpy.ops.diffphase.import_bvh(filepath=str(path))
+    assert helpers.snapshot() == before
+    # With the scene's own rate kept, the clip is keyed frame by frame.
+    assert bpy.ops.diffphase.import_bvh(filepath=str(path), update_scene_fps=False) == {"FINISHED"}
+    assert (scene.render.fps, scene.render.fps_base) == (25, 1.0) and (scene.frame_start, scene.frame_end) == (1, 12)
+
+
+@pytest.mark.parametrize("onto", ["new", "reused"])
+def test_a_failure_setting_the_frame_rate_leaves_the_scene_as_it_was(registered, bvh_path, helpers, monkeypatch,
+                                                                     onto):
+    scene = bpy.context.scene
+    if onto == "reused":
+        assert bpy.ops.diffphase.import_bvh(filepath=str(bvh_path)) == {"FINISHED"}
+        bpy.context.active_object.pose.bones["Spine"].rotation_mode = "XYZ"
+    scene.frame_start, scene.frame_end = 5, 80
+    scene.render.fps, scene.render.fps_base = 25, 1.0
+    before = helpers.snapshot()
+
+    def failing(scene, fps):
+        scene.render.fps, scene.render.fps_base = 7, 2.0
+        raise RuntimeError("fps broke")
+
+    monkeypatch.setattr(addon, "set_scene_fps", failing)
+    result, reports = import_bvh(bpy.context, bvh_path)
+    assert result == {"CANCELLED"}
+    assert reports == [({"ERROR"}, "DiffusionPhase failed (RuntimeError: fps broke); see the system console")]
+    assert helpers.snapshot() == before
 
 
 _NO_TORCH = r"""
