@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from core.checkpoint import config_from_dict, load_checkpoint, save_checkpoint
+from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
 from core.errors import CheckpointError, ConfigError, MotionError
 from core.phase import clip_signal, frame_times, frequency_set, latent_from_phases, periodic_signal
 
@@ -272,13 +272,20 @@ class PhaseAutoencoder(nn.Module):
         meta, tensors = load_checkpoint(folder, KIND)
         try:
             config = config_from_dict(AutoencoderConfig, meta["config"], ignore=AutoencoderConfig.TRAINING_FIELDS)
-            skel = Skeleton.from_dict(meta["skeleton"]) if meta.get("skeleton") else None
-            model = cls(config, np.zeros(meta["feature_dim"]), np.ones(meta["feature_dim"]), skel)
-            missing, unexpected = model.load_state_dict(tensors, strict=False)
-            if unexpected or [k for k in missing if k != "F"]:
-                raise RuntimeError(f"missing {missing}, unexpected {unexpected}")
-        except (KeyError, TypeError, RuntimeError, ConfigError) as err:
+            if not meta.get("skeleton"):
+                raise CheckpointError(f"{folder} does not hold a usable autoencoder: its config.json has no "
+                                      "skeleton (the rig its motion is played on)")
+            skel = Skeleton.from_dict(meta["skeleton"])
+            feature_dim = meta["feature_dim"]
+            if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 1:
+                raise ConfigError(f"feature_dim must be a whole number above 0, got {feature_dim!r}")
+            model = cls(config, np.zeros(feature_dim), np.ones(feature_dim), skel)
+        except KeyError as err:
+            raise CheckpointError(f"{folder} does not hold a usable autoencoder: its config.json has no {err}") \
+                from None
+        except (TypeError, ValueError, ConfigError, MotionError) as err:
             raise CheckpointError(f"{folder} does not hold a usable autoencoder ({err})") from None
+        load_weights(model, tensors, folder, "autoencoder", derived=("F",))
         model.meta = meta
         return model.eval()
 

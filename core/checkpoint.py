@@ -49,11 +49,12 @@ def save_checkpoint(folder: str | os.PathLike, kind: str, config: dict[str, Any]
     os.makedirs(parent, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".ckpt-", dir=parent)
     try:
-        meta = {"kind": kind, "format_version": FORMAT_VERSION, **config}
-        with open(os.path.join(tmp, CONFIG_FILE), "w") as fh:
-            json.dump(meta, fh, indent=1)
         flat = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
         save_file(flat, os.path.join(tmp, WEIGHTS_FILE), metadata={"kind": kind})
+        config = {k: v for k, v in config.items() if k != "weights_sha256"}
+        meta = {"kind": kind, "format_version": FORMAT_VERSION, **config, "weights_sha256": weights_sha256(tmp)}
+        with open(os.path.join(tmp, CONFIG_FILE), "w") as fh:
+            json.dump(meta, fh, indent=1)
         if card is not None:
             with open(os.path.join(tmp, CARD_FILE), "w") as fh:
                 fh.write(card)
@@ -93,11 +94,13 @@ def read_config(folder: str | os.PathLike, kind: str) -> dict[str, Any]:
 
 
 def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """``(config, tensors)`` of the checkpoint in ``folder``; ``config["weights_sha256"]`` is added.
+    """``(config, tensors)`` of the checkpoint in ``folder``, its weights checked against the
+    sha256 that ``config.json`` records (``config["weights_sha256"]``; a checkpoint older than the
+    hash gets it computed).
 
     Raises:
-        CheckpointError: the folder or a file is missing, unreadable, or holds
-            another kind of model or format.
+        CheckpointError: the folder or a file is missing, unreadable, holds another kind of
+            model or format, or its weights are not the ones its config records.
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -114,12 +117,41 @@ def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any
     if meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{folder} has checkpoint format {meta.get('format_version')}; "
                               f"this version reads format {FORMAT_VERSION}")
+    have = weights_sha256(folder)
+    want = meta.get("weights_sha256")
+    if want is not None and want != have:
+        raise CheckpointError(f"{w_path} is not the file its config.json was saved with (sha256 {have[:12]}…, "
+                              f"recorded {str(want)[:12]}…): the weights are corrupt or were replaced; "
+                              "restore the checkpoint (reinstall the add-on for the shipped models)")
     try:
         tensors = load_file(w_path)
     except (SafetensorError, OSError, ValueError) as err:
         raise CheckpointError(f"{w_path} cannot be read ({err}); the checkpoint is corrupt") from None
-    meta["weights_sha256"] = weights_sha256(folder)
+    meta["weights_sha256"] = have
     return meta, tensors
+
+
+def load_weights(model, tensors: dict[str, torch.Tensor], folder: str | os.PathLike, what: str,
+                 derived: tuple[str, ...] = ()) -> None:
+    """Load ``tensors`` into ``model`` exactly, or say in one line which entry does not fit.
+
+    ``derived``: buffers the model rebuilds from its config (not saved).
+    """
+    own = model.state_dict()
+    missing = sorted(k for k in own if k not in tensors and k not in derived)
+    unexpected = sorted(k for k in tensors if k not in own)
+    for key in sorted(set(own) & set(tensors)):
+        if tuple(own[key].shape) != tuple(tensors[key].shape):
+            raise CheckpointError(f"{folder} does not hold a usable {what}: {key} has shape "
+                                  f"{tuple(tensors[key].shape)} in the file but {tuple(own[key].shape)} in the "
+                                  "model its config.json describes (the config and the weights disagree)")
+    if missing or unexpected:
+        parts = ([f"missing {', '.join(missing[:3])}" + (" ..." if len(missing) > 3 else "")] if missing else []) \
+            + ([f"unexpected {', '.join(unexpected[:3])}" + (" ..." if len(unexpected) > 3 else "")]
+               if unexpected else [])
+        raise CheckpointError(f"{folder} does not hold a usable {what}: its weights do not fit the model its "
+                              f"config.json describes ({'; '.join(parts)})")
+    model.load_state_dict(tensors, strict=False)
 
 
 def update_config(folder: str | os.PathLike, kind: str, changes: dict[str, Any]) -> None:
@@ -128,8 +160,7 @@ def update_config(folder: str | os.PathLike, kind: str, changes: dict[str, Any])
     ``changes`` maps top-level keys to new values; a key ``"config.NAME"`` sets one field of the
     model config.  The folder must hold a readable checkpoint of ``kind``.
     """
-    meta, _ = load_checkpoint(folder, kind)
-    meta.pop("weights_sha256", None)
+    meta, _ = load_checkpoint(folder, kind)  # verified: its weights_sha256 stays what it records
     for key, value in changes.items():
         head, _, field = key.partition(".")
         if field:
@@ -166,12 +197,25 @@ def config_from_dict(cls, data: dict[str, Any], ignore: tuple[str, ...] = ()):
     ``ignore``: fields older checkpoints carry that the class no longer has (settings that moved
     to the training config); they are dropped.
     """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__} must be a JSON object, got {type(data).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}
     data = {k: v for k, v in data.items() if k not in ignore}
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise ConfigError(f"{cls.__name__} has no field(s) {', '.join(unknown)}")
     values = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
+    defaults = cls()
+    for key, value in values.items():  # the type of each field is its default's
+        want = type(getattr(defaults, key))
+        ok = (isinstance(value, bool) if want is bool else
+              isinstance(value, int) and not isinstance(value, bool) if want is int else
+              isinstance(value, (int, float)) and not isinstance(value, bool) if want is float else
+              isinstance(value, want))
+        if not ok:
+            kind = {bool: "true or false", int: "a whole number", float: "a number", str: "text",
+                    tuple: "a list"}.get(want, f"a {want.__name__}")
+            raise ConfigError(f"{cls.__name__}.{key} must be {kind}, got {value!r}")
     return cls(**values)
 
 

@@ -37,7 +37,7 @@ from typing import ClassVar
 import torch
 import torch.nn as nn
 
-from core.checkpoint import config_from_dict, load_checkpoint, save_checkpoint
+from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
 from core.errors import CheckpointError, ConfigError
 from core.schedule import SCHEDULES
 
@@ -234,19 +234,29 @@ class PhaseDenoiser(nn.Module):
         try:
             config = config_from_dict(DiffusionConfig, meta["config"], ignore=DiffusionConfig.TRAINING_FIELDS)
             model = cls(config)
-            missing, unexpected = model.load_state_dict(tensors, strict=False)
-            if missing or unexpected:
-                raise RuntimeError(f"missing {missing}, unexpected {unexpected}")
-        except (KeyError, TypeError, RuntimeError, ConfigError) as err:
+        except KeyError as err:
+            raise CheckpointError(f"{folder} does not hold a usable phase diffusion model: its config.json has "
+                                  f"no {err}") from None
+        except (TypeError, ValueError, ConfigError) as err:
             raise CheckpointError(f"{folder} does not hold a usable phase diffusion model ({err})") from None
+        load_weights(model, tensors, folder, "phase diffusion model")
         model.meta = meta
         return model.eval()
 
 
 def check_compatible(diffusion: PhaseDenoiser, autoencoder) -> None:
-    """Refuse an autoencoder whose latent the diffusion was not trained on."""
-    want = getattr(diffusion, "meta", {}).get("autoencoder_sha256")
+    """Refuse an autoencoder whose latent the diffusion was not trained on.
+
+    A diffusion loaded from a checkpoint must name its autoencoder (``autoencoder_sha256``);
+    models built in memory (tests, a training run) carry no record and are checked by size only.
+    """
+    meta = getattr(diffusion, "meta", None)
+    want = (meta or {}).get("autoencoder_sha256")
     have = getattr(autoencoder, "meta", {}).get("weights_sha256")
+    if meta is not None and not want:
+        raise CheckpointError("the diffusion checkpoint does not record which autoencoder it was trained on "
+                              "(autoencoder_sha256 in its config.json), so it cannot be checked against this "
+                              "one; use the pair that shipped together, or retrain")
     if diffusion.config.num_phases != autoencoder.config.num_phases:
         raise CheckpointError(f"the diffusion model predicts {diffusion.config.num_phases} phases but the "
                               f"autoencoder has {autoencoder.config.num_phases}")

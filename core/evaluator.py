@@ -30,8 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from core.checkpoint import config_from_dict, load_checkpoint, save_checkpoint
-from core.errors import CheckpointError, MotionError
+from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
+from core.errors import CheckpointError, ConfigError, MotionError
 
 KIND = "evaluator"
 
@@ -221,9 +221,12 @@ class Evaluator(nn.Module):
             config = config_from_dict(EvaluatorConfig, meta["config"])
             model = cls(config, np.zeros(meta["feature_dim"]), np.ones(meta["feature_dim"]),
                         meta["contact_dims"], meta["contents"], meta["styles"])
-            model.load_state_dict(tensors)
-        except (KeyError, TypeError, RuntimeError) as err:
+        except KeyError as err:
+            raise CheckpointError(f"{folder} does not hold a usable evaluator: its config.json has no {err}") \
+                from None
+        except (TypeError, ValueError, ConfigError) as err:
             raise CheckpointError(f"{folder} does not hold a usable evaluator ({err})") from None
+        load_weights(model, tensors, folder, "evaluator")
         model.meta = meta
         return model.eval()
 

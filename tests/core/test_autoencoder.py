@@ -326,7 +326,8 @@ def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
     with pytest.raises(CheckpointError, match="sizes|match"):
         AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
                                                                    init_from=str(tmp_path / "wide")))
-    stranger = PhaseAutoencoder(TINY, tiny_dataset.normalizer.mean + 1, tiny_dataset.normalizer.std)
+    stranger = PhaseAutoencoder(TINY, tiny_dataset.normalizer.mean + 1, tiny_dataset.normalizer.std,
+                                tiny_dataset.skeleton)
     stranger.save(str(tmp_path / "stranger"))
     with pytest.raises(CheckpointError, match="other data"):
         AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
