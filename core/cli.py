@@ -223,16 +223,34 @@ def _eval_real(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Units a segment's length may carry: ``"walk:6"``, ``"walk:6s"``, ``"walk:1.5 min"``.
+_UNITS = {"": 1.0, "s": 1.0, "sec": 1.0, "secs": 1.0, "second": 1.0, "seconds": 1.0,
+          "min": 60.0, "mins": 60.0, "minute": 60.0, "minutes": 60.0}
+
+
 def parse_segment(text: str, default_seconds: float | None = None):
-    """``"PROMPT:SECONDS"`` → ``(prompt, seconds)`` (the seconds may be left to ``default_seconds``)."""
+    """``"PROMPT:LENGTH"`` → ``(prompt, seconds)``; the length is seconds (``6``, ``6s``, ``6 sec``) or
+    minutes (``1.5min``), and may be left to ``default_seconds``.
+
+    A colon followed by text that is not a length belongs to the prompt ("a person says: hi"); a
+    length with a unit we do not know ("walk:6h", "walk:6 frames") is refused, never read as prompt.
+    """
+    import re
+
     from core.errors import SynthesisError
 
     prompt, sep, tail = text.rpartition(":")
     if sep:
-        try:
-            return prompt, float(tail)
-        except ValueError:
-            pass
+        m = re.fullmatch(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|nan|inf)\s*([A-Za-z]*)\s*", tail)
+        if m:
+            unit = m.group(2).lower()
+            if unit not in _UNITS:
+                raise SynthesisError(f"{text!r}: the length {tail.strip()!r} has a unit we do not read; give "
+                                     "seconds (6, 6s) or minutes (1.5min)")
+            return prompt, float(m.group(1)) * _UNITS[unit]
+        if re.match(r"\s*[-+]?\.?\d", tail):
+            raise SynthesisError(f"{text!r}: {tail.strip()!r} is not a length; a segment is PROMPT:SECONDS, "
+                                 "e.g. 'walk forward:6' or 'walk forward:6s'")
     if default_seconds is None:
         raise SynthesisError(f"a segment is PROMPT:SECONDS, e.g. 'walk forward:6', got {text!r}")
     return text, float(default_seconds)
@@ -261,7 +279,7 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
     p.add_argument("--loop", action="store_true", help="make the motion a seamless loop (one segment)")
     p.add_argument("--cycle", type=float, default=None, help="seconds per period (default: predicted from the text)")
     p.add_argument("--fps", type=float, default=None, help="output frame rate (default 30)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="0 to 2147483647; the same seed gives the same motion")
     p.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     p.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")

@@ -11,6 +11,7 @@ Repetition mode).
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Sequence
 
 import numpy as np
@@ -99,6 +100,9 @@ class PhaseGenerator:
         """
         if len(prompts) != len(seeds):
             raise ConfigError(f"{len(prompts)} prompts but {len(seeds)} seeds")
+        for s in seeds:  # a seed outside torch's range would wrap around onto another seed's noise
+            if isinstance(s, bool) or not isinstance(s, numbers.Integral) or not 0 <= s < 2**63:
+                raise ConfigError(f"a seed must be a whole number from 0 to 2**63 - 1, got {s!r}")
         text = self.embed(prompts)
         cyc = self.denoiser.predict_cycle(text) if cycle is None else torch.as_tensor(
             np.asarray(cycle, np.float64), dtype=torch.float32)

@@ -54,6 +54,9 @@ MODES = ("repeat", "generate")
 #: Densest grid used for frame rates with no small exact factor.
 MAX_DENSITY = 12
 SWITCH_POSE_WEIGHT = 0.25  # how strongly a new prompt follows the last pose (benchmarks/chained_prompts.py)
+#: Seeds are whole numbers from 0 to MAX_SEED (the largest a Blender integer property holds), everywhere:
+#: the CLI, the batch, the add-on's panel and the API.
+MAX_SEED = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -84,8 +87,8 @@ class SynthesisOptions:
 
     Attributes:
         fps: output frame rate (above 0, at most ``MAX_FPS``).
-        seed: the same seed (and request) gives the same motion.
-        guidance: classifier-free guidance scale (None: the model's default).
+        seed: the same seed (and request) gives the same motion; 0 to ``MAX_SEED`` (2,147,483,647).
+        guidance: classifier-free guidance scale, 0 or more (None: the model's default).
         blend: seconds of signal cross-fade across each join.
         switch_pose_weight: how strongly a piece whose prompt differs from the one before is
             held to that pose, from 0 to 1 (same-prompt pieces and the first piece always 1).
@@ -113,8 +116,13 @@ class SynthesisOptions:
         if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not math.isfinite(fps) \
                 or fps <= 0 or fps > MAX_FPS:
             raise SynthesisError(f"the frame rate must be above 0 and at most {MAX_FPS:g} fps, got {fps}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral):
-            raise SynthesisError(f"the seed must be a whole number, got {self.seed!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) \
+                or not 0 <= self.seed <= MAX_SEED:
+            raise SynthesisError(f"the seed must be a whole number from 0 to {MAX_SEED}, got {self.seed!r}")
+        g = self.guidance
+        if g is not None and (isinstance(g, bool) or not isinstance(g, numbers.Real) or not math.isfinite(g)
+                              or g < 0):
+            raise SynthesisError(f"the guidance scale must be a number of 0 or more, got {g!r}")
         if not isinstance(self.blend, numbers.Real) or not math.isfinite(self.blend) or self.blend < 0:
             raise SynthesisError(f"blend must be 0 or more seconds, got {self.blend}")
         w = self.switch_pose_weight
@@ -175,16 +183,19 @@ def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> lis
     for i, s in enumerate(segs):
         where = f"segment {i + 1}"
         prompt = check_prompt(s.prompt)
-        if not isinstance(s.seconds, (int, float)) or not math.isfinite(s.seconds) or s.seconds <= 0:
+        if isinstance(s.seconds, bool) or not isinstance(s.seconds, numbers.Real) or not math.isfinite(s.seconds) \
+                or s.seconds <= 0:
             raise SynthesisError(f"{where} ({prompt!r}) must last more than 0 seconds, got {s.seconds}")
         if s.mode not in MODES:
             raise SynthesisError(f"{where}: mode must be one of {', '.join(MODES)}, not {s.mode!r}")
         if s.loop and s.mode != "repeat":
             raise SynthesisError(f"{where}: a loop repeats one sample, so it needs mode 'repeat'")
-        if s.cycle is not None and (not math.isfinite(s.cycle) or s.cycle * base_fps < 2):
+        if s.cycle is not None and (isinstance(s.cycle, bool) or not isinstance(s.cycle, numbers.Real)
+                                    or not math.isfinite(s.cycle) or s.cycle * base_fps < 2):
             raise SynthesisError(f"{where}: a cycle must last at least {2 / base_fps:.2f} s, got {s.cycle}")
         total += float(s.seconds)
-        out.append(Segment(prompt, float(s.seconds), s.mode, bool(s.loop), s.cycle))
+        cycle = None if s.cycle is None else float(s.cycle)
+        out.append(Segment(prompt, float(s.seconds), s.mode, bool(s.loop), cycle))
     if total > MAX_SECONDS:
         raise SynthesisError(f"{total:.0f} s of motion asked for; the most one request makes is "
                              f"{MAX_SECONDS:.0f} s (an hour)")

@@ -342,3 +342,71 @@ def test_chaining_a_30_fps_result_starts_from_its_moving_last_frame(gen, tmp_pat
     want = encode(first.motion)[-1][lay.slices["velocities"]] * 30 / 20.0  # the result's own last steps
     assert np.abs(got[lay.slices["velocities"]]).max() > 0.3 * np.abs(want).max() > 0  # not a frozen pose
     np.testing.assert_allclose(got[lay.slices["velocities"]], want, atol=0.02 * np.abs(want).max() + 1e-4)
+
+
+@pytest.mark.parametrize("seed", [-1, 10**30, 2**31, 2**63, True, 1.5])
+def test_seeds_have_one_range(gen, seed):
+    from core.synthesis import MAX_SEED
+
+    with pytest.raises(SynthesisError, match=f"seed must be a whole number from 0 to {MAX_SEED}"):
+        SynthesisOptions(seed=seed)
+    with pytest.raises(Exception, match="seed must be a whole number from 0 to 2\\*\\*63 - 1"):
+        gen.latents(["a person walks forward"], [2**63 if isinstance(seed, bool) or seed >= 0 else seed])
+
+
+def test_the_top_seeds_are_distinct_motions(gen):
+    from core.synthesis import MAX_SEED
+
+    a = generate([("a person walks forward", 1.0)], SynthesisOptions(fps=20, seed=MAX_SEED), gen)
+    b = generate([("a person walks forward", 1.0)], SynthesisOptions(fps=20, seed=0), gen)
+    assert not np.allclose(a.features, b.features)  # no wrap-around onto seed 0
+
+
+def test_numpy_numbers_are_numbers(gen):
+    r = generate([("a person walks forward", np.float32(1.5), "repeat", False, np.float64(0.7))],
+                 SynthesisOptions(fps=np.float32(30.0), seed=np.int64(4)), gen)
+    assert r.motion.num_frames == 45
+    for bad in (np.float32(0.0), np.float32("nan")):
+        with pytest.raises(SynthesisError, match="must last more than 0 seconds"):
+            generate([("a person walks forward", bad)], SynthesisOptions(), gen)
+
+
+@pytest.mark.parametrize("text, want", [
+    ("walk forward:6", ("walk forward", 6.0)), ("walk forward:6s", ("walk forward", 6.0)),
+    ("walk: 6 sec", ("walk", 6.0)), ("walk:1.5min", ("walk", 90.0)), ("walk:.5", ("walk", 0.5)),
+    ("a person says: hello there", ("a person says: hello there", 10.0)),
+])
+def test_segment_lengths_take_units(text, want):
+    from core.cli import parse_segment
+
+    assert parse_segment(text, 10.0) == want
+
+
+@pytest.mark.parametrize("text", ["walk forward:6h", "walk:6 frames", "walk:6.5.3", "walk:2x"])
+def test_a_length_we_cannot_read_is_refused_not_taken_as_prompt(text):
+    from core.cli import parse_segment
+
+    with pytest.raises(SynthesisError, match="unit we do not read|is not a length"):
+        parse_segment(text, 10.0)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--seed", "-1"], "seed must be a whole number from 0 to 2147483647, got -1"),
+    (["--seed", str(10**30)], "seed must be a whole number from 0 to 2147483647"),
+    (["--guidance", "nan"], "guidance scale must be a number of 0 or more, got nan"),
+    (["--guidance", "-2"], "guidance scale must be a number of 0 or more"),
+    (["--segment", "walk forward:6s", "--segment", "wave:4 hours"], "unit we do not read"),
+])
+def test_cli_refuses_bad_options_before_the_models_load(flags, message, tmp_path, monkeypatch, capsys):
+    from core.cli import main as cli_main
+    from core.generator import PhaseGenerator
+
+    def no_models(*args, **kwargs):
+        raise AssertionError("the models were loaded for a request that was bad from the start")
+
+    monkeypatch.setattr(PhaseGenerator, "shipped", classmethod(no_models))
+    prompt = [] if "--segment" in flags else ["a person walks forward"]
+    assert cli_main(["generate", *prompt, *flags, "--out", str(tmp_path / "x.bvh")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and err.count("\n") == 1
+    assert not (tmp_path / "x.bvh").exists()
