@@ -437,3 +437,60 @@ def test_travel_term_targets_the_real_period_and_switches_off(tiny_dataset, tiny
     assert float(parts["travel"]) > 0
     training.cfg = dataclasses.replace(training.cfg, travel_weight=0.0)
     assert "travel" not in training.losses(training.model.denoiser, batch, table, len(table))
+
+
+def test_the_sampler_uses_the_ema_weights(tiny_ae):
+    from core.generator import PhaseGenerator
+
+    torch.manual_seed(0)
+    model = PhaseDenoiser(TINY, ema_decay=0.5).eval()
+    with torch.no_grad():  # the raw weights move on; the EMA copy stays behind
+        for p in model.denoiser.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    tiny_ae.meta = {}
+    gen = PhaseGenerator(model, tiny_ae, steps=3)
+    z, cyc = gen.latents(["a person walks forward"], [3])
+    text = gen.embed(["a person walks forward"])
+    noise = torch.randn(1, 3, TINY.num_phases, generator=torch.Generator().manual_seed(3))
+    cycle = torch.as_tensor(cyc, dtype=torch.float32)
+    ema = model.unstandardize(gen.process.sample(model.ema, noise, text, cycle, None, gen.guidance, 3))
+    raw = model.unstandardize(gen.process.sample(model.denoiser, noise, text, cycle, None, gen.guidance, 3))
+    torch.testing.assert_close(z, ema, atol=0, rtol=0)
+    assert not torch.allclose(z, raw, atol=1e-4)
+
+
+@pytest.mark.parametrize("ema_wins", [True, False])
+def test_training_ships_the_better_of_ema_and_raw(tiny_dataset, tiny_ae, tmp_path, monkeypatch, ema_wins):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=1, ema_decay=0.5)
+    training = DiffusionTraining(tiny_dataset, TINY, cfg, autoencoder=tiny_ae)
+    model = training.model
+    with torch.no_grad():
+        for p in model.denoiser.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    ema_before = {k: v.clone() for k, v in model.ema.state_dict().items()}
+    raw_before = {k: v.clone() for k, v in model.denoiser.state_dict().items()}
+    better, worse = torch.tensor(0.1), torch.tensor(0.2)
+    monkeypatch.setattr(training, "losses", lambda net, *a: {
+        "loss": (better if (net is model.ema) == ema_wins else worse)})
+    training.finish()
+    assert training.ema_used is ema_wins
+    model.save(str(tmp_path / "m"))
+    shipped = PhaseDenoiser.load(str(tmp_path / "m")).denoiser.state_dict()
+    want = ema_before if ema_wins else raw_before
+    assert all(torch.equal(shipped[k], want[k]) for k in want)
+
+
+def test_thread_count_changes_results_only_within_the_documented_tolerance(tiny_generator):
+    """Summation order differs between 1 and 2 torch threads; the README's determinism note says how much."""
+    from core.synthesis import SynthesisOptions, generate
+
+    threads = torch.get_num_threads()
+    request = [("a person walks forward", 2.0), ("a person waves", 1.5)]
+    try:
+        runs = []
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            runs.append(generate(request, SynthesisOptions(fps=30, seed=2), tiny_generator).motion.positions())
+    finally:
+        torch.set_num_threads(threads)
+    np.testing.assert_allclose(runs[0], runs[1], atol=1e-5, rtol=0)  # 0.01 mm; seen: under 0.006 mm
