@@ -420,7 +420,11 @@ def format_bvh(bvh: BVH, precision: int = 9) -> str:
 
 
 def write_bvh(bvh: BVH, path: str | os.PathLike, precision: int = 9) -> None:
-    """Write ``bvh`` to ``path`` atomically (a failed write leaves no partial file)."""
+    """Write ``bvh`` to ``path`` atomically: the text goes to ``<path>.part``, renamed when complete.
+
+    A failed or interrupted write (``KeyboardInterrupt`` included) removes the ``.part`` file and
+    leaves ``path`` as it was.
+    """
     path = os.fspath(path)
     if not np.isfinite(bvh.values).all():
         raise BVHError("motion contains NaN or infinite values; nothing was written", path)
@@ -430,7 +434,9 @@ def write_bvh(bvh: BVH, path: str | os.PathLike, precision: int = 9) -> None:
         with open(tmp, "w", encoding="utf-8") as fh:
             fh.write(text)
         os.replace(tmp, path)
-    except OSError as err:
+    except BaseException as err:
         if os.path.exists(tmp):
             os.remove(tmp)
-        raise BVHError(f"cannot write the file: {err.strerror}", path) from None
+        if isinstance(err, OSError):
+            raise BVHError(f"cannot write the file: {err.strerror}", path) from None
+        raise

@@ -6,15 +6,122 @@
 ``python -m core train diffusion``     train the phase diffusion (§3.3)
 ``python -m core eval real``           the "Real" row of Table 1 on the test split
 ``python -m core generate PROMPT``     make a motion (BVH / npz, preview PNG / GIF)
+
+Ctrl-C (SIGINT) and SIGTERM end a command through the same clean-up: temporary files are removed
+and the last line says which outputs were written (exit status 128 + the signal's number).  Files
+are written as ``<name>.part`` and renamed when complete, so a ``.part`` file is what a killed
+(SIGKILL) run leaves.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import os
+import signal
 import sys
+import threading
 
 from core.errors import DiffusionPhaseError
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM, raised in the main thread so that ``finally`` clean-up runs.
+
+    Attributes:
+        signum: the signal's number; the exit status is ``128 + signum``.
+        outcome: what was written, for the user: "nothing was written", "out.bvh was written, ...".
+    """
+
+    def __init__(self, signum: int = signal.SIGINT, outcome: str = "nothing was written"):
+        super().__init__(outcome)
+        self.signum = int(signum)
+        self.outcome = outcome
+
+    @property
+    def exit_status(self) -> int:
+        return 128 + self.signum
+
+
+@contextlib.contextmanager
+def interrupt_signals():
+    """Inside, SIGINT and SIGTERM raise :class:`Interrupted` in the main thread; the old handlers return after.
+
+    A signal the process was started to ignore (``nohup``, a background job) stays ignored; outside
+    the main thread (where handlers cannot be set) nothing changes.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, _frame):
+        raise Interrupted(signum)
+
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old = signal.getsignal(sig)
+            if old is not signal.SIG_IGN:
+                previous[sig] = old
+                signal.signal(sig, handler)
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, signal.SIG_DFL if old is None else old)
+
+
+def _signature(path: str):
+    """What identifies the file at ``path`` now (None: there is none); a replaced file gets a new one."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_ino, st.st_dev, st.st_mtime_ns, st.st_size
+
+
+def _join(names: list[str]) -> str:
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+class Outputs:
+    """The files a command writes, noted before it starts, to say truthfully which an interruption left written.
+
+    ``Outputs(("file", "out.bvh"), ("preview", "x.png"))``; a file counts as written when it is new or
+    was replaced since (an old file kept in place was not written).
+    """
+
+    def __init__(self, *items: tuple[str, str]):
+        self.items = [(kind, path, _signature(path)) for kind, path in items]
+
+    def written(self) -> list[tuple[str, str]]:
+        return [(kind, path) for kind, path, sig in self.items if _signature(path) not in (None, sig)]
+
+    @staticmethod
+    def _phrase(items: list[tuple[str, str]]) -> tuple[str, bool]:
+        groups: dict[str, list[str]] = {}
+        for kind, path in items:
+            groups.setdefault(kind, []).append(path)
+        parts = []
+        for kind, paths in groups.items():
+            if kind == "file":
+                parts += paths
+            else:
+                parts.append(f"the {kind}{'s' if len(paths) > 1 else ''} {_join(paths)}")
+        return _join(parts), len(items) > 1
+
+    def outcome(self) -> str:
+        """``"nothing was written"``, ``"out.bvh was written, the preview x.png was not"``, ..."""
+        done = self.written()
+        if not done:
+            return "nothing was written"
+        rest = [(kind, path) for kind, path, _ in self.items if (kind, path) not in done]
+        text, plural = self._phrase(done)
+        text += f" {'were' if plural else 'was'} written"
+        if rest:
+            other, plural = self._phrase(rest)
+            text += f", {other} {'were' if plural else 'was'} not"
+        return text
 
 
 def _progress(iterator, desc: str, unit: str = "clip"):
@@ -30,6 +137,9 @@ def _progress(iterator, desc: str, unit: str = "clip"):
     finally:
         if bar is not None:
             bar.close()
+        close = getattr(iterator, "close", None)
+        if close is not None:  # a generator stopped by an exception here runs its clean-up now
+            close()
 
 
 def _data_build(args: argparse.Namespace) -> int:
@@ -306,30 +416,32 @@ def generator_from_args(args: argparse.Namespace):
 
 
 def _generate(args: argparse.Namespace) -> int:
-    import os
-
     from core.errors import SynthesisError
-    from core.synthesis import Synthesis
 
     segments, options = request_from_args(args)
     for path, kinds in [(args.out, OUTPUT_TYPES)] + [(p, PREVIEW_TYPES) for p in args.preview]:
         if os.path.splitext(path)[1].lower() not in kinds:
             raise SynthesisError(f"{path}: the file type must be one of {', '.join(kinds)}")
+    outputs = Outputs(("file", args.out), *(("preview", p) for p in args.preview))
+    try:
+        return _generate_files(args, segments, options)
+    except KeyboardInterrupt as err:
+        raise Interrupted(getattr(err, "signum", signal.SIGINT), outputs.outcome()) from None
+
+
+def _generate_files(args: argparse.Namespace, segments, options) -> int:
+    """Generate, then write ``--out`` and the previews (each as ``<name>.part``, renamed when complete)."""
+    from core.synthesis import Synthesis
+
     run = Synthesis(generator_from_args(args), segments, options)
     _progress(run.run(), "generating", unit="sample")
     result = run.result
     motion = result.motion
-    tmp = args.out + ".tmp" + os.path.splitext(args.out)[1]
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    try:
-        if args.out.lower().endswith(".bvh"):
-            motion.write_bvh(tmp, unit=args.unit)
-        else:
-            motion.save_npz(tmp)
-        os.replace(tmp, args.out)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    if args.out.lower().endswith(".bvh"):
+        motion.write_bvh(args.out, unit=args.unit)
+    else:
+        motion.save_npz(args.out)
     from core.preview import animation, filmstrip
 
     for path in args.preview:
@@ -415,10 +527,11 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     args.argv = argv[2:]
     try:
-        return args.func(args)
+        with interrupt_signals():
+            return args.func(args)
     except DiffusionPhaseError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted; nothing was written", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as err:
+        print(f"interrupted; {getattr(err, 'outcome', 'nothing was written')}", file=sys.stderr)
+        return getattr(err, "exit_status", 130)

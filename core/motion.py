@@ -108,17 +108,32 @@ class Motion:
         write_bvh(self.to_bvh(order, unit), path)
 
     def save_npz(self, path: str | os.PathLike) -> None:
-        """Write rotations (as (w, x, y, z) quaternions), trajectory, positions and skeleton."""
+        """Write rotations (as (w, x, y, z) quaternions), trajectory, positions and skeleton to ``path``.
+
+        Atomic like :func:`core.bvh.write_bvh`: written to ``<path>.part``, renamed when complete; a
+        failed or interrupted write removes the ``.part`` file.
+        """
         import json
 
-        np.savez_compressed(
-            path,
-            quaternions_wxyz=matrix_to_quat(self.rotations).astype(np.float32),
-            root_positions=self.root_positions.astype(np.float32),
-            positions=self.positions().astype(np.float32),
-            fps=np.float64(self.fps),
-            skeleton=np.array(json.dumps(self.skeleton.to_dict())),
-        )
+        path = os.fspath(path)
+        tmp = f"{path}.part"
+        try:
+            with open(tmp, "wb") as fh:  # a file object: numpy adds no ".npz" to the name
+                np.savez_compressed(
+                    fh,
+                    quaternions_wxyz=matrix_to_quat(self.rotations).astype(np.float32),
+                    root_positions=self.root_positions.astype(np.float32),
+                    positions=self.positions().astype(np.float32),
+                    fps=np.float64(self.fps),
+                    skeleton=np.array(json.dumps(self.skeleton.to_dict())),
+                )
+            os.replace(tmp, path)
+        except BaseException as err:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            if isinstance(err, OSError):
+                raise MotionError(f"{path}: cannot write the file: {err.strerror}") from None
+            raise
 
     @classmethod
     def load_npz(cls, path: str | os.PathLike) -> "Motion":

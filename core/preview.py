@@ -1,7 +1,9 @@
 """Look at a motion: a filmstrip PNG (or GIF) of the skeleton.
 
 Uses matplotlib's Agg backend, so it works headless and inside Blender's
-Python when matplotlib is installed there.
+Python when matplotlib is installed there.  A picture is written to
+``<path>.part`` and renamed when complete; a failed or interrupted write
+removes the ``.part`` file.
 """
 
 from __future__ import annotations
@@ -12,6 +14,21 @@ import numpy as np
 
 from core.motion import Motion
 from core.skeleton import joint_side
+
+
+def _write_atomic(path: str | os.PathLike, write) -> str:
+    """``write(tmp)`` to ``<path>.part``, then rename it to ``path`` (parents created); returns ``path``."""
+    path = os.fspath(path)
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.part"
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return path
 
 
 def _bones(motion: Motion) -> list[tuple[int, int]]:
@@ -57,11 +74,10 @@ def filmstrip(motion: Motion, path: str | os.PathLike, frames: int = 8, title: s
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    path = os.fspath(path)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    fig.savefig(path, dpi=70)
-    plt.close(fig)
-    return path
+    try:
+        return _write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=70, format="png"))
+    finally:
+        plt.close(fig)
 
 
 def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, max_frames: int = 240,
@@ -104,10 +120,6 @@ def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, ma
         fig.canvas.draw()
         images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]).convert("P"))
     plt.close(fig)
-    path = os.fspath(path)
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".tmp.gif"
-    images[0].save(tmp, save_all=True, append_images=images[1:], loop=0,
-                   duration=max(20, int(round(1000 * stride / motion.fps))))
-    os.replace(tmp, path)
-    return path
+    duration = max(20, int(round(1000 * stride / motion.fps)))
+    return _write_atomic(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
+                                                          append_images=images[1:], loop=0, duration=duration))

@@ -1,0 +1,144 @@
+"""Ctrl-C and SIGTERM on the command line (issue 14): the clean-up runs, the message says what was written.
+
+In-process tests stand in for a signal at a chosen moment by raising it (``signal.raise_signal``) from a
+wrapped write step; the subprocess tests send a real one to ``python -m core``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import matplotlib.figure
+import pytest
+
+from core import cli
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def _raise(sig: int) -> None:
+    """Deliver ``sig`` to this process now; refuse (test failure) where it would kill pytest or escape."""
+    handler = signal.getsignal(sig)
+    if handler in (signal.SIG_DFL, signal.SIG_IGN, None):
+        pytest.fail(f"{signal.Signals(sig).name} has no handler: it would kill the process, no clean-up runs")
+    signal.raise_signal(sig)
+
+
+@pytest.fixture
+def tiny_cli(tiny_generator, monkeypatch):
+    """``python -m core generate`` in-process with the tiny test generator (fast; the files, not the motion)."""
+    monkeypatch.setattr(cli, "generator_from_args", lambda args: tiny_generator)
+
+    def run(*argv):
+        try:
+            return cli.main(["generate", "a person walks forward", "--seconds", "2", *argv])
+        except KeyboardInterrupt:
+            pytest.fail("the interruption escaped main()")
+    return run
+
+
+def _interrupt_replace(monkeypatch, sig: int, when) -> None:
+    """Deliver ``sig`` when ``os.replace(src, dst)`` is about to move a finished temporary file for which
+    ``when(src, dst)`` holds (the file is complete, not yet in place)."""
+    real = os.replace
+
+    def replace(src, dst, *a, **kw):
+        if when(os.fspath(src), os.fspath(dst)):
+            _raise(sig)
+        return real(src, dst, *a, **kw)
+
+    monkeypatch.setattr(os, "replace", replace)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("ext", [".bvh", ".npz"])
+def test_interrupt_while_writing_the_motion_leaves_nothing(tmp_path, tiny_cli, monkeypatch, capsys, sig, ext):
+    out = tmp_path / f"out{ext}"
+    _interrupt_replace(monkeypatch, sig, lambda src, dst: src != dst and dst.startswith(str(tmp_path)))
+    assert tiny_cli("--out", str(out), "--preview", str(tmp_path / "x.png")) == 128 + sig
+    assert sorted(os.listdir(tmp_path)) == []     # no .part, .tmp.bvh, .tmp.npz
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "interrupted; nothing was written"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupt_while_drawing_the_preview_says_the_motion_was_written(tmp_path, tiny_cli, monkeypatch,
+                                                                         capsys, sig):
+    out, png, gif = tmp_path / "out.bvh", tmp_path / "x.png", tmp_path / "y.gif"
+    real = matplotlib.figure.Figure.savefig
+
+    def savefig(self, *a, **kw):  # the PNG is drawn, not yet in place
+        real(self, *a, **kw)
+        _raise(sig)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+    assert tiny_cli("--out", str(out), "--preview", str(png), "--preview", str(gif)) == 128 + sig
+    assert sorted(os.listdir(tmp_path)) == ["out.bvh"]
+    assert out.read_text().startswith("HIERARCHY")
+    assert (capsys.readouterr().err.strip().splitlines()[-1]
+            == f"interrupted; {out} was written, the previews {png} and {gif} were not")
+
+
+def test_interrupt_after_the_first_preview(tmp_path, tiny_cli, monkeypatch, capsys):
+    out, png, gif = tmp_path / "out.bvh", tmp_path / "x.png", tmp_path / "y.gif"
+    _interrupt_replace(monkeypatch, signal.SIGINT, lambda src, dst: dst == str(gif))
+    assert tiny_cli("--out", str(out), "--preview", str(png), "--preview", str(gif)) == 130
+    assert sorted(os.listdir(tmp_path)) == ["out.bvh", "x.png"]
+    assert (capsys.readouterr().err.strip().splitlines()[-1]
+            == f"interrupted; {out} and the preview {png} were written, the preview {gif} was not")
+
+
+def test_an_old_file_kept_by_an_interruption_is_not_called_written(tmp_path, tiny_cli, monkeypatch, capsys):
+    out = tmp_path / "out.bvh"
+    out.write_text("old\n")
+    _interrupt_replace(monkeypatch, signal.SIGINT, lambda src, dst: dst == str(out))
+    assert tiny_cli("--out", str(out)) == 130
+    assert out.read_text() == "old\n" and sorted(os.listdir(tmp_path)) == ["out.bvh"]
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "interrupted; nothing was written"
+
+
+def test_the_signal_handlers_are_restored(tmp_path, tiny_cli):
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    assert tiny_cli("--out", str(tmp_path / "out.bvh")) == 0
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+# --- real signals, python -m core in a subprocess --------------------------------------------------------
+
+
+def _wait_for(predicate, timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > end:
+            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(0.05)
+
+
+def _started(path) -> bool:
+    return os.path.exists(path) and "generating" in open(path, errors="replace").read()
+
+
+def test_sigterm_during_generation_with_the_shipped_models(tmp_path):
+    out, png = tmp_path / "out" / "walk.bvh", tmp_path / "out" / "walk.png"
+    err = tmp_path / "stderr.txt"
+    with open(err, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "core", "generate", "a person walks forward",
+                                 "--seconds", "120", "--mode", "generate", "--out", str(out), "--preview", str(png)],
+                                cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=fh)
+        try:
+            _wait_for(lambda: _started(err) or proc.poll() is not None, 120, "the progress bar")
+            assert proc.poll() is None, open(err).read()
+            proc.send_signal(signal.SIGTERM)
+            rc = proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    text = open(err).read()
+    assert rc == 128 + signal.SIGTERM, text
+    assert "Traceback" not in text
+    assert text.strip().splitlines()[-1].rsplit("\r", 1)[-1] == "interrupted; nothing was written"
+    assert not (tmp_path / "out").exists() or os.listdir(tmp_path / "out") == []
