@@ -18,7 +18,9 @@ fresh empty file -> bake the decoded motion -> set the scene's frame rate
 -> save.
 
 Exit status: 0 on success, 1 on a user error (bad file, unknown clip,
-unwritable output; a one-line message, no traceback), 2 on bad arguments.
+unwritable output; a one-line message, no traceback), 2 on bad arguments,
+130 on Ctrl-C and 143 on SIGTERM (one line saying which files were written;
+Blender's half-written ``<file>.blend@`` is removed).
 """
 
 from __future__ import annotations
@@ -122,8 +124,13 @@ def save_blend(path: str) -> str:
         raise BatchError(f"{path}: cannot create the folder ({err.strerror})") from None
     try:
         bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
-    except RuntimeError as err:
-        raise BatchError(f"{path}: cannot save the .blend ({str(err).strip()})") from None
+    except BaseException as err:  # an error or an interruption: no half-written file stays behind
+        partial = path + "@"  # Blender writes <file>@, then renames it to <file>
+        if os.path.exists(partial):
+            os.remove(partial)
+        if isinstance(err, RuntimeError):
+            raise BatchError(f"{path}: cannot save the .blend ({str(err).strip()})") from None
+        raise
     return path
 
 
@@ -167,15 +174,21 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point: returns the exit status (never raises for user errors)."""
     args = parse_args(argv)
     try:
+        from core.cli import Outputs, interrupt_signals
         from core.errors import DiffusionPhaseError
     except ImportError as err:
         print(f"diffusionphase batch: error: cannot import core ({err})", file=sys.stderr)
         return 1
+    outputs = Outputs(*([("preview", args.preview)] if args.preview else []), ("file", args.out))
     try:
-        return run(args)
+        with interrupt_signals():  # Ctrl-C and SIGTERM raise here, so the clean-up below runs for both
+            return run(args)
     except (DiffusionPhaseError, BatchError) as err:
         print(f"diffusionphase batch: error: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt as err:
+        print(f"diffusionphase batch: interrupted; {outputs.outcome()}", file=sys.stderr)
+        return getattr(err, "exit_status", 130)
 
 
 if __name__ == "__main__":

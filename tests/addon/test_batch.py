@@ -109,3 +109,97 @@ def test_batch_generates_a_chain_with_the_shipped_models(tmp_path):
     bad = _run_batch("--segment", "a person walks forward:0", "--out", str(tmp_path / "no.blend"))
     assert bad.returncode == 1 and "more than 0 seconds" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "no.blend").exists()
+
+
+# --- Ctrl-C and SIGTERM (issue 14) ------------------------------------------------------------------------
+
+
+def _raise(sig: int) -> None:
+    """Deliver ``sig`` to this process now; refuse (test failure) where it would kill pytest."""
+    import signal
+
+    if signal.getsignal(sig) in (signal.SIG_DFL, signal.SIG_IGN, None):
+        pytest.fail(f"{signal.Signals(sig).name} has no handler: it would kill the process, no clean-up runs")
+    signal.raise_signal(sig)
+
+
+def _interrupt_saving(monkeypatch, sig: int) -> None:
+    """``bpy.ops.wm.save_as_mainfile`` as Blender stopped mid-save: ``<file>@`` half written, then ``sig``."""
+    real = bpy.ops
+
+    class Wm:
+        def __getattr__(self, name):
+            return getattr(real.wm, name)
+
+        @staticmethod
+        def save_as_mainfile(filepath, **_kw):
+            with open(filepath + "@", "wb") as fh:  # Blender writes <file>@, then renames it
+                fh.write(b"BLENDER-v500 (partial)")
+            _raise(sig)
+            raise AssertionError("the signal did not interrupt the save")
+
+    class Ops:
+        wm = Wm()
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    monkeypatch.setattr(bpy, "ops", Ops())
+
+
+@pytest.mark.parametrize("preview", [False, True])
+@pytest.mark.parametrize("sig_name", ["SIGINT", "SIGTERM"])
+def test_batch_interrupted_while_saving_says_what_was_written(tmp_path, bvh_path, monkeypatch, capsys,
+                                                              sig_name, preview):
+    import signal
+
+    sig = getattr(signal, sig_name)
+    out, png = tmp_path / "scene.blend", tmp_path / "strip.png"
+    _interrupt_saving(monkeypatch, sig)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        rc = batch.main(["--bvh", str(bvh_path), "--out", str(out)] + (["--preview", str(png)] if preview else []))
+    except KeyboardInterrupt:
+        pytest.fail("the interruption escaped main() (a traceback on the console)")
+    assert rc == 128 + sig
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    err = capsys.readouterr().err
+    expected = f"the preview {png} was written, {out} was not" if preview else "nothing was written"
+    assert err == f"diffusionphase batch: interrupted; {expected}\n"
+    assert sorted(os.listdir(tmp_path)) == sorted(["synthetic_clip.bvh"] + (["strip.png"] if preview else []))
+
+
+def _handles_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` has a SIGTERM handler installed (``SigCgt`` of /proc/PID/status)."""
+    import signal
+
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            caught = next(int(line.split()[1], 16) for line in fh if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(caught >> (signal.SIGTERM - 1) & 1)
+
+
+def test_ctrl_c_during_the_batch_prints_one_line_and_exits_130(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "jog.blend"
+    proc = subprocess.Popen([sys.executable, "-m", "diffusionphase_addon.batch", "--prompt", "a person jogs",
+                             "--seconds", "60", "--mode", "generate", "--out", str(out)],
+                            cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 5  # until the batch has its handlers (the work is then under way), bounded
+        while time.monotonic() < end and proc.poll() is None and not _handles_sigterm(proc.pid):
+            time.sleep(0.05)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert stderr == "diffusionphase batch: interrupted; nothing was written\n"
+    assert os.listdir(tmp_path) == []
