@@ -17,6 +17,8 @@ The cache is a folder (outside git; default ``$DIFFPHASE_CACHE`` or
 
 It is written to a temporary sibling folder and moved into place at the
 end, so an interrupted or failed build never leaves a half-written cache.
+An interrupted or failed build terminates its worker processes at once
+(they leave Ctrl-C and SIGTERM to the parent process).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import itertools
 import json
 import os
 import shutil
+import signal
 import tempfile
 import time
 import zlib
@@ -141,6 +144,28 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.
         return {"name": raw.name, "skipped": str(e)}
 
 
+def _worker_init() -> None:
+    """In a worker process: leave Ctrl-C to the parent, which ends the workers, and die of SIGTERM
+    (a forked worker would otherwise inherit the parent's handlers and print tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _stop_workers(executor: ProcessPoolExecutor) -> None:
+    """Cancel the queued clips and terminate the worker processes now (an interrupted or failed build)."""
+    terminate = getattr(executor, "terminate_workers", None)  # Python 3.14+
+    if terminate is not None:
+        terminate()
+        return
+    processes = list((getattr(executor, "_processes", None) or {}).values())  # what 3.14's method does
+    executor.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5)
+
+
 def reference_rig(raw: RawClip, config: BuildConfig) -> Skeleton:
     """The dataset's rig, from its first clip: T-pose, metres, root above the origin."""
     return Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit).skeleton
@@ -188,7 +213,8 @@ class DatasetBuild:
         pending: list = []
         # The first clips fix the rig and its bone-twist corrections, the same for every clip.
         head = list(itertools.islice(clips, TWIST_CLIPS))
-        executor = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        executor = ProcessPoolExecutor(self.workers, initializer=_worker_init) if self.workers > 1 else None
+        converted = False
         try:
             for raw in itertools.chain(head, clips):
                 if rig is None:
@@ -211,9 +237,13 @@ class DatasetBuild:
             for fut in pending:
                 results.append(fut.result())
                 yield len(results) + len(skipped), total
+            converted = True
         finally:
             if executor is not None:
-                executor.shutdown(cancel_futures=True)
+                if converted:
+                    executor.shutdown()
+                else:  # interrupted (Ctrl-C, SIGTERM via the CLI) or failed: end the workers with it
+                    _stop_workers(executor)
         good = []
         for r in results:
             if "skipped" in r:
@@ -281,6 +311,7 @@ class DatasetBuild:
         os.makedirs(parent, exist_ok=True)
         tmp = tempfile.mkdtemp(prefix=".building-", dir=parent)
         os.chmod(tmp, 0o755)
+        old = None
         try:
             np.save(os.path.join(tmp, "features.npy"), features)
             np.savez(os.path.join(tmp, "stats.npz"), mean=stats.mean, std=stats.std)
@@ -288,16 +319,18 @@ class DatasetBuild:
                 json.dump(records, fh)
             with open(os.path.join(tmp, "meta.json"), "w") as fh:
                 json.dump(meta, fh, indent=1)
-            old = None
             if os.path.exists(self.out_dir):
                 old = tempfile.mkdtemp(prefix=".old-", dir=parent)
                 os.replace(self.out_dir, os.path.join(old, "x"))
             os.replace(tmp, self.out_dir)
-            if old:
-                shutil.rmtree(old, ignore_errors=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
+            if old is not None and os.path.exists(os.path.join(old, "x")) and not os.path.exists(self.out_dir):
+                os.replace(os.path.join(old, "x"), self.out_dir)  # stopped mid-swap: the old cache goes back
             raise
+        finally:
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
 
 
 def summarize(records: list[dict], fps: float) -> dict:

@@ -142,3 +142,82 @@ def test_sigterm_during_generation_with_the_shipped_models(tmp_path):
     assert "Traceback" not in text
     assert text.strip().splitlines()[-1].rsplit("\r", 1)[-1] == "interrupted; nothing was written"
     assert not (tmp_path / "out").exists() or os.listdir(tmp_path / "out") == []
+
+
+# --- python -m core data build: the worker processes end with the parent ----------------------------------
+
+
+@pytest.fixture(scope="module")
+def long_clips(tmp_path_factory):
+    """12 captioned clips of 2000 frames: a build that runs several seconds with its two workers busy."""
+    import json
+
+    import synth
+
+    src = tmp_path_factory.mktemp("long") / "src"
+    src.mkdir()
+    text = synth.bandai_like_bvh(frames=2000)
+    names = [f"walk_{i:02d}.bvh" for i in range(12)]
+    for name in names:
+        synth.write(text, src / name)
+    (src / "captions.json").write_text(json.dumps({n: ["a person walks forward"] for n in names}))
+    return src
+
+
+def _children(pid: int) -> list[int]:
+    kids = []
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return kids
+    for task in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{task}/children") as fh:
+                kids += [int(k) for k in fh.read().split()]
+        except OSError:
+            pass
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("how", ["SIGTERM to the parent", "Ctrl-C to the process group"])
+def test_interrupted_build_ends_its_workers_and_leaves_no_cache(tmp_path, long_clips, how):
+    out = tmp_path / "cache"
+    err = tmp_path / "stderr.txt"
+    sig = signal.SIGTERM if how.startswith("SIGTERM") else signal.SIGINT
+    kids: set[int] = set()
+    with open(err, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "core", "data", "build", "--source", str(long_clips),
+                                 "--out", str(out), "--workers", "2"],
+                                cwd=REPO_ROOT, stdout=subprocess.DEVNULL, stderr=fh, start_new_session=True)
+        try:
+            _wait_for(lambda: len(_children(proc.pid)) >= 2 or proc.poll() is not None, 60, "the two workers")
+            time.sleep(0.3)  # both at work
+            kids.update(_children(proc.pid))
+            assert proc.poll() is None and len(kids) >= 2, open(err).read()
+            if sig == signal.SIGTERM:
+                proc.send_signal(sig)
+            else:
+                os.killpg(proc.pid, sig)  # what the terminal does on Ctrl-C
+            rc = proc.wait(timeout=15)
+            _wait_for(lambda: not any(_alive(k) for k in kids), 5, "the workers to end with the parent")
+        finally:
+            for k in kids:  # never leave orphans behind, whatever failed
+                if _alive(k):
+                    os.kill(k, signal.SIGKILL)
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    text = open(err).read()
+    assert rc == 128 + sig, text
+    assert "Traceback" not in text, text
+    assert text.strip().splitlines()[-1].rsplit("\r", 1)[-1] == "interrupted; nothing was written"
+    assert os.listdir(tmp_path) == ["stderr.txt"]  # no cache, no .building-* / .old-* folder

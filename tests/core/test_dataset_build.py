@@ -128,3 +128,22 @@ def test_read_archive_clip_streams_one_member_out_of_a_tar_xz(tmp_path):
         read_archive_clip(str(archive), "clip_b")
     with pytest.raises(DatasetError, match="no such corpus archive"):
         read_archive_clip(str(tmp_path / "missing.tar.xz"), "clip_a")
+
+
+def test_rebuild_interrupted_while_swapping_keeps_the_old_cache(tmp_path, monkeypatch):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    out = tmp_path / "cache"
+    list(DatasetBuild(str(src), str(out), workers=1).run())
+    before = (out / "clips.json").read_text()
+    real = os.replace
+
+    def replace(a, b):  # Ctrl-C after the old cache moved aside, before the new one is in place
+        if os.path.basename(os.fspath(a)).startswith(".building-"):
+            raise KeyboardInterrupt
+        return real(a, b)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        list(DatasetBuild(str(src), str(out), workers=1).run())
+    assert (out / "clips.json").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "src"]  # no .building-* / .old-*
