@@ -80,6 +80,30 @@ def _signature(path: str):
     return st.st_ino, st.st_dev, st.st_mtime_ns, st.st_size
 
 
+def check_writable(path: str, error: type[DiffusionPhaseError] = DiffusionPhaseError) -> None:
+    """Refuse, before any work, an output file that cannot be written: a folder, a path below a
+    regular file, or a folder where no file can be made (tried, so it holds for root too).
+
+    Raises ``error`` with a one-line message.
+    """
+    import tempfile
+
+    full = os.path.abspath(path)
+    if os.path.isdir(full):
+        raise error(f"{path} is a folder; give the name of a file to write")
+    existing = os.path.dirname(full)
+    while not os.path.exists(existing):  # the folders still to make go below this one
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise error(f"cannot write {path}: {existing} is a file, not a folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".diffusionphase-", suffix=".part", dir=existing)
+    except OSError as err:
+        raise error(f"cannot write {path}: no file can be made in {existing} ({err.strerror})") from None
+    os.close(fd)
+    os.remove(probe)
+
+
 def _join(names: list[str]) -> str:
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
@@ -422,6 +446,8 @@ def _generate(args: argparse.Namespace) -> int:
     for path, kinds in [(args.out, OUTPUT_TYPES)] + [(p, PREVIEW_TYPES) for p in args.preview]:
         if os.path.splitext(path)[1].lower() not in kinds:
             raise SynthesisError(f"{path}: the file type must be one of {', '.join(kinds)}")
+    for path in [args.out, *args.preview]:
+        check_writable(path, SynthesisError)
     outputs = Outputs(("file", args.out), *(("preview", p) for p in args.preview))
     try:
         return _generate_files(args, segments, options)

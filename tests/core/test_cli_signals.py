@@ -221,3 +221,38 @@ def test_interrupted_build_ends_its_workers_and_leaves_no_cache(tmp_path, long_c
     assert "Traceback" not in text, text
     assert text.strip().splitlines()[-1].rsplit("\r", 1)[-1] == "interrupted; nothing was written"
     assert os.listdir(tmp_path) == ["stderr.txt"]  # no cache, no .building-* / .old-* folder
+
+
+# --- outputs that cannot be written are refused before any work (issue 14, B) ----------------------------
+
+
+def _unwritable(tmp_path) -> dict[str, str]:
+    """Paths no one can write, root included (permission bits do not stop root)."""
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "folder.bvh").mkdir()
+    paths = {"under a file": str(tmp_path / "a_file" / "sub" / "x"), "a folder": str(tmp_path / "folder.bvh")}
+    if os.path.isdir("/proc"):
+        paths["in /proc"] = "/proc/x"
+    return paths
+
+
+@pytest.mark.parametrize("which", ["--out", "--preview"])
+@pytest.mark.parametrize("where", ["under a file", "a folder", "in /proc"])
+def test_generate_refuses_an_unwritable_output_before_any_work(tmp_path, monkeypatch, capsys, which, where):
+    paths = _unwritable(tmp_path)
+    if where not in paths:
+        pytest.skip("no /proc here")
+    bad = paths[where]
+    if not bad.endswith(".bvh"):
+        bad += ".bvh" if which == "--out" else ".png"
+    elif which == "--preview":
+        os.rename(bad, bad[:-4] + ".png")
+        bad = bad[:-4] + ".png"
+    monkeypatch.setattr(cli, "generator_from_args", lambda args: pytest.fail("the model loaded before the check"))
+    argv = ["generate", "a person walks", "--out", str(tmp_path / "ok.bvh") if which == "--preview" else bad]
+    if which == "--preview":
+        argv += ["--preview", bad]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and bad in err, err
+    assert not os.path.exists(tmp_path / "ok.bvh")
