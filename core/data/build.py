@@ -197,11 +197,29 @@ class DatasetBuild:
         self.summary: dict = {}
         self.twist: np.ndarray | None = None
 
-    def run(self) -> Iterator[tuple[int, int]]:
-        t0 = time.time()
+    def check(self) -> None:
+        """Refuse, before any clip is read, a build that cannot succeed: no source, a cache folder that
+        cannot be written (a file, a path below a file, a folder where nothing can be made)."""
         if not os.path.exists(self.source):
             raise DatasetError(f"motion source {self.source} does not exist; pass --source PATH "
                                "(a Bandai archive or a folder of BVH files with captions.json)")
+        out = self.out_dir
+        if os.path.exists(out) and not os.path.isdir(out):
+            raise DatasetError(f"cache folder {out} is a file; give a folder to write the dataset to")
+        existing = os.path.dirname(out)
+        while not os.path.exists(existing):  # the folders still to make go below this one
+            existing = os.path.dirname(existing)
+        if not os.path.isdir(existing):
+            raise DatasetError(f"cannot write the cache folder {out}: {existing} is a file, not a folder")
+        try:  # tried, not read off permission bits, which do not stop root
+            os.rmdir(tempfile.mkdtemp(prefix=".building-", dir=existing))
+        except OSError as err:
+            raise DatasetError(f"cannot write the cache folder {out}: no folder can be made in {existing} "
+                               f"({err.strerror})") from None
+
+    def run(self) -> Iterator[tuple[int, int]]:
+        t0 = time.time()
+        self.check()
         total = count_source(self.source)
         if total == 0:
             raise DatasetError(f"{self.source} holds no BVH files")

@@ -147,3 +147,25 @@ def test_rebuild_interrupted_while_swapping_keeps_the_old_cache(tmp_path, monkey
         list(DatasetBuild(str(src), str(out), workers=1).run())
     assert (out / "clips.json").read_text() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "src"]  # no .building-* / .old-*
+
+
+def _no_reading(monkeypatch):
+    import core.data.build as build
+
+    fail = lambda *a, **k: pytest.fail("clips were read before the check")  # noqa: E731
+    monkeypatch.setattr(build, "count_source", fail)
+    monkeypatch.setattr(build, "iter_source", fail)
+
+
+@pytest.mark.parametrize("where", ["under a file", "a file", "in /proc"])
+def test_build_refuses_an_unwritable_out_before_reading_clips(tmp_path, monkeypatch, capsys, where):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    (tmp_path / "a_file").write_text("x")
+    out = {"under a file": tmp_path / "a_file" / "cache", "a file": tmp_path / "a_file",
+           "in /proc": "/proc/diffusionphase-cache"}[where]
+    if where == "in /proc" and not os.path.isdir("/proc"):
+        pytest.skip("no /proc here")
+    _no_reading(monkeypatch)
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and str(out) in err, err
