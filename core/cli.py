@@ -80,7 +80,7 @@ def _signature(path: str):
     return st.st_ino, st.st_dev, st.st_mtime_ns, st.st_size
 
 
-def check_writable(path: str, error: type[DiffusionPhaseError] = DiffusionPhaseError) -> None:
+def check_writable(path: str, error: type[Exception] = DiffusionPhaseError) -> None:
     """Refuse, before any work, an output file that cannot be written: a folder, a path below a
     regular file, or a folder where no file can be made (tried, so it holds for root too).
 

@@ -142,8 +142,11 @@ def run(args: argparse.Namespace) -> int:
     from diffusionphase_addon.armature import build_armature
     from diffusionphase_addon.bake import bake_motion, count_keys
 
+    from core.cli import check_writable
     from core.features import round_trip
 
+    for path in [args.out] + ([args.preview] if args.preview else []):  # before any work
+        check_writable(path, BatchError)
     started = time.perf_counter()
     if args.prompt is not None or args.segment:
         baked, name = generate_motion(args)

@@ -203,3 +203,25 @@ def test_ctrl_c_during_the_batch_prints_one_line_and_exits_130(tmp_path):
     assert proc.returncode == 130, stderr
     assert stderr == "diffusionphase batch: interrupted; nothing was written\n"
     assert os.listdir(tmp_path) == []
+
+
+# --- refused before any work (issue 14, B and C) ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("which", ["--out", "--preview"])
+@pytest.mark.parametrize("where", ["under a file", "a folder", "in /proc"])
+def test_batch_refuses_an_unwritable_output_before_any_work(tmp_path, bvh_path, monkeypatch, capsys, which, where):
+    if where == "in /proc" and not os.path.isdir("/proc"):
+        pytest.skip("no /proc here")
+    ext = ".blend" if which == "--out" else ".png"
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / f"folder{ext}").mkdir()
+    bad = {"under a file": str(tmp_path / "a_file" / f"x{ext}"), "a folder": str(tmp_path / f"folder{ext}"),
+           "in /proc": f"/proc/x{ext}"}[where]
+    monkeypatch.setattr(batch, "load_motion", lambda args: pytest.fail("the clip was read before the check"))
+    out = bad if which == "--out" else str(tmp_path / "ok.blend")
+    preview = ["--preview", bad] if which == "--preview" else []
+    assert batch.main(["--bvh", str(bvh_path), "--out", out] + preview) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("diffusionphase batch: error: ") and err.count("\n") == 1 and bad in err, err
+    assert not os.path.exists(tmp_path / "ok.blend")
