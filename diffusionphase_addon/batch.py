@@ -70,6 +70,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if len(sources) != 1:
         parser.error("give exactly one of --prompt/--segment, --bvh or --clip"
                      + (f" (got {', '.join(sources)})" if sources else ""))
+    if not args.out.lower().endswith(".blend"):  # a .blend it is, whatever the name says
+        parser.error(f"--out must name a .blend file, got {args.out!r}")
     if args.fps is None and not (args.prompt is not None or args.segment):
         args.fps = 20.0  # a clip plays at the model's rate unless asked otherwise
     if args.fps is not None and not args.fps > 0:

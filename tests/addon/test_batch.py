@@ -225,3 +225,12 @@ def test_batch_refuses_an_unwritable_output_before_any_work(tmp_path, bvh_path, 
     err = capsys.readouterr().err
     assert err.startswith("diffusionphase batch: error: ") and err.count("\n") == 1 and bad in err, err
     assert not os.path.exists(tmp_path / "ok.blend")
+
+
+@pytest.mark.parametrize("out", ["x.bvh", "scene", "scene.blend1", "out.blend/x.bvh"])
+def test_batch_refuses_an_out_that_is_not_a_blend(capsys, out):
+    with pytest.raises(SystemExit) as exc:
+        batch.parse_args(["--clip", "walk", "--out", out])
+    assert exc.value.code == 2
+    assert f"--out must name a .blend file, got {out!r}" in capsys.readouterr().err
+    assert batch.parse_args(["--clip", "walk", "--out", "Scene.BLEND"]).out == "Scene.BLEND"
