@@ -74,8 +74,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         parser.error(f"--out must name a .blend file, got {args.out!r}")
     if args.fps is None and not (args.prompt is not None or args.segment):
         args.fps = 20.0  # a clip plays at the model's rate unless asked otherwise
-    if args.fps is not None and not args.fps > 0:
-        parser.error(f"--fps must be positive, got {args.fps}")
+    from core.synthesis import MAX_FPS
+
+    if args.fps is not None and not 0 < args.fps <= MAX_FPS:  # generation's cap, for clips too (nan fails)
+        parser.error(f"--fps must be above 0 and at most {MAX_FPS:g}, got {args.fps:g}")
     return args
 
 

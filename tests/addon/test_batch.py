@@ -234,3 +234,15 @@ def test_batch_refuses_an_out_that_is_not_a_blend(capsys, out):
     assert exc.value.code == 2
     assert f"--out must name a .blend file, got {out!r}" in capsys.readouterr().err
     assert batch.parse_args(["--clip", "walk", "--out", "Scene.BLEND"]).out == "Scene.BLEND"
+
+
+@pytest.mark.parametrize("source", [["--clip", "walk"], ["--bvh", "walk.bvh"], ["--prompt", "a person walks"]])
+def test_batch_refuses_a_frame_rate_above_core_s_cap(capsys, source):
+    from core.synthesis import MAX_FPS
+
+    for fps in ("1000", str(MAX_FPS + 0.5), "0", "-1", "nan", "inf"):
+        with pytest.raises(SystemExit) as exc:
+            batch.parse_args([*source, "--fps", fps, "--out", "x.blend"])
+        assert exc.value.code == 2
+        assert f"--fps must be above 0 and at most {MAX_FPS:g}, got {float(fps):g}" in capsys.readouterr().err
+    assert batch.parse_args([*source, "--fps", f"{MAX_FPS:g}", "--out", "x.blend"]).fps == MAX_FPS
