@@ -178,7 +178,7 @@ def _data_build(args: argparse.Namespace) -> int:
     config = dataclasses.replace(config, **overrides)
     build = DatasetBuild(args.source, args.out, config, workers=args.workers, strict=args.strict)
     _progress(build.run(), "building dataset")
-    print(format_summary(build.summary))
+    print(format_summary(build.summary, build.skipped))
     print(f"cache: {build.out_dir}")
     return 0
 

@@ -39,7 +39,7 @@ from typing import Iterator
 import numpy as np
 
 from core.bvh import parse_bvh
-from core.data.sources import RawClip, count_source, default_archive, iter_source
+from core.data.sources import RawClip, SkippedFile, count_source, default_archive, iter_source
 from core.errors import DatasetError, DiffusionPhaseError
 from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_features, round_trip
 from core.motion import Motion
@@ -184,7 +184,8 @@ def _sha256(path: str) -> str | None:
 class DatasetBuild:
     """A dataset build, run step by step: ``for done, total in build.run(): ...``.
 
-    After the run, :attr:`summary` holds the figures and :attr:`out_dir` the cache.
+    After the run, :attr:`summary` holds the figures, :attr:`skipped` a ``"PATH: REASON"`` line per
+    file that gave no clip, and :attr:`out_dir` the cache.
     """
 
     def __init__(self, source: str | None = None, out_dir: str | None = None,
@@ -195,6 +196,7 @@ class DatasetBuild:
         self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
         self.strict = strict
         self.summary: dict = {}
+        self.skipped: list[str] = []
         self.twist: np.ndarray | None = None
 
     def check(self) -> None:
@@ -235,6 +237,10 @@ class DatasetBuild:
         converted = False
         try:
             for raw in itertools.chain(head, clips):
+                if isinstance(raw, SkippedFile):  # counted and reported like a clip that fails
+                    skipped.append(str(raw))
+                    yield len(results) + len(skipped), total
+                    continue
                 if rig is None:
                     try:
                         rig = reference_rig(raw, self.config)
@@ -274,6 +280,7 @@ class DatasetBuild:
             detail = f"; first problem: {skipped[0]}" if skipped else ""
             raise DatasetError(f"{self.source}: zero usable clips{detail}")
         good.sort(key=lambda r: r["name"])
+        self.skipped = skipped
         self._write(good, skipped, rig, time.time() - t0)
         yield total, total
 
@@ -281,6 +288,8 @@ class DatasetBuild:
         """Bone-twist corrections ``(J,)`` of the rig, from the usable clips among ``head``."""
         rotations = []
         for raw in head:
+            if isinstance(raw, SkippedFile):
+                continue
             try:
                 rotations.append(_rig_motion(raw, self.config, rig, None).rotations)
             except DiffusionPhaseError:
@@ -365,8 +374,8 @@ def summarize(records: list[dict], fps: float) -> dict:
     return out
 
 
-def format_summary(summary: dict) -> str:
-    """A plain-text table of :func:`summarize`'s figures."""
+def format_summary(summary: dict, skipped: list[str] = ()) -> str:
+    """A plain-text table of :func:`summarize`'s figures, then each skipped file and why."""
     lines = [f"{'':<24}{'clips':>8}{'minutes':>10}",
              f"{'all':<24}{summary['clips']:>8}{summary['minutes']:>10.1f}"]
     for title, key in (("split", "splits"), ("content", "content"), ("style", "style")):
@@ -374,5 +383,8 @@ def format_summary(summary: dict) -> str:
         for name, v in summary[key].items():
             lines.append(f"{name:<24}{v['clips']:>8}{v['minutes']:>10.1f}")
     if "build_seconds" in summary:
-        lines.append(f"built in {summary['build_seconds']:.0f} s, {summary.get('skipped', 0)} clip(s) skipped")
+        n = summary.get("skipped", len(skipped))
+        lines.append(f"built in {summary['build_seconds']:.0f} s, {n} file{'' if n == 1 else 's'} skipped"
+                     + (":" if skipped else ""))
+    lines += [f"  {reason}" for reason in skipped]
     return "\n".join(lines)

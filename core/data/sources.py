@@ -14,8 +14,9 @@ at the folder's root; paths relative to it, ``/`` separated)::
                     walks/w01.bvh,someone strolls
 
 A file listed with no caption, or a listed file that does not exist, is an
-error naming the captions file; BVH files that are not listed are skipped
-and counted.
+error naming the captions file; BVH files that are not listed (and, in the
+Bandai layout, BVH files with no label file) are yielded as
+:class:`SkippedFile` records, which the builder counts and reports.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import posixpath
 import tarfile
 from dataclasses import dataclass, field
 from typing import Iterator
@@ -58,6 +60,17 @@ class RawClip:
     corpus: str = ""
 
 
+@dataclass
+class SkippedFile:
+    """A BVH file of a source that gives no clip, and why (``str()``: ``"PATH: REASON"``)."""
+
+    path: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.reason}"
+
+
 def default_archive() -> str:
     return os.path.normpath(DEFAULT_ARCHIVE)
 
@@ -70,9 +83,13 @@ def count_source(source: str) -> int:
         return sum(1 for m in tar if m.name.endswith(".bvh"))
 
 
-def iter_source(source: str, captions_per_clip: int = 8) -> Iterator[RawClip]:
+def iter_source(source: str, captions_per_clip: int = 8) -> Iterator[RawClip | SkippedFile]:
     """Clips of ``source``: a ``.tar``/``.tar.xz`` in Bandai layout, a folder in
-    Bandai layout (``*/data/*.json`` + ``cfg/``), or a BVH folder with captions."""
+    Bandai layout (``*/data/*.json`` + ``cfg/``), or a BVH folder with captions.
+
+    Every BVH file :func:`count_source` counts is yielded once: as a :class:`RawClip`, or as a
+    :class:`SkippedFile` saying why it gives none.
+    """
     if not os.path.exists(source):
         raise DatasetError(f"motion source {source} does not exist")
     if os.path.isdir(source):
@@ -230,6 +247,7 @@ def _iter_bandai_folder(root: str, n_captions: int) -> Iterator[RawClip]:
         stem = os.path.splitext(os.path.basename(path))[0]
         label_path = os.path.splitext(path)[0] + ".json"
         if not os.path.exists(label_path):
+            yield SkippedFile(path, f"no label file {os.path.basename(label_path)} beside it")
             continue
         try:
             labels = json.loads(_read_text(label_path))
@@ -296,7 +314,7 @@ def read_captions_file(path: str) -> dict[str, dict]:
     return entries
 
 
-def _iter_captioned_folder(root: str) -> Iterator[RawClip]:
+def _iter_captioned_folder(root: str) -> Iterator[RawClip | SkippedFile]:
     cap_path = _find_captions_file(root)
     entries = read_captions_file(cap_path)
     missing = [k for k in entries if not os.path.isfile(os.path.join(root, k))]
@@ -305,6 +323,10 @@ def _iter_captioned_folder(root: str) -> Iterator[RawClip]:
             f"{cap_path} names {len(missing)} file(s) that do not exist under {root}: "
             + ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
         )
+    listed = {posixpath.normpath(k.replace("\\", "/")) for k in entries}
+    for path in _walk_bvh(root):
+        if os.path.relpath(path, root).replace(os.sep, "/") not in listed:
+            yield SkippedFile(path, f"not listed in {cap_path}")
     for key in sorted(entries):
         e = entries[key]
         path = os.path.join(root, key)

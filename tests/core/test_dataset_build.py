@@ -169,3 +169,38 @@ def test_build_refuses_an_unwritable_out_before_reading_clips(tmp_path, monkeypa
     assert cli_main(["data", "build", "--source", str(src), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and str(out) in err, err
+
+
+def test_build_counts_and_reports_every_skipped_file(tmp_path, capsys):
+    src = tmp_path / "mine"
+    (src / "sub").mkdir(parents=True)
+    for name in ("a.bvh", "b.bvh", "extra.bvh", "sub/other.bvh"):
+        synth.write(synth.bandai_like_bvh(frames=30), src / name)
+    synth.write(synth.bandai_like_bvh(frames=5), src / "short.bvh")  # 5 frames at 30 fps: under min_seconds
+    (src / "captions.json").write_text(json.dumps({"a.bvh": ["a person walks"], "b.bvh": ["someone walks"],
+                                                   "short.bvh": ["a step"]}))
+    out = tmp_path / "cache"
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(out), "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    reasons = [f"{src / 'extra.bvh'}: not listed in {src / 'captions.json'}",
+               f"{src / 'sub' / 'other.bvh'}: not listed in {src / 'captions.json'}",
+               f"{src / 'short.bvh'}: shorter than 0.5 s"]
+    assert "3 files skipped:" in printed
+    for reason in reasons:
+        assert f"\n  {reason}\n" in printed + "\n", printed
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["summary"]["skipped"] == 3 and sorted(meta["skipped"]) == sorted(reasons)
+    assert meta["summary"]["clips"] == 2
+    steps = list(DatasetBuild(str(src), str(tmp_path / "again"), workers=1).run())
+    assert steps[-1] == (5, 5)  # every file counted
+
+
+def test_bandai_folder_reports_a_clip_without_its_label_file(tmp_path):
+    src = bandai_folder(tmp_path / "src", takes=3)
+    data = src / "Bandai-Namco-Research-Motiondataset-2" / "data"
+    lonely = sorted(data.glob("*.bvh"))[0]
+    os.remove(lonely.with_suffix(".json"))
+    build = DatasetBuild(str(src), str(tmp_path / "cache"), workers=1)
+    assert list(build.run())[-1] == (3, 3)
+    assert build.summary["clips"] == 2 and build.summary["skipped"] == 1
+    assert build.skipped == [f"{lonely}: no label file {lonely.stem}.json beside it"]
