@@ -26,6 +26,8 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
+import numbers
 import os
 import shutil
 import signal
@@ -200,8 +202,13 @@ class DatasetBuild:
         self.twist: np.ndarray | None = None
 
     def check(self) -> None:
-        """Refuse, before any clip is read, a build that cannot succeed: no source, a cache folder that
-        cannot be written (a file, a path below a file, a folder where nothing can be made)."""
+        """Refuse, before any clip is read, a build that cannot succeed: a frame rate that is not a number
+        above 0, no source, a cache folder that cannot be written (a file, a path below a file, a folder
+        where nothing can be made)."""
+        fps = self.config.fps
+        if not (isinstance(fps, numbers.Real) and not isinstance(fps, bool) and 0 < fps < math.inf):  # nan fails
+            shown = f"{fps:g}" if isinstance(fps, numbers.Real) else repr(fps)
+            raise DatasetError(f"the dataset's frame rate must be a number above 0, got {shown}")
         if not os.path.exists(self.source):
             raise DatasetError(f"motion source {self.source} does not exist; pass --source PATH "
                                "(a Bandai archive or a folder of BVH files with captions.json)")

@@ -204,3 +204,13 @@ def test_bandai_folder_reports_a_clip_without_its_label_file(tmp_path):
     assert list(build.run())[-1] == (3, 3)
     assert build.summary["clips"] == 2 and build.summary["skipped"] == 1
     assert build.skipped == [f"{lonely}: no label file {lonely.stem}.json beside it"]
+
+
+@pytest.mark.parametrize("fps", ["0", "-5", "nan", "inf"])
+def test_build_refuses_a_bad_frame_rate_before_reading_clips(tmp_path, monkeypatch, capsys, fps):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    _no_reading(monkeypatch)
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(tmp_path / "c"), "--fps", fps]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: the dataset's frame rate must be a number above 0, got {float(fps):g}\n"
+    assert not (tmp_path / "c").exists()
