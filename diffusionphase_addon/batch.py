@@ -18,7 +18,9 @@ fresh empty file -> bake the decoded motion -> set the scene's frame rate
 -> save.
 
 Exit status: 0 on success, 1 on a user error (bad file, unknown clip,
-unwritable output; a one-line message, no traceback), 2 on bad arguments.
+unwritable output; a one-line message, no traceback), 2 on bad arguments,
+130 on Ctrl-C and 143 on SIGTERM (one line saying which files were written;
+Blender's half-written ``<file>.blend@`` is removed).
 """
 
 from __future__ import annotations
@@ -68,10 +70,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if len(sources) != 1:
         parser.error("give exactly one of --prompt/--segment, --bvh or --clip"
                      + (f" (got {', '.join(sources)})" if sources else ""))
+    if not args.out.lower().endswith(".blend"):  # a .blend it is, whatever the name says
+        parser.error(f"--out must name a .blend file, got {args.out!r}")
     if args.fps is None and not (args.prompt is not None or args.segment):
         args.fps = 20.0  # a clip plays at the model's rate unless asked otherwise
-    if args.fps is not None and not args.fps > 0:
-        parser.error(f"--fps must be positive, got {args.fps}")
+    from core.synthesis import MAX_FPS
+
+    if args.fps is not None and not 0 < args.fps <= MAX_FPS:  # generation's cap, for clips too (nan fails)
+        parser.error(f"--fps must be above 0 and at most {MAX_FPS:g}, got {args.fps:g}")
     return args
 
 
@@ -122,8 +128,13 @@ def save_blend(path: str) -> str:
         raise BatchError(f"{path}: cannot create the folder ({err.strerror})") from None
     try:
         bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
-    except RuntimeError as err:
-        raise BatchError(f"{path}: cannot save the .blend ({str(err).strip()})") from None
+    except BaseException as err:  # an error or an interruption: no half-written file stays behind
+        partial = path + "@"  # Blender writes <file>@, then renames it to <file>
+        if os.path.exists(partial):
+            os.remove(partial)
+        if isinstance(err, RuntimeError):
+            raise BatchError(f"{path}: cannot save the .blend ({str(err).strip()})") from None
+        raise
     return path
 
 
@@ -135,8 +146,11 @@ def run(args: argparse.Namespace) -> int:
     from diffusionphase_addon.armature import build_armature
     from diffusionphase_addon.bake import bake_motion, count_keys
 
+    from core.cli import check_writable
     from core.features import round_trip
 
+    for path in [args.out] + ([args.preview] if args.preview else []):  # before any work
+        check_writable(path, BatchError)
     started = time.perf_counter()
     if args.prompt is not None or args.segment:
         baked, name = generate_motion(args)
@@ -167,15 +181,21 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point: returns the exit status (never raises for user errors)."""
     args = parse_args(argv)
     try:
+        from core.cli import Outputs, interrupt_signals
         from core.errors import DiffusionPhaseError
     except ImportError as err:
         print(f"diffusionphase batch: error: cannot import core ({err})", file=sys.stderr)
         return 1
+    outputs = Outputs(*([("preview", args.preview)] if args.preview else []), ("file", args.out))
     try:
-        return run(args)
+        with interrupt_signals():  # Ctrl-C and SIGTERM raise here, so the clean-up below runs for both
+            return run(args)
     except (DiffusionPhaseError, BatchError) as err:
         print(f"diffusionphase batch: error: {err}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt as err:
+        print(f"diffusionphase batch: interrupted; {outputs.outcome()}", file=sys.stderr)
+        return getattr(err, "exit_status", 130)
 
 
 if __name__ == "__main__":

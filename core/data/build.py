@@ -17,6 +17,8 @@ The cache is a folder (outside git; default ``$DIFFPHASE_CACHE`` or
 
 It is written to a temporary sibling folder and moved into place at the
 end, so an interrupted or failed build never leaves a half-written cache.
+An interrupted or failed build terminates its worker processes at once
+(they leave Ctrl-C and SIGTERM to the parent process).
 """
 
 from __future__ import annotations
@@ -24,8 +26,11 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
+import numbers
 import os
 import shutil
+import signal
 import tempfile
 import time
 import zlib
@@ -36,7 +41,7 @@ from typing import Iterator
 import numpy as np
 
 from core.bvh import parse_bvh
-from core.data.sources import RawClip, count_source, default_archive, iter_source
+from core.data.sources import RawClip, SkippedFile, count_source, default_archive, iter_source
 from core.errors import DatasetError, DiffusionPhaseError
 from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_features, round_trip
 from core.motion import Motion
@@ -141,6 +146,28 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.
         return {"name": raw.name, "skipped": str(e)}
 
 
+def _worker_init() -> None:
+    """In a worker process: leave Ctrl-C to the parent, which ends the workers, and die of SIGTERM
+    (a forked worker would otherwise inherit the parent's handlers and print tracebacks)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _stop_workers(executor: ProcessPoolExecutor) -> None:
+    """Cancel the queued clips and terminate the worker processes now (an interrupted or failed build)."""
+    terminate = getattr(executor, "terminate_workers", None)  # Python 3.14+
+    if terminate is not None:
+        terminate()
+        return
+    processes = list((getattr(executor, "_processes", None) or {}).values())  # what 3.14's method does
+    executor.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5)
+
+
 def reference_rig(raw: RawClip, config: BuildConfig) -> Skeleton:
     """The dataset's rig, from its first clip: T-pose, metres, root above the origin."""
     return Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit).skeleton
@@ -159,7 +186,8 @@ def _sha256(path: str) -> str | None:
 class DatasetBuild:
     """A dataset build, run step by step: ``for done, total in build.run(): ...``.
 
-    After the run, :attr:`summary` holds the figures and :attr:`out_dir` the cache.
+    After the run, :attr:`summary` holds the figures, :attr:`skipped` a ``"PATH: REASON"`` line per
+    file that gave no clip, and :attr:`out_dir` the cache.
     """
 
     def __init__(self, source: str | None = None, out_dir: str | None = None,
@@ -170,13 +198,37 @@ class DatasetBuild:
         self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
         self.strict = strict
         self.summary: dict = {}
+        self.skipped: list[str] = []
         self.twist: np.ndarray | None = None
 
-    def run(self) -> Iterator[tuple[int, int]]:
-        t0 = time.time()
+    def check(self) -> None:
+        """Refuse, before any clip is read, a build that cannot succeed: a frame rate that is not a number
+        above 0, no source, a cache folder that cannot be written (a file, a path below a file, a folder
+        where nothing can be made)."""
+        fps = self.config.fps
+        if not (isinstance(fps, numbers.Real) and not isinstance(fps, bool) and 0 < fps < math.inf):  # nan fails
+            shown = f"{fps:g}" if isinstance(fps, numbers.Real) else repr(fps)
+            raise DatasetError(f"the dataset's frame rate must be a number above 0, got {shown}")
         if not os.path.exists(self.source):
             raise DatasetError(f"motion source {self.source} does not exist; pass --source PATH "
                                "(a Bandai archive or a folder of BVH files with captions.json)")
+        out = self.out_dir
+        if os.path.exists(out) and not os.path.isdir(out):
+            raise DatasetError(f"cache folder {out} is a file; give a folder to write the dataset to")
+        existing = os.path.dirname(out)
+        while not os.path.exists(existing):  # the folders still to make go below this one
+            existing = os.path.dirname(existing)
+        if not os.path.isdir(existing):
+            raise DatasetError(f"cannot write the cache folder {out}: {existing} is a file, not a folder")
+        try:  # tried, not read off permission bits, which do not stop root
+            os.rmdir(tempfile.mkdtemp(prefix=".building-", dir=existing))
+        except OSError as err:
+            raise DatasetError(f"cannot write the cache folder {out}: no folder can be made in {existing} "
+                               f"({err.strerror})") from None
+
+    def run(self) -> Iterator[tuple[int, int]]:
+        t0 = time.time()
+        self.check()
         total = count_source(self.source)
         if total == 0:
             raise DatasetError(f"{self.source} holds no BVH files")
@@ -188,9 +240,14 @@ class DatasetBuild:
         pending: list = []
         # The first clips fix the rig and its bone-twist corrections, the same for every clip.
         head = list(itertools.islice(clips, TWIST_CLIPS))
-        executor = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+        executor = ProcessPoolExecutor(self.workers, initializer=_worker_init) if self.workers > 1 else None
+        converted = False
         try:
             for raw in itertools.chain(head, clips):
+                if isinstance(raw, SkippedFile):  # counted and reported like a clip that fails
+                    skipped.append(str(raw))
+                    yield len(results) + len(skipped), total
+                    continue
                 if rig is None:
                     try:
                         rig = reference_rig(raw, self.config)
@@ -211,9 +268,13 @@ class DatasetBuild:
             for fut in pending:
                 results.append(fut.result())
                 yield len(results) + len(skipped), total
+            converted = True
         finally:
             if executor is not None:
-                executor.shutdown(cancel_futures=True)
+                if converted:
+                    executor.shutdown()
+                else:  # interrupted (Ctrl-C, SIGTERM via the CLI) or failed: end the workers with it
+                    _stop_workers(executor)
         good = []
         for r in results:
             if "skipped" in r:
@@ -226,6 +287,7 @@ class DatasetBuild:
             detail = f"; first problem: {skipped[0]}" if skipped else ""
             raise DatasetError(f"{self.source}: zero usable clips{detail}")
         good.sort(key=lambda r: r["name"])
+        self.skipped = skipped
         self._write(good, skipped, rig, time.time() - t0)
         yield total, total
 
@@ -233,6 +295,8 @@ class DatasetBuild:
         """Bone-twist corrections ``(J,)`` of the rig, from the usable clips among ``head``."""
         rotations = []
         for raw in head:
+            if isinstance(raw, SkippedFile):
+                continue
             try:
                 rotations.append(_rig_motion(raw, self.config, rig, None).rotations)
             except DiffusionPhaseError:
@@ -281,6 +345,7 @@ class DatasetBuild:
         os.makedirs(parent, exist_ok=True)
         tmp = tempfile.mkdtemp(prefix=".building-", dir=parent)
         os.chmod(tmp, 0o755)
+        old = None
         try:
             np.save(os.path.join(tmp, "features.npy"), features)
             np.savez(os.path.join(tmp, "stats.npz"), mean=stats.mean, std=stats.std)
@@ -288,16 +353,18 @@ class DatasetBuild:
                 json.dump(records, fh)
             with open(os.path.join(tmp, "meta.json"), "w") as fh:
                 json.dump(meta, fh, indent=1)
-            old = None
             if os.path.exists(self.out_dir):
                 old = tempfile.mkdtemp(prefix=".old-", dir=parent)
                 os.replace(self.out_dir, os.path.join(old, "x"))
             os.replace(tmp, self.out_dir)
-            if old:
-                shutil.rmtree(old, ignore_errors=True)
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
+            if old is not None and os.path.exists(os.path.join(old, "x")) and not os.path.exists(self.out_dir):
+                os.replace(os.path.join(old, "x"), self.out_dir)  # stopped mid-swap: the old cache goes back
             raise
+        finally:
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
 
 
 def summarize(records: list[dict], fps: float) -> dict:
@@ -314,8 +381,8 @@ def summarize(records: list[dict], fps: float) -> dict:
     return out
 
 
-def format_summary(summary: dict) -> str:
-    """A plain-text table of :func:`summarize`'s figures."""
+def format_summary(summary: dict, skipped: list[str] = ()) -> str:
+    """A plain-text table of :func:`summarize`'s figures, then each skipped file and why."""
     lines = [f"{'':<24}{'clips':>8}{'minutes':>10}",
              f"{'all':<24}{summary['clips']:>8}{summary['minutes']:>10.1f}"]
     for title, key in (("split", "splits"), ("content", "content"), ("style", "style")):
@@ -323,5 +390,8 @@ def format_summary(summary: dict) -> str:
         for name, v in summary[key].items():
             lines.append(f"{name:<24}{v['clips']:>8}{v['minutes']:>10.1f}")
     if "build_seconds" in summary:
-        lines.append(f"built in {summary['build_seconds']:.0f} s, {summary.get('skipped', 0)} clip(s) skipped")
+        n = summary.get("skipped", len(skipped))
+        lines.append(f"built in {summary['build_seconds']:.0f} s, {n} file{'' if n == 1 else 's'} skipped"
+                     + (":" if skipped else ""))
+    lines += [f"  {reason}" for reason in skipped]
     return "\n".join(lines)

@@ -109,3 +109,140 @@ def test_batch_generates_a_chain_with_the_shipped_models(tmp_path):
     bad = _run_batch("--segment", "a person walks forward:0", "--out", str(tmp_path / "no.blend"))
     assert bad.returncode == 1 and "more than 0 seconds" in bad.stderr and "Traceback" not in bad.stderr
     assert not (tmp_path / "no.blend").exists()
+
+
+# --- Ctrl-C and SIGTERM (issue 14) ------------------------------------------------------------------------
+
+
+def _raise(sig: int) -> None:
+    """Deliver ``sig`` to this process now; refuse (test failure) where it would kill pytest."""
+    import signal
+
+    if signal.getsignal(sig) in (signal.SIG_DFL, signal.SIG_IGN, None):
+        pytest.fail(f"{signal.Signals(sig).name} has no handler: it would kill the process, no clean-up runs")
+    signal.raise_signal(sig)
+
+
+def _interrupt_saving(monkeypatch, sig: int) -> None:
+    """``bpy.ops.wm.save_as_mainfile`` as Blender stopped mid-save: ``<file>@`` half written, then ``sig``."""
+    real = bpy.ops
+
+    class Wm:
+        def __getattr__(self, name):
+            return getattr(real.wm, name)
+
+        @staticmethod
+        def save_as_mainfile(filepath, **_kw):
+            with open(filepath + "@", "wb") as fh:  # Blender writes <file>@, then renames it
+                fh.write(b"BLENDER-v500 (partial)")
+            _raise(sig)
+            raise AssertionError("the signal did not interrupt the save")
+
+    class Ops:
+        wm = Wm()
+
+        def __getattr__(self, name):
+            return getattr(real, name)
+
+    monkeypatch.setattr(bpy, "ops", Ops())
+
+
+@pytest.mark.parametrize("preview", [False, True])
+@pytest.mark.parametrize("sig_name", ["SIGINT", "SIGTERM"])
+def test_batch_interrupted_while_saving_says_what_was_written(tmp_path, bvh_path, monkeypatch, capsys,
+                                                              sig_name, preview):
+    import signal
+
+    sig = getattr(signal, sig_name)
+    out, png = tmp_path / "scene.blend", tmp_path / "strip.png"
+    _interrupt_saving(monkeypatch, sig)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        rc = batch.main(["--bvh", str(bvh_path), "--out", str(out)] + (["--preview", str(png)] if preview else []))
+    except KeyboardInterrupt:
+        pytest.fail("the interruption escaped main() (a traceback on the console)")
+    assert rc == 128 + sig
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+    err = capsys.readouterr().err
+    expected = f"the preview {png} was written, {out} was not" if preview else "nothing was written"
+    assert err == f"diffusionphase batch: interrupted; {expected}\n"
+    assert sorted(os.listdir(tmp_path)) == sorted(["synthetic_clip.bvh"] + (["strip.png"] if preview else []))
+
+
+def _handles_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` has a SIGTERM handler installed (``SigCgt`` of /proc/PID/status)."""
+    import signal
+
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            caught = next(int(line.split()[1], 16) for line in fh if line.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(caught >> (signal.SIGTERM - 1) & 1)
+
+
+def test_ctrl_c_during_the_batch_prints_one_line_and_exits_130(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "jog.blend"
+    proc = subprocess.Popen([sys.executable, "-m", "diffusionphase_addon.batch", "--prompt", "a person jogs",
+                             "--seconds", "60", "--mode", "generate", "--out", str(out)],
+                            cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 5  # until the batch has its handlers (the work is then under way), bounded
+        while time.monotonic() < end and proc.poll() is None and not _handles_sigterm(proc.pid):
+            time.sleep(0.05)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert stderr == "diffusionphase batch: interrupted; nothing was written\n"
+    assert os.listdir(tmp_path) == []
+
+
+# --- refused before any work (issue 14, B and C) ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("which", ["--out", "--preview"])
+@pytest.mark.parametrize("where", ["under a file", "a folder", "in /proc"])
+def test_batch_refuses_an_unwritable_output_before_any_work(tmp_path, bvh_path, monkeypatch, capsys, which, where):
+    if where == "in /proc" and not os.path.isdir("/proc"):
+        pytest.skip("no /proc here")
+    ext = ".blend" if which == "--out" else ".png"
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / f"folder{ext}").mkdir()
+    bad = {"under a file": str(tmp_path / "a_file" / f"x{ext}"), "a folder": str(tmp_path / f"folder{ext}"),
+           "in /proc": f"/proc/x{ext}"}[where]
+    monkeypatch.setattr(batch, "load_motion", lambda args: pytest.fail("the clip was read before the check"))
+    out = bad if which == "--out" else str(tmp_path / "ok.blend")
+    preview = ["--preview", bad] if which == "--preview" else []
+    assert batch.main(["--bvh", str(bvh_path), "--out", out] + preview) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("diffusionphase batch: error: ") and err.count("\n") == 1 and bad in err, err
+    assert not os.path.exists(tmp_path / "ok.blend")
+
+
+@pytest.mark.parametrize("out", ["x.bvh", "scene", "scene.blend1", "out.blend/x.bvh"])
+def test_batch_refuses_an_out_that_is_not_a_blend(capsys, out):
+    with pytest.raises(SystemExit) as exc:
+        batch.parse_args(["--clip", "walk", "--out", out])
+    assert exc.value.code == 2
+    assert f"--out must name a .blend file, got {out!r}" in capsys.readouterr().err
+    assert batch.parse_args(["--clip", "walk", "--out", "Scene.BLEND"]).out == "Scene.BLEND"
+
+
+@pytest.mark.parametrize("source", [["--clip", "walk"], ["--bvh", "walk.bvh"], ["--prompt", "a person walks"]])
+def test_batch_refuses_a_frame_rate_above_core_s_cap(capsys, source):
+    from core.synthesis import MAX_FPS
+
+    for fps in ("1000", str(MAX_FPS + 0.5), "0", "-1", "nan", "inf"):
+        with pytest.raises(SystemExit) as exc:
+            batch.parse_args([*source, "--fps", fps, "--out", "x.blend"])
+        assert exc.value.code == 2
+        assert f"--fps must be above 0 and at most {MAX_FPS:g}, got {float(fps):g}" in capsys.readouterr().err
+    assert batch.parse_args([*source, "--fps", f"{MAX_FPS:g}", "--out", "x.blend"]).fps == MAX_FPS

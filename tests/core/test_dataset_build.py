@@ -128,3 +128,89 @@ def test_read_archive_clip_streams_one_member_out_of_a_tar_xz(tmp_path):
         read_archive_clip(str(archive), "clip_b")
     with pytest.raises(DatasetError, match="no such corpus archive"):
         read_archive_clip(str(tmp_path / "missing.tar.xz"), "clip_a")
+
+
+def test_rebuild_interrupted_while_swapping_keeps_the_old_cache(tmp_path, monkeypatch):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    out = tmp_path / "cache"
+    list(DatasetBuild(str(src), str(out), workers=1).run())
+    before = (out / "clips.json").read_text()
+    real = os.replace
+
+    def replace(a, b):  # Ctrl-C after the old cache moved aside, before the new one is in place
+        if os.path.basename(os.fspath(a)).startswith(".building-"):
+            raise KeyboardInterrupt
+        return real(a, b)
+
+    monkeypatch.setattr(os, "replace", replace)
+    with pytest.raises(KeyboardInterrupt):
+        list(DatasetBuild(str(src), str(out), workers=1).run())
+    assert (out / "clips.json").read_text() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "src"]  # no .building-* / .old-*
+
+
+def _no_reading(monkeypatch):
+    import core.data.build as build
+
+    fail = lambda *a, **k: pytest.fail("clips were read before the check")  # noqa: E731
+    monkeypatch.setattr(build, "count_source", fail)
+    monkeypatch.setattr(build, "iter_source", fail)
+
+
+@pytest.mark.parametrize("where", ["under a file", "a file", "in /proc"])
+def test_build_refuses_an_unwritable_out_before_reading_clips(tmp_path, monkeypatch, capsys, where):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    (tmp_path / "a_file").write_text("x")
+    out = {"under a file": tmp_path / "a_file" / "cache", "a file": tmp_path / "a_file",
+           "in /proc": "/proc/diffusionphase-cache"}[where]
+    if where == "in /proc" and not os.path.isdir("/proc"):
+        pytest.skip("no /proc here")
+    _no_reading(monkeypatch)
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and str(out) in err, err
+
+
+def test_build_counts_and_reports_every_skipped_file(tmp_path, capsys):
+    src = tmp_path / "mine"
+    (src / "sub").mkdir(parents=True)
+    for name in ("a.bvh", "b.bvh", "extra.bvh", "sub/other.bvh"):
+        synth.write(synth.bandai_like_bvh(frames=30), src / name)
+    synth.write(synth.bandai_like_bvh(frames=5), src / "short.bvh")  # 5 frames at 30 fps: under min_seconds
+    (src / "captions.json").write_text(json.dumps({"a.bvh": ["a person walks"], "b.bvh": ["someone walks"],
+                                                   "short.bvh": ["a step"]}))
+    out = tmp_path / "cache"
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(out), "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    reasons = [f"{src / 'extra.bvh'}: not listed in {src / 'captions.json'}",
+               f"{src / 'sub' / 'other.bvh'}: not listed in {src / 'captions.json'}",
+               f"{src / 'short.bvh'}: shorter than 0.5 s"]
+    assert "3 files skipped:" in printed
+    for reason in reasons:
+        assert f"\n  {reason}\n" in printed + "\n", printed
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["summary"]["skipped"] == 3 and sorted(meta["skipped"]) == sorted(reasons)
+    assert meta["summary"]["clips"] == 2
+    steps = list(DatasetBuild(str(src), str(tmp_path / "again"), workers=1).run())
+    assert steps[-1] == (5, 5)  # every file counted
+
+
+def test_bandai_folder_reports_a_clip_without_its_label_file(tmp_path):
+    src = bandai_folder(tmp_path / "src", takes=3)
+    data = src / "Bandai-Namco-Research-Motiondataset-2" / "data"
+    lonely = sorted(data.glob("*.bvh"))[0]
+    os.remove(lonely.with_suffix(".json"))
+    build = DatasetBuild(str(src), str(tmp_path / "cache"), workers=1)
+    assert list(build.run())[-1] == (3, 3)
+    assert build.summary["clips"] == 2 and build.summary["skipped"] == 1
+    assert build.skipped == [f"{lonely}: no label file {lonely.stem}.json beside it"]
+
+
+@pytest.mark.parametrize("fps", ["0", "-5", "nan", "inf"])
+def test_build_refuses_a_bad_frame_rate_before_reading_clips(tmp_path, monkeypatch, capsys, fps):
+    src = bandai_folder(tmp_path / "src", takes=2)
+    _no_reading(monkeypatch)
+    assert cli_main(["data", "build", "--source", str(src), "--out", str(tmp_path / "c"), "--fps", fps]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: the dataset's frame rate must be a number above 0, got {float(fps):g}\n"
+    assert not (tmp_path / "c").exists()
