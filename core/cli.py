@@ -263,7 +263,16 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
     out = args.out or shipped(kind)
     training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind),
                             **(training_kwargs or {}))
-    _progress(training.run(), f"training {kind} ({args.config})", unit="step")
+    try:
+        _progress(training.run(), f"training {kind} ({args.config})", unit="step")
+    except KeyboardInterrupt as err:
+        import os
+
+        resume = training.resume_path
+        saved = f"; the run resumes from {resume} (saved at its last validation) when started again with the " \
+                "same command" if resume and os.path.exists(resume) else ""
+        err.outcome = f"the checkpoint {out} was not written{saved}"
+        raise
     summary = training.summary()
     evaluation = evaluate(training.model, dataset) if evaluate is not None else None
     card = module.model_card(summary, dataset, _command(args, kind), args.config, evaluation)
@@ -349,10 +358,14 @@ def _eval_real(args: argparse.Namespace) -> int:
               "evaluator_training": evaluator.meta.get("training"),
               "dataset": {"root": dataset.root, "source_sha256": dataset.meta.get("source_sha256")},
               "real": rows[0], "checks": rows[1:]}
-    tmp = out + ".tmp"
-    with open(tmp, "w") as fh:
-        json.dump(report, fh, indent=1)
-    os.replace(tmp, out)
+    tmp = out + ".part"
+    try:
+        with open(tmp, "w") as fh:
+            json.dump(report, fh, indent=1)
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
     print(f"results: {out}, {figure}")
     return 0
 

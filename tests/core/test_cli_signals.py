@@ -256,3 +256,24 @@ def test_generate_refuses_an_unwritable_output_before_any_work(tmp_path, monkeyp
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and bad in err, err
     assert not os.path.exists(tmp_path / "ok.bvh")
+
+
+def test_interrupted_training_says_the_checkpoint_was_not_written_and_where_it_resumes(tiny_cache, tmp_path,
+                                                                                     monkeypatch, capsys):
+    from core.cli import main as cli_main
+    from core.train.common import Trainer
+
+    def stop_at_step_4(self, step):
+        if step == 4:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "after_step", stop_at_step_4)
+    out, work = tmp_path / "ae", tmp_path / "work"
+    args = ["train", "autoencoder", "--config", "tiny", "--set", "steps=6", "--set", "val_every=3",
+            "--dataset", tiny_cache, "--out", str(out), "--work", str(work)]
+    assert cli_main(args) == 130
+    err = capsys.readouterr().err
+    assert f"interrupted; the checkpoint {out} was not written; the run resumes from {work / 'resume.pt'}" in err
+    assert not out.exists() and (work / "resume.pt").exists()
+    monkeypatch.undo()
+    assert cli_main(args) == 0 and out.exists()  # started again, it finishes from the resume file
