@@ -79,10 +79,11 @@ class FeatureLayout:
     def dim(self) -> int:
         return self.slices["contacts"].stop
 
-    def rescale_velocities(self, features: np.ndarray, factor: float) -> np.ndarray:
-        """``features (..., D)`` with every per-frame step multiplied by ``factor`` (a copy): steps per
-        frame at rate ``a`` become steps per frame at rate ``b`` with ``factor = a / b``."""
-        out = np.array(features, copy=True)
+    def rescale_velocities(self, features: np.ndarray, factor: float, copy: bool = True) -> np.ndarray:
+        """``features (..., D)`` with every per-frame step multiplied by ``factor``: steps per frame at
+        rate ``a`` become steps per frame at rate ``b`` with ``factor = a / b``.  A copy, or
+        ``features`` itself changed in place with ``copy=False`` (a long clip's features are large)."""
+        out = np.array(features, copy=True) if copy else features
         for block in VELOCITY_BLOCKS:
             out[..., self.slices[block]] *= factor
         return out

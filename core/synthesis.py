@@ -399,11 +399,17 @@ class Synthesis:
 
         def blended(times: torch.Tensor) -> torch.Tensor:  # (K',) -> (1, C, K')
             w = self._weights(pieces, times)  # (P, K')
-            signal = torch.zeros(1, ae.config.signal_channels, len(times))
+            signal = None
             for j, p in enumerate(pieces):
                 cols = w[j] > 0
-                if torch.any(cols):
-                    signal[:, :, cols] += self._source(p)(times[cols]) * w[j][cols].float()
+                if bool(torch.all(cols)):  # the piece plays over the whole window (one piece: always)
+                    part = self._source(p)(times) * w[j].float()
+                elif bool(torch.any(cols)):  # only where its weight is not 0
+                    part = torch.zeros(1, ae.config.signal_channels, len(times))
+                    part[:, :, cols] = self._source(p)(times[cols]) * w[j][cols].float()
+                else:
+                    continue
+                signal = part if signal is None else signal + part
             return signal
 
         return ae.play(blended, t, "continue")[0]
@@ -428,7 +434,7 @@ class Synthesis:
         hi = (lo + 1).clamp(max=len(grid) - 1)
         feats = grid[lo] * (1 - frac) + grid[hi] * frac
         feats = feats.numpy().astype(np.float64)
-        feats = layout_for(self.skeleton).rescale_velocities(feats, self.base / self.fps)  # per output frame
+        layout_for(self.skeleton).rescale_velocities(feats, self.base / self.fps, copy=False)  # per output frame
         return feats.astype(np.float32)
 
     def _to_motion(self, features: np.ndarray) -> Motion:

@@ -246,3 +246,24 @@ def test_batch_refuses_a_frame_rate_above_core_s_cap(capsys, source):
         assert exc.value.code == 2
         assert f"--fps must be above 0 and at most {MAX_FPS:g}, got {float(fps):g}" in capsys.readouterr().err
     assert batch.parse_args([*source, "--fps", f"{MAX_FPS:g}", "--out", "x.blend"]).fps == MAX_FPS
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--seed", "-1"], "seed must be a whole number from 0 to 2147483647, got -1"),
+    (["--seed", str(10**30)], "seed must be a whole number from 0 to 2147483647"),
+    (["--guidance", "nan"], "guidance scale must be a number of 0 or more"),
+    (["--segment", "walk:6 hours"], "unit we do not read"),
+])
+def test_batch_refuses_bad_options_in_one_line_before_the_models_load(flags, message, tmp_path, monkeypatch,
+                                                                      capsys):
+    from core.generator import PhaseGenerator
+
+    def no_models(*args, **kwargs):
+        raise AssertionError("the models were loaded for a request that was bad from the start")
+
+    monkeypatch.setattr(PhaseGenerator, "shipped", classmethod(no_models))
+    source = [] if "--segment" in flags else ["--prompt", "a person walks forward"]
+    assert batch.main([*source, *flags, "--out", str(tmp_path / "x.blend")]) == 1
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not (tmp_path / "x.blend").exists()
