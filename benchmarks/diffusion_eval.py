@@ -32,7 +32,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from core.checkpoint import shipped  # noqa: E402
 from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
-from core.eval import EvalConfig, Evaluation, format_table  # noqa: E402
+from core.eval import EvalConfig, Evaluation, format_by_content, format_table  # noqa: E402
 from core.evaluator import Evaluator  # noqa: E402
 from core.features import decode  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
@@ -122,6 +122,7 @@ def main() -> int:
     rows.append(run.result)
     seconds = time.perf_counter() - t0
     print(format_table(rows))
+    print(format_by_content(rows))
 
     cycles = cycle_and_speed(gen, dataset, args.split, args.seed)
     print(f"\n{'content':<16}{'cycle real':>11}{'predicted':>11}{'speed real':>12}{'generated':>11}")

@@ -348,6 +348,9 @@ def _eval_real(args: argparse.Namespace) -> int:
             _progress(run.run(), name, unit="motion")
             rows.append(run.result)
     print(format_table(rows))
+    from core.eval import format_by_content
+
+    print(format_by_content(rows))
     from core.eval import embedding_figure
 
     figure = os.path.splitext(args.out)[0] + ".png"

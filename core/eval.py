@@ -277,6 +277,13 @@ class Evaluation:
             skate.append(metrics.foot_skate_mm(pos, self.dataset.layout.contact_joints))
         row["accel_mm"] = float(np.mean(accel))
         row["foot_skate_mm"] = float(np.mean(skate))
+        # Per content too: walks and runs dominate the means, and hide what in-place motion does.
+        by_content = {}
+        for content in sorted({s.content for s in samples}):
+            idx = [i for i, s in enumerate(samples) if s.content == content]
+            by_content[content] = {"accel_mm": float(np.mean([accel[i] for i in idx])),
+                                   "foot_skate_mm": float(np.mean([skate[i] for i in idx])), "samples": len(idx)}
+        row["by_content"] = by_content
         if ev.contents and ev.styles:
             contents, styles = ev.classify(emb_m)
             known_c = [i for i, s in enumerate(samples) if s.content in ev.contents]
@@ -286,17 +293,23 @@ class Evaluation:
         return row
 
     def _summarise(self, rounds: list[dict], seconds: float) -> dict:
-        keys = list(rounds[0].keys())
+        keys = [k for k in rounds[0] if k != "by_content"]
         summary = {}
         for k in keys:
             mean, ci = metrics.confidence_interval([row[k] for row in rounds])
             summary[k] = {"mean": mean, "ci95": ci}
+        contents = sorted({c for row in rounds for c in row.get("by_content", {})})
+        per_content = {}
+        for c in contents:
+            cells = [row["by_content"][c] for row in rounds if c in row.get("by_content", {})]
+            per_content[c] = {k: float(np.mean([cell[k] for cell in cells])) for k in ("accel_mm", "foot_skate_mm")}
+            per_content[c]["samples"] = int(np.mean([cell["samples"] for cell in cells]))
         n_used = len(self.clips) // self.config.batch_size * self.config.batch_size
         return {
             "name": self.name, "split": self.config.split, "samples": len(self.clips),
             "r_precision_samples": n_used, "config": dataclasses.asdict(self.config),
             "chance_r_precision": metrics.chance_r_precision(self.config.batch_size).tolist(),
-            "metrics": summary, "rounds": rounds, "seconds": round(seconds, 2),
+            "metrics": summary, "by_content": per_content, "rounds": rounds, "seconds": round(seconds, 2),
         }
 
 
@@ -425,6 +438,23 @@ def format_table(rows: list[dict]) -> str:
                 f"(an oracle that knows only content and style); {first['samples']} samples, "
                 f"{first['config']['replications']} rounds")
     return "\n".join(text)
+
+
+def format_by_content(rows: list[dict]) -> str:
+    """Accel and Skate per content, one column pair per row: the means hide in-place contents."""
+    contents = sorted({c for row in rows for c in row.get("by_content", {})})
+    if not contents:
+        return ""
+    header = ["content"] + [f"{row['name']} {k}" for row in rows for k in ("Accel", "Skate")]
+    lines = [header]
+    for c in contents:
+        line = [c]
+        for row in rows:
+            cell = row.get("by_content", {}).get(c)
+            line += ["-", "-"] if cell is None else [f"{cell['accel_mm']:.2f}", f"{cell['foot_skate_mm']:.2f}"]
+        lines.append(line)
+    widths = [max(len(line[i]) for line in lines) for i in range(len(header))]
+    return "\n".join("  ".join(v.ljust(w) for v, w in zip(line, widths)) for line in lines)
 
 
 def embedding_figure(evaluator: Evaluator, dataset: MotionDataset, path: str, split: str = "test",

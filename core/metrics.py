@@ -27,6 +27,7 @@ draw; none print.
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
@@ -255,3 +256,109 @@ def foot_skate_mm(positions: np.ndarray, feet: tuple[int, ...], height: float = 
     contact = (y < y.min(0, keepdims=True) + height)[:-1] & (y < y.min(0, keepdims=True) + height)[1:]
     slide = np.linalg.norm(np.diff(p[..., [0, 2]], axis=0), axis=-1)  # (T-1, C)
     return float(slide[contact].mean() * 1000.0) if contact.any() else 0.0
+
+
+# --- physical plausibility per motion (benchmarks/physics.py) ------------------------------------------
+
+@dataclass(frozen=True)
+class ContactRule:
+    """When a foot joint touches the floor: within ``height`` m of its resting height and slower than
+    ``speed`` m/s.  ``rest`` is each contact joint's height (m, Y up) when it stands on the floor,
+    calibrated on real clips (:func:`calibrate_contacts`), so "floating" is measured against real feet.
+    """
+
+    rest: tuple[float, ...]
+    height: float = 0.03
+    speed: float = 0.3
+
+
+def joint_speed(positions: np.ndarray, fps: float) -> np.ndarray:
+    """``(T, J)`` joint speeds (m/s), central differences (one-sided at the ends)."""
+    p = np.asarray(positions, np.float64)
+    if len(p) < 2:
+        return np.zeros(p.shape[:2])
+    return np.linalg.norm(np.gradient(p, axis=0), axis=-1) * fps
+
+
+def calibrate_contacts(motions: list[tuple[np.ndarray, float]], joints: tuple[int, ...],
+                       height: float = 0.03, speed: float = 0.3) -> ContactRule:
+    """A :class:`ContactRule` from real clips ``[(positions (T, J, 3), fps), ...]``: each joint's resting
+    height is the median height of its slow frames (under 0.15 m/s) in the lowest fifth of its clip."""
+    rests = []
+    for c, j in enumerate(joints):
+        heights = []
+        for pos, fps in motions:
+            y = np.asarray(pos)[:, j, 1]
+            slow = joint_speed(pos, fps)[:, j] < 0.15
+            low = y <= np.percentile(y, 20)
+            heights.append(y[slow & low])
+        pooled = np.concatenate(heights) if heights else np.zeros(0)
+        rests.append(float(np.median(pooled)) if len(pooled) else 0.0)
+    return ContactRule(tuple(rests), height, speed)
+
+
+def contact_mask(positions: np.ndarray, fps: float, joints: tuple[int, ...], rule: ContactRule) -> np.ndarray:
+    """``(T, C)`` bool: contact joint ``c`` touches the floor on frame ``t`` (the rule's height and speed)."""
+    p = np.asarray(positions, np.float64)
+    y = p[:, list(joints), 1]  # (T, C)
+    v = joint_speed(p, fps)[:, list(joints)]
+    return (y < np.asarray(rule.rest)[None] + rule.height) & (v < rule.speed)
+
+
+def physics(positions: np.ndarray, fps: float, joints: tuple[int, ...], rule: ContactRule) -> dict[str, float]:
+    """How a motion stands on the floor, and how smooth it is (``positions (T, J, 3)``, m, Y up, at ``fps``).
+
+    Keys:
+        contact_ratio: fraction of frames on which a foot (either joint of a side) touches the floor,
+            averaged over the two sides.
+        contact_height_cm: median height above rest of contact joints on their contact frames (NaN
+            when there is none).
+        stance_height_cm: median height above rest of contact joints on their slow frames (speed under
+            the rule's): a floating foot shows here even when it never reaches contact height.
+        lowest_cm: the lowest any contact joint gets, relative to its rest height (negative: below it).
+        skate_m_s: median horizontal speed of contact joints on their contact frames (m/s; 0: planted).
+        jerk: mean joint jerk ``|d³p/dt³|`` (m/s³) after resampling to 20 fps (so that rates compare).
+        drift_m_s: the root's net horizontal travel divided by the clip's duration (m/s).
+        penetration_cm: mean depth below rest of contact joints on the frames they are below it by
+            more than 1 cm, times the fraction of such frames (0: never under the floor).
+    """
+    p = np.asarray(positions, np.float64)
+    T = len(p)
+    rest = np.asarray(rule.rest)[None]
+    y = p[:, list(joints), 1] - rest  # (T, C) above rest
+    v = joint_speed(p, fps)[:, list(joints)]
+    contact = contact_mask(p, fps, joints, rule)
+    C = len(joints)
+    sides = [list(range(0, C // 2)), list(range(C // 2, C))] if C >= 2 else [list(range(C))]
+    ratio = float(np.mean([contact[:, s].any(axis=1).mean() for s in sides])) if T else 0.0
+    vh = np.linalg.norm(np.gradient(p[:, list(joints)][..., [0, 2]], axis=0), axis=-1) * fps if T > 1 \
+        else np.zeros((T, C))
+    slow = v < rule.speed
+    below = y < -0.01
+    out = {
+        "contact_ratio": ratio,
+        "contact_height_cm": float(np.median(y[contact]) * 100) if contact.any() else float("nan"),
+        "stance_height_cm": float(np.median(y[slow]) * 100) if slow.any() else float("nan"),
+        "lowest_cm": float(y.min() * 100) if T else float("nan"),
+        "skate_m_s": float(np.median(vh[contact])) if contact.any() else float("nan"),
+        "jerk": _jerk_at(p, fps, 20.0),
+        "drift_m_s": float(np.linalg.norm(p[-1, 0, [0, 2]] - p[0, 0, [0, 2]]) / max((T - 1) / fps, 1e-9)),
+        "penetration_cm": float((-y[below]).mean() * 100 * below.mean()) if below.any() else 0.0,
+    }
+    return out
+
+
+def _jerk_at(p: np.ndarray, fps: float, rate: float) -> float:
+    """Mean joint jerk (m/s³) of positions ``(T, J, 3)`` resampled to ``rate`` by a cubic spline (which
+    keeps a cubic trajectory's jerk exact; linear resampling would add jerk at every kink)."""
+    from scipy.interpolate import CubicSpline
+
+    T = len(p)
+    if T < 4:
+        return 0.0
+    t_new = np.arange(0.0, (T - 1) / fps + 1e-9, 1.0 / rate)
+    if len(t_new) < 4:
+        return 0.0
+    q = p if abs(fps - rate) < 1e-9 else CubicSpline(np.arange(T) / fps, p, axis=0)(t_new)
+    d3 = q[3:] - 3 * q[2:-1] + 3 * q[1:-2] - q[:-3]
+    return float(np.linalg.norm(d3, axis=-1).mean() * rate ** 3)

@@ -242,6 +242,17 @@ def test_generic_entry_point_scores_any_generator(trained, tiny_dataset):
     retrieved = evaluate(RetrievalGenerator(tiny_dataset, "test"), trained, tiny_dataset, SMALL_EVAL)
     assert retrieved["metrics"]["fid"]["mean"] < m["fid"]["mean"]
     assert abs(retrieved["metrics"]["fid"]["mean"] - real["metrics"]["fid"]["mean"]) < 0.5 * m["fid"]["mean"]
+    # Accel and Skate per content: the sample-weighted mean of the contents is the overall mean.
+    by = real["by_content"]
+    assert set(by) == {c.content for c in tiny_dataset.clips("test", mirror=True)}
+    for key, overall in (("accel_mm", real["metrics"]["accel_mm"]["mean"]),
+                         ("foot_skate_mm", real["metrics"]["foot_skate_mm"]["mean"])):
+        weighted = sum(v[key] * v["samples"] for v in by.values()) / sum(v["samples"] for v in by.values())
+        assert weighted == pytest.approx(overall, rel=1e-6)
+    from core.eval import format_by_content
+
+    table = format_by_content([real, m_row := res])
+    assert all(c in table for c in by) and "Accel" in table and m_row["by_content"]
 
 
 def test_generator_motion_objects_and_fixed_length(trained, tiny_dataset):
