@@ -99,6 +99,8 @@ def main() -> int:
     ap.add_argument("--replications", type=int, default=5)
     ap.add_argument("--guidance", type=float, default=None, help="default: the checkpoint's")
     ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
+    ap.add_argument("--band-limit", action="store_true",
+                    help="play the latents without the phases above the decoder's Nyquist rate")
     ap.add_argument("--mm-prompts", type=int, default=100, help="MultiModality prompts per round (default 100)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-previews", action="store_true")
@@ -107,7 +109,8 @@ def main() -> int:
 
     dataset = MotionDataset(args.dataset or default_dataset_dir())
     evaluator = Evaluator.load(args.evaluator)
-    gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder, guidance=args.guidance, steps=args.steps)
+    gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder, guidance=args.guidance, steps=args.steps,
+                                 band_limit=args.band_limit)
     config = EvalConfig(split=args.split, replications=args.replications, seed=args.seed, mm_prompts=args.mm_prompts)
     rows = []
     real = Evaluation(evaluator, dataset, dataclasses.replace(config, mm_prompts=0))
@@ -146,7 +149,7 @@ def main() -> int:
 
     report = {"diffusion": os.path.relpath(args.diffusion), "autoencoder": os.path.relpath(args.autoencoder),
               "diffusion_training": gen.denoiser.meta.get("training", {}).get("seconds"),
-              "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps,
+              "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps, "band_limit": gen.band_limit,
               "split": args.split, "replications": args.replications, "generation_seconds": round(seconds, 1),
               "real": rows[0], "generated": rows[1], "cycle_and_speed": cycles, "previews": previews}
     write_results(report, args.out)

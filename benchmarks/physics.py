@@ -85,11 +85,13 @@ def main() -> int:
     ap.add_argument("--fps", type=float, nargs="+", default=[20.0, 30.0, 60.0])
     ap.add_argument("--min-clips", type=int, default=5, help="contents with fewer real test clips are skipped")
     ap.add_argument("--raw", action="store_true", help="also generate with the clean-up switched off")
+    ap.add_argument("--band-limit", action="store_true",
+                    help="play the latents without the phases above the decoder's Nyquist rate")
     ap.add_argument("--out", default="benchmarks/results/physics.json")
     args = ap.parse_args()
     t0 = time.perf_counter()
     ds = MotionDataset(args.dataset or default_dataset_dir())
-    gen = PhaseGenerator.shipped()
+    gen = PhaseGenerator.shipped(band_limit=args.band_limit)
     joints = ds.layout.contact_joints
     train = ds.clips("train", mirror=False)
     rule = metrics.calibrate_contacts([(ds.motion(c).positions(), ds.fps) for c in train], joints)
@@ -102,7 +104,7 @@ def main() -> int:
     variants = [("default", {})] + ([("raw", {"cleanup": False})] if args.raw and has_cleanup else [])
     report = {"rule": dataclasses.asdict(rule), "joints": [ds.skeleton.names[j] for j in joints],
               "seeds": args.seeds, "captions": args.captions, "seconds": args.seconds, "fps": args.fps,
-              "cleanup_option": has_cleanup, "contents": {}}
+              "cleanup_option": has_cleanup, "band_limit": args.band_limit, "contents": {}}
     header = f"{'content':<20}{'clips':>6} {'row':<12}" + "".join(f"{name:>14}" for _, name, _ in COLUMNS)
     print(header)
     for content in contents:

@@ -210,12 +210,21 @@ class PhaseAutoencoder(nn.Module):
             z, F_, cos = latent_from_phases(X), self.F, self.config.use_cos
         return lambda t: clip_signal(z, F_, t_s, t_e, lengths, t, cos)
 
-    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0) -> Signal:
+    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0, band_limit: bool = False) -> Signal:
         """Phase repetition of latents ``z (B, 3, M)``: ``k = (t - start) / cycle_frames`` at frame
-        times ``t``, running past 1 as long as asked (``cycle_frames`` and ``start``: scalars or ``(B,)``)."""
+        times ``t``, running past 1 as long as asked (``cycle_frames`` and ``start``: scalars or ``(B,)``).
+
+        ``band_limit``: leave out the phases the decoder cannot represent, those of more than half a
+        cycle per frame (``f / cycle_frames > 1/2``, above the Nyquist rate of one sample a frame):
+        with a short cycle (a 0.9 s cycle at 20 fps is 18 frames, so frequencies above 9 a cycle)
+        they alias into jitter.  Their offsets ``o`` stay.
+        """
         if self.config.phase_model != "fixed":
             raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
         cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)
+        if band_limit:
+            keep = (self.F.double()[None, :] / cyc <= 0.5).to(z.dtype)  # (B or 1, M)
+            z = torch.cat([z[:, :2] * keep[:, None, :], z[:, 2:]], dim=1)
         t0 = torch.as_tensor(start, dtype=torch.float64).reshape(-1, 1)
         B = z.shape[0]
         return lambda t: periodic_signal(z, self.F, ((t.double()[None, :] - t0) / cyc).expand(B, -1),

@@ -34,15 +34,18 @@ class PhaseGenerator:
         guidance, steps, sampler: sampling defaults (None: the denoiser config's ``guidance`` and
             ``sample_steps``, and DDIM).
         text_weights: weights file of a text encoder that takes one (``clip``).
+        band_limit: play latents without the phases above the decoder's Nyquist rate (see
+            :meth:`core.autoencoder.PhaseAutoencoder.periodic_source`).
     """
 
     def __init__(self, denoiser: PhaseDenoiser, autoencoder: PhaseAutoencoder, fps: float = 20.0,
                  guidance: float | None = None, steps: int | None = None, sampler: str = "ddim",
-                 text_weights: str | None = None):
+                 text_weights: str | None = None, band_limit: bool = False):
         check_compatible(denoiser, autoencoder)
         self.denoiser = denoiser.eval()
         self.process = DiffusionProcess.from_config(denoiser.config)
         self.autoencoder = autoencoder.eval()
+        self.band_limit = bool(band_limit)
         self.text = text_encoder(denoiser.config.text_encoder, text_weights)
         self.fps = float(fps)
         if sampler not in SAMPLERS:
@@ -129,7 +132,7 @@ class PhaseGenerator:
         if frames < 1:
             raise ConfigError(f"need at least 1 frame, got {frames}")
         ae = self.autoencoder
-        source = ae.periodic_source(z, np.asarray(cycle_seconds, np.float64) * self.fps)
+        source = ae.periodic_source(z, np.asarray(cycle_seconds, np.float64) * self.fps, band_limit=self.band_limit)
         return ae.play(source, frame_times(frames, step, offset), "circular" if loop else "replicate")
 
     # --- the core.eval generator protocol ---------------------------------------------

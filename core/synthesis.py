@@ -322,7 +322,8 @@ class Synthesis:
 
     def _source(self, piece: Piece):
         """The signal of ``piece`` played from its start, as a function of base-frame times."""
-        return self.generator.autoencoder.periodic_source(piece.z[None], piece.cycle, piece.start)
+        return self.generator.autoencoder.periodic_source(piece.z[None], piece.cycle, piece.start,
+                                                          band_limit=self.generator.band_limit)
 
     @torch.no_grad()
     def _end_pose(self, piece: Piece) -> torch.Tensor:

@@ -332,3 +332,20 @@ def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
     with pytest.raises(CheckpointError, match="other data"):
         AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
                                                                    init_from=str(tmp_path / "stranger")))
+
+
+def test_band_limit_leaves_out_only_the_phases_above_the_decoders_nyquist_rate():
+    m = tiny_model()  # F = 1, 1, 2, 2, 3, 3, 6, 6
+    z = latent_from_phases(m.encode(torch.randn(1, 30, 257), torch.tensor([0]), torch.tensor([29])))
+    t = frame_times(16)
+    for cycle, kept in ((12.0, 8), (8.0, 6), (5.0, 4), (1.5, 0)):  # f / cycle <= 1/2 is kept
+        got = m.periodic_source(z, cycle, band_limit=True)(t)
+        keep = (m.F / cycle <= 0.5).float()
+        assert int(keep.sum()) == kept
+        want_z = torch.cat([z[:, :2] * keep, z[:, 2:]], dim=1)
+        torch.testing.assert_close(got, m.periodic_source(want_z, cycle)(t), atol=0, rtol=0)
+        if kept == 8:  # nothing above the rate: the band limit changes nothing
+            torch.testing.assert_close(got, m.periodic_source(z, cycle)(t), atol=0, rtol=0)
+    # What is left out is the offset-free part only: with every phase out, the signal is the offsets.
+    flat = m.periodic_source(z, 1.5, band_limit=True)(t)
+    torch.testing.assert_close(flat, z[:, 2, :, None].repeat(1, 2, 16), atol=0, rtol=0)
