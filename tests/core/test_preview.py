@@ -1,0 +1,221 @@
+"""Previews: the filmstrip PNG and the GIF, with the foot-height strip under the poses."""
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from PIL import Image  # noqa: E402
+
+import synth  # noqa: E402
+from core.features import contact_joints  # noqa: E402
+from core.motion import Motion  # noqa: E402
+from core.preview import animation, filmstrip, filmstrip_figure, foot_strip  # noqa: E402
+from core.rotations import axis_angle_to_matrix  # noqa: E402
+from core.skeleton import to_tpose_rig  # noqa: E402
+
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def rig():
+    """The Bandai-shaped rig in metres, world-aligned: standing in its rest pose, the toe joints are
+    6.7 cm and the ankles 11.1 cm above Y = 0."""
+    return to_tpose_rig(synth.bandai_skeleton().scaled(0.01))[0]
+
+
+def still(rig, frames, fps=FPS):
+    """Rest-pose rotations and a root at the origin: both feet flat on the floor, never moving."""
+    return np.broadcast_to(np.eye(3), (frames, rig.num_joints, 3, 3)).copy(), np.zeros((frames, 3))
+
+
+def left_step(rig, frames=60, down=(20, 35)):
+    """Standing on the right foot all along; the left leg is swung forward (its foot some 40 cm up)
+    except in the frames ``down[0]`` to ``down[1] - 1``, where it stands flat and still."""
+    rot, root = still(rig, frames)
+    up = np.ones(frames, bool)
+    up[down[0]:down[1]] = False
+    rot[up, rig.index("UpperLeg_L")] = axis_angle_to_matrix(np.array([-1.0, 0.0, 0.0]))  # ~57 deg forward
+    return Motion(rig, rot, root, FPS)
+
+
+def test_contact_spans_are_the_frames_the_foot_is_planted(rig):
+    s = foot_strip(left_step(rig, frames=60, down=(20, 35)))
+    names = [rig.names[j] for j in s.joints]
+    assert names == ["Foot_L", "Toes_L", "Foot_R", "Toes_R"]
+    assert s.sides == (1, 1, -1, -1)
+    assert s.spans == (((20, 35),), ((20, 35),), ((0, 60),), ((0, 60),))
+    assert s.contacts.shape == (60, 4)
+    expected = np.zeros(60, bool)
+    expected[20:35] = True
+    np.testing.assert_array_equal(s.contacts[:, 0], expected)
+    np.testing.assert_array_equal(s.contacts[:, 3], True)
+    np.testing.assert_allclose(s.contact_fraction(), [15 / 60, 15 / 60, 1.0, 1.0])
+
+
+def test_heights_are_cm_above_one_floor_for_all_joints(rig):
+    m = left_step(rig, frames=60, down=(20, 35))
+    P = m.positions()
+    s = foot_strip(m)
+    toe_y = P[:, rig.index("Toes_R"), 1].min()
+    assert s.floor == pytest.approx(toe_y)  # the lowest toe height of the clip
+    assert "lowest toe" in s.floor_rule
+    np.testing.assert_allclose(s.times, np.arange(60) / FPS)
+    np.testing.assert_allclose(s.heights, 100 * (P[:, list(s.joints), 1] - toe_y), atol=1e-9)
+    # planted: the toes at the floor, the ankles 4.4 cm over it, which is where they stand flat
+    np.testing.assert_allclose(s.heights[25], [4.4, 0.0, 4.4, 0.0], atol=0.1)
+    np.testing.assert_allclose(s.standing, [4.4, 0.0, 4.4, 0.0], atol=0.1)
+    assert s.heights[5, 1] > 30  # the left toe, swung up
+    # a floor given in metres: heights above it (then Y = 0, where the rest pose stands)
+    g = foot_strip(m, floor=0.0)
+    assert g.floor == 0.0 and "given" in g.floor_rule
+    np.testing.assert_allclose(g.heights, 100 * P[:, list(s.joints), 1], atol=1e-9)
+    with pytest.raises(ValueError):
+        foot_strip(m, floor="ground")
+
+
+def test_floating_sliding_and_shaking_feet_are_measured(rig):
+    T = 60
+    rot, root = still(rig, T)
+    flat = foot_strip(Motion(rig, rot, root, FPS))
+    np.testing.assert_allclose(flat.lift, 0.0, atol=1e-9)
+    np.testing.assert_allclose(flat.slide, 0.0, atol=1e-9)
+    np.testing.assert_allclose(flat.shake, 0.0, atol=1e-9)
+    # the whole figure 2 cm over a floor given at Y = 4.7 cm: the toes float 2 cm
+    floating = foot_strip(Motion(rig, rot, root, FPS), floor=0.067 - 0.02)
+    np.testing.assert_allclose(floating.lift[[1, 3]], 2.0, atol=0.05)
+    # drifting 10 cm sideways over the clip (0.17 m/s, slow enough to count as planted): slides 10 cm
+    drift = root.copy()
+    drift[:, 0] = np.linspace(0.0, 0.10, T)
+    sliding = foot_strip(Motion(rig, rot, drift, FPS))
+    assert sliding.spans == (((0, T),),) * 4
+    np.testing.assert_allclose(sliding.slide, 10.0, atol=1e-6)
+    # 5 cm out and back: slid 5 cm, though it ends where it began
+    drift[:, 0] = 0.05 * np.sin(np.pi * np.arange(T) / (T - 1))
+    np.testing.assert_allclose(foot_strip(Motion(rig, rot, drift, FPS)).slide, 5.0, atol=0.01)
+    # +-2 mm of sideways jitter, frame by frame: 2/3 of it off a 3-frame moving average
+    jitter = root.copy()
+    jitter[:, 0] = 0.002 * (-1.0) ** np.arange(T)
+    shaking = foot_strip(Motion(rig, rot, jitter, FPS))
+    np.testing.assert_allclose(shaking.shake, 8 / 3, atol=1e-6)
+    np.testing.assert_allclose(shaking.slide, 0.4, atol=1e-6)
+
+
+def test_long_clips_are_downsampled_keeping_their_extremes(rig):
+    T, fps = 3600, 60.0  # 60 s at 60 fps
+    t = np.arange(T) / fps
+    rot, root = still(rig, T)
+    angle = 0.6 * np.clip(np.sin(2 * np.pi * t), 0, None)  # left leg up every other half second
+    angle[1234] = 1.5  # one frame far up: a spike the downsampling must keep
+    rot[:, rig.index("UpperLeg_L")] = axis_angle_to_matrix(np.stack([-angle, 0 * t, 0 * t], -1))
+    m = Motion(rig, rot, root, fps)
+    full = foot_strip(m, max_points=T)
+    s = foot_strip(m, max_points=1200)
+    assert len(full.times) == T
+    assert len(s.times) <= 1200 and s.heights.shape == (len(s.times), 4)
+    assert s.times[0] == 0.0 and s.times[-1] == pytest.approx((T - 1) / fps)
+    assert np.all(np.diff(s.times) >= 0)
+    np.testing.assert_allclose(s.heights.max(axis=0), full.heights.max(axis=0))
+    np.testing.assert_allclose(s.heights.min(axis=0), full.heights.min(axis=0))
+    assert s.spans == full.spans and s.contacts.shape == (T, 4)  # contacts: every frame
+    # and the figure plots no more than that
+    fig = filmstrip_figure(m, feet=True)
+    try:
+        lines = fig.preview_axes["heights"].get_lines()
+        assert max(len(line.get_xdata()) for line in lines) <= 1200
+    finally:
+        plt.close(fig)
+
+
+def test_filmstrip_has_the_strip_under_the_poses(rig, tmp_path):
+    m = left_step(rig, frames=60, down=(20, 35))
+    with_feet = filmstrip(m, tmp_path / "feet.png", frames=6, title="a step")
+    without = filmstrip(m, tmp_path / "plain.png", frames=6, title="a step", feet=False)
+    assert with_feet == str(tmp_path / "feet.png")
+    assert sorted(os.listdir(tmp_path)) == ["feet.png", "plain.png"]  # no .part left
+    w, h = Image.open(with_feet).size
+    w0, h0 = Image.open(without).size
+    assert w == w0 and h > h0 + 100
+
+    fig = filmstrip_figure(m, frames=6, title="a step")
+    try:
+        ax = fig.preview_axes
+        assert len(ax["poses"]) == 6 and len(fig.axes) == 6 + 1 + 3
+        strip = fig.preview_strip
+        assert strip.spans[0] == ((20, 35),)
+        # the time axis spans the clip, with its ends under the first and the last pose's centres
+        assert ax["heights"].get_xlim() == pytest.approx((0.0, 59 / FPS))
+        boxes = [a.get_position() for a in ax["poses"]]
+        hb, cb = ax["heights"].get_position(), ax["contacts"].get_position()
+        assert hb.x0 == pytest.approx((boxes[0].x0 + boxes[0].x1) / 2)
+        assert hb.x1 == pytest.approx((boxes[-1].x0 + boxes[-1].x1) / 2)
+        assert (cb.x0, cb.x1) == pytest.approx((hb.x0, hb.x1))
+        assert hb.y1 < min(b.y0 for b in boxes)  # under the poses
+        # dotted ticks at the poses' times, on both strip axes
+        picks = np.unique(np.linspace(0, 59, 6).round().astype(int)) / FPS
+        for a in (ax["heights"], ax["contacts"]):
+            marks = sorted(line.get_xdata()[0] for line in a.get_lines()
+                           if len(set(line.get_xdata())) == 1 and line.get_linestyle() != "-")
+            np.testing.assert_allclose(marks, picks)
+        # the floor line under every pose, at the floor's height
+        for a in ax["poses"]:
+            flat = [line.get_ydata()[0] for line in a.get_lines() if len(set(line.get_ydata())) == 1
+                    and len(line.get_xdata()) == 2 and tuple(line.get_xdata()) == (0, 1)]
+            assert flat == pytest.approx([strip.floor])
+        # left and right in different colours
+        colours = {line.get_label(): line.get_color() for line in ax["heights"].get_lines()}
+        assert colours["L foot"] != colours["R foot"] and colours["L toe"] != colours["R toe"]
+        texts = " ".join(t.get_text() for t in ax["legend"].texts)
+        assert "lowest toe" in texts
+    finally:
+        plt.close(fig)
+
+    fig = filmstrip_figure(m, frames=6, feet=False)
+    try:
+        assert len(fig.axes) == 6 + 1 and fig.preview_strip is None
+    finally:
+        plt.close(fig)
+
+
+def test_old_call_signatures_still_work(rig, tmp_path):
+    m = left_step(rig, frames=40, down=(10, 20))
+    assert filmstrip(m, str(tmp_path / "a.png")) == str(tmp_path / "a.png")
+    assert filmstrip(m, tmp_path / "b.png", 4, "title") == str(tmp_path / "b.png")
+    assert animation(m, str(tmp_path / "c.gif")) == str(tmp_path / "c.gif")
+    assert animation(m, tmp_path / "d.gif", 10.0, 30, "title") == str(tmp_path / "d.gif")
+    assert sorted(os.listdir(tmp_path)) == ["a.png", "b.png", "c.gif", "d.gif"]
+    assert Image.open(tmp_path / "b.png").format == "PNG"
+
+
+def test_gif_has_a_strip_with_a_moving_cursor(rig, tmp_path):
+    m = left_step(rig, frames=45, down=(15, 30))
+    path = animation(m, tmp_path / "feet.gif", max_fps=10.0)
+    plain = animation(m, tmp_path / "plain.gif", max_fps=10.0, feet=False)
+    gif, gif0 = Image.open(path), Image.open(plain)
+    assert gif.n_frames == gif0.n_frames == 15
+    assert gif.size[0] == gif0.size[0] and gif.size[1] > gif0.size[1] + 60
+    strips = []
+    for k in (3, 7, 14):
+        gif.seek(k)
+        rgb = np.asarray(gif.convert("RGB"))
+        strips.append(rgb[-60:])
+    # the strip's picture is the same but for the cursor, which moves right
+    dark = [np.flatnonzero((s.sum(axis=-1) < 60).sum(axis=0) > 25) for s in strips]
+    cursor = [np.setdiff1d(d, np.intersect1d(dark[0], np.intersect1d(dark[1], dark[2]))).mean() for d in dark]
+    assert cursor[0] < cursor[1] < cursor[2]
+
+
+def test_a_walk_from_the_tiny_dataset(tiny_dataset, tmp_path):
+    clip = next(c for c in tiny_dataset.clips() if c.split == "train")
+    m = tiny_dataset.motion(clip)
+    s = foot_strip(m)
+    assert s.joints == contact_joints(m.skeleton)
+    assert s.heights[:, [1, 3]].min() == pytest.approx(0.0)  # the floor is the lowest toe height
+    frac = s.contact_fraction()
+    assert np.all((frac > 0) & (frac < 1)), frac  # the feet take turns
+    path = filmstrip(m, tmp_path / "walk.png", title=clip.name)
+    assert Image.open(path).size[1] > 300
