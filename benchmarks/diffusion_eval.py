@@ -99,8 +99,8 @@ def main() -> int:
     ap.add_argument("--replications", type=int, default=5)
     ap.add_argument("--guidance", type=float, default=None, help="default: the checkpoint's")
     ap.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the checkpoint's)")
-    ap.add_argument("--band-limit", action="store_true",
-                    help="play the latents without the phases above the decoder's Nyquist rate")
+    ap.add_argument("--no-band-limit", dest="band_limit", action="store_false",
+                    help="play the latents with the phases above the decoder's Nyquist rate (the old default)")
     ap.add_argument("--mm-prompts", type=int, default=100, help="MultiModality prompts per round (default 100)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-previews", action="store_true")

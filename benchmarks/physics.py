@@ -85,8 +85,8 @@ def main() -> int:
     ap.add_argument("--fps", type=float, nargs="+", default=[20.0, 30.0, 60.0])
     ap.add_argument("--min-clips", type=int, default=5, help="contents with fewer real test clips are skipped")
     ap.add_argument("--raw", action="store_true", help="also generate with the clean-up switched off")
-    ap.add_argument("--band-limit", action="store_true",
-                    help="play the latents without the phases above the decoder's Nyquist rate")
+    ap.add_argument("--no-band-limit", dest="band_limit", action="store_false",
+                    help="play the latents with the phases above the decoder's Nyquist rate (the old default)")
     ap.add_argument("--out", default="benchmarks/results/physics.json")
     args = ap.parse_args()
     t0 = time.perf_counter()

@@ -59,3 +59,20 @@ def test_mismatched_models_are_refused(tiny_dataset):
     ae = PhaseAutoencoder(dataclasses.replace(AE_CONFIGS["tiny"], num_phases=12), np.zeros(257), np.ones(257))
     with pytest.raises(CheckpointError, match="12"):
         PhaseGenerator(PhaseDenoiser(TINY), ae)
+
+
+def test_the_band_limit_is_on_by_default_and_can_be_turned_off(tiny_generator):
+    from core.generator import PhaseGenerator
+
+    assert PhaseGenerator.__init__.__defaults__[-1] is True  # band_limit
+    z = torch.randn(1, 3, tiny_generator.denoiser.config.num_phases, generator=torch.Generator().manual_seed(0))
+    cycle = np.array([0.3])  # 6 frames at 20 fps: the frequency-6 phases are above half a cycle a frame
+    limited = tiny_generator.decode(z, cycle, 24)
+    slow = tiny_generator.decode(z, np.array([2.0]), 24)  # 40 frames a cycle: every phase is below the rate
+    tiny_generator.band_limit = False
+    try:
+        full = tiny_generator.decode(z, cycle, 24)
+        torch.testing.assert_close(tiny_generator.decode(z, np.array([2.0]), 24), slow, atol=0, rtol=0)
+    finally:
+        tiny_generator.band_limit = True
+    assert not torch.allclose(limited, full)
