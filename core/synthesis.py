@@ -45,6 +45,7 @@ from core.errors import SynthesisError
 from core.features import decode, encode, layout_for
 from core.generator import PhaseGenerator
 from core.motion import Motion
+from core.rotations import rotation_y
 from core.text import check_prompt
 from core.timeline import segment_frames
 
@@ -101,6 +102,10 @@ class SynthesisOptions:
         join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
             piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
             from at random (the comparisons of the paper's Fig. 5).
+        cleanup: clean up the result's feet and root (:func:`core.cleanup.clean_up`, on by default):
+            planted feet held still on a floor by a two-bone IK on the decoder's contact labels,
+            and the slow drift of a figure standing in place taken out.  A single looping segment
+            stays an exact loop.  False gives the decoder's motion as it is.
     """
 
     fps: float = 30.0
@@ -110,6 +115,7 @@ class SynthesisOptions:
     switch_pose_weight: float = SWITCH_POSE_WEIGHT
     start_pose: object = None
     join_pose: object = "last"
+    cleanup: bool = True
 
     def __post_init__(self):
         fps = self.fps
@@ -130,6 +136,8 @@ class SynthesisOptions:
             raise SynthesisError(f"switch_pose_weight must lie between 0 and 1, got {w}")
         if isinstance(self.join_pose, str) and self.join_pose not in ("last", "none"):
             raise SynthesisError(f"join_pose must be 'last', 'none' or an array of poses, not {self.join_pose!r}")
+        if not isinstance(self.cleanup, (bool, np.bool_)):
+            raise SynthesisError(f"cleanup must be True or False, not {self.cleanup!r}")
 
 
 @dataclass
@@ -148,10 +156,13 @@ class SynthesisResult:
     """What :class:`Synthesis` made.
 
     Attributes:
-        motion: local rotations and root trajectory at ``fps`` (positions: ``motion.positions()``).
-        features: ``(T, D)`` features at ``fps`` (velocities per output frame).
+        motion: local rotations and root trajectory at ``fps`` (positions: ``motion.positions()``),
+            cleaned up unless the options said ``cleanup=False``.
+        features: ``(T, D)`` the decoder's features at ``fps`` (velocities per output frame; before
+            the clean-up, which does not change them).
         segments: per segment: ``start_frame``, ``frames``, ``cycle_s``, ``periods``, ``pieces``.
         pieces: the sampled latents, in order.
+        raw_motion: the decoder's motion before the clean-up (``motion`` itself without one).
     """
 
     motion: Motion
@@ -159,6 +170,7 @@ class SynthesisResult:
     fps: float
     segments: list[dict]
     pieces: list[Piece] = field(repr=False)
+    raw_motion: Motion | None = field(default=None, repr=False)
 
 
 def _as_segment(seg) -> Segment:
@@ -252,7 +264,7 @@ class Synthesis:
                 raise SynthesisError(f"join poses must be (N, {generator.autoencoder.feature_dim}) features")
         self.join_pose = join_pose
         self.switch_pose_weight = float(options.switch_pose_weight)
-        self.timings = {"diffusion_s": 0.0, "decode_s": 0.0}
+        self.timings = {"diffusion_s": 0.0, "decode_s": 0.0, "cleanup_s": 0.0}
         self.result: SynthesisResult | None = None
 
     def _start_features(self, pose) -> torch.Tensor | None:
@@ -365,15 +377,18 @@ class Synthesis:
             yield j + 1, total
         t0 = time.perf_counter()
         features = self._decode(pieces)
-        motion = self._to_motion(features)
+        raw = self._to_motion(features)
         self.timings["decode_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        motion = self._cleaned(raw, features) if self.options.cleanup else raw
+        self.timings["cleanup_s"] += time.perf_counter() - t0
         segs = []
         frames = segment_frames([s.seconds for s in self.segments], self.fps)
         for i, (s, c, (start, n)) in enumerate(zip(self.segments, cycles, frames)):
             segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "start_frame": start,
                          "frames": n, "cycle_s": c, "periods": s.seconds / c,
                          "pieces": sum(1 for p in pieces if p.segment == i)})
-        self.result = SynthesisResult(motion, features, self.fps, segs, pieces)
+        self.result = SynthesisResult(motion, features, self.fps, segs, pieces, raw)
         yield total, total
 
     # --- decoding -----------------------------------------------------------------------
@@ -439,6 +454,31 @@ class Synthesis:
 
     def _to_motion(self, features: np.ndarray) -> Motion:
         return decode(features, self.skeleton, self.fps)
+
+    def _cleaned(self, motion: Motion, features: np.ndarray) -> Motion:
+        """The clean-up of ``motion`` on the decoder's own contact labels (see :mod:`core.cleanup`).
+
+        The labels agree with the decoded feet (shipped models: labelled frames move 0.05-0.5 m/s,
+        the others 2-4 m/s) where a speed rule does not: a generated foot that skates at 0.5 m/s
+        is still planted.  A single looping segment is cleaned as a loop, its seam carried by the
+        decoder's own last step (the features' velocities of the last frame lead into the first).
+        """
+        from core.cleanup import clean_up
+
+        layout = layout_for(self.skeleton)
+        contacts = features[:, layout.slices["contacts"]].astype(np.float64)
+        loop = len(self.segments) == 1 and self.segments[0].loop
+        next_root = None
+        if loop:
+            s = layout.slices
+            f = features.astype(np.float64)
+            yaw = float(np.sum(f[:-1, s["yaw_velocity"]]))  # decode's heading of the last frame
+            step = np.array([f[-1, s["root_velocity"]][0], 0.0, f[-1, s["root_velocity"]][1]])
+            pos = motion.root_positions[-1] + rotation_y(np.array(yaw)) @ step
+            pos[1] = motion.root_positions[0, 1]
+            turn = yaw + float(f[-1, s["yaw_velocity"]][0])
+            next_root = (pos, rotation_y(np.array(turn)) @ motion.rotations[0, 0])
+        return clean_up(motion, contacts, loop=loop, next_root=next_root)
 
 
 def generate(segments: Sequence, options: SynthesisOptions | None = None, generator: PhaseGenerator | None = None,

@@ -410,3 +410,53 @@ def test_cli_refuses_bad_options_before_the_models_load(flags, message, tmp_path
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and err.count("\n") == 1
     assert not (tmp_path / "x.bvh").exists()
+
+
+def test_the_result_is_cleaned_up_unless_switched_off(gen):
+    from core.features import decode
+
+    req = [("a person walks forward", 2.0), ("a person waves", 1.5)]
+    on = generate(req, SynthesisOptions(fps=30, seed=2), gen)
+    off = generate(req, SynthesisOptions(fps=30, seed=2, cleanup=False), gen)
+    np.testing.assert_array_equal(on.features, off.features)  # the decoder's features either way
+    raw = decode(off.features, off.motion.skeleton, 30)
+    # Off: the decoder's motion, as it is.
+    np.testing.assert_array_equal(off.motion.rotations, raw.rotations)
+    np.testing.assert_array_equal(off.motion.root_positions, raw.root_positions)
+    assert off.raw_motion is off.motion
+    # On: cleaned, with the raw motion kept beside it.
+    np.testing.assert_array_equal(on.raw_motion.rotations, raw.rotations)
+    assert not np.allclose(on.motion.rotations, raw.rotations)
+    assert np.isfinite(on.motion.positions()).all() and on.motion.num_frames == raw.num_frames
+    with pytest.raises(SynthesisError, match="cleanup must be True or False"):
+        SynthesisOptions(cleanup="no")
+
+
+def test_a_cleaned_loop_is_still_a_loop(gen, monkeypatch):
+    import core.cleanup
+    from core.features import encode
+
+    calls = []
+    real = core.cleanup.clean_up
+
+    def spy(motion, contacts=None, config=core.cleanup.CleanupConfig(), loop=False, next_root=None):
+        calls.append({"loop": loop, "next_root": next_root, "contacts": contacts})
+        return real(motion, contacts, config, loop, next_root)
+
+    monkeypatch.setattr(core.cleanup, "clean_up", spy)
+    one = generate([Segment("a person waves", 3.0, loop=True, cycle=1.0)], SynthesisOptions(fps=30, seed=2), gen)
+    two = generate([Segment("a person waves", 6.0, loop=True, cycle=1.0)], SynthesisOptions(fps=30, seed=2), gen)
+    T = one.motion.num_frames
+    # It is cleaned as a loop, on the decoder's contact labels, and the root it is told follows the
+    # last frame is the one the decoder makes there (the first frame of the second period).
+    assert calls[0]["loop"] and calls[1]["loop"]
+    np.testing.assert_array_equal(calls[0]["contacts"], one.features[:, -4:])
+    position, rotation = calls[0]["next_root"]
+    np.testing.assert_allclose(position, two.raw_motion.root_positions[T], atol=1e-5)
+    np.testing.assert_allclose(rotation, two.raw_motion.rotations[T, 0], atol=1e-5)
+    # The frame after the last is the first (all but the last frame's step, which only the longer has).
+    a, b = encode(one.motion), encode(two.motion)
+    np.testing.assert_allclose(b[T: 2 * T - 1], a[: T - 1], atol=1e-5)
+    np.testing.assert_allclose(b[: T - 1], a[: T - 1], atol=1e-5)
+    generate([("a person walks forward", 1.0), ("a person waves", 1.0)], SynthesisOptions(fps=30), gen)
+    assert not calls[-1]["loop"]  # a chain is no loop
