@@ -434,6 +434,9 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
                    help="how strongly a new prompt follows the pose the last one ends in, 0 to 1 "
                         "(default: the synthesizer's, chosen by benchmarks/chained_prompts.py)")
     p.add_argument("--start-bvh", metavar="FILE", help="continue from the last frame of this BVH clip")
+    p.add_argument("--no-cleanup", dest="cleanup", action="store_false",
+                   help="keep the decoder's motion as it is: no planted feet, floor or drift removal "
+                        "(core.cleanup; on by default)")
     p.add_argument("--diffusion", help="diffusion checkpoint folder (default: models/diffusion)")
     p.add_argument("--autoencoder", help="autoencoder checkpoint folder (default: models/autoencoder)")
     p.add_argument("--clip-weights", help="ViT-B/32 weights file, for a model trained with the clip encoder")
@@ -457,7 +460,7 @@ def request_from_args(args: argparse.Namespace):
     options = SynthesisOptions(
         fps=30.0 if args.fps is None else args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
         switch_pose_weight=SWITCH_POSE_WEIGHT if args.switch_pose_weight is None else args.switch_pose_weight,
-        start_pose=args.start_bvh)
+        start_pose=args.start_bvh, cleanup=args.cleanup)
     check_request(segments, options.fps)
     return segments, options
 

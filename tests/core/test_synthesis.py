@@ -460,3 +460,27 @@ def test_a_cleaned_loop_is_still_a_loop(gen, monkeypatch):
     np.testing.assert_allclose(b[: T - 1], a[: T - 1], atol=1e-5)
     generate([("a person walks forward", 1.0), ("a person waves", 1.0)], SynthesisOptions(fps=30), gen)
     assert not calls[-1]["loop"]  # a chain is no loop
+
+
+def test_no_cleanup_flag(gen, tmp_path, monkeypatch):
+    import argparse
+
+    from core.cli import add_request_arguments, build_parser, main as cli_main, request_from_args
+    from core.generator import PhaseGenerator
+
+    parse = lambda *flags: request_from_args(build_parser().parse_args(  # noqa: E731
+        ["generate", "a person walks forward", *flags, "--out", "x.bvh"]))[1]
+    assert parse().cleanup is True and parse("--no-cleanup").cleanup is False
+    batch = argparse.ArgumentParser()  # the batch's arguments are the same code
+    add_request_arguments(batch, prompt_flag=True)
+    assert request_from_args(batch.parse_args(["--prompt", "walk", "--no-cleanup"]))[1].cleanup is False
+    # The command writes the decoder's motion with the flag, and the cleaned one without it.
+    monkeypatch.setattr(PhaseGenerator, "shipped", classmethod(lambda cls, *a, **k: gen))
+    args = ["generate", "--segment", "a person walks forward:2", "--segment", "a person waves:1.5", "--seed", "2"]
+    assert cli_main(args + ["--out", str(tmp_path / "on.npz")]) == 0
+    assert cli_main(args + ["--no-cleanup", "--out", str(tmp_path / "off.npz")]) == 0
+    on, off = Motion.load_npz(tmp_path / "on.npz"), Motion.load_npz(tmp_path / "off.npz")
+    req = [("a person walks forward", 2.0), ("a person waves", 1.5)]
+    raw = generate(req, SynthesisOptions(fps=30, seed=2, cleanup=False), gen).motion
+    np.testing.assert_allclose(off.rotations, raw.rotations, atol=1e-5)  # the file holds float32 quaternions
+    assert np.abs(on.rotations - raw.rotations).max() > 1e-3
