@@ -61,7 +61,8 @@ class Job:
         self.loop_whole = len(segments) == 1 and segments[0].loop
         options = SynthesisOptions(fps=scene_fps(scene), seed=settings.seed,
                                    guidance=None if settings.use_model_guidance else settings.guidance,
-                                   blend=settings.blend, switch_pose_weight=settings.follow_pose)
+                                   blend=settings.blend, switch_pose_weight=settings.follow_pose,
+                                   cleanup=settings.cleanup)
         check_request(segments, options.fps)  # a bad request fails before the models load
         frames = sum(n for _start, n in segment_frames(settings, options.fps))
         problem = frame_range_problem(settings.frame_start, frames)

@@ -1,8 +1,8 @@
 """The add-on's settings: one PropertyGroup on the Scene, and the add-on preferences.
 
 ``scene.diffusionphase`` holds the chain of segments (prompt, seconds, mode,
-loop), the seed, the guidance scale, the target armature and the start
-frame.  The frame rate is the scene's (``render.fps / render.fps_base``).
+loop), the seed, the guidance scale, the target armature, the start
+frame and whether the feet are cleaned up.  The frame rate is the scene's (``render.fps / render.fps_base``).
 Each segment shows on the timeline as a marker named by its prompt at its
 start frame; editing a segment's length or prompt moves and renames the
 markers after it (:func:`sync_markers`).
@@ -118,6 +118,11 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
                                         "one ends in: 1 carries the old motion on, lower lets the new prompt take "
                                         "over sooner (the blend keeps the join smooth)",
         default=0.25, min=0.0, max=1.0, subtype="FACTOR")
+    cleanup: BoolProperty(  # type: ignore[valid-type]
+        name="Clean Up Feet", description="Plant the feet while they touch the ground (two-bone IK), "
+                                          "put them on the floor, and take out the slow drift of a figure "
+                                          "standing in place; off keeps the generated motion as it is",
+        default=True)
     # Shown while a generation runs.
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0,  # type: ignore[valid-type]
                             subtype="FACTOR")

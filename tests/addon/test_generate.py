@@ -172,11 +172,14 @@ def test_one_undo_takes_the_whole_bake_back_and_redo_brings_it_again(ready, help
 
 def test_the_panel_settings_reach_the_synthesizer(ready):
     s = ready.diffusionphase
+    assert s.cleanup is True and gen_mod.Job(bpy.context).synthesis.options.cleanup is True  # on by default
     s.follow_pose, s.blend, s.seed, s.use_model_guidance, s.guidance = 0.3, 0.25, 7, False, 3.5
+    s.cleanup = False
     job = gen_mod.Job(bpy.context)
     syn = job.synthesis
     assert syn.switch_pose_weight == pytest.approx(0.3) and syn.blend == pytest.approx(0.25 * syn.base)
     assert syn.seed == 7 and syn.guidance == pytest.approx(3.5) and syn.fps == 30
+    assert syn.options.cleanup is False
 
 
 def test_a_looped_segment_bakes_with_cycles(ready):

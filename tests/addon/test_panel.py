@@ -38,6 +38,7 @@ def test_defaults_are_the_synthesizers(registered):
     settings = bpy.context.scene.diffusionphase
     assert settings.follow_pose == pytest.approx(SWITCH_POSE_WEIGHT)
     assert settings.blend == pytest.approx(0.5)
+    assert settings.cleanup is True  # SynthesisOptions' default: the feet are cleaned up
 
 
 def test_guidance_shown_is_the_shipped_models(registered):
@@ -124,6 +125,7 @@ def test_panel_draw_with_a_mock_layout(registered):
     assert {"template_list", "operator", "prop", "label"} <= called
     ops = [args[0] for name, args, _ in log if name == "operator"]
     assert "diffphase.generate_bake" in ops and "diffphase.segment_add" in ops
+    assert any(name == "prop" and args[1:] == ("cleanup",) for name, args, _ in log)  # "Clean Up Feet"
     labels = [kw.get("text", args[0] if args else "") for name, args, kw in log if name == "label"]
     assert any("1 segment(s), 120 frames" in t for t in labels)
     # While a generation runs the button gives way to a progress bar.
