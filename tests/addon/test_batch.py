@@ -79,15 +79,16 @@ def test_batch_builds_its_request_as_the_generate_command_does():
 
     flags = ["--segment", "a person walks forward:3", "--segment", "a person waves:2.5", "--fps", "24",
              "--seed", "5", "--guidance", "2.0", "--blend", "0.3", "--switch-pose-weight", "0.6",
-             "--cycle", "1.2", "--mode", "generate"]
+             "--cycle", "1.2", "--mode", "generate", "--no-cleanup"]
     from_batch = request_from_args(batch.parse_args(flags + ["--out", "x.blend"]))
     from_cli = request_from_args(build_parser().parse_args(["generate", *flags, "--out", "x.bvh"]))
     assert from_batch[0] == from_cli[0]  # the same segments
-    keys = ("fps", "seed", "guidance", "blend", "switch_pose_weight", "start_pose", "join_pose")
+    keys = ("fps", "seed", "guidance", "blend", "switch_pose_weight", "start_pose", "join_pose", "cleanup")
     assert [getattr(from_batch[1], k) for k in keys] == [getattr(from_cli[1], k) for k in keys]
     assert from_batch[1].fps == 24.0 and from_batch[0][1].cycle == 1.2
     one = request_from_args(batch.parse_args(["--prompt", "a person jogs", "--out", "x.blend"]))
     assert one[0][0].seconds == 10.0 and one[1].fps == 30.0  # the generate command's defaults
+    assert from_batch[1].cleanup is False and one[1].cleanup is True
 
 
 
