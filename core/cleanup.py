@@ -45,7 +45,7 @@ import numpy as np
 from core.errors import ConfigError, MotionError
 from core.features import contact_joints
 from core.motion import Motion
-from core.rotations import rotation_y
+from core.rotations import axis_angle_to_matrix, rotation_between, rotation_y
 from core.skeleton import FORWARD, Skeleton, joint_side
 
 
@@ -150,24 +150,6 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(n, 1e-12)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` cross-product matrices of ``v (..., 3)``."""
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
-    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
-    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
-    return K
-
-
-def _exp(r: np.ndarray) -> np.ndarray:
-    """Rotation vectors ``(N, 3)`` -> matrices ``(N, 3, 3)`` (Rodrigues, stable at 0)."""
-    theta = np.linalg.norm(r, axis=-1)[..., None, None]
-    K = _skew(r)
-    a = np.sinc(theta / np.pi)  # sin(t) / t
-    b = 0.5 * np.sinc(theta / (2 * np.pi)) ** 2  # (1 - cos t) / t^2
-    return np.eye(3) + a * K + b * (K @ K)
-
-
 def _log(R: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(N, 3, 3)`` -> rotation vectors ``(N, 3)``."""
     from scipy.spatial.transform import Rotation
@@ -190,23 +172,6 @@ def _project(M: np.ndarray) -> np.ndarray:
     U = U.copy()
     U[:, :, 2] *= d[:, None]
     return U @ Vt
-
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotations ``(N, 3, 3)`` taking directions ``a (N, 3)`` onto ``b (N, 3)``."""
-    a, b = _unit(a), _unit(b)
-    v = np.cross(a, b)
-    c = np.einsum("ni,ni->n", a, b)
-    K = _skew(v)
-    opposite = c < -1.0 + 1e-9
-    R = np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[:, None, None]
-    if opposite.any():  # half a turn about any axis at right angles to a
-        n = np.cross(a[opposite], [1.0, 0.0, 0.0])
-        weak = np.linalg.norm(n, axis=-1) < 1e-6
-        n[weak] = np.cross(a[opposite][weak], [0.0, 0.0, 1.0])
-        n = _unit(n)
-        R[opposite] = 2 * n[:, :, None] * n[:, None, :] - np.eye(3)
-    return R
 
 
 def _gaussian(sigma: float) -> np.ndarray:
@@ -608,7 +573,7 @@ def _plant(a, R, f, g, o, c_a, c_t, floor, B, loop, turn):
             r2 = h2[q, None] * offset_n - v2[q, None] * spin_in
             r1 = np.where(wp[q, None], r1 @ turn_rot, r1)  # turn_rot.T @ r: into this period
             r2 = np.where(wn[q, None], r2 @ turn_rot.T, r2)
-            Rt[q] = _exp(r1) @ _exp(r2) @ R[q]
+            Rt[q] = axis_angle_to_matrix(r1) @ axis_angle_to_matrix(r2) @ R[q]
             rot_changed |= sel
     toe_vec = Rt @ o  # (T, 3) ankle to toe
 

@@ -153,18 +153,24 @@ def rotation_y(angle: ArrayT) -> ArrayT:
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking direction ``a`` onto direction ``b`` (both ``(3,)``)."""
-    a = np.asarray(a, np.float64) / np.linalg.norm(a)
-    b = np.asarray(b, np.float64) / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    sin = np.linalg.norm(axis)
-    cos = float(np.dot(a, b))
-    if sin < 1e-12:
-        if cos > 0:
-            return np.eye(3)
-        # Opposite directions: turn half way round any axis perpendicular to a.
-        perp = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(perp) < 1e-6:
-            perp = np.cross(a, [0.0, 1.0, 0.0])
-        return Rotation.from_rotvec(np.pi * perp / np.linalg.norm(perp)).as_matrix()
-    return Rotation.from_rotvec(axis / sin * np.arctan2(sin, cos)).as_matrix()
+    """The smallest rotations taking directions ``a`` onto directions ``b``: ``(..., 3)`` each ->
+    ``(..., 3, 3)`` (a single pair of ``(3,)`` directions gives one ``(3, 3)`` matrix)."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-12)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-12)
+    v = np.cross(a, b)  # (..., 3): axis times the sine
+    c = np.sum(a * b, axis=-1)  # (...,): the cosine
+    K = np.zeros(v.shape + (3,))  # (..., 3, 3) cross-product matrix of v
+    K[..., 0, 1], K[..., 0, 2] = -v[..., 2], v[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = v[..., 2], -v[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -v[..., 1], v[..., 0]
+    R = np.eye(3) + K + (K @ K) / np.maximum(1.0 + c, 1e-9)[..., None, None]  # Rodrigues, (1 - c) / s^2
+    opposite = c < -1.0 + 1e-9
+    if np.any(opposite):  # half a turn about any axis at right angles to a
+        n = np.cross(a[opposite], [1.0, 0.0, 0.0])
+        weak = np.linalg.norm(n, axis=-1) < 1e-6
+        n[weak] = np.cross(a[opposite][weak], [0.0, 0.0, 1.0])
+        n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+        R[opposite] = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
+    return R

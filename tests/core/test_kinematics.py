@@ -146,3 +146,21 @@ def test_twist_corrections_remove_a_constant_bone_twist_and_keep_positions():
     np.testing.assert_allclose(forward_kinematics(rig, fixed, np.zeros((T, 3)))[0], p0, atol=1e-9)
     assert abs(np.degrees(np.median(twist_angle(fixed[:, j], axes[j])))) < 3.0
     assert abs(np.degrees(np.median(twist_angle(twisted[:, j], axes[j]))) - 70.0) < 5.0
+
+
+def test_rotation_between_takes_a_onto_b_one_pair_or_a_batch():
+    from core.rotations import rotation_between
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    a[0], b[0] = [0.0, 1.0, 0.0], [0.0, -2.0, 0.0]  # opposite
+    a[1], b[1] = [1.0, 0.0, 0.0], [3.0, 0.0, 0.0]  # the same direction
+    R = rotation_between(a, b)
+    assert R.shape == (50, 3, 3)
+    np.testing.assert_allclose(R @ np.swapaxes(R, -1, -2), np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
+    np.testing.assert_allclose(np.einsum("nij,nj->ni", R, unit(a)), unit(b), atol=1e-12)
+    np.testing.assert_allclose(R[1], np.eye(3), atol=1e-15)
+    for i in (0, 7):  # a single pair gives the batch's matrix
+        np.testing.assert_allclose(rotation_between(a[i], b[i]), R[i], atol=1e-15)
