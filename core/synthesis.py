@@ -45,7 +45,6 @@ from core.errors import SynthesisError
 from core.features import decode, encode, layout_for
 from core.generator import PhaseGenerator
 from core.motion import Motion
-from core.rotations import rotation_y
 from core.text import check_prompt
 from core.timeline import segment_frames
 
@@ -470,15 +469,9 @@ class Synthesis:
         contacts = features[:, layout.slices["contacts"]].astype(np.float64)
         loop = len(self.segments) == 1 and self.segments[0].loop
         next_root = None
-        if loop:
-            s = layout.slices
-            f = features.astype(np.float64)
-            yaw = float(np.sum(f[:-1, s["yaw_velocity"]]))  # decode's heading of the last frame
-            step = np.array([f[-1, s["root_velocity"]][0], 0.0, f[-1, s["root_velocity"]][1]])
-            pos = motion.root_positions[-1] + rotation_y(np.array(yaw)) @ step
-            pos[1] = motion.root_positions[0, 1]
-            turn = yaw + float(f[-1, s["yaw_velocity"]][0])
-            next_root = (pos, rotation_y(np.array(turn)) @ motion.rotations[0, 0])
+        if loop:  # the frame after the last is the first again, reached by the last frame's step
+            after = decode(np.concatenate([features, features[:1]]), self.skeleton, self.fps)
+            next_root = (after.root_positions[-1], after.rotations[-1, 0])
         return clean_up(motion, contacts, loop=loop, next_root=next_root)
 
 
