@@ -12,8 +12,16 @@ height, skate (horizontal foot speed during contact), jerk, root drift and groun
   option exists).
 
 The contact rule (a height and a speed, each foot joint's resting height calibrated on the train
-split's real clips) is the same for all rows.  Each generated or reconstructed cell is printed
-beside the real median and flagged ``!`` when it lies outside the real clips' p5-p95 of that content.
+split's real clips: :mod:`core.contacts`) is the same for all rows, and the one the shipped
+autoencoder carries, which the clean-up plants feet by.  Each generated or reconstructed cell is
+printed beside the real median and flagged ``!`` when it lies outside the real clips' p5-p95 of
+that content, with two exceptions where less is never worse: skate and penetration are flagged only
+above the p95 (a foot that does not slide at all is planted, not wrong), and the drift of in-place
+contents (real median under 0.1 m/s) only above twice the real median (the issue's target).
+
+The ``targets`` entry checks the issue's targets on the default generated rows: for every content
+with at least 20 test clips, skate, contact height, contact ratio and jerk as flagged above; for
+in-place contents, drift at most twice the real median.
 
     .venv/bin/python benchmarks/physics.py [--seeds 2] [--captions 6] [--fps 20 30 60] [--raw]
 
@@ -33,7 +41,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from core import metrics  # noqa: E402
+from core import contacts, metrics  # noqa: E402
 from core.autoencoder import reconstruct  # noqa: E402
 from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
@@ -68,12 +76,46 @@ def span(cell: dict, decimals: int) -> str:
     return f"{cell['p5']:.{decimals}f}-{cell['p95']:.{decimals}f}" if np.isfinite(cell["p5"]) else "-"
 
 
-def flag(cell: dict, real: dict) -> bool:
-    """Is this cell's median outside the real p5-p95 (or undefined where real motion has it)?"""
+#: Measures where being under the real p5 is no fault (0 is ideal): only the p95 side is flagged.
+UPPER_ONLY = ("skate_m_s", "penetration_cm")
+#: A content whose real clips' median drift is below this stays in place (m/s).
+IN_PLACE_DRIFT = 0.1
+#: The issue's target measures, for contents with at least TARGET_CLIPS real test clips.
+TARGETS = ("skate_m_s", "contact_height_cm", "contact_ratio", "jerk")
+TARGET_CLIPS = 20
+
+
+def flag(cell: dict, real: dict, key: str = "") -> bool:
+    """Is this cell's median outside the real p5-p95 (or undefined where real motion has it)?
+
+    For ``key`` in :data:`UPPER_ONLY` only the p95 side counts; the drift of an in-place content
+    (real median under :data:`IN_PLACE_DRIFT`) is flagged above twice the real median.
+    """
     m, lo, hi = cell["median"], real["p5"], real["p95"]
     if not np.isfinite(lo):
         return False
-    return not np.isfinite(m) or m < lo - 1e-9 or m > hi + 1e-9
+    if not np.isfinite(m):
+        return True
+    if key in UPPER_ONLY:
+        return m > hi + 1e-9
+    if key == "drift_m_s" and real["median"] < IN_PLACE_DRIFT:
+        return m > 2 * real["median"] + 1e-9
+    return m < lo - 1e-9 or m > hi + 1e-9
+
+
+def targets(report: dict) -> dict:
+    """The issue's targets on the default generated rows (``gen@F``): per content, the failed checks."""
+    out = {}
+    for content, entry in report["contents"].items():
+        real = entry["rows"]["real"]
+        keys = list(TARGETS) if entry["real_clips"] >= TARGET_CLIPS else []
+        if real["drift_m_s"]["median"] < IN_PLACE_DRIFT:
+            keys.append("drift_m_s")
+        failed = sorted(f"{label}:{key}" for label, cells in entry["rows"].items()
+                        if label.startswith("gen@") and " " not in label
+                        for key in keys if flag(cells[key], real[key], key))
+        out[content] = {"checked": keys, "failed": failed}
+    return out
 
 
 def main() -> int:
@@ -94,15 +136,19 @@ def main() -> int:
     gen = PhaseGenerator.shipped(band_limit=args.band_limit)
     joints = ds.layout.contact_joints
     train = ds.clips("train", mirror=False)
-    rule = metrics.calibrate_contacts([(ds.motion(c).positions(), ds.fps) for c in train], joints)
-    print("contact rule: rest heights (cm) " + ", ".join(f"{ds.skeleton.names[j]} {100 * r:.1f}"
+    rule = gen.autoencoder.contact_rule
+    source = "the shipped autoencoder's calibration"
+    if rule is None:  # an older checkpoint: calibrate here, the same way
+        rule = contacts.calibrate([(ds.motion(c).positions(), ds.fps) for c in train], joints)
+        source = f"calibrated on {len(train)} train clips"
+    print(f"contact rule ({source}): rest heights (cm) " + ", ".join(f"{ds.skeleton.names[j]} {100 * r:.1f}"
                                                          for j, r in zip(joints, rule.rest))
           + f"; within {100 * rule.height:.0f} cm of rest and under {rule.speed} m/s")
     test = ds.clips("test", mirror=False)
     contents = sorted({c.content for c in test})
     has_cleanup = "cleanup" in {f.name for f in dataclasses.fields(SynthesisOptions)}
     variants = [("default", {})] + ([("raw", {"cleanup": False})] if args.raw and has_cleanup else [])
-    report = {"rule": dataclasses.asdict(rule), "joints": [ds.skeleton.names[j] for j in joints],
+    report = {"rule": dataclasses.asdict(rule), "rule_source": source, "joints": [ds.skeleton.names[j] for j in joints],
               "seeds": args.seeds, "captions": args.captions, "seconds": args.seconds, "fps": args.fps,
               "cleanup_option": has_cleanup, "band_limit": args.band_limit, "contents": {}}
     header = f"{'content':<20}{'clips':>6} {'row':<12}" + "".join(f"{name:>14}" for _, name, _ in COLUMNS)
@@ -145,7 +191,7 @@ def main() -> int:
                 cell = cells[key]
                 text = f"{cell['median']:.{dec}f}" if np.isfinite(cell["median"]) else "-"
                 if label != "real":
-                    text += "!" if flag(cell, rows["real"][key]) else " "
+                    text += "!" if flag(cell, rows["real"][key], key) else " "
                 else:
                     text += " "
                 line += f"{text:>14}"
@@ -153,9 +199,15 @@ def main() -> int:
         spans = [span(rows["real"][key], dec) for key, _, dec in COLUMNS]
         print(f"{'':<26} {'real p5-p95':<12}" + "".join(f"{text:>14}" for text in spans))
     flagged = {content: sorted({f"{label}:{key}" for label, cells in entry["rows"].items() if label != "real"
-                                for key, _, _ in COLUMNS if flag(cells[key], entry["rows"]["real"][key])})
+                                for key, _, _ in COLUMNS if flag(cells[key], entry["rows"]["real"][key], key)})
                for content, entry in report["contents"].items()}
     report["flagged"] = flagged
+    report["targets"] = targets(report)
+    met = [c for c, t in report["targets"].items() if t["checked"] and not t["failed"]]
+    print(f"targets met by {len(met)} of {sum(1 for t in report['targets'].values() if t['checked'])} contents")
+    for content, t in report["targets"].items():
+        if t["failed"]:
+            print(f"  {content}: " + ", ".join(t["failed"]))
     report["seconds_taken"] = round(time.perf_counter() - t0, 1)
     write_results(report, args.out)
     return 0

@@ -37,8 +37,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
+from core.contacts import ContactRule
 from core.errors import CheckpointError, ConfigError, MotionError
-from core.phase import clip_signal, frame_times, frequency_set, latent_from_phases, periodic_signal
+from core.features import contact_joints
+from core.phase import (band_limited, clip_signal, frame_times, frequency_set, latent_from_phases,
+                        periodic_signal)
 
 KIND = "autoencoder"
 EDGES = ("continue", "replicate", "circular")
@@ -73,6 +76,7 @@ class AutoencoderConfig:
     decoder_width: int = 128
     decoder_layers: int = 4
     kernel_size: int = 5
+    band_limit: bool = False
 
     #: Fields of older checkpoints' configs that are training settings now (ignored on load).
     TRAINING_FIELDS: ClassVar[tuple[str, ...]] = ("fk_weight", "velocity_weight", "trajectory_weight")
@@ -91,8 +95,8 @@ class AutoencoderConfig:
 CONFIGS = {
     "tiny": AutoencoderConfig(num_phases=8, max_frequency=6, segment_frames=16, input_channels=4,
                               encoder_width=32, decoder_width=16),
-    "default": AutoencoderConfig(),
-    "paper": AutoencoderConfig(decoder_width=512, encoder_width=1024, input_channels=64),
+    "default": AutoencoderConfig(band_limit=True),
+    "paper": AutoencoderConfig(decoder_width=512, encoder_width=1024, input_channels=64, band_limit=True),
 }
 
 
@@ -185,6 +189,9 @@ class PhaseAutoencoder(nn.Module):
         self.register_buffer("F", frequency_set(config.max_frequency, config.num_phases))
         self.encoder = PhaseEncoder(self.feature_dim, config)
         self.decoder = PhaseDecoder(self.feature_dim, config)
+        #: Where the rig's feet stand (:class:`core.contacts.ContactRule`, calibrated on its training
+        #: data and stored with the checkpoint), or None (older checkpoints).
+        self.contact_rule = None
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std
@@ -203,28 +210,28 @@ class PhaseAutoencoder(nn.Module):
     def clip_source(self, X: dict[str, torch.Tensor], t_s: torch.Tensor, t_e: torch.Tensor,
                     lengths: torch.Tensor) -> Signal:
         """The signal of whole clips (Eq. 3 lead-in, Eq. 2 segment, Eq. 3 lead-out) of encoder
-        output ``X``, as a :data:`Signal` of frame times (see :func:`core.phase.clip_signal`)."""
+        output ``X``, as a :data:`Signal` of frame times (see :func:`core.phase.clip_signal`);
+        band-limited to each segment's length where the config says so."""
         if self.config.phase_model == "deepphase":
             z, F_, cos = latent_from_phases(X), X["f"], False
         else:
             z, F_, cos = latent_from_phases(X), self.F, self.config.use_cos
+            if self.config.band_limit:
+                z = band_limited(z, F_, (t_e - t_s).double())
         return lambda t: clip_signal(z, F_, t_s, t_e, lengths, t, cos)
 
     def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0, band_limit: bool = False) -> Signal:
         """Phase repetition of latents ``z (B, 3, M)``: ``k = (t - start) / cycle_frames`` at frame
         times ``t``, running past 1 as long as asked (``cycle_frames`` and ``start``: scalars or ``(B,)``).
 
-        ``band_limit``: leave out the phases the decoder cannot represent, those of more than half a
-        cycle per frame (``f / cycle_frames > 1/2``, above the Nyquist rate of one sample a frame):
-        with a short cycle (a 0.9 s cycle at 20 fps is 18 frames, so frequencies above 9 a cycle)
-        they alias into jitter.  Their offsets ``o`` stay.
+        ``band_limit``: leave out the phases the decoder cannot represent at this cycle length
+        (:func:`core.phase.band_limited`).
         """
         if self.config.phase_model != "fixed":
             raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
         cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)
         if band_limit:
-            keep = (self.F.double()[None, :] / cyc <= 0.5).to(z.dtype)  # (B or 1, M)
-            z = torch.cat([z[:, :2] * keep[:, None, :], z[:, 2:]], dim=1)
+            z = band_limited(z, self.F, cyc)
         t0 = torch.as_tensor(start, dtype=torch.float64).reshape(-1, 1)
         B = z.shape[0]
         return lambda t: periodic_signal(z, self.F, ((t.double()[None, :] - t0) / cyc).expand(B, -1),
@@ -289,6 +296,12 @@ class PhaseAutoencoder(nn.Module):
             if isinstance(feature_dim, bool) or not isinstance(feature_dim, int) or feature_dim < 1:
                 raise ConfigError(f"feature_dim must be a whole number above 0, got {feature_dim!r}")
             model = cls(config, np.zeros(feature_dim), np.ones(feature_dim), skel)
+            if meta.get("contacts") is not None:
+                model.contact_rule = ContactRule.from_dict(meta["contacts"])
+                wanted = len(contact_joints(skel))
+                if len(model.contact_rule.rest) != wanted:
+                    raise ConfigError(f"its contact rule has {len(model.contact_rule.rest)} resting heights, "
+                                      f"the rig {wanted} contact joints")
         except KeyError as err:
             raise CheckpointError(f"{folder} does not hold a usable autoencoder: its config.json has no {err}") \
                 from None

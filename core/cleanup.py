@@ -42,6 +42,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from core.contacts import ContactRule
 from core.errors import ConfigError, MotionError
 from core.features import contact_joints
 from core.motion import Motion
@@ -386,8 +387,13 @@ def _rig(names: tuple[str, ...], parents: tuple[int, ...]) -> tuple[tuple[int, .
     return cj, tuple(out)
 
 
-def _clearances(skeleton: Skeleton, leg: Leg, config: CleanupConfig) -> tuple[float, float]:
-    """``(ankle, toe)`` resting heights above the ground, m."""
+def _clearances(skeleton: Skeleton, leg: Leg, config: CleanupConfig,
+                rule: ContactRule | None = None) -> tuple[float, float]:
+    """``(ankle, toe)`` resting heights above the ground, m: the rig's calibrated ``rule``, else
+    the config's."""
+    if rule is not None:
+        rest = _rule_rest(rule, skeleton)
+        return rest[leg.foot_column], rest[leg.toe_column] if leg.toe_column is not None else config.toe_height
     if config.ankle_height is not None:
         return float(config.ankle_height), float(config.toe_height)
     if leg.toe is None:
@@ -396,8 +402,18 @@ def _clearances(skeleton: Skeleton, leg: Leg, config: CleanupConfig) -> tuple[fl
     return float(config.toe_height + drop), float(config.toe_height)
 
 
-def _joint_clearances(skeleton: Skeleton, config: CleanupConfig) -> np.ndarray:
+def _rule_rest(rule: ContactRule, skeleton: Skeleton) -> tuple[float, ...]:
+    cj = _rig(skeleton.names, skeleton.parents)[0]
+    if len(rule.rest) != len(cj):
+        raise ConfigError(f"the contact rule has {len(rule.rest)} resting heights; this rig has {len(cj)} "
+                          f"contact joints ({', '.join(skeleton.names[j] for j in cj)})")
+    return rule.rest
+
+
+def _joint_clearances(skeleton: Skeleton, config: CleanupConfig, rule: ContactRule | None = None) -> np.ndarray:
     """``(C,)`` resting height of each contact joint above the ground."""
+    if rule is not None:
+        return np.asarray(_rule_rest(rule, skeleton), np.float64)
     cj, leg_list = _rig(skeleton.names, skeleton.parents)
     out = np.full(len(cj), float(config.toe_height))
     for col, j in enumerate(cj):  # a foot whose leg was not recognised
@@ -447,7 +463,7 @@ def _loop_turn(root0: np.ndarray, R0: np.ndarray, next_pos: np.ndarray, next_rot
 
 
 def _detect(p: np.ndarray, fps: float, skeleton: Skeleton, config: CleanupConfig,
-            turn: _Turn | None) -> np.ndarray:
+            turn: _Turn | None, rule: ContactRule | None = None) -> np.ndarray:
     """Contacts ``(T, C)`` from contact-joint positions ``p (T, C, 3)`` (see :func:`detect_contacts`)."""
     T = p.shape[0]
     if p.shape[1] == 0:
@@ -463,7 +479,7 @@ def _detect(p: np.ndarray, fps: float, skeleton: Skeleton, config: CleanupConfig
         speed = np.linalg.norm(d, axis=-1) * fps  # (T, C)
     else:
         speed = np.zeros(p.shape[:2])
-    rel = p[..., 1] - _joint_clearances(skeleton, config)[None]  # (T, C) height over the resting height
+    rel = p[..., 1] - _joint_clearances(skeleton, config, rule)[None]  # (T, C) height over the resting height
     # One floor for the whole clip (both feet, heel and toe), robust to a few low frames; the
     # "inverted_cdf" percentile of two periods of a loop is that of one.
     floor = float(np.percentile(rel.min(axis=1), 5, method="inverted_cdf"))
@@ -471,12 +487,12 @@ def _detect(p: np.ndarray, fps: float, skeleton: Skeleton, config: CleanupConfig
 
 
 def detect_contacts(motion: Motion, config: CleanupConfig = CleanupConfig(), loop: bool = False,
-                    next_root=None) -> np.ndarray:
+                    next_root=None, rule: ContactRule | None = None) -> np.ndarray:
     """Foot contacts found from the motion: ``(T, C)`` 0/1 in :func:`core.features.contact_joints` order.
 
     A joint is planted where it moves slower than ``contact_speed`` and sits less than
-    ``contact_height`` above its resting height (``toe_height``, ``ankle_height``) over the clip's
-    floor.  The floor is one height for the whole clip, the 5th percentile over frames of the
+    ``contact_height`` above its resting height (the rig's calibrated ``rule``, else ``toe_height``
+    and ``ankle_height``) over the clip's floor.  The floor is one height for the whole clip, the 5th percentile over frames of the
     lowest contact joint (relative to its resting height) -- not each joint's own minimum, so a
     foot held up all clip long is not planted at its own lowest point.
     """
@@ -485,7 +501,7 @@ def detect_contacts(motion: Motion, config: CleanupConfig = CleanupConfig(), loo
         pos, rot = _seam_turn(motion, next_root)
         turn = _loop_turn(motion.root_positions[0], motion.rotations[0, 0], pos, rot)
     cj = list(_rig(motion.skeleton.names, motion.skeleton.parents)[0])
-    return _detect(motion.positions()[:, cj], motion.fps, motion.skeleton, config, turn)
+    return _detect(motion.positions()[:, cj], motion.fps, motion.skeleton, config, turn, rule)
 
 
 # --- root: drift and floor ------------------------------------------------------------------
@@ -813,7 +829,7 @@ def _chain_fk(skeleton: Skeleton, rotations: np.ndarray, root: np.ndarray, joint
 # --- all together ---------------------------------------------------------------------------
 
 def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: CleanupConfig = CleanupConfig(),
-             loop: bool = False, next_root=None) -> Motion:
+             loop: bool = False, next_root=None, rule: ContactRule | None = None) -> Motion:
     """The motion with planted feet on the floor and no slow drift where it stands (module docstring).
 
     Args:
@@ -826,6 +842,9 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
         next_root: for a loop, ``(position (3,), rotation (3, 3))`` of the root in the frame after
             the last (the first frame's repetition, carried on by one period's turn and travel);
             None: continued from the root's steps on either side of the seam.
+        rule: the rig's contact calibration (:class:`core.contacts.ContactRule`: each contact
+            joint's resting height above the floor, measured on its real motion); planted joints are
+            put there.  None: the config's ``toe_height`` and ``foot_pitch_deg``.
     Returns:
         a new :class:`Motion` (same skeleton, rate and length).  Rigs without recognisable legs come
         back unchanged.
@@ -844,7 +863,8 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
         next_pos, next_rot = _seam_turn(motion, next_root)
         turn = _loop_turn(root[0], rot[0, 0], next_pos, next_rot)
     if contacts is None:
-        weights = _detect(np.stack([P[j] for j in cj], 1) if cj else np.zeros((T, 0, 3)), fps, sk, config, turn)
+        weights = _detect(np.stack([P[j] for j in cj], 1) if cj else np.zeros((T, 0, 3)), fps, sk, config, turn,
+                          rule)
     else:
         weights = np.asarray(contacts, dtype=np.float64)
         if weights.shape != (T, len(cj)):
@@ -892,7 +912,7 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
             delta = np.einsum("tij,tj->ti", rotation_y(dpsi), steps) - np.einsum("tij,tj->ti", Hn, corr) - steps
             delta[:, 1] = 0.0
             new_root[1:] += np.cumsum(delta[:-1], axis=0)
-    clear = _joint_clearances(sk, config)
+    clear = _joint_clearances(sk, config, rule)
     if config.floor_height is not None:
         new_root[:, 1] -= _floor_shift(np.stack([P[j][:, 1] for j in cj], 1), flags, clear, fps, config, loop)
     if loop:  # the cleaned loop's own rigid motion per period
@@ -915,7 +935,7 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
     plants = []
     for leg, stance in zip(leg_list, stances):
         ankle_p, foot_R = world(leg.foot), Rd @ Gr[leg.foot]
-        c_a, c_t = _clearances(sk, leg, config)
+        c_a, c_t = _clearances(sk, leg, config, rule)
         o = sk.offsets[leg.toe] if leg.toe is not None else np.zeros(3)
         f = flags[:, leg.foot_column]
         g = flags[:, leg.toe_column] if leg.toe_column is not None else np.zeros(T, bool)

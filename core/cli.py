@@ -254,7 +254,8 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
                   evaluate=None, training_kwargs: dict | None = None, extra: dict | None = None):
     """Train model ``kind`` by its named config, then save the checkpoint with its model card.
 
-    ``training_kwargs`` go to ``training_cls``; ``extra`` entries are added to ``config.json``.
+    ``training_kwargs`` go to ``training_cls``; ``extra`` entries are added to ``config.json`` (or
+    a function of the dataset that makes them).
     """
     from core.checkpoint import shipped
 
@@ -277,7 +278,8 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
     evaluation = evaluate(training.model, dataset) if evaluate is not None else None
     card = module.model_card(summary, dataset, _command(args, kind), args.config, evaluation)
     training.model.save(out, card=card, extra={"training": {k: summary[k] for k in summary_keys if k in summary},
-                                               "dataset": _dataset_meta(dataset), **(extra or {})})
+                                               "dataset": _dataset_meta(dataset),
+                                               **((extra(dataset) if callable(extra) else extra) or {})})
     print(f"{kind}: {out} (best at step {(summary['best'] or {}).get('step')}, {summary['seconds'] / 60:.1f} min)")
     return summary["best"] or {}
 
@@ -305,7 +307,8 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     from core.train import autoencoder as module
 
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
-                         ("best", "seconds", "train_clips", "val_clips", "init_from", "train_config"))
+                         ("best", "seconds", "train_clips", "val_clips", "init_from", "train_config"),
+                         extra=lambda dataset: {"contacts": module.contact_calibration(dataset)})
     print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
     return 0
 
@@ -507,12 +510,13 @@ def _generate_files(args: argparse.Namespace, segments, options) -> int:
         motion.save_npz(args.out)
     from core.preview import animation, filmstrip
 
+    rule = run.generator.autoencoder.contact_rule  # where the rig's feet stand (None: older checkpoints)
     for path in args.preview:
         title = " / ".join(s.prompt for s in segments)
         if path.lower().endswith(".gif"):
-            animation(motion, path, title=None)
+            animation(motion, path, title=None, rule=rule)
         else:
-            filmstrip(motion, path, frames=8, title=f"{title} (seed {options.seed})")
+            filmstrip(motion, path, frames=8, title=f"{title} (seed {options.seed})", rule=rule)
     for s in result.segments:
         print(f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  {s['mode']}"
               f"{' loop' if s['loop'] else ''}  {s['prompt']!r}")

@@ -27,11 +27,11 @@ draw; none print.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
 
+from core.contacts import ContactRule, contact_mask, joint_speed
 from core.errors import MetricError
 
 
@@ -259,51 +259,6 @@ def foot_skate_mm(positions: np.ndarray, feet: tuple[int, ...], height: float = 
 
 
 # --- physical plausibility per motion (benchmarks/physics.py) ------------------------------------------
-
-@dataclass(frozen=True)
-class ContactRule:
-    """When a foot joint touches the floor: within ``height`` m of its resting height and slower than
-    ``speed`` m/s.  ``rest`` is each contact joint's height (m, Y up) when it stands on the floor,
-    calibrated on real clips (:func:`calibrate_contacts`), so "floating" is measured against real feet.
-    """
-
-    rest: tuple[float, ...]
-    height: float = 0.03
-    speed: float = 0.3
-
-
-def joint_speed(positions: np.ndarray, fps: float) -> np.ndarray:
-    """``(T, J)`` joint speeds (m/s), central differences (one-sided at the ends)."""
-    p = np.asarray(positions, np.float64)
-    if len(p) < 2:
-        return np.zeros(p.shape[:2])
-    return np.linalg.norm(np.gradient(p, axis=0), axis=-1) * fps
-
-
-def calibrate_contacts(motions: list[tuple[np.ndarray, float]], joints: tuple[int, ...],
-                       height: float = 0.03, speed: float = 0.3) -> ContactRule:
-    """A :class:`ContactRule` from real clips ``[(positions (T, J, 3), fps), ...]``: each joint's resting
-    height is the median height of its slow frames (under 0.15 m/s) in the lowest fifth of its clip."""
-    rests = []
-    for c, j in enumerate(joints):
-        heights = []
-        for pos, fps in motions:
-            y = np.asarray(pos)[:, j, 1]
-            slow = joint_speed(pos, fps)[:, j] < 0.15
-            low = y <= np.percentile(y, 20)
-            heights.append(y[slow & low])
-        pooled = np.concatenate(heights) if heights else np.zeros(0)
-        rests.append(float(np.median(pooled)) if len(pooled) else 0.0)
-    return ContactRule(tuple(rests), height, speed)
-
-
-def contact_mask(positions: np.ndarray, fps: float, joints: tuple[int, ...], rule: ContactRule) -> np.ndarray:
-    """``(T, C)`` bool: contact joint ``c`` touches the floor on frame ``t`` (the rule's height and speed)."""
-    p = np.asarray(positions, np.float64)
-    y = p[:, list(joints), 1]  # (T, C)
-    v = joint_speed(p, fps)[:, list(joints)]
-    return (y < np.asarray(rule.rest)[None] + rule.height) & (v < rule.speed)
-
 
 def physics(positions: np.ndarray, fps: float, joints: tuple[int, ...], rule: ContactRule) -> dict[str, float]:
     """How a motion stands on the floor, and how smooth it is (``positions (T, J, 3)``, m, Y up, at ``fps``).

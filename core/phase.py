@@ -102,6 +102,17 @@ def linear_signal(z: torch.Tensor, k: torch.Tensor, cos: bool = True) -> torch.T
     return torch.cat(parts, dim=1)
 
 
+def band_limited(z: torch.Tensor, F: torch.Tensor, cycle_frames: torch.Tensor) -> torch.Tensor:
+    """Latents ``z (B, 3, M)`` without the phases the decoder cannot represent at ``cycle_frames``
+    (scalar or ``(B,)``) frames a period: those of more than half a cycle per frame (``F / cycle_frames
+    > 1/2``, above the Nyquist rate of one sample a frame), which alias into jitter when a cycle is
+    short (a 0.9 s cycle at 20 fps is 18 frames, so frequencies above 9 a cycle).  Their offsets ``o`` stay.
+    """
+    cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)
+    keep = (F.double()[None, :] / cyc <= 0.5).to(z.dtype)  # (B or 1, M)
+    return torch.cat([z[:, :2] * keep[:, None, :], z[:, 2:]], dim=1)
+
+
 def clip_time(t_s: torch.Tensor, t_e: torch.Tensor, lengths: torch.Tensor,
               t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Control values of whole clips at frame times ``t (K,)`` (float64 frame units; fractions

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from core.contacts import ContactRule, contact_mask
 from core.features import FeatureConfig, contact_joints
 from core.motion import Motion
 from core.skeleton import joint_side
@@ -151,7 +152,8 @@ def _floor(P: np.ndarray, joints: tuple[int, ...], names: tuple[str, ...],
 
 
 def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int = 1200,
-               config: FeatureConfig = FeatureConfig(), positions: np.ndarray | None = None) -> FootStrip:
+               config: FeatureConfig = FeatureConfig(), positions: np.ndarray | None = None,
+               rule: ContactRule | None = None) -> FootStrip:
     """Heights above the floor and contact spans of a motion's foot and toe joints.
 
     Args:
@@ -164,6 +166,10 @@ def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int
         max_points: at most this many plotted samples (``times``, ``heights``).
         config: ``contact_height`` and ``contact_speed`` of the contact rule.
         positions: ``motion.positions()`` if already computed.
+        rule: the rig's contact calibration (:class:`core.contacts.ContactRule`, as the clean-up
+            and the physics benchmark use): a joint is planted where :func:`core.contacts.contact_mask`
+            says so, and its lift is measured from its calibrated resting height; the floor is
+            then Y = 0 unless ``floor`` gives one ("lowest" still finds it).  ``config`` is not used.
     Returns:
         a :class:`FootStrip`.  A joint is planted on a frame where it is at
         most ``contact_height`` above where it sits with its foot flat on the
@@ -176,21 +182,32 @@ def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int
     T = len(P)
     names = motion.skeleton.names
     joints = tuple(contact_joints(motion.skeleton))
+    contact_rule = rule
+    if contact_rule is not None and floor is None:
+        floor = 0.0
     floor_y, rule = _floor(P, joints, names, floor)
+    if contact_rule is not None:
+        rule = rule.replace("(given)", "(the rig's contact calibration)")
     p = P[:, list(joints)]  # (T, C, 3)
     h = p[..., 1] - floor_y  # (T, C) m
     toes = [k for k, j in enumerate(joints) if _is_toe(names[j])] or list(range(len(joints)))
     ankles = [k for k in range(len(joints)) if k not in toes]
     standing = np.zeros(len(joints))
-    if ankles:
-        standing[ankles] = max(float(h[:, ankles].min()), 0.0)
-    if T > 1:
-        step = np.linalg.norm(np.diff(p, axis=0), axis=-1) * motion.fps  # (T-1, C)
-        big = np.full((1, len(joints)), np.inf)
-        speed = np.minimum(np.concatenate([step, big]), np.concatenate([big, step]))
+    if contact_rule is not None:
+        standing = np.asarray(contact_rule.rest, np.float64)
+        contacts = contact_mask(P, motion.fps, joints, contact_rule, floor_y)
+        limits = (contact_rule.height, contact_rule.speed)
     else:
-        speed = np.zeros((T, len(joints)))
-    contacts = (h <= standing + config.contact_height) & (speed < config.contact_speed)
+        if ankles:
+            standing[ankles] = max(float(h[:, ankles].min()), 0.0)
+        if T > 1:
+            step = np.linalg.norm(np.diff(p, axis=0), axis=-1) * motion.fps  # (T-1, C)
+            big = np.full((1, len(joints)), np.inf)
+            speed = np.minimum(np.concatenate([step, big]), np.concatenate([big, step]))
+        else:
+            speed = np.zeros((T, len(joints)))
+        contacts = (h <= standing + config.contact_height) & (speed < config.contact_speed)
+        limits = (config.contact_height, config.contact_speed)
     spans = tuple(_runs(contacts[:, c]) for c in range(len(joints)))
     above = np.where(contacts, h - standing, 0.0)
     lift = 100 * above.sum(axis=0) / np.maximum(contacts.sum(axis=0), 1)
@@ -213,7 +230,7 @@ def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int
     frames, values = _envelope(100 * h, max_points)
     return FootStrip(joints, tuple(names[j] for j in joints), tuple(joint_side(names[j]) for j in joints),
                      motion.fps, T, floor_y, rule, 100 * standing, frames / motion.fps, values, contacts,
-                     spans, lift, slide, shake, config.contact_height, config.contact_speed)
+                     spans, lift, slide, shake, *limits)
 
 
 def _joint_label(strip: FootStrip, c: int) -> str:
@@ -280,7 +297,7 @@ def _draw_pose(ax, pose: np.ndarray, bones, side, floor_y: float, planted=()) ->
 
 
 def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, feet: bool = True,
-                     floor: float | str | None = None, max_points: int = 1200):
+                     floor: float | str | None = None, max_points: int = 1200, rule: ContactRule | None = None):
     """The matplotlib figure :func:`filmstrip` saves (the caller closes it with ``plt.close``).
 
     The figure's ``preview_axes`` attribute names its axes: ``poses`` (a
@@ -298,7 +315,7 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
     n = len(picks)
     bones = _bones(motion)
     side = [joint_side(nm) for nm in motion.skeleton.names]
-    strip = foot_strip(motion, floor=floor, max_points=max_points, positions=P) if feet else None
+    strip = foot_strip(motion, floor=floor, max_points=max_points, positions=P, rule=rule) if feet else None
     floor_y = strip.floor if strip else _floor(P, tuple(contact_joints(motion.skeleton)),
                                                 motion.skeleton.names, floor)[0]
     strip_h = 2.3
@@ -392,13 +409,13 @@ def _align_strip(fig, poses, ax_h, ax_c, ax_l) -> None:
 
 
 def filmstrip(motion: Motion, path: str | os.PathLike, frames: int = 8, title: str | None = None,
-              feet: bool = True, floor: float | str | None = None) -> str:
+              feet: bool = True, floor: float | str | None = None, rule: ContactRule | None = None) -> str:
     """Draw ``frames`` evenly spaced poses side by side (front-side view, the floor under them) plus
     a top view of the root trajectory, and with ``feet`` the foot-height strip under them
-    (:func:`foot_strip`; ``floor`` as there); writes a PNG and returns its path."""
+    (:func:`foot_strip`; ``floor`` and ``rule`` as there); writes a PNG and returns its path."""
     import matplotlib.pyplot as plt
 
-    fig = filmstrip_figure(motion, frames=frames, title=title, feet=feet, floor=floor)
+    fig = filmstrip_figure(motion, frames=frames, title=title, feet=feet, floor=floor, rule=rule)
     try:
         return _write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=70, format="png"))
     finally:
@@ -430,13 +447,15 @@ def _strip_picture(strip: FootStrip, width_in: float, height_in: float, dpi: flo
 
 
 def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, max_frames: int = 240,
-              title: str | None = None, feet: bool = True, floor: float | str | None = None) -> str:
+              title: str | None = None, feet: bool = True, floor: float | str | None = None,
+              rule: ContactRule | None = None) -> str:
     """An animated GIF of the skeleton (3/4 view, following the root); returns its path.
 
     The motion is played at its own speed with at most ``max_fps`` pictures a
     second and ``max_frames`` pictures in all (longer motions are sampled more
     sparsely).  With ``feet`` a small foot-height strip of the whole clip is
-    drawn under the figure with a cursor at the current time.
+    drawn under the figure with a cursor at the current time (``floor`` and ``rule`` as in
+    :func:`foot_strip`).
     """
     import matplotlib
 
@@ -450,7 +469,7 @@ def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, ma
     picks = np.arange(0, T, stride)
     bones = _bones(motion)
     side = [joint_side(n) for n in motion.skeleton.names]
-    strip = foot_strip(motion, floor=floor, max_points=400, positions=P) if feet else None
+    strip = foot_strip(motion, floor=floor, max_points=400, positions=P, rule=rule) if feet else None
     floor_y = strip.floor if strip else _floor(P, tuple(contact_joints(motion.skeleton)),
                                                 motion.skeleton.names, floor)[0]
     lo, hi = min(P[..., 1].min(), floor_y), P[..., 1].max()

@@ -462,6 +462,7 @@ class Synthesis:
         the others 2-4 m/s) where a speed rule does not: a generated foot that skates at 0.5 m/s
         is still planted.  A single looping segment is cleaned as a loop, its seam carried by the
         decoder's own last step (the features' velocities of the last frame lead into the first).
+        Planted joints rest at the heights the autoencoder's checkpoint calibrated for its rig.
         """
         from core.cleanup import clean_up
 
@@ -472,7 +473,8 @@ class Synthesis:
         if loop:  # the frame after the last is the first again, reached by the last frame's step
             after = decode(np.concatenate([features, features[:1]]), self.skeleton, self.fps)
             next_root = (after.root_positions[-1], after.rotations[-1, 0])
-        return clean_up(motion, contacts, loop=loop, next_root=next_root)
+        rule = getattr(self.generator.autoencoder, "contact_rule", None)
+        return clean_up(motion, contacts, loop=loop, next_root=next_root, rule=rule)
 
 
 def generate(segments: Sequence, options: SynthesisOptions | None = None, generator: PhaseGenerator | None = None,

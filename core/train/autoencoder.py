@@ -40,6 +40,11 @@ class AutoencoderTrainConfig(TrainConfig):
         trajectory_weight: weight of a second addition: the MSE of the root trajectory
             integrated from the decoded yaw and root velocities over the crop (radians and
             metres), against the bias that makes a repeated cycle turn (0: off).
+        foot_slide_weight: weight of the squared error of planted feet's world steps (m per frame;
+            root travel included) on the target's contact frames, against decoded feet that slide
+            where the real ones stand (0: off; see :func:`core.train.losses.planted_foot_errors`).
+        foot_height_weight: weight of the squared error of their world height (m) there, against
+            feet that float or sink (0: off).
         context: most lead-in / lead-out frames kept around a segment.
         val_clips: how many val clips to validate on (0: all).
         init_from: a checkpoint folder to start from ("": random initialisation).
@@ -58,6 +63,8 @@ class AutoencoderTrainConfig(TrainConfig):
     fk_weight: float = 50.0
     velocity_weight: float = 1000.0
     trajectory_weight: float = 0.0
+    foot_slide_weight: float = 0.0
+    foot_height_weight: float = 0.0
 
 
 TRAIN_CONFIGS = {
@@ -130,7 +137,8 @@ class AutoencoderTraining(Trainer):
     @torch.no_grad()
     def validate(self) -> dict:
         """Val loss and FK RMSE (mm, root-relative) on each val clip's best segment."""
-        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0, "velocity": 0.0, "trajectory": 0.0}
+        totals = {"loss": 0.0, "features": 0.0, "fk": 0.0, "velocity": 0.0, "trajectory": 0.0,
+                  "foot_slide": 0.0, "foot_height": 0.0}
         n = 0
         for i in range(0, len(self.val_clips), 64):
             items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]
@@ -155,6 +163,20 @@ class AutoencoderTraining(Trainer):
         if self.base is not None:
             out["init_from"] = self.base
         return out
+
+
+def contact_calibration(dataset: MotionDataset) -> dict:
+    """The rig's contact rule (:func:`core.contacts.calibrate`) on the dataset's train clips, as the
+    checkpoint's ``"contacts"`` entry: the resting heights the clean-up, the preview and the physics
+    benchmark all use."""
+    from core.contacts import calibrate
+
+    clips = dataset.clips("train", mirror=False)
+    if not clips:
+        raise DatasetError(f"{dataset.root} has no train clips to calibrate foot contacts on")
+    rule = calibrate([(dataset.motion(c).positions(), dataset.fps) for c in clips], dataset.layout.contact_joints)
+    return {**rule.to_dict(), "joints": [dataset.skeleton.names[j] for j in dataset.layout.contact_joints],
+            "clips": len(clips)}
 
 
 def start_from(model: PhaseAutoencoder, folder: str) -> dict:

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from core.phase import frame_times
-from core.rotations import sixd_to_matrix
+from core.rotations import rotation_y, sixd_to_matrix
 from core.skeleton import forward_kinematics
 
 
@@ -42,6 +42,41 @@ def period_travel(features: torch.Tensor, lengths: torch.Tensor, layout) -> torc
     return torch.cat([yaw[:, -1:], xz[:, -1]], -1)
 
 
+def planted_foot_errors(p_pred: torch.Tensor, p_true: torch.Tensor, pred: torch.Tensor, target: torch.Tensor,
+                        mask: torch.Tensor, layout) -> tuple[torch.Tensor, torch.Tensor]:
+    """How the decoded feet move where the real ones stand: ``(slide, height)`` mean squared errors.
+
+    ``p_pred, p_true (B, T, J, 3)`` are root-relative joint positions in the heading frame (the FK of
+    :func:`reconstruction_loss`), ``pred, target (B, T, D)`` unnormalised features, ``mask (B, T)``.
+    On the frames where the target's contact label says a foot joint is planted (and on the next
+    frame too, for the slide), ``slide`` is the squared error (m²) of that joint's world step to the
+    next frame (root step and turn included, in the heading frame of the first frame), and
+    ``height`` the squared error (m²) of its world height (root height included).  A decoder whose
+    root velocity disagrees with its legs slides the feet even when every joint is near its target;
+    the position and velocity terms, root-relative, cannot see that.
+    """
+    s = layout.slices
+    cj = list(layout.contact_joints)
+    contact = (target[..., s["contacts"]] > 0.5).float() * mask.float()[..., None]  # (B, T, C)
+
+    def world(p, f):  # contact joints (B, T, C, 3) in the heading frame, root height added
+        q = p[:, :, cj].clone()
+        q[..., 1] = q[..., 1] + f[..., s["root_height"]]
+        return q
+
+    def steps(q, f):  # (B, T - 1, C, 3): H_t^T (world_{t+1} - world_t)
+        turn = rotation_y(f[:, :-1, s["yaw_velocity"]][..., 0])  # (B, T - 1, 3, 3)
+        vx, vz = f[:, :-1, s["root_velocity"]].unbind(-1)
+        root = torch.stack([vx, torch.zeros_like(vx), vz], -1)  # (B, T - 1, 3)
+        return (turn[:, :, None] @ q[:, 1:, ..., None])[..., 0] + root[:, :, None] - q[:, :-1]
+
+    q_pred, q_true = world(p_pred, pred), world(p_true, target)
+    both = contact[:, 1:] * contact[:, :-1]  # (B, T - 1, C)
+    slide = (((steps(q_pred, pred) - steps(q_true, target)) ** 2).sum(-1) * both).sum() / both.sum().clamp(min=1)
+    height = (((q_pred[..., 1] - q_true[..., 1]) ** 2) * contact).sum() / contact.sum().clamp(min=1)
+    return slide, height
+
+
 def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, layout,
                         weights) -> dict[str, torch.Tensor]:
     """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``.
@@ -50,7 +85,8 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
     ``weights`` has ``fk_weight`` (λ of Eq. 4, positions in metres), ``velocity_weight`` (our
     addition: the MSE of frame-to-frame joint displacements, against decoder jitter the position
     term barely sees) and ``trajectory_weight`` (the MSE of the integrated root trajectory, against
-    the bias that makes a repeated cycle turn), e.g. an ``AutoencoderTrainConfig``.
+    the bias that makes a repeated cycle turn), and ``foot_slide_weight`` / ``foot_height_weight``
+    (:func:`planted_foot_errors`: planted feet that slide or float), e.g. an ``AutoencoderTrainConfig``.
     """
     m = mask.float()[..., None]
     n = m.sum() * pred.shape[-1]
@@ -81,6 +117,11 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
             vel = ((dv ** 2).sum(-1) * pair).sum() / (pair.sum() * J).clamp(min=1)
             out["velocity"] = vel
             out["loss"] = out["loss"] + weights.velocity_weight * vel
+        slide_w, height_w = weights.foot_slide_weight, weights.foot_height_weight
+        if (slide_w > 0 or height_w > 0) and layout.contact_joints and pred.shape[1] > 1:
+            slide, height = planted_foot_errors(p_pred, p_true, pred, target, mask, layout)
+            out["foot_slide"], out["foot_height"] = slide, height
+            out["loss"] = out["loss"] + slide_w * slide + height_w * height
     return out
 
 

@@ -10,7 +10,7 @@ from core.autoencoder import CONFIGS, AutoencoderConfig, PhaseAutoencoder, resam
 from core.errors import CheckpointError, ConfigError, MotionError
 from core.phase import frame_times, latent_from_phases, periodic_signal
 from core.train.autoencoder import TRAIN_CONFIGS, AutoencoderTraining, collate
-from core.train.losses import period_travel, reconstruction_loss, root_trajectory
+from core.train.losses import period_travel, planted_foot_errors, reconstruction_loss, root_trajectory
 
 TINY = CONFIGS["tiny"]
 
@@ -190,7 +190,7 @@ def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
 #: Every field off its default (asserted below), so that a field the checkpoint drops shows.
 OFF_DEFAULT = AutoencoderConfig(num_phases=6, max_frequency=4, use_cos=False, phase_model="deepphase",
                                 segment_frames=12, input_channels=3, encoder_width=24, encoder_layers=3,
-                                decoder_width=12, decoder_layers=3, kernel_size=3)
+                                decoder_width=12, decoder_layers=3, kernel_size=3, band_limit=True)
 
 
 @pytest.mark.parametrize("name", [*sorted(CONFIGS), "off-default"])
@@ -349,3 +349,83 @@ def test_band_limit_leaves_out_only_the_phases_above_the_decoders_nyquist_rate()
     # What is left out is the offset-free part only: with every phase out, the signal is the offsets.
     flat = m.periodic_source(z, 1.5, band_limit=True)(t)
     torch.testing.assert_close(flat, z[:, 2, :, None].repeat(1, 2, 16), atol=0, rtol=0)
+
+
+def test_a_band_limited_autoencoder_reconstructs_clips_without_the_phases_above_the_rate():
+    """``band_limit`` in the config: the clip's signal (segment and lead-in/out) is that of the
+    latents without the phases above the decoder's Nyquist rate at the segment's length."""
+    from core.phase import band_limited, clip_signal
+
+    m = tiny_model(dataclasses.replace(TINY, band_limit=True))  # F = 1, 1, 2, 2, 3, 3, 6, 6
+    x = torch.randn(2, 30, 257)
+    t_s, t_e, lengths = torch.tensor([3, 2]), torch.tensor([8, 27]), torch.tensor([30, 30])  # 5 and 25 frames
+    X = m.encode(x, t_s, t_e)
+    t = frame_times(30)
+    got = m.clip_source(X, t_s, t_e, lengths)(t)
+    z = latent_from_phases(X)
+    keep = (m.F[None, :] / (t_e - t_s).double()[:, None] <= 0.5).float()  # the 5-frame cycle keeps F <= 2.5
+    assert keep[0].tolist() == [1, 1, 1, 1, 0, 0, 0, 0] and keep[1].all()
+    want = clip_signal(torch.cat([z[:, :2] * keep[:, None], z[:, 2:]], 1), m.F, t_s, t_e, lengths, t)
+    torch.testing.assert_close(got, want, atol=0, rtol=0)
+    torch.testing.assert_close(band_limited(z, m.F, (t_e - t_s).double()), torch.cat([z[:, :2] * keep[:, None],
+                                                                                   z[:, 2:]], 1))
+    plain = tiny_model()  # older checkpoints: every phase
+    torch.testing.assert_close(plain.clip_source(X, t_s, t_e, lengths)(t), clip_signal(z, m.F, t_s, t_e, lengths, t))
+
+
+def test_planted_foot_errors_see_feet_that_slide_or_float_where_the_real_ones_stand(tiny_dataset):
+    """The foot terms: 0 on a perfect reconstruction; a root that moves while the labelled feet stand
+    slides them (though every root-relative joint is exact); a root that rises floats them; frames
+    without contact do not count."""
+    layout = tiny_dataset.layout
+    clip = tiny_dataset.clips("train")[0]
+    x = torch.from_numpy(np.array(clip.features[None], np.float32))
+    T = x.shape[1]
+    s = layout.slices
+    x[..., s["contacts"]] = 0.0
+    x[:, : T // 2, s["contacts"]] = 1.0  # every contact joint planted in the first half only
+    mask = torch.ones(1, T, dtype=torch.bool)
+    model = PhaseAutoencoder(TINY, np.zeros(257), np.ones(257), tiny_dataset.skeleton)
+    weights = dataclasses.replace(TRAIN_CONFIGS["tiny"], foot_slide_weight=1.0, foot_height_weight=1.0)
+    parts = reconstruction_loss(model, x, x, mask, layout, weights)
+    assert float(parts["foot_slide"]) == 0.0 and float(parts["foot_height"]) == 0.0
+    slid = x.clone()
+    slid[:, :, s["root_velocity"].start] += 0.01  # 1 cm a frame sideways, every frame
+    parts = reconstruction_loss(model, slid, x, mask, layout, weights)
+    assert float(parts["foot_slide"]) == pytest.approx(1e-4, rel=1e-3) and float(parts["fk"]) == 0.0
+    risen = x.clone()
+    risen[:, :, s["root_height"]] += 0.02
+    parts = reconstruction_loss(model, risen, x, mask, layout, weights)
+    assert float(parts["foot_height"]) == pytest.approx(4e-4, rel=1e-3) and float(parts["foot_slide"]) < 1e-10
+    late = x.clone()  # wrong only where no foot is planted
+    late[:, T // 2 + 1:, s["root_velocity"].start] += 0.01
+    late[:, T // 2 + 1:, s["root_height"]] += 0.02
+    from core.rotations import sixd_to_matrix
+    from core.skeleton import forward_kinematics
+
+    def fk(f):
+        rot = sixd_to_matrix(f[..., s["rotations"]].reshape(1, T, layout.num_joints, 6))
+        return forward_kinematics(tiny_dataset.skeleton, rot, torch.zeros(1, T, 3))[0]
+
+    slide, height = planted_foot_errors(fk(late), fk(x), late, x, mask, layout)
+    assert float(slide) < 1e-10 and float(height) < 1e-10
+    off = reconstruction_loss(model, slid, x, mask, layout, TRAIN_CONFIGS["tiny"])
+    assert "foot_slide" not in off  # off unless asked for
+
+
+def test_a_checkpoint_carries_its_contact_rule(tmp_path, tiny_dataset):
+    from core.checkpoint import update_config
+    from core.contacts import ContactRule
+
+    norm = tiny_dataset.normalizer
+    m = PhaseAutoencoder(TINY, norm.mean, norm.std, tiny_dataset.skeleton)
+    rule = ContactRule((0.14, 0.07, 0.14, 0.07), 0.03, 0.3)
+    m.save(str(tmp_path / "ae"), card="# card\n", extra={"contacts": {**rule.to_dict(), "clips": 3}})
+    assert PhaseAutoencoder.load(str(tmp_path / "ae")).contact_rule == rule
+    m.save(str(tmp_path / "old"), card="# card\n")
+    assert PhaseAutoencoder.load(str(tmp_path / "old")).contact_rule is None  # older checkpoints
+    for bad in ({"rest": [0.1, 0.1]}, {"rest": "high"}, {"rest": [0.1, 0.1, 0.1, float("nan")]},
+                {"rest": [0.1] * 4, "height": -1}):
+        update_config(str(tmp_path / "ae"), "autoencoder", {"contacts": bad})
+        with pytest.raises(CheckpointError, match="usable autoencoder"):
+            PhaseAutoencoder.load(str(tmp_path / "ae"))

@@ -174,6 +174,26 @@ def test_planted_feet_do_not_slide_and_rest_on_the_floor(rig):
         assert (toe >= config.toe_height - 1e-3).all() and (heel >= ankle_rest - 1e-3).all()
 
 
+def test_with_the_rigs_contact_rule_planted_feet_rest_at_its_heights(rig):
+    """The rig's calibration (:class:`core.contacts.ContactRule`) decides where a planted joint rests,
+    as the physics benchmark and the preview measure it; the foot's own shape decides which of
+    its two joints is the lower."""
+    from core.contacts import ContactRule
+
+    cj = list(contact_joints(rig))
+    for rest in ((0.142, 0.068, 0.142, 0.068), (0.10, 0.03, 0.10, 0.03)):
+        rule = ContactRule(rest)
+        m = standing(rig, frames=90, sway=0.03, wobble=0.1, lift=0.04)
+        out = clean_up(m, np.ones((90, 4)), rule=rule)
+        h = out.positions()[:, cj, 1] - np.asarray(rest)[None]  # above each joint's resting height
+        lowest = np.minimum(h[:, [0, 1]].min(1), h[:, [2, 3]].min(1))
+        np.testing.assert_allclose(np.minimum(h[:, 0], h[:, 1]), 0.0, atol=1e-3)  # left foot on the floor
+        np.testing.assert_allclose(np.minimum(h[:, 2], h[:, 3]), 0.0, atol=1e-3)
+        assert lowest.min() > -1e-3  # nothing under its resting height
+    with pytest.raises(ConfigError, match="2 resting heights; this rig has 4 contact joints"):
+        clean_up(standing(rig, frames=30), np.ones((30, 4)), rule=ContactRule((0.1, 0.05)))
+
+
 def test_feet_in_a_walk_are_planted_and_it_still_travels(tiny_dataset):
     clip = [c for c in tiny_dataset.clips() if "walk" in c.name][0]  # the one that walks straight
     m = tiny_dataset.motion(clip).resampled(FPS)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from core import metrics
+from core import contacts, metrics
 
 FPS = 30.0
 JOINTS = (1, 2, 3, 4)  # foot_L, toe_L, foot_R, toe_R of the toy rig below
-RULE = metrics.ContactRule(rest=(0.08, 0.04, 0.08, 0.04), height=0.03, speed=0.3)
+RULE = contacts.ContactRule(rest=(0.08, 0.04, 0.08, 0.04), height=0.03, speed=0.3)
 
 
 def toy(T=90, foot_lift=0.0, slide=0.0, drift=0.0):
@@ -65,10 +65,10 @@ def test_feet_below_the_floor_count_as_penetration():
 def test_calibration_finds_the_resting_heights_of_real_feet(tiny_dataset):
     joints = tiny_dataset.layout.contact_joints
     clips = tiny_dataset.clips("train", mirror=False)
-    rule = metrics.calibrate_contacts([(tiny_dataset.motion(c).positions(), tiny_dataset.fps) for c in clips],
-                                      joints)
+    rule = contacts.calibrate([(tiny_dataset.motion(c).positions(), tiny_dataset.fps) for c in clips],
+                             joints)
     for c in clips[:4]:
         pos = tiny_dataset.motion(c).positions()
-        detected = metrics.contact_mask(pos, tiny_dataset.fps, joints, rule)
+        detected = contacts.contact_mask(pos, tiny_dataset.fps, joints, rule)
         labels = c.features[:, tiny_dataset.layout.slices["contacts"]] > 0.5
         assert np.mean(detected == labels) > 0.8  # agrees with the dataset's own foot-contact features

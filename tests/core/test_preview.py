@@ -219,3 +219,18 @@ def test_a_walk_from_the_tiny_dataset(tiny_dataset, tmp_path):
     assert np.all((frac > 0) & (frac < 1)), frac  # the feet take turns
     path = filmstrip(m, tmp_path / "walk.png", title=clip.name)
     assert Image.open(path).size[1] > 300
+
+
+def test_with_the_rigs_contact_rule_the_strip_marks_contacts_by_it(tiny_dataset):
+    """The strip's planted frames are :func:`core.contacts.contact_mask`'s with the rig's calibration,
+    on a floor at Y = 0, and its limits are the rule's."""
+    from core.contacts import ContactRule, contact_mask
+
+    clip = tiny_dataset.clips("train")[0]
+    m = tiny_dataset.motion(clip)
+    joints = contact_joints(m.skeleton)
+    rule = ContactRule((0.14, 0.07, 0.14, 0.07), height=0.02, speed=0.25)
+    strip = foot_strip(m, rule=rule)
+    np.testing.assert_array_equal(strip.contacts, contact_mask(m.positions(), m.fps, joints, rule))
+    assert strip.floor == 0.0 and (strip.contact_height, strip.contact_speed) == (0.02, 0.25)
+    np.testing.assert_allclose(strip.standing, 100 * np.asarray(rule.rest))
