@@ -60,6 +60,11 @@ class CleanupConfig:
         contact_threshold: a soft contact label above this counts as planted.
         min_contact_seconds: planted runs shorter than this are dropped (a flicker, not a step).
         max_gap_seconds: breaks in a contact no longer than this are filled.
+        trim_seconds: each contact run is shortened by this at both ends before it is planted.  The
+            labels (the dataset's rule, and :func:`detect_contacts`) are looser than where a real
+            foot stands still (:mod:`core.contacts`): on the corpus's real test clips, labelled
+            spans cover 51-52% of a walk's frames per foot and 18% of a run's, the calibrated rule
+            43-45% and 4%; trimmed by 0.05 s (a frame at 20 fps) they cover 41-42% and 6%.
         contact_speed: :func:`detect_contacts`: a planted joint moves slower than this, m/s
             (the dataset's rule, :class:`core.features.FeatureConfig`).
         contact_height: :func:`detect_contacts`: and sits at most this far above its resting
@@ -96,6 +101,7 @@ class CleanupConfig:
     contact_threshold: float = 0.5
     min_contact_seconds: float = 0.05
     max_gap_seconds: float = 0.1
+    trim_seconds: float = 0.05
     contact_speed: float = 0.5
     contact_height: float = 0.06
     floor_height: float | None = 0.0
@@ -239,9 +245,11 @@ def _set_runs(mask: np.ndarray, starts: np.ndarray, lengths: np.ndarray, value: 
     mask[(np.repeat(starts, lengths) + offsets) % len(mask)] = value
 
 
-def clean_flags(mask: np.ndarray, min_len: int, max_gap: int, circular: bool = False) -> np.ndarray:
-    """``mask (T,)`` with gaps of at most ``max_gap`` frames filled, then runs shorter than ``min_len``
-    dropped.  On a line a gap that touches either end is not a gap."""
+def clean_flags(mask: np.ndarray, min_len: int, max_gap: int, circular: bool = False, trim: int = 0) -> np.ndarray:
+    """``mask (T,)`` with gaps of at most ``max_gap`` frames filled, then ``trim`` frames taken off
+    both ends of every run, then runs shorter than ``min_len`` dropped.  On a line a gap that
+    touches either end is not a gap, and a run is not trimmed where it touches an end (the contact
+    goes on past the clip)."""
     m = np.array(mask, dtype=bool)
     T = len(m)
     if max_gap > 0 and m.any() and not m.all():
@@ -250,6 +258,13 @@ def clean_flags(mask: np.ndarray, min_len: int, max_gap: int, circular: bool = F
         if not circular:
             ok &= (s > 0) & (s + n < T)
         _set_runs(m, s[ok], n[ok], True)
+    if trim > 0 and m.any() and not m.all():
+        s, n = _run_bounds(m, circular)
+        k = np.minimum(trim, n)
+        head = np.ones(len(s), bool) if circular else s > 0
+        tail = np.ones(len(s), bool) if circular else s + n < T
+        _set_runs(m, s[head], k[head], False)
+        _set_runs(m, (s + n - k)[tail], k[tail], False)
     if min_len > 1 and m.any() and not (circular and m.all()):
         s, n = _run_bounds(m, circular)
         short = n < min_len
@@ -876,7 +891,8 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
         return motion
     min_len = max(1, int(round(config.min_contact_seconds * fps)))
     max_gap = int(round(config.max_gap_seconds * fps))
-    flags = np.stack([clean_flags(weights[:, c] > config.contact_threshold, min_len, max_gap, loop)
+    trim = int(round(config.trim_seconds * fps))
+    flags = np.stack([clean_flags(weights[:, c] > config.contact_threshold, min_len, max_gap, loop, trim)
                       for c in range(weights.shape[1])], 1)  # (T, C)
     stances = [flags[:, l.foot_column] | (flags[:, l.toe_column] if l.toe_column is not None else False)
                for l in leg_list]

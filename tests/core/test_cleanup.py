@@ -10,8 +10,9 @@ from core.motion import Motion
 from core.rotations import axis_angle_to_matrix, rotation_y
 
 FPS = 30.0
-#: No floor and no drift: only the feet are planted, so everything else must stay exactly as it was.
-FEET_ONLY = CleanupConfig(floor_height=None, remove_drift=False)
+#: No floor, no drift and no trim: only the feet are planted, over exactly the contacts given, so
+#: everything else must stay exactly as it was.
+FEET_ONLY = CleanupConfig(floor_height=None, remove_drift=False, trim_seconds=0.0)
 
 
 def rx(a):
@@ -145,7 +146,7 @@ def test_the_blend_is_smooth(rig):
     raw = m.positions()[:, contact_joints(rig)[0]]
     accel = lambda x: np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=-1).max()  # noqa: E731
     for seconds, smooth in ((0.2, True), (0.0, False)):
-        p = clean_up(m, contacts, CleanupConfig(floor_height=None, remove_drift=False,
+        p = clean_up(m, contacts, CleanupConfig(floor_height=None, remove_drift=False, trim_seconds=0.0,
                                                 blend_seconds=seconds)).positions()[:, contact_joints(rig)[0]]
         held = np.linalg.norm(p - raw, axis=1).max()  # how far the plant holds the foot from where it was
         assert held > 0.02
@@ -286,8 +287,12 @@ def test_a_looped_motion_stays_an_exact_loop(rig, make, config):
     np.testing.assert_allclose(b.rotations[T:, 1:], a.rotations[:, 1:], atol=1e-5)
     np.testing.assert_allclose(b.root_positions[T:, 1], a.root_positions[:, 1], atol=1e-5)
     # Planted feet hold still across the seam too (where the loop keeps travelling while they are
-    # planted throughout, they go with it, evenly).
-    speed = planted_speed(b, c2)
+    # planted throughout, they go with it, evenly), on the contacts as trimmed.
+    from core.cleanup import clean_flags
+
+    trim, gap = round(config.trim_seconds * FPS), round(config.max_gap_seconds * FPS)
+    planted = np.stack([clean_flags(c2[:, c] > 0.5, 1, gap, True, trim) for c in range(c2.shape[1])], 1)
+    speed = planted_speed(b, planted.astype(float))
     assert speed.max() < (0.02 if config.remove_drift else 0.1)
 
 
@@ -335,3 +340,22 @@ def test_bad_contacts_and_settings_are_refused(rig):
         CleanupConfig(blend_seconds=-1)
     with pytest.raises(ConfigError, match="standing_low"):
         CleanupConfig(standing_low=0.9, standing_high=0.5)
+
+
+def test_contact_runs_are_trimmed_at_both_ends_but_not_at_the_clips_ends():
+    from core.cleanup import clean_flags
+
+    m = np.zeros(20, bool)
+    m[0:5] = m[8:15] = m[17:20] = True
+    got = clean_flags(m, 1, 0, trim=1)
+    want = np.zeros(20, bool)
+    want[0:4] = want[9:14] = want[18:20] = True  # the first and last runs go on past the clip
+    np.testing.assert_array_equal(got, want)
+    looped = clean_flags(m, 1, 0, circular=True, trim=1)  # on a circle 17-19 and 0-4 are one run
+    want = np.zeros(20, bool)
+    want[0:4] = want[9:14] = want[18:20] = True
+    np.testing.assert_array_equal(looped, want)
+    assert clean_flags(np.ones(20, bool), 1, 0, circular=True, trim=2).all()  # standing all loop long
+    short = np.zeros(20, bool)
+    short[5:7] = True
+    assert not clean_flags(short, 1, 0, trim=1).any()
