@@ -220,13 +220,15 @@ class PhaseAutoencoder(nn.Module):
                 z = band_limited(z, F_, (t_e - t_s).double())
         return lambda t: clip_signal(z, F_, t_s, t_e, lengths, t, cos)
 
-    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0, band_limit: bool = False) -> Signal:
+    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0, band_limit: bool | None = None) -> Signal:
         """Phase repetition of latents ``z (B, 3, M)``: ``k = (t - start) / cycle_frames`` at frame
         times ``t``, running past 1 as long as asked (``cycle_frames`` and ``start``: scalars or ``(B,)``).
 
         ``band_limit``: leave out the phases the decoder cannot represent at this cycle length
-        (:func:`core.phase.band_limited`).
+        (:func:`core.phase.band_limited`); None: as the model was trained (``config.band_limit``).
         """
+        if band_limit is None:
+            band_limit = self.config.band_limit
         if self.config.phase_model != "fixed":
             raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
         cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)

@@ -296,6 +296,51 @@ def _draw_pose(ax, pose: np.ndarray, bones, side, floor_y: float, planted=()) ->
                 mec=SIDE_COLOURS[side[j]], mew=1.2, zorder=3)
 
 
+def dominant_period(positions: np.ndarray, fps: float, min_seconds: float = 0.3,
+                    min_correlation: float = 0.5) -> float | None:
+    """The period (s) a motion ``positions (T, J, 3)`` repeats with, or None where it does not.
+
+    The first peak of the autocorrelation of its root-relative joint positions, at a lag of at
+    least ``min_seconds`` and at most half the clip, that correlates at least ``min_correlation``.
+    """
+    p = np.asarray(positions, np.float64)
+    T = len(p)
+    x = (p - p[:, :1]).reshape(T, -1)
+    x = x - x.mean(0)
+    lo, hi = max(1, int(round(min_seconds * fps))), T // 2
+    if hi <= lo + 1 or not np.any(x):
+        return None
+    n = 1 << int(np.ceil(np.log2(2 * T)))
+    spec = np.fft.rfft(x, n, axis=0)
+    ac = np.fft.irfft((spec * spec.conj()).real.sum(1), n)[:T]
+    ac = ac / np.maximum(ac[0], 1e-12) * T / np.maximum(T - np.arange(T), 1)  # unbiased, 1 at lag 0
+    for lag in range(lo, hi):
+        if ac[lag] >= min_correlation and ac[lag] >= ac[lag - 1] and ac[lag] >= ac[lag + 1]:
+            return lag / fps
+    return None
+
+
+def pose_frames(positions: np.ndarray, count: int, fps: float) -> np.ndarray:
+    """The frames a filmstrip shows: ``count`` evenly spaced over the clip, unless that spacing falls
+    within 15% of a whole number of the motion's cycles (:func:`dominant_period`), which would show
+    the same moment of the cycle in every pose; then the spacing is shortened to ``q - 1/count``
+    cycles (``q`` the nearest whole number), so the poses step through the cycle in ``count`` even
+    parts.  Returns sorted distinct frame indices."""
+    T = len(positions)
+    even = np.unique(np.linspace(0, T - 1, count).round().astype(int))
+    if count < 2 or T < 4:
+        return even
+    period = dominant_period(positions, fps)
+    step = (T - 1) / (count - 1) / fps  # s between poses
+    if period is None:
+        return even
+    q = round(step / period)
+    if q < 1 or abs(step / period - q) > 0.15:
+        return even
+    spaced = (q - 1.0 / count) * period * fps
+    return np.unique((np.arange(count) * spaced).round().astype(int).clip(0, T - 1))
+
+
 def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, feet: bool = True,
                      floor: float | str | None = None, max_points: int = 1200, rule: ContactRule | None = None):
     """The matplotlib figure :func:`filmstrip` saves (the caller closes it with ``plt.close``).
@@ -311,7 +356,7 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
 
     P = motion.positions()  # (T, J, 3)
     T = len(P)
-    picks = np.unique(np.linspace(0, T - 1, min(frames, T)).round().astype(int))
+    picks = pose_frames(P, min(frames, T), motion.fps)
     n = len(picks)
     bones = _bones(motion)
     side = [joint_side(nm) for nm in motion.skeleton.names]

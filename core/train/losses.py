@@ -133,7 +133,8 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
 
 def decoded_motion(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, frames: int) -> torch.Tensor:
     """Normalised features ``(B, frames, D)`` of latents ``z (B, 3, M)`` repeated from ``k = 0`` at
-    ``cycle_frames (B,)`` frames a period, as a clip that starts there (the motion term's prediction)."""
+    ``cycle_frames (B,)`` frames a period, as a clip that starts there (the motion term's prediction;
+    band-limited where the autoencoder was trained so, as the generator plays it)."""
     source = autoencoder.periodic_source(z, cycle_frames.double())
     return autoencoder.play(source, frame_times(frames), "replicate", normalized=True)
 

@@ -234,3 +234,28 @@ def test_with_the_rigs_contact_rule_the_strip_marks_contacts_by_it(tiny_dataset)
     np.testing.assert_array_equal(strip.contacts, contact_mask(m.positions(), m.fps, joints, rule))
     assert strip.floor == 0.0 and (strip.contact_height, strip.contact_speed) == (0.02, 0.25)
     np.testing.assert_allclose(strip.standing, 100 * np.asarray(rule.rest))
+
+
+def test_filmstrip_poses_do_not_all_show_the_same_moment_of_a_cycle():
+    """Eight poses of a 7 s clip are 1 s apart: on a 1 s cycle they would all be the same pose."""
+    from core.preview import dominant_period, pose_frames
+
+    fps, T = 20.0, 141
+    t = np.arange(T) / fps
+    P = np.zeros((T, 3, 3))
+    P[:, 1, 1] = 1.0 + 0.3 * np.sin(2 * np.pi * t / 1.0)  # a hand that rises and falls once a second
+    P[:, 2, 0] = 0.2 * np.cos(2 * np.pi * t / 1.0)
+    assert dominant_period(P, fps) == pytest.approx(1.0, abs=0.05)
+    frames = pose_frames(P, 8, fps)
+    assert len(frames) == 8 and frames[0] == 0 and frames[-1] <= T - 1
+    phases = np.sort((frames / fps) % 1.0)
+    assert np.diff(phases).min() > 0.08  # eight distinct moments, about 1/8 of the cycle apart
+    # Motion that does not repeat, or does at a cycle the spacing does not fall on: evenly spaced.
+    even = np.linspace(0, T - 1, 8).round().astype(int)
+    drift = np.zeros((T, 3, 3))
+    drift[:, 1, 1] = t ** 2
+    assert dominant_period(drift, fps) is None
+    np.testing.assert_array_equal(pose_frames(drift, 8, fps), even)
+    P[:, 1, 1] = 1.0 + 0.3 * np.sin(2 * np.pi * t / 0.7)
+    P[:, 2, 0] = 0.2 * np.cos(2 * np.pi * t / 0.7)
+    np.testing.assert_array_equal(pose_frames(P, 8, fps), even)  # 1 s is 1.43 cycles of 0.7 s
