@@ -4,11 +4,15 @@
   MultiModality, the content/style probe accuracy, jitter and foot skating of
   generated motion (no start pose, the predicted cycle, DDIM) at the default
   length (the real window's length, at most 196 frames);
+* the same on the motion the product gives: the decoded features cleaned up as
+  ``python -m core generate`` does by default (planted feet, the floor, no drift in
+  place; :func:`core.cleanup.clean_up` on the decoder's contact labels), then
+  encoded again for the evaluator (``generated_cleaned``);
 * cycle length: per content label, the cycle the model predicts from the
   label's captions vs the median primary-segment length of the real test
   clips, and the root speed (m/s) of generated vs real motion — a walk must
   not play at double speed;
-* filmstrip previews of a dozen prompts, training phrasings and unseen ones
+* filmstrip previews of a dozen prompts, training phrasings and unseen ones, cleaned up
   (``benchmarks/results/diffusion_previews/*.png``).
 
     .venv/bin/python benchmarks/diffusion_eval.py [--replications 5] [--guidance S]
@@ -56,6 +60,24 @@ PREVIEW_PROMPTS = [
     "a tired person jogs",
     "a soldier marches proudly",
 ]
+
+
+class CleanedGenerator:
+    """The generator's motion after the foot clean-up, as the product plays it (a :class:`Motion`
+    per prompt; the evaluation encodes it again)."""
+
+    def __init__(self, generator: PhaseGenerator, dataset: MotionDataset):
+        self.generator, self.dataset = generator, dataset
+
+    def generate_batch(self, prompts, lengths, seeds) -> list:
+        from core.cleanup import clean_up
+
+        layout, rule = self.dataset.layout, self.generator.autoencoder.contact_rule
+        out = []
+        for f in self.generator.generate_batch(prompts, lengths, seeds):
+            m = decode(f, self.dataset.skeleton, self.dataset.fps)
+            out.append(clean_up(m, f[:, layout.slices["contacts"]].astype(np.float64), rule=rule))
+        return out
 
 
 def root_speed(features: np.ndarray, dataset: MotionDataset) -> float:
@@ -124,6 +146,12 @@ def main() -> int:
     print(file=sys.stderr)
     rows.append(run.result)
     seconds = time.perf_counter() - t0
+    cleaned = Evaluation(evaluator, dataset, config, CleanedGenerator(gen, dataset),
+                         f"DiffusionPhase (s={gen.guidance:g}), cleaned up")
+    for done, total in cleaned.run():
+        print(f"\r{done}/{total}", end="", file=sys.stderr)
+    print(file=sys.stderr)
+    rows.append(cleaned.result)
     print(format_table(rows))
     print(format_by_content(rows))
 
@@ -141,8 +169,9 @@ def main() -> int:
             feats = gen(prompt, 120, args.seed + i)
             cycle = float(gen.predicted_cycle([prompt])[0])
             path = os.path.join(folder, f"{i:02d}_{'_'.join(prompt.split()[:6])}.png")
-            filmstrip(decode(feats, dataset.skeleton, dataset.fps), path, frames=8,
-                      title=f"{prompt!r} (cycle {cycle:.2f} s, seed {args.seed + i})")
+            motion = CleanedGenerator(gen, dataset).generate_batch([prompt], [120], [args.seed + i])[0]
+            filmstrip(motion, path, frames=8, title=f"{prompt!r} (cycle {cycle:.2f} s, seed {args.seed + i})",
+                      rule=gen.autoencoder.contact_rule)
             previews.append({"prompt": prompt, "file": os.path.relpath(path), "predicted_cycle_s": cycle,
                              "speed_mps": root_speed(feats, dataset)})
         print(f"previews: {folder}")
@@ -151,7 +180,7 @@ def main() -> int:
               "diffusion_training": gen.denoiser.meta.get("training", {}).get("seconds"),
               "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps, "band_limit": gen.band_limit,
               "split": args.split, "replications": args.replications, "generation_seconds": round(seconds, 1),
-              "real": rows[0], "generated": rows[1], "cycle_and_speed": cycles, "previews": previews}
+              "real": rows[0], "generated": rows[1], "generated_cleaned": rows[2], "cycle_and_speed": cycles, "previews": previews}
     write_results(report, args.out)
     return 0
 

@@ -110,7 +110,7 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
         p_pred, p_true = positions(pred), positions(target)
         fk = (((p_pred - p_true) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
         out["fk"] = fk
-        out["loss"] = feat + weights.fk_weight * fk
+        out["loss"] = out["loss"] + weights.fk_weight * fk
         if weights.velocity_weight > 0 and pred.shape[1] > 1:
             pair = m[:, 1:] * m[:, :-1]  # (B, T - 1, 1): both frames real
             dv = (p_pred[:, 1:] - p_pred[:, :-1]) - (p_true[:, 1:] - p_true[:, :-1])

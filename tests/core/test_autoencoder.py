@@ -429,3 +429,21 @@ def test_a_checkpoint_carries_its_contact_rule(tmp_path, tiny_dataset):
         update_config(str(tmp_path / "ae"), "autoencoder", {"contacts": bad})
         with pytest.raises(CheckpointError, match="usable autoencoder"):
             PhaseAutoencoder.load(str(tmp_path / "ae"))
+
+
+def test_the_loss_is_the_weighted_sum_of_every_term_switched_on(tiny_dataset):
+    """No term is dropped from the total (a later term once overwrote the trajectory's)."""
+    layout = tiny_dataset.layout
+    clip = tiny_dataset.clips("train")[0]
+    x = torch.from_numpy(np.array(clip.features[None], np.float32))
+    x[:, : x.shape[1] // 2, layout.slices["contacts"]] = 1.0  # planted for a while
+    pred = x + 0.01 * torch.randn(x.shape, generator=torch.Generator().manual_seed(0))
+    mask = torch.ones(1, x.shape[1], dtype=torch.bool)
+    model = PhaseAutoencoder(TINY, np.zeros(257), np.ones(257), tiny_dataset.skeleton)
+    w = dataclasses.replace(TRAIN_CONFIGS["tiny"], fk_weight=2.0, velocity_weight=3.0, trajectory_weight=5.0,
+                            foot_slide_weight=7.0, foot_height_weight=11.0)
+    parts = reconstruction_loss(model, pred, x, mask, layout, w)
+    want = (parts["features"] + 2.0 * parts["fk"] + 3.0 * parts["velocity"] + 5.0 * parts["trajectory"]
+            + 7.0 * parts["foot_slide"] + 11.0 * parts["foot_height"])
+    assert all(float(parts[k]) > 0 for k in ("fk", "velocity", "trajectory", "foot_slide", "foot_height"))
+    torch.testing.assert_close(parts["loss"], want)
