@@ -102,8 +102,10 @@ def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any
         CheckpointError: the folder or a file is missing, unreadable, holds another kind of
             model or format, or its weights are not the ones its config records.
     """
+    import hashlib
+
     from safetensors import SafetensorError
-    from safetensors.torch import load_file
+    from safetensors.torch import load as load_bytes
 
     folder = os.fspath(folder)
     if not os.path.isdir(folder):
@@ -117,14 +119,19 @@ def load_checkpoint(folder: str | os.PathLike, kind: str) -> tuple[dict[str, Any
     if meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{folder} has checkpoint format {meta.get('format_version')}; "
                               f"this version reads format {FORMAT_VERSION}")
-    have = weights_sha256(folder)
+    try:
+        with open(w_path, "rb") as fh:  # read once: hashed and parsed from the same bytes
+            data = fh.read()
+    except OSError as err:
+        raise CheckpointError(f"{w_path} cannot be read ({err})") from None
+    have = hashlib.sha256(data).hexdigest()
     want = meta.get("weights_sha256")
     if want is not None and want != have:
         raise CheckpointError(f"{w_path} is not the file its config.json was saved with (sha256 {have[:12]}…, "
                               f"recorded {str(want)[:12]}…): the weights are corrupt or were replaced; "
                               "restore the checkpoint (reinstall the add-on for the shipped models)")
     try:
-        tensors = load_file(w_path)
+        tensors = load_bytes(data)
     except (SafetensorError, OSError, ValueError) as err:
         raise CheckpointError(f"{w_path} cannot be read ({err}); the checkpoint is corrupt") from None
     meta["weights_sha256"] = have
