@@ -83,6 +83,8 @@ class FootStrip:
             joint's distance from its own moving average over about 0.1 s:
             a vibrating foot.
         contact_height, contact_speed: the contact rule's limits (m, m/s).
+        calibrated: the rule is the rig's contact calibration (``standing`` is each joint's
+            calibrated resting height) rather than the clip's own lowest heights.
     """
 
     joints: tuple[int, ...]
@@ -102,6 +104,7 @@ class FootStrip:
     shake: np.ndarray
     contact_height: float
     contact_speed: float
+    calibrated: bool = False
 
     @property
     def seconds(self) -> float:
@@ -230,7 +233,7 @@ def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int
     frames, values = _envelope(100 * h, max_points)
     return FootStrip(joints, tuple(names[j] for j in joints), tuple(joint_side(names[j]) for j in joints),
                      motion.fps, T, floor_y, rule, 100 * standing, frames / motion.fps, values, contacts,
-                     spans, lift, slide, shake, *limits)
+                     spans, lift, slide, shake, *limits, contact_rule is not None)
 
 
 def _joint_label(strip: FootStrip, c: int) -> str:
@@ -252,7 +255,11 @@ def _draw_feet(ax_h, ax_c, strip: FootStrip, marks=(), compact: bool = False) ->
     floor_line = ax_h.axhline(0.0, color="0.25", lw=1.0, zorder=0, label="floor")
     handles.append(floor_line)
     feet = [c for c in range(len(strip.joints)) if not _is_toe(strip.names[c])]
-    if feet and strip.standing[feet].max() > 0.5:
+    if strip.calibrated:  # every joint's resting height
+        for level in sorted({round(float(v), 1) for v in strip.standing}):
+            line = ax_h.axhline(level, color="0.45", lw=0.9, ls=":", zorder=0, label="resting height")
+        handles.append(line)
+    elif feet and strip.standing[feet].max() > 0.5:
         level = float(strip.standing[feet].max())
         handles.append(ax_h.axhline(level, color="0.45", lw=0.9, ls=":", zorder=0, label="lowest ankle"))
     top = max(float(strip.heights.max()) if strip.heights.size else 1.0, 5.0)
@@ -419,9 +426,10 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
 def _strip_notes(strip: FootStrip) -> str:
     frac = strip.contact_fraction()
     cm = 100 * strip.contact_height
+    where = (["  its resting height (calibrated", "  on real clips of this rig),"] if strip.calibrated else
+             ["  the floor (toe) or the lowest", "  ankle (foot),"])
     lines = [strip.floor_rule,
-             f"planted: < {cm:.0f} cm above the floor",
-             f"  (toe) or the lowest ankle (foot),",
+             f"planted: < {cm:.0f} cm above", *where,
              f"  and slower than {strip.contact_speed:g} m/s",
              "",
              "        planted  lift slide shake",
