@@ -121,6 +121,8 @@ def targets(report: dict) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", default=None)
+    ap.add_argument("--diffusion", default=None, help="diffusion checkpoint folder (default: the shipped one)")
+    ap.add_argument("--autoencoder", default=None, help="autoencoder checkpoint folder (default: the shipped one)")
     ap.add_argument("--seeds", type=int, default=2, help="generated motions per caption")
     ap.add_argument("--captions", type=int, default=6, help="test captions per content (distinct clips)")
     ap.add_argument("--seconds", type=float, default=8.0)
@@ -133,7 +135,7 @@ def main() -> int:
     args = ap.parse_args()
     t0 = time.perf_counter()
     ds = MotionDataset(args.dataset or default_dataset_dir())
-    gen = PhaseGenerator.shipped(band_limit=args.band_limit)
+    gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder, band_limit=args.band_limit)
     joints = ds.layout.contact_joints
     train = ds.clips("train", mirror=False)
     rule = gen.autoencoder.contact_rule
