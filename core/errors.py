@@ -70,3 +70,7 @@ class GeneratorError(DiffusionPhaseError):
 
 class SynthesisError(DiffusionPhaseError):
     """A motion request cannot be made: no segments, a bad length, frame rate or mode."""
+
+
+class RetargetError(DiffusionPhaseError):
+    """A skeleton cannot be mapped onto the canonical rig, or a bone map does not fit a skeleton."""
