@@ -1,0 +1,480 @@
+"""Retargeting: bone maps by name and by structure, and transfer that keeps world-space motion.
+
+The skeletons are scripted here from names, parents and rest positions (metres, Y up, facing +Z
+unless said): a human's proportions, in a T-pose or an A-pose (arms 45 degrees down), some with
+every bone's local axes turned at random (as a rig's bone rolls and joint orients do).  The motion
+is the synthetic walk of ``tests/synth.py`` on the canonical rig.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import synth
+from core.errors import RetargetError
+from core.motion import Motion
+from core.retarget import (CANONICAL_SLOTS, LIMBS, BoneMap, map_skeleton, parse_bone_name, retarget,
+                           to_canonical)
+from core.rotations import axis_angle_to_matrix
+from core.skeleton import Skeleton, forward_kinematics
+
+
+# --- scripted skeletons ----------------------------------------------------------------------
+
+def _arm(side, deg):
+    """Unit direction of an arm ``deg`` degrees below the horizontal on ``side`` (+1 left, the +X side)."""
+    a = np.radians(deg)
+    return np.array([side * np.cos(a), -np.sin(a), 0.0])
+
+
+def human(arm_deg=0.0):
+    """Key points of a 1.8 m human facing +Z: name -> position."""
+    p = {"pelvis": (0, 1.0, 0), "spine1": (0, 1.1, 0), "spine2": (0, 1.2, 0), "spine3": (0, 1.3, 0),
+         "neck": (0, 1.5, 0), "neck2": (0, 1.55, 0.01), "head": (0, 1.6, 0.01), "headtop": (0, 1.8, 0.02)}
+    for s, side in (("L", 1), ("R", -1)):
+        p[f"hip{s}"] = (side * 0.09, 0.95, 0.0)
+        p[f"knee{s}"] = (side * 0.09, 0.52, 0.01)
+        p[f"ankle{s}"] = (side * 0.09, 0.09, -0.02)
+        p[f"ball{s}"] = (side * 0.09, 0.02, 0.12)
+        p[f"toe{s}"] = (side * 0.09, 0.0, 0.2)
+        p[f"heel{s}"] = (side * 0.09, 0.0, -0.07)
+        p[f"clav{s}"] = (side * 0.03, 1.42, 0.02)
+        sh = np.array([side * 0.17, 1.43, 0.0])
+        d = _arm(side, arm_deg)
+        p[f"shoulder{s}"] = sh
+        p[f"elbow{s}"] = sh + 0.28 * d
+        p[f"wrist{s}"] = sh + 0.54 * d
+        p[f"knuckle{s}"] = sh + 0.63 * d
+        p[f"fingertip{s}"] = sh + 0.71 * d
+        p[f"thumb{s}"] = sh + 0.56 * d + np.array([0, 0, 0.03])
+    return {k: np.asarray(v, np.float64) for k, v in p.items()}
+
+
+def lerp(a, b, t):
+    return a + t * (b - a)
+
+
+def build(spec):
+    """``(names, parents, positions)`` from ``[(name, parent name or None, position)]``."""
+    names = [n for n, _, _ in spec]
+    parents = [-1 if p is None else names.index(p) for _, p, _ in spec]
+    return tuple(names), tuple(parents), np.array([pos for _, _, pos in spec], np.float64)
+
+
+def skeleton(names, parents, positions, roll_seed=None):
+    """A Skeleton of that rest pose, and its rest local rotations.
+
+    With ``roll_seed`` every joint's frame is turned at random (its offsets are then in turned
+    parent frames and the rest pose is ``rest_rotations``, not the identity), as bone rolls do.
+    """
+    J = len(names)
+    Q = np.broadcast_to(np.eye(3), (J, 3, 3)).copy()
+    if roll_seed is not None:
+        Q = axis_angle_to_matrix(np.random.default_rng(roll_seed).normal(scale=1.5, size=(J, 3)))
+    offsets = np.zeros((J, 3))
+    rest = np.zeros((J, 3, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            offsets[j], rest[j] = positions[j], Q[j]
+        else:
+            offsets[j], rest[j] = Q[p].T @ (positions[j] - positions[p]), Q[p].T @ Q[j]
+    return Skeleton(names, parents, offsets), (rest if roll_seed is not None else None)
+
+
+def _limb_spec(h, s, names, parents, extra=()):
+    """Arm and leg rows for one side: ``names`` maps key point -> bone name."""
+    rows = []
+    for key, bone in names.items():
+        rows.append((bone, parents[key], h[f"{key}{s}"]))
+    return rows + list(extra)
+
+
+def mixamo(prefix="mixamorig:", arm_deg=45.0):
+    h = human(arm_deg)
+    n = lambda x: prefix + x  # noqa: E731
+    spec = [(n("Hips"), None, h["pelvis"]), (n("Spine"), n("Hips"), h["spine1"]),
+            (n("Spine1"), n("Spine"), h["spine2"]), (n("Spine2"), n("Spine1"), h["spine3"]),
+            (n("Neck"), n("Spine2"), h["neck"]), (n("Head"), n("Neck"), h["head"]),
+            (n("HeadTop_End"), n("Head"), h["headtop"])]
+    for s, word in (("L", "Left"), ("R", "Right")):
+        spec += [(n(f"{word}Shoulder"), n("Spine2"), h[f"clav{s}"]),
+                 (n(f"{word}Arm"), n(f"{word}Shoulder"), h[f"shoulder{s}"]),
+                 (n(f"{word}ForeArm"), n(f"{word}Arm"), h[f"elbow{s}"]),
+                 (n(f"{word}Hand"), n(f"{word}ForeArm"), h[f"wrist{s}"]),
+                 (n(f"{word}HandMiddle1"), n(f"{word}Hand"), h[f"knuckle{s}"]),
+                 (n(f"{word}HandMiddle2"), n(f"{word}HandMiddle1"), h[f"fingertip{s}"]),
+                 (n(f"{word}HandThumb1"), n(f"{word}Hand"), h[f"thumb{s}"]),
+                 (n(f"{word}UpLeg"), n("Hips"), h[f"hip{s}"]),
+                 (n(f"{word}Leg"), n(f"{word}UpLeg"), h[f"knee{s}"]),
+                 (n(f"{word}Foot"), n(f"{word}Leg"), h[f"ankle{s}"]),
+                 (n(f"{word}ToeBase"), n(f"{word}Foot"), h[f"ball{s}"]),
+                 (n(f"{word}Toe_End"), n(f"{word}ToeBase"), h[f"toe{s}"])]
+    return build(spec)
+
+
+MIXAMO_MAP = {"Hips": "Hips", "Spine": "Spine", "Chest": "Spine2", "Neck": "Neck", "Head": "Head",
+              **{f"{slot}_{s}": f"{w}{bone}" for s, w in (("L", "Left"), ("R", "Right")) for slot, bone in
+                 (("Shoulder", "Shoulder"), ("UpperArm", "Arm"), ("LowerArm", "ForeArm"), ("Hand", "Hand"),
+                  ("UpperLeg", "UpLeg"), ("LowerLeg", "Leg"), ("Foot", "Foot"), ("Toes", "ToeBase"))}}
+
+
+def rigify(generated=False, arm_deg=45.0):
+    """The Rigify human meta-rig, or (``generated``) a generated rig: DEF- bones with .001 twist
+    splits, among control, ORG- and MCH- bones whose names would map too."""
+    h = human(arm_deg)
+    d = "DEF-" if generated else ""
+    spine = [f"{d}spine"] + [f"{d}spine.00{i}" for i in range(1, 7)]
+    pts = ["pelvis", "spine1", "spine2", "spine3", "neck", "neck2", "head"]
+    spec = [("root", None, np.zeros(3))] if generated else []
+    spec += [(spine[0], "root" if generated else None, h["pelvis"])]
+    spec += [(spine[i], spine[i - 1], h[pts[i]]) for i in range(1, 7)]
+    spec += [(f"{d}face", spine[6], h["headtop"] - [0, 0.1, -0.05])]
+    for s, side in (("L", ".L"), ("R", ".R")):
+        b = lambda x: f"{d}{x}{side}"  # noqa: E731
+        spec += [(b("pelvis"), spine[0], h["pelvis"] + [0.05 if s == "L" else -0.05, 0, 0.05]),
+                 (b("thigh"), spine[0], h[f"hip{s}"])]
+        if generated:
+            spec += [(b("thigh") + ".001", b("thigh"), lerp(h[f"hip{s}"], h[f"knee{s}"], 0.5)),
+                     (b("shin"), b("thigh") + ".001", h[f"knee{s}"]),
+                     (b("shin") + ".001", b("shin"), lerp(h[f"knee{s}"], h[f"ankle{s}"], 0.5)),
+                     (b("foot"), b("shin") + ".001", h[f"ankle{s}"])]
+        else:
+            spec += [(b("shin"), b("thigh"), h[f"knee{s}"]), (b("foot"), b("shin"), h[f"ankle{s}"]),
+                     (b("heel.02"), b("foot"), h[f"heel{s}"])]
+        spec += [(b("toe"), b("foot"), h[f"ball{s}"]),
+                 (b("breast"), spine[3], h["spine3"] + [0.1 if s == "L" else -0.1, 0.02, 0.1]),
+                 (b("shoulder"), spine[3], h[f"clav{s}"]), (b("upper_arm"), b("shoulder"), h[f"shoulder{s}"])]
+        if generated:
+            spec += [(b("upper_arm") + ".001", b("upper_arm"), lerp(h[f"shoulder{s}"], h[f"elbow{s}"], 0.5)),
+                     (b("forearm"), b("upper_arm") + ".001", h[f"elbow{s}"]),
+                     (b("forearm") + ".001", b("forearm"), lerp(h[f"elbow{s}"], h[f"wrist{s}"], 0.5)),
+                     (b("hand"), b("forearm") + ".001", h[f"wrist{s}"])]
+        else:
+            spec += [(b("forearm"), b("upper_arm"), h[f"elbow{s}"]), (b("hand"), b("forearm"), h[f"wrist{s}"])]
+        spec += [(f"{d}palm.01{side}", b("hand"), lerp(h[f"wrist{s}"], h[f"knuckle{s}"], 0.3)),
+                 (f"{d}f_middle.01{side}", f"{d}palm.01{side}", h[f"knuckle{s}"]),
+                 (f"{d}thumb.01{side}", b("hand"), h[f"thumb{s}"])]
+    if generated:  # the rig's controls and helpers: named like bones, but not the skeleton
+        spec += [("torso", "root", h["pelvis"] + [0, 0, -0.3]), ("hips", "torso", h["pelvis"] + [0, 0, -0.2]),
+                 ("chest", "torso", h["spine3"] + [0, 0, -0.2]), ("head", "torso", h["head"] + [0, 0, -0.2]),
+                 ("ORG-thigh.L", "hips", h["hipL"] + [0, 0, -0.2]), ("MCH-thigh_ik.L", "hips", h["hipL"]),
+                 ("thigh_fk.L", "hips", h["hipL"] + [0, 0, -0.25]), ("foot_ik.L", "root", h["ankleL"] + [0, 0, -0.2])]
+    return build(spec)
+
+
+RIGIFY_MAP = {"Hips": "spine", "Spine": "spine.001", "Chest": "spine.003", "Neck": "spine.004", "Head": "spine.006",
+              **{f"{slot}_{s}": f"{bone}.{s}" for s in "LR" for slot, bone in
+                 (("Shoulder", "shoulder"), ("UpperArm", "upper_arm"), ("LowerArm", "forearm"), ("Hand", "hand"),
+                  ("UpperLeg", "thigh"), ("LowerLeg", "shin"), ("Foot", "foot"), ("Toes", "toe"))}}
+
+
+def unreal(arm_deg=45.0):
+    """The Unreal mannequin (UE5): a root at the floor, five spine bones, two neck bones, twist
+    bones beside the limbs, IK bones; turned to face -Z."""
+    h = human(arm_deg)
+    sp = [lerp(h["pelvis"], h["spine3"], t) for t in np.linspace(0.15, 1.0, 5)]
+    spec = [("root", None, np.zeros(3)), ("pelvis", "root", h["pelvis"]), ("spine_01", "pelvis", sp[0])]
+    spec += [(f"spine_0{i + 1}", f"spine_0{i}", sp[i]) for i in range(1, 5)]
+    spec += [("neck_01", "spine_05", h["neck"]), ("neck_02", "neck_01", h["neck2"]), ("head", "neck_02", h["head"]),
+             ("ik_foot_root", "root", np.zeros(3))]
+    for s in "LR":
+        b = lambda x: f"{x}_{s.lower()}"  # noqa: E731
+        spec += [(b("clavicle"), "spine_05", h[f"clav{s}"]), (b("upperarm"), b("clavicle"), h[f"shoulder{s}"]),
+                 (b("upperarm_twist_01"), b("upperarm"), lerp(h[f"shoulder{s}"], h[f"elbow{s}"], 0.5)),
+                 (b("lowerarm"), b("upperarm"), h[f"elbow{s}"]),
+                 (b("lowerarm_twist_01"), b("lowerarm"), lerp(h[f"elbow{s}"], h[f"wrist{s}"], 0.7)),
+                 (b("hand"), b("lowerarm"), h[f"wrist{s}"]), (b("middle_01"), b("hand"), h[f"knuckle{s}"]),
+                 (b("thigh"), "pelvis", h[f"hip{s}"]),
+                 (b("thigh_twist_01"), b("thigh"), lerp(h[f"hip{s}"], h[f"knee{s}"], 0.5)),
+                 (b("calf"), b("thigh"), h[f"knee{s}"]), (b("foot"), b("calf"), h[f"ankle{s}"]),
+                 (b("ball"), b("foot"), h[f"ball{s}"]), (b("ik_foot"), "ik_foot_root", h[f"ankle{s}"])]
+    names, parents, pos = build(spec)
+    return names, parents, pos * np.array([-1.0, 1.0, -1.0])  # half a turn about +Y: facing -Z
+
+
+UNREAL_MAP = {"Hips": "pelvis", "Spine": "spine_01", "Chest": "spine_05", "Neck": "neck_01", "Head": "head",
+              **{f"{slot}_{s}": f"{bone}_{s.lower()}" for s in "LR" for slot, bone in
+                 (("Shoulder", "clavicle"), ("UpperArm", "upperarm"), ("LowerArm", "lowerarm"), ("Hand", "hand"),
+                  ("UpperLeg", "thigh"), ("LowerLeg", "calf"), ("Foot", "foot"), ("Toes", "ball"))}}
+
+
+def cmu():
+    names, parents, offsets = zip(*synth.CMU_HIERARCHY)
+    return tuple(names), tuple(parents), np.array(offsets)
+
+
+CMU_MAP = {"Hips": "Hips", "Spine": "LowerBack", "Chest": "Spine1", "Neck": "Neck", "Head": "Head",
+           **{f"{slot}_{s}": f"{w}{bone}" for s, w in (("L", "Left"), ("R", "Right")) for slot, bone in
+              (("Shoulder", "Shoulder"), ("UpperArm", "Arm"), ("LowerArm", "ForeArm"), ("Hand", "Hand"),
+               ("UpperLeg", "UpLeg"), ("LowerLeg", "Leg"), ("Foot", "Foot"), ("Toes", "ToeBase"))}}
+
+
+def vroid(arm_deg=30.0):
+    h = human(arm_deg)
+    b = lambda s, x: f"J_Bip_{s}_{x}"  # noqa: E731
+    spec = [(b("C", "Hips"), None, h["pelvis"]), (b("C", "Spine"), b("C", "Hips"), h["spine1"]),
+            (b("C", "Chest"), b("C", "Spine"), h["spine2"]), (b("C", "UpperChest"), b("C", "Chest"), h["spine3"]),
+            (b("C", "Neck"), b("C", "UpperChest"), h["neck"]), (b("C", "Head"), b("C", "Neck"), h["head"]),
+            ("J_Adj_L_FaceEye", b("C", "Head"), h["head"] + [0.03, 0.05, 0.08])]
+    for s in "LR":
+        spec += [(b(s, "Shoulder"), b("C", "UpperChest"), h[f"clav{s}"]), (b(s, "UpperArm"), b(s, "Shoulder"), h[f"shoulder{s}"]),
+                 (b(s, "LowerArm"), b(s, "UpperArm"), h[f"elbow{s}"]), (b(s, "Hand"), b(s, "LowerArm"), h[f"wrist{s}"]),
+                 (b(s, "Middle1"), b(s, "Hand"), h[f"knuckle{s}"]),
+                 (b(s, "UpperLeg"), b("C", "Hips"), h[f"hip{s}"]), (b(s, "LowerLeg"), b(s, "UpperLeg"), h[f"knee{s}"]),
+                 (b(s, "Foot"), b(s, "LowerLeg"), h[f"ankle{s}"]), (b(s, "ToeBase"), b(s, "Foot"), h[f"ball{s}"])]
+    return build(spec)
+
+
+VROID_MAP = {"Hips": "J_Bip_C_Hips", "Spine": "J_Bip_C_Spine", "Chest": "J_Bip_C_UpperChest", "Neck": "J_Bip_C_Neck",
+             "Head": "J_Bip_C_Head",
+             **{f"{slot}_{s}": f"J_Bip_{s}_{bone}" for s in "LR" for slot, bone in
+                (("Shoulder", "Shoulder"), ("UpperArm", "UpperArm"), ("LowerArm", "LowerArm"), ("Hand", "Hand"),
+                 ("UpperLeg", "UpperLeg"), ("LowerLeg", "LowerLeg"), ("Foot", "Foot"), ("Toes", "ToeBase"))}}
+
+
+def vrm_humanoid(arm_deg=30.0):
+    names, parents, pos = vroid(arm_deg)
+    rename = {v: k for k, v in VROID_MAP.items()}
+    vrm = {"Hips": "hips", "Spine": "spine", "Chest": "upperChest", "Neck": "neck", "Head": "head"}
+    out = []
+    for n in names:
+        slot = rename.get(n)
+        if slot is None:
+            out.append({"J_Bip_C_Chest": "chest"}.get(n, n))
+        elif slot in vrm:
+            out.append(vrm[slot])
+        else:
+            part, s = slot.split("_")
+            out.append(("left" if s == "L" else "right") + {"Toes": "Toes"}.get(part, part))
+    return tuple(out), parents, pos
+
+
+def canonical_rest(arm_deg=0.0):
+    """The canonical rig's names and hierarchy (the shipped rig's, from a Bandai-like BVH), arms
+    ``arm_deg`` below the horizontal."""
+    rig = walk().skeleton
+    pos = rig.rest_positions()
+    idx = {n: i for i, n in enumerate(rig.names)}
+    for s, side in (("L", 1), ("R", -1)):
+        sh = pos[idx[f"UpperArm_{s}"]]
+        for part in ("LowerArm", "Hand"):
+            dist = np.linalg.norm(pos[idx[f"{part}_{s}"]] - sh)
+            pos[idx[f"{part}_{s}"]] = sh + dist * _arm(side, arm_deg)
+    return rig.names, rig.parents, pos
+
+
+def minimal():
+    """One spine bone (the arms hang from it), no neck, no toes, no clavicles."""
+    h = human(20.0)
+    spec = [("pelvis", None, h["pelvis"]), ("torso", "pelvis", h["spine2"]), ("skull", "torso", h["neck"])]
+    for s, w in (("L", "left"), ("R", "right")):
+        spec += [(f"{w}_arm", "torso", h[f"shoulder{s}"]), (f"{w}_forearm", f"{w}_arm", h[f"elbow{s}"]),
+                 (f"{w}_hand", f"{w}_forearm", h[f"wrist{s}"]), (f"{w}_thigh", "pelvis", h[f"hip{s}"]),
+                 (f"{w}_shin", f"{w}_thigh", h[f"knee{s}"]), (f"{w}_foot", f"{w}_shin", h[f"ankle{s}"])]
+    return build(spec)
+
+
+def nameless(names, parents, pos):
+    return tuple(f"b{i}" for i in range(len(names))), parents, pos
+
+
+_WALK = {}
+
+
+def _rot(axis, angle):
+    return axis_angle_to_matrix(np.asarray(axis, np.float64) * np.asarray(angle)[..., None])
+
+
+def walk(frames=60):
+    """The synthetic walk (tests/synth.py) on the canonical rig, 30 fps, turning 20 degrees, with the
+    torso, head, hands and toes moving too (the walk keeps them still), so every slot turns."""
+    if frames not in _WALK:
+        m = Motion.from_bvh(synth.bandai_like_bvh(frames=frames))
+        w = 2 * np.pi * np.arange(frames) / m.fps
+        rot = m.rotations.copy()
+        i = {n: k for k, n in enumerate(m.skeleton.names)}
+        X, Y, Z = np.eye(3)
+        extra = {"Spine": _rot(X, 0.15 * np.sin(w)) @ _rot(Z, 0.1 * np.cos(w)),
+                 "Chest": _rot(Z, 0.2 * np.sin(w)) @ _rot(Y, 0.3 * np.sin(w)),
+                 "Neck": _rot(X, 0.2 * np.sin(2 * w)), "Head": _rot(Y, 0.4 * np.sin(w)) @ _rot(X, 0.2),
+                 "Shoulder_L": _rot(Z, 0.1 * np.sin(w)), "Shoulder_R": _rot(Z, -0.1 * np.cos(w)),
+                 "Hand_L": _rot(X, 0.4 * np.sin(w)), "Hand_R": _rot(Z, 0.4 * np.cos(w)),
+                 "Toes_L": _rot(X, 0.3 * np.sin(w)), "Toes_R": _rot(X, -0.3 * np.sin(w))}
+        for name, R in extra.items():
+            rot[:, i[name]] = rot[:, i[name]] @ R
+        _WALK[frames] = Motion(m.skeleton, rot, m.root_positions, m.fps)
+    return _WALK[frames]
+
+
+# --- measuring -------------------------------------------------------------------------------
+
+def bone_pairs(bone_map):
+    """``(slot a, slot b)`` for each mapped bone: consecutive filled slots down each chain, and the
+    hips' and the chest's left-right lines."""
+    pairs = []
+    for chain in [("Hips", "Spine", "Chest", "Neck", "Head")] + [c for c in LIMBS.values()]:
+        filled = [s for s in chain if bone_map[s] is not None]
+        pairs += list(zip(filled[:-1], filled[1:]))
+    arm = "Shoulder" if bone_map["Shoulder_L"] is not None else "UpperArm"
+    pairs += [("UpperLeg_R", "UpperLeg_L"), (f"{arm}_R", f"{arm}_L")]
+    return pairs
+
+
+def direction_errors(target_motion, bone_map, canonical_motion, pairs):
+    """Per pair, the largest angle (degrees) over frames between the target's and the canonical's
+    world bone directions."""
+    Pt = target_motion.positions()
+    Pc = canonical_motion.positions()
+    ti = {n: i for i, n in enumerate(target_motion.skeleton.names)}
+    ci = {n: i for i, n in enumerate(canonical_motion.skeleton.names)}
+    out = {}
+    for a, b in pairs:
+        vt = Pt[:, ti[bone_map[b]]] - Pt[:, ti[bone_map[a]]]
+        vc = Pc[:, ci[b]] - Pc[:, ci[a]]
+        cos = np.sum(vt * vc, -1) / np.linalg.norm(vt, axis=-1) / np.linalg.norm(vc, axis=-1)
+        out[(a, b)] = float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+    return out
+
+
+def heading_errors(target_motion, bone_map, canonical_motion):
+    """Largest angle (degrees) over frames between the feet's headings (ankle to toe, seen from above)."""
+    out = {}
+    for s in "LR":
+        flat = {}
+        for label, motion, names in (("t", target_motion, bone_map), ("c", canonical_motion, None)):
+            i = {n: k for k, n in enumerate(motion.skeleton.names)}
+            name = (lambda x: bone_map[x]) if names else (lambda x: x)  # noqa: E731
+            P = motion.positions()
+            v = P[:, i[name(f"Toes_{s}")]] - P[:, i[name(f"Foot_{s}")]]
+            flat[label] = v[:, [0, 2]] / np.linalg.norm(v[:, [0, 2]], axis=-1, keepdims=True)
+        cos = np.sum(flat["t"] * flat["c"], -1)
+        out[s] = float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+    return out
+
+
+def rotation_drift(target_motion, bone_map, canonical_motion, rest_rotations):
+    """Per mapped slot, how far (degrees) the turn between the canonical bone's and the target
+    bone's world rotations (relative to their rests) wanders over the clip: 0 when the target bone
+    turns exactly with the canonical one, twist about the bone included."""
+    sk = target_motion.skeleton
+    rest = rest_rotations if rest_rotations is not None else np.broadcast_to(np.eye(3), (sk.num_joints, 3, 3))
+    W = forward_kinematics(sk, rest, sk.offsets[0])[1]
+    Gt = target_motion.global_rotations()
+    Gc = canonical_motion.global_rotations()
+    ci = {n: i for i, n in enumerate(canonical_motion.skeleton.names)}
+    out = {}
+    for slot, bone in bone_map.filled.items():
+        j = sk.names.index(bone)
+        off = np.swapaxes(Gc[:, ci[slot]], -1, -2) @ Gt[:, j] @ W[j].T  # (T, 3, 3): constant if rigid
+        rel = np.swapaxes(off[:1], -1, -2) @ off
+        out[slot] = float(np.degrees(np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1))).max())
+    return out
+
+
+# (name, (names, parents, rest), rest given as offsets, roll seed, expected map or None)
+NAMED = {
+    "rigify meta-rig": (rigify, {}, RIGIFY_MAP),
+    "rigify generated": (lambda: rigify(generated=True), {}, {k: "DEF-" + v for k, v in RIGIFY_MAP.items()}),
+    "mixamo": (mixamo, {}, {k: "mixamorig:" + v for k, v in MIXAMO_MAP.items()}),
+    "mixamo unprefixed": (lambda: mixamo(prefix=""), {}, MIXAMO_MAP),
+    "mixamo other prefix": (lambda: mixamo(prefix="Character1:"), {}, {k: "Character1:" + v for k, v in MIXAMO_MAP.items()}),
+    "unreal": (unreal, {}, UNREAL_MAP),
+    "cmu bvh": (cmu, {"rest_is": "offsets"}, CMU_MAP),
+    "vroid": (vroid, {}, VROID_MAP),
+    "vrm humanoid": (vrm_humanoid, {}, None),
+    "bandai / canonical": (canonical_rest, {}, {s: s for s in CANONICAL_SLOTS}),
+}
+
+
+# --- 1. bone maps ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("family", sorted(NAMED))
+def test_rig_families_map_by_name(family):
+    make, kw, expected = NAMED[family]
+    names, parents, rest = make()
+    bone_map = map_skeleton(names, parents, rest, **kw)
+    if expected is None:  # VRM humanoid bone names: hips, spine, upperChest, leftUpperLeg ...
+        expected = {"Hips": "hips", "Spine": "spine", "Chest": "upperChest", "Neck": "neck", "Head": "head",
+                    **{f"{p}_{s}": ("left" if s == "L" else "right") + p
+                       for p in ("Shoulder", "UpperArm", "LowerArm", "Hand", "UpperLeg", "LowerLeg", "Foot", "Toes")
+                       for s in "LR"}}
+    assert bone_map.bones == expected
+    assert bone_map.unfilled == ()
+    assert bone_map.family != "structure"
+
+
+def test_bone_names_are_parsed_into_side_key_and_number():
+    assert parse_bone_name("mixamorig:LeftUpLeg") == (1, "upleg", None)
+    assert parse_bone_name("DEF-upper_arm.L.001") == (1, "upperarm", 1)
+    assert parse_bone_name("J_Bip_R_LowerArm") == (-1, "lowerarm", None)
+    assert parse_bone_name("upperarm_twist_01_r") == (-1, "upperarmtwist", 1)
+    assert parse_bone_name("spine_03") == (0, "spine", 3)
+    assert parse_bone_name("LHipJoint") == (1, "hipjoint", None)
+    assert parse_bone_name("Bip01 L Thigh") == (1, "thigh", None)
+    assert parse_bone_name("MCH-thigh_ik.L") is None
+
+
+def test_a_nameless_skeleton_maps_by_structure():
+    """Bones b0..bN: the same map as the names give, for a Mixamo-like A-pose rig with fingers and a
+    head-top end, an Unreal-like rig facing -Z with twist bones beside the limbs, and the canonical rig."""
+    for make in (mixamo, unreal, lambda: canonical_rest(45.0)):
+        names, parents, rest = make()
+        by_name = map_skeleton(names, parents, rest)
+        blind = map_skeleton(*nameless(names, parents, rest))
+        assert blind.family == "structure"
+        index = {n: i for i, n in enumerate(names)}
+        assert blind.bones == {s: (None if n is None else f"b{index[n]}") for s, n in by_name.bones.items()}
+
+
+def test_left_and_right_come_from_the_rest_pose_facing():
+    """The same nameless rig turned to face -Z: its +X side is now its right."""
+    names, parents, rest = nameless(*mixamo())
+    front = map_skeleton(names, parents, rest)
+    back = map_skeleton(names, parents, rest * np.array([-1.0, 1.0, -1.0]))
+    assert back.bones == front.bones  # the same bones, though the left arm now lies on -X
+    assert rest[names.index(front["Hand_L"]), 0] > 0
+
+
+def test_fewer_spine_bones_no_neck_no_toes_still_maps():
+    bone_map = map_skeleton(*minimal())
+    assert bone_map["Chest"] == "torso" and bone_map["Head"] == "skull" and bone_map["Hips"] == "pelvis"
+    assert set(bone_map.unfilled) == {"Spine", "Neck", "Shoulder_L", "Shoulder_R", "Toes_L", "Toes_R"}
+    # Nameless, by structure, too.
+    blind = map_skeleton(*nameless(*minimal()))
+    assert set(blind.unfilled) == set(bone_map.unfilled)
+
+
+def test_a_skeleton_that_is_not_humanoid_raises_a_short_error():
+    chain = (("a", "b", "c"), (-1, 0, 1), np.array([[0, 1.0, 0], [0, 0.5, 0], [0, 0, 0]]))
+    with pytest.raises(RetargetError, match="UpperLeg_L, UpperLeg_R") as err:
+        map_skeleton(*chain)
+    assert len(str(err.value)) < 300 and "'a'" not in str(err.value)
+    # A quadruped: four legs down from a level spine, a neck and head forward, a tail.
+    spec = [("q0", None, (0, 1.0, -0.5)), ("q1", "q0", (0, 1.0, 0.0)), ("q2", "q1", (0, 1.0, 0.5)),
+            ("q3", "q2", (0, 1.3, 0.8)), ("q4", "q3", (0, 1.4, 1.0)), ("tail", "q0", (0, 0.9, -0.9))]
+    for z, parent, tag in ((-0.5, "q0", "h"), (0.5, "q2", "f")):
+        for x, side in ((0.15, "l"), (-0.15, "r")):
+            spec += [(f"{tag}{side}1", parent, (x, 0.9, z)), (f"{tag}{side}2", f"{tag}{side}1", (x, 0.5, z + 0.05)),
+                     (f"{tag}{side}3", f"{tag}{side}2", (x, 0.1, z)), (f"{tag}{side}4", f"{tag}{side}3", (x, 0.0, z + 0.1))]
+    with pytest.raises(RetargetError, match="UpperArm_L, UpperArm_R") as err:
+        map_skeleton(*build(spec))
+    assert len(str(err.value)) < 300
+
+
+def test_a_bone_map_saves_and_loads_as_a_plain_dict(tmp_path):
+    bone_map = map_skeleton(*minimal())
+    d = bone_map.to_dict()
+    assert json.loads(json.dumps(d)) == d and d["unfilled"] == list(bone_map.unfilled)
+    bone_map.save(tmp_path / "map.json")
+    again = BoneMap.load(tmp_path / "map.json")
+    assert again.bones == bone_map.bones and again.family == bone_map.family
+    edited = again.with_bone("Head", None)
+    assert edited["Head"] is None and "Head" in edited.unfilled and edited.family == "custom"
+    with pytest.raises(RetargetError, match="no slot Tail"):
+        BoneMap.from_dict({"bones": {"Tail": "tail"}})
+    with pytest.raises(RetargetError, match="two slots"):
+        BoneMap({"Hips": "pelvis", "Spine": "pelvis"})
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(RetargetError, match="bad.json: the bone map is not JSON"):
+        BoneMap.load(tmp_path / "bad.json")
