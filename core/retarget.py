@@ -1058,7 +1058,6 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
     local = Gp.copy()
     par = [max(p, 0) for p in canonical.parents]
     local[:, 1:] = np.swapaxes(Gp[:, par][:, 1:], -1, -2) @ Gp[:, 1:]
-    hips = Pt[:, plan.hips]  # the proportioned rig's hips are the target's
-    mid = hips + (Gp[:, ck["Hips"]] @ _hip_mid(plan.proxy, ck)[:, None])[..., 0]
+    mid = 0.5 * (Pt[:, plan.slot_of["UpperLeg_L"]] + Pt[:, plan.slot_of["UpperLeg_R"]])  # (T, 3) its hip joints
     root = mid / plan.ratio - (Gp[:, ck["Hips"]] @ _hip_mid(canonical, ck)[:, None])[..., 0]
     return Motion(canonical, local, root, motion.fps)

@@ -321,9 +321,9 @@ def bone_pairs(bone_map):
     return pairs
 
 
-def direction_errors(target_motion, bone_map, canonical_motion, pairs):
-    """Per pair, the largest angle (degrees) over frames between the target's and the canonical's
-    world bone directions."""
+def direction_angles(target_motion, bone_map, canonical_motion, pairs):
+    """Per pair, the angles ``(T,)`` (degrees) between the target's and the canonical's world bone
+    directions; pairs whose bone has no length in the target (CMU's LowerBack, Neck) are left out."""
     Pt = target_motion.positions()
     Pc = canonical_motion.positions()
     ti = {n: i for i, n in enumerate(target_motion.skeleton.names)}
@@ -332,25 +332,18 @@ def direction_errors(target_motion, bone_map, canonical_motion, pairs):
     for a, b in pairs:
         vt = Pt[:, ti[bone_map[b]]] - Pt[:, ti[bone_map[a]]]
         vc = Pc[:, ci[b]] - Pc[:, ci[a]]
-        cos = np.sum(vt * vc, -1) / np.linalg.norm(vt, axis=-1) / np.linalg.norm(vc, axis=-1)
-        out[(a, b)] = float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+        nt = np.linalg.norm(vt, axis=-1)
+        if nt.max() < 1e-9:
+            continue
+        cos = np.sum(vt * vc, -1) / nt / np.linalg.norm(vc, axis=-1)
+        out[(a, b)] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
     return out
 
 
-def heading_errors(target_motion, bone_map, canonical_motion):
-    """Largest angle (degrees) over frames between the feet's headings (ankle to toe, seen from above)."""
-    out = {}
-    for s in "LR":
-        flat = {}
-        for label, motion, names in (("t", target_motion, bone_map), ("c", canonical_motion, None)):
-            i = {n: k for k, n in enumerate(motion.skeleton.names)}
-            name = (lambda x: bone_map[x]) if names else (lambda x: x)  # noqa: E731
-            P = motion.positions()
-            v = P[:, i[name(f"Toes_{s}")]] - P[:, i[name(f"Foot_{s}")]]
-            flat[label] = v[:, [0, 2]] / np.linalg.norm(v[:, [0, 2]], axis=-1, keepdims=True)
-        cos = np.sum(flat["t"] * flat["c"], -1)
-        out[s] = float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
-    return out
+def direction_errors(target_motion, bone_map, canonical_motion, pairs):
+    """Per pair, the largest angle (degrees) over frames between the target's and the canonical's
+    world bone directions."""
+    return {k: float(v.max()) for k, v in direction_angles(target_motion, bone_map, canonical_motion, pairs).items()}
 
 
 def rotation_drift(target_motion, bone_map, canonical_motion, rest_rotations):
@@ -478,3 +471,262 @@ def test_a_bone_map_saves_and_loads_as_a_plain_dict(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(RetargetError, match="bad.json: the bone map is not JSON"):
         BoneMap.load(tmp_path / "bad.json")
+
+
+# --- 2. transfer -------------------------------------------------------------------------------
+
+# (maker, rest as offsets, roll seed): A-pose and T-pose rigs, some with every bone's axes turned
+TARGETS = {
+    "rigify generated, A-pose, rolled": (lambda: rigify(generated=True), {}, 1),
+    "mixamo, A-pose, rolled": (mixamo, {}, 2),
+    "unreal, facing -Z, root bone": (unreal, {}, None),
+    "cmu, T-pose, its own unit": (cmu, {"rest_is": "offsets"}, None),
+    "vroid, 30 degrees, rolled": (vroid, {}, 3),
+    "nameless, A-pose, rolled": (lambda: nameless(*mixamo()), {}, 4),
+}
+
+
+def target(key):
+    make, kw, seed = TARGETS[key]
+    names, parents, rest = make()
+    if kw.get("rest_is") == "offsets":
+        rest = Skeleton(names, parents, rest).rest_positions()
+    sk, rest_rotations = skeleton(names, parents, rest, seed)
+    return sk, rest_rotations, map_skeleton(names, parents, rest)
+
+
+def _no_feet(pairs):
+    return [p for p in pairs if not p[0].startswith("Foot")]
+
+
+@pytest.mark.parametrize("key", sorted(TARGETS))
+def test_retargeted_bones_point_where_the_canonical_bones_point(key):
+    """Every mapped bone's world direction within 2 degrees of the canonical one's on every frame
+    (it is exact up to rounding: the bound only leaves room for it), the feet's headings too, and
+    every mapped bone turning rigidly with its canonical bone, twist included."""
+    sk, rest, bone_map = target(key)
+    m = walk()
+    out = retarget(m, sk, bone_map, rest_rotations=rest)
+    assert out.skeleton is sk and out.rotations.shape == (m.num_frames, sk.num_joints, 3, 3)
+    errors = direction_errors(out, bone_map, m, _no_feet(bone_pairs(bone_map)))
+    assert max(errors.values()) < 2.0, errors
+    # The feet keep their rest pitch against the floor (module docstring): the angle to the
+    # canonical foot is the rigs' rest difference (2 to 11 degrees here), the same on every frame.
+    feet = direction_angles(out, bone_map, m, [("Foot_L", "Toes_L"), ("Foot_R", "Toes_R")])
+    assert all(np.ptp(a) < 0.01 and a.max() < 12.0 for a in feet.values()), feet
+    assert max(rotation_drift(out, bone_map, m, rest).values()) < 0.01
+    # The measure can fail: against the walk played backwards the same bones are far off.
+    backwards = Motion(m.skeleton, m.rotations[::-1], m.root_positions[::-1], m.fps)
+    assert max(direction_errors(out, bone_map, backwards, _no_feet(bone_pairs(bone_map))).values()) > 30.0
+
+
+def test_our_names_in_another_rest_pose_are_not_baked_45_degrees_off():
+    """The 45-degree bug: a rig with the canonical names and hierarchy but its arms 45 degrees
+    down at rest.  Copying the local rotations (Motion.retargeted) bakes the arms 45 degrees off;
+    retarget() matches them."""
+    names, parents, rest = canonical_rest(arm_deg=45.0)
+    sk, _ = skeleton(names, parents, rest)
+    m = walk()
+    bone_map = map_skeleton(names, parents, rest)
+    arms = [("UpperArm_L", "LowerArm_L"), ("LowerArm_L", "Hand_L"), ("UpperArm_R", "LowerArm_R"), ("LowerArm_R", "Hand_R")]
+    copied = direction_errors(m.retargeted(sk), bone_map, m, arms)
+    assert min(copied.values()) > 44.0
+    errors = direction_errors(retarget(m, sk, bone_map), bone_map, m, _no_feet(bone_pairs(bone_map)))
+    assert max(errors.values()) < 2.0, errors
+
+
+@pytest.mark.parametrize("key", ["mixamo, A-pose, rolled", "unreal, facing -Z, root bone", "rigify generated, A-pose, rolled"])
+def test_canonical_to_rig_to_canonical_gives_the_motion_back(key):
+    """With every slot filled the round trip is exact: the same local rotations and trajectory."""
+    sk, rest, bone_map = target(key)
+    m = walk()
+    back = to_canonical(retarget(m, sk, bone_map, rest_rotations=rest), bone_map, m.skeleton, rest_rotations=rest)
+    np.testing.assert_allclose(back.rotations, m.rotations, atol=1e-9)
+    np.testing.assert_allclose(back.root_positions, m.root_positions, atol=1e-9)
+    errors = direction_errors(back, {s: s for s in CANONICAL_SLOTS}, m, bone_pairs({s: s for s in CANONICAL_SLOTS}))
+    assert max(errors.values()) < 1e-4
+
+
+def test_bones_outside_the_map_keep_their_rest_local_rotation():
+    sk, rest, bone_map = target("rigify generated, A-pose, rolled")
+    out = retarget(walk(), sk, bone_map, rest_rotations=rest)
+    spine_between = {"DEF-spine.002", "DEF-spine.005"}  # in-between spine joints share the spine's turn
+    outside = [j for j, n in enumerate(sk.names) if n not in bone_map.filled.values() and n not in spine_between]
+    names = {sk.names[j] for j in outside}
+    assert {"DEF-thigh.L.001", "DEF-upper_arm.R.001", "DEF-f_middle.01.L", "DEF-face", "DEF-breast.L", "torso",
+            "hips", "root"} <= names
+    np.testing.assert_allclose(out.rotations[:, outside], np.broadcast_to(rest[outside], out.rotations[:, outside].shape),
+                               atol=1e-12)
+    # The twist splits follow their limb: the thigh's second half points where the thigh does.
+    P = out.positions()
+    i = {n: k for k, n in enumerate(sk.names)}
+    a = P[:, i["DEF-thigh.L.001"]] - P[:, i["DEF-thigh.L"]]
+    b = P[:, i["DEF-shin.L"]] - P[:, i["DEF-thigh.L.001"]]
+    np.testing.assert_allclose(np.cross(a, b), 0.0, atol=1e-9)
+
+
+def test_one_spine_bone_no_neck_no_toes_still_transfers():
+    """Canonical Spine + Chest turn the one spine bone (it turns exactly as the canonical chest),
+    Neck + Head the head.  Limbs match within 2 degrees; the spine's two bones can only follow the
+    canonical spine's three and neck's two within 5 (3.1 and 4.0 degrees on this walk, whose spine
+    bends by 15-20 degrees)."""
+    names, parents, rest = minimal()
+    sk, rest_rotations = skeleton(names, parents, rest, 7)
+    m = walk()
+    bone_map = map_skeleton(names, parents, rest)
+    out = retarget(m, sk, bone_map, rest_rotations=rest_rotations)
+    errors = direction_errors(out, bone_map, m, bone_pairs(bone_map))
+    limbs = {k: v for k, v in errors.items() if k[0] not in ("Hips", "Chest", "UpperArm_R")}
+    assert max(limbs.values()) < 2.0, errors
+    assert errors[("Hips", "Chest")] < 5.0 and errors[("Chest", "Head")] < 5.0
+    drift = rotation_drift(out, bone_map, m, rest_rotations)
+    assert drift["Chest"] < 0.01 and drift["Head"] < 0.01
+    # And back: the limbs below the shoulders come back; the spine gets its share.
+    back = to_canonical(out, bone_map, m.skeleton, rest_rotations=rest_rotations)
+    canon = {s: s for s in CANONICAL_SLOTS}
+    limb_pairs = [p for p in bone_pairs(canon) if p[0].startswith(("UpperArm", "LowerArm", "UpperLeg", "LowerLeg"))]
+    assert max(direction_errors(back, canon, m, limb_pairs).values()) < 1e-4
+    spine = direction_errors(back, canon, m, [("Hips", "Chest"), ("Chest", "Head")])
+    assert max(spine.values()) < 5.0
+
+
+def _hip_mid(motion, names):
+    P = motion.positions()
+    i = {n: k for k, n in enumerate(motion.skeleton.names)}
+    return 0.5 * (P[:, i[names[0]]] + P[:, i[names[1]]])
+
+
+def test_root_motion_is_scaled_by_leg_length_so_strides_land():
+    """A Mixamo-like rig 1.25 times our size, in centimetres: its hip joints travel 125 x 1.07 times
+    as far (its legs are 1.07 times ours at the same height), and so do its feet."""
+    names, parents, rest = mixamo()
+    sk, rest_rotations = skeleton(names, parents, rest * 125.0, 8)
+    m = walk()
+    bone_map = map_skeleton(names, parents, rest)
+    out = retarget(m, sk, bone_map, rest_rotations=rest_rotations)
+    Pr = rest * 125.0
+    i = {n: k for k, n in enumerate(names)}
+    leg_t = np.mean([np.linalg.norm(Pr[i[bone_map[f"LowerLeg_{s}"]]] - Pr[i[bone_map[f"UpperLeg_{s}"]]])
+                     + np.linalg.norm(Pr[i[bone_map[f"Foot_{s}"]]] - Pr[i[bone_map[f"LowerLeg_{s}"]]]) for s in "LR"])
+    Pc = m.skeleton.rest_positions()
+    ci = {n: k for k, n in enumerate(m.skeleton.names)}
+    leg_c = np.mean([np.linalg.norm(Pc[ci[f"LowerLeg_{s}"]] - Pc[ci[f"UpperLeg_{s}"]])
+                     + np.linalg.norm(Pc[ci[f"Foot_{s}"]] - Pc[ci[f"LowerLeg_{s}"]]) for s in "LR"])
+    ratio = leg_t / leg_c
+    assert 130 < ratio < 138
+    mid_t = _hip_mid(out, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"]))
+    mid_c = _hip_mid(m, ("UpperLeg_L", "UpperLeg_R"))
+    np.testing.assert_allclose(mid_t, ratio * mid_c, atol=1e-9)
+    travel = lambda P: np.linalg.norm(P[-1, [0, 2]] - P[0, [0, 2]])  # noqa: E731
+    assert travel(mid_c) > 1.5  # metres: the walk does travel
+    foot_t = out.positions()[:, i[bone_map["Foot_L"]]]
+    foot_c = m.positions()[:, ci["Foot_L"]]
+    assert travel(foot_t) == pytest.approx(ratio * travel(foot_c), rel=0.02)
+
+
+@pytest.mark.parametrize("root_motion", ["translation", "heading"])
+def test_a_root_bone_above_the_hips_carries_the_travel(root_motion):
+    """The Unreal rig's root bone (at the floor, the hips' parent): it moves so the hips land where
+    they belong; it keeps its rest orientation, or with "heading" turns with the body."""
+    sk, rest, bone_map = target("unreal, facing -Z, root bone")
+    m = walk()
+    out = retarget(m, sk, bone_map, rest_rotations=rest, root_motion=root_motion)
+    ratio = retarget.__globals__["_plan"](m.skeleton, sk, bone_map, rest, None).ratio
+    mid_t = _hip_mid(out, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"]))
+    np.testing.assert_allclose(mid_t, ratio * _hip_mid(m, ("UpperLeg_L", "UpperLeg_R")), atol=1e-9)
+    root = out.rotations[:, 0]
+    if root_motion == "translation":
+        np.testing.assert_allclose(root, np.broadcast_to(np.eye(3), root.shape), atol=1e-12)
+    else:  # the rig faces -Z at rest: its root turns half a turn plus the walk's heading
+        heading = np.unwrap(m.heading())
+        yaw = np.unwrap(np.arctan2((root @ [0, 0, 1.0])[:, 0], (root @ [0, 0, 1.0])[:, 2]))
+        np.testing.assert_allclose(np.angle(np.exp(1j * (yaw - heading - np.pi))), 0.0, atol=1e-9)
+        assert np.ptp(heading) > np.radians(15)
+    errors = direction_errors(out, bone_map, m, _no_feet(bone_pairs(bone_map)))
+    assert max(errors.values()) < 2.0
+
+
+def squat(frames=60):
+    """Canonical knee bends with the feet planted: the ankles never move (IK of the canonical legs),
+    the hips drop by up to 0.3 m and rise again, the toes rest 0.057 m above the floor."""
+    m = walk()
+    sk = m.skeleton
+    i = {n: k for k, n in enumerate(sk.names)}
+    l1, l2 = np.linalg.norm(sk.offsets[i["LowerLeg_L"]]), np.linalg.norm(sk.offsets[i["Foot_L"]])
+    drop = 0.15 * (1 - np.cos(np.pi * np.arange(frames) / 30.0))
+    # Thigh a and shin b from the vertical with the ankle below the hip: l1 sin a = l2 sin b.
+    a = np.linspace(0, 1.4, 20001)
+    b = np.arcsin(np.clip(l1 * np.sin(a) / l2, -1, 1))
+    height = l1 * np.cos(a) + l2 * np.cos(b)
+    a = np.interp(-(l1 + l2 - drop), -height, a)
+    b = np.arcsin(l1 * np.sin(a) / l2)
+    X = np.eye(3)[0]
+    rot = np.broadcast_to(np.eye(3), (frames, sk.num_joints, 3, 3)).copy()
+    for s, side in (("L", 1), ("R", -1)):
+        rot[:, i[f"UpperLeg_{s}"]] = _rot(X, -a)
+        rot[:, i[f"LowerLeg_{s}"]] = _rot(X, a + b)
+        rot[:, i[f"Foot_{s}"]] = _rot(X, -b)
+        rot[:, i[f"UpperArm_{s}"]] = _rot(np.eye(3)[2], np.full(frames, -1.2 * side))
+    root = np.zeros((frames, 3))
+    root[:, 1] = 0.057 - Motion(sk, rot, root, 30.0).positions()[:, i["Toes_L"], 1]
+    return Motion(sk, rot, root, 30.0)
+
+
+def test_planted_feet_stay_planted_on_a_rig_with_other_leg_lengths():
+    """Knees 12 cm higher than ours in proportion (short thighs, long shins): matching the bones'
+    directions alone slides the planted feet 17 cm through the squat; with the clean-up they hold
+    still to well under a millimetre, at the rig's own resting heights (ankle 9 cm, ball 2 cm)."""
+    from core.cleanup import CleanupConfig
+
+    m = squat()
+    P = m.positions()
+    feet = [m.skeleton.names.index(n) for n in ("Foot_L", "Toes_L", "Foot_R", "Toes_R")]
+    assert np.ptp(P[:, feet], axis=0).max() < 1e-6  # planted in the canonical motion
+    names, parents, rest = mixamo()
+    rest = rest.copy()
+    rest[[k for k, n in enumerate(names) if n.endswith(("LeftLeg", "RightLeg"))], 1] += 0.12
+    sk, rest_rotations = skeleton(names, parents, rest, 5)
+    bone_map = map_skeleton(names, parents, rest)
+    tj = [names.index(bone_map[s]) for s in ("Foot_L", "Toes_L", "Foot_R", "Toes_R")]
+    raw = retarget(m, sk, bone_map, rest_rotations=rest_rotations).positions()[:, tj]
+    assert np.ptp(raw, axis=0).max() > 0.1
+    planted = retarget(m, sk, bone_map, rest_rotations=rest_rotations, cleanup=CleanupConfig(),
+                       contacts=np.ones((m.num_frames, 4))).positions()[:, tj]
+    assert np.ptp(planted, axis=0).max() < 5e-4
+    np.testing.assert_allclose(planted[:, :, 1].mean(0), rest[tj, 1], atol=1e-3)
+
+
+def test_a_bvh_of_another_skeleton_becomes_canonical_motion():
+    """The CMU-shaped BVH (tests/synth.py; random poses, its own unit, a T-pose zero pose) on the
+    canonical rig: its limbs point where the CMU limbs point."""
+    bvh = synth.cmu_like_bvh(frames=12)
+    sk, rotations, root = bvh.to_arrays()
+    other = Motion(sk, rotations, root, bvh.fps)
+    m = to_canonical(other, None, walk().skeleton)
+    bone_map = map_skeleton(sk.names, sk.parents, sk.rest_positions())
+    limbs = [p for chain in LIMBS.values() for p in zip(chain[:-1], chain[1:]) if not p[0].startswith("Foot")]
+    err = direction_errors(other, bone_map, m, limbs)
+    assert len(err) == 10 and max(err.values()) < 2.0, err
+    assert m.skeleton is walk().skeleton
+    # Its hip joints' midpoint travels as the CMU's does, divided by the ratio of leg lengths.
+    ratio = retarget.__globals__["_plan"](m.skeleton, sk, bone_map, None, None).ratio
+    mid = _hip_mid(other, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"]))
+    np.testing.assert_allclose(_hip_mid(m, ("UpperLeg_L", "UpperLeg_R")), mid / ratio, atol=1e-9)
+
+
+def test_bad_inputs_raise_retarget_errors():
+    sk, rest, bone_map = target("mixamo, A-pose, rolled")
+    m = walk()
+    with pytest.raises(RetargetError, match="lacks: 'nope'"):
+        retarget(m, sk, bone_map.with_bone("Head", "nope"), rest_rotations=rest)
+    with pytest.raises(RetargetError, match="leaves Hand_L empty"):
+        retarget(m, sk, bone_map.with_bone("Hand_L", None), rest_rotations=rest)
+    with pytest.raises(RetargetError, match="not below"):
+        retarget(m, sk, bone_map.with_bone("Shoulder_L", None).with_bone("Hand_L", "mixamorig:LeftShoulder"),
+                 rest_rotations=rest)
+    with pytest.raises(RetargetError, match="root_motion"):
+        retarget(m, sk, bone_map, rest_rotations=rest, root_motion="hips")
+    with pytest.raises(RetargetError, match="not on the canonical rig"):
+        retarget(retarget(m, sk, bone_map, rest_rotations=rest), sk, bone_map)
+    with pytest.raises(RetargetError, match="rest_rotations"):
+        retarget(m, sk, bone_map, rest_rotations=np.eye(3))
