@@ -1,6 +1,6 @@
 """Retargeting between the canonical rig and any humanoid skeleton, by world-space motion.
 
-Two steps, both pure numpy (no ``bpy``):
+Two steps, numpy and scipy only (no ``bpy``, no torch models):
 
 **1. A bone map** (:func:`map_skeleton` -> :class:`BoneMap`): for each of the canonical rig's 21
 slots (:data:`CANONICAL_SLOTS`) the name of the bone of the other skeleton that fills it, or None.
@@ -56,6 +56,15 @@ it also turns with the body's heading) and the hips land exactly where they belo
 proportioned rig (canonical names, so the clean-up finds its legs), scaled to the canonical leg
 length (the clean-up's heights and speeds are metres on a human): feet planted there are planted
 on the target, whose leg joints are the same points.  Contacts come from the canonical motion.
+Where the target's rest pose stands on y = 0 (a Blender armature's does), its feet are planted at
+their own rest heights.
+
+**Rest pose and bone axes.**  A target is a :class:`Skeleton` (offsets in the parent's frame) and,
+where its bones have axes of their own, ``rest_rotations``: its rest pose as local rotations.  For
+a Blender armature with rest matrices ``A_j`` (``Bone.matrix_local``) and heads ``h_j`` that is
+``offsets_j = A_p^T (h_j - h_p)`` and ``rest_rotations_j = A_p^T A_j``; the pose bone's rotation is
+then ``rest_rotations_j^T @ rotations_j`` (in our axes; the add-on changes axes as it bakes).
+Without ``rest_rotations`` the offsets are the rest pose and every bone's frame is the world's.
 """
 
 from __future__ import annotations
@@ -90,7 +99,8 @@ LIMBS = {
     "Leg_R": ("UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"),
 }
 #: Slots every humanoid must fill: the hips, and three bones of each limb.
-REQUIRED_SLOTS = ("Hips",) + tuple(s for chain in LIMBS.values() for s in chain if not s.startswith(("Shoulder", "Toes")))
+REQUIRED_SLOTS = ("Hips",) + tuple(s for chain in LIMBS.values() for s in chain
+                                   if not s.startswith(("Shoulder", "Toes")))
 ROOT_MOTIONS = ("translation", "heading")
 
 _FORMAT = "diffusionphase.bone_map"
@@ -622,7 +632,8 @@ def map_skeleton(names, parents, rest, rest_is: str = "positions") -> BoneMap:
     """
     names = tuple(str(n) for n in names)
     if len(set(names)) != len(names):
-        raise RetargetError(f"bone names must be unique; {sorted({n for n in names if names.count(n) > 1})[0]!r} repeats")
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise RetargetError(f"bone names must be unique; {twice[0]!r} repeats")
     tree = _Tree(list(parents))
     if len(tree.parents) != len(names):
         raise RetargetError(f"{len(names)} bone names but {len(tree.parents)} parents")
@@ -695,7 +706,8 @@ class _Plan:
     chords: dict  # in-between spine joint -> (its s, its tip's s, (3,) canonical rest direction)
     centre: list  # [(s, target joint)] on the centre chain, hips first
     hips: int  # target hips
-    ratio: float  # target leg length / canonical leg length
+    leg: float  # target leg length (thigh + shin, mean of both), its unit
+    ratio: float  # root motion scale: target leg length / canonical leg length
     proxy: Skeleton  # canonical hierarchy, target proportions (target units)
     rest_yaw: float  # the target's rest facing, radians about +Y (0 = +Z)
 
@@ -735,7 +747,8 @@ def _check_map(bone_map: BoneMap, target: Skeleton, tree: _Tree) -> dict[str, in
             if s not in slot_of:
                 continue
             if above is not None and not tree.is_below(slot_of[s], slot_of[above]):
-                raise RetargetError(f"in the bone map, {s} ({bone_map[s]!r}) is not below {above} ({bone_map[above]!r})")
+                raise RetargetError(f"in the bone map, {s} ({bone_map[s]!r}) is not below "
+                                    f"{above} ({bone_map[above]!r})")
             above = s
     return slot_of
 
@@ -854,7 +867,8 @@ def _plan(canon: Skeleton, target: Skeleton, bone_map: BoneMap | None, rest_rota
         if limb_slot.get(j, "").startswith("Foot"):  # flat on the floor at rest in both rigs: turned only about +Y
             flat = np.array([1.0, 0.0, 1.0])
             h_t, h_c = (None, None) if d_t is None else (d_t * flat, d_c * flat)
-            if h_t is None or np.linalg.norm(h_t) < 0.2 * np.linalg.norm(d_t) or np.linalg.norm(h_c) < 0.2 * np.linalg.norm(d_c):
+            if h_t is None or np.linalg.norm(h_t) < 0.2 * np.linalg.norm(d_t) \
+                    or np.linalg.norm(h_c) < 0.2 * np.linalg.norm(d_c):
                 h_t, h_c = R[slot_of["Hips"]].T @ FORWARD * flat, FORWARD  # no heading of its own: the body's
             R[j] = rotation_between(h_t, h_c)
         elif d_t is not None and np.linalg.norm(d_t) > scale_eps:
@@ -867,17 +881,18 @@ def _plan(canon: Skeleton, target: Skeleton, bone_map: BoneMap | None, rest_rota
                               + np.linalg.norm(pos[index(f"Foot_{s}")] - pos[index(f"LowerLeg_{s}")])
                               for s in "LR"]))
 
+    leg = leg_length(P, lambda s: slot_of[s])
     if scale is None:
         lc = leg_length(Pc, lambda s: ck[s])
-        ratio = leg_length(P, lambda s: slot_of[s]) / lc if lc > 0 else 1.0
+        ratio = leg / lc if lc > 0 else 1.0
     else:
         ratio = float(scale)
     if not (np.isfinite(ratio) and ratio > 0):
         raise RetargetError(f"the scale of root motion must be a positive number, got {ratio}")
     proxy = _proportioned(canon, ck, slot_of, R, P, ratio)
     fwd = R[slot_of["Hips"]].T @ np.array([0.0, 0.0, 1.0])
-    return _Plan(canon, target, rest_local, W, P, slot_of, ck, drive, R, chords, centre, slot_of["Hips"], ratio, proxy,
-                 float(np.arctan2(fwd[0], fwd[2])))
+    return _Plan(canon, target, rest_local, W, P, slot_of, ck, drive, R, chords, centre, slot_of["Hips"], leg, ratio,
+                 proxy, float(np.arctan2(fwd[0], fwd[2])))
 
 
 def _proportioned(canon: Skeleton, ck: dict, slot_of: dict, R: dict, P: np.ndarray, ratio: float) -> Skeleton:
@@ -910,7 +925,8 @@ def _hip_mid(skeleton: Skeleton, ck: dict) -> np.ndarray:
     return 0.5 * (skeleton.offsets[ck["UpperLeg_L"]] + skeleton.offsets[ck["UpperLeg_R"]])
 
 
-def _to_target(plan: _Plan, rotations: np.ndarray, hips_positions: np.ndarray, root_motion: str) -> tuple[np.ndarray, np.ndarray]:
+def _to_target(plan: _Plan, rotations: np.ndarray, hips_positions: np.ndarray,
+               root_motion: str) -> tuple[np.ndarray, np.ndarray]:
     """Local rotations ``(T, J, 3, 3)`` and root positions ``(T, 3)`` of the target from the
     proportioned rig's local rotations ``(T, 21, 3, 3)`` and hips positions ``(T, 3)``."""
     _, Gp = forward_kinematics(plan.proxy, rotations, hips_positions)  # (T, 21, 3, 3)
@@ -947,6 +963,13 @@ def _to_target(plan: _Plan, rotations: np.ndarray, hips_positions: np.ndarray, r
     return local, root
 
 
+def root_scale(canonical: Skeleton, target: Skeleton, bone_map: BoneMap | None = None,
+               rest_rotations: np.ndarray | None = None) -> float:
+    """The scale :func:`retarget` gives root motion: the target's leg length (thigh plus shin, in
+    its unit) over the canonical rig's; ``rest_rotations`` as for :func:`retarget`."""
+    return _plan(canonical, target, bone_map, rest_rotations, None).ratio
+
+
 def _rest_heights(plan: _Plan, config):
     """The clean-up settings with the target's own resting ankle and toe heights, where its rest
     pose stands on the floor y = 0 (a Blender armature's does): its lowest foot joint is at most
@@ -956,12 +979,12 @@ def _rest_heights(plan: _Plan, config):
     y = {s: plan.P[j, 1] for s, j in plan.slot_of.items()}
     ankle = 0.5 * (y["Foot_L"] + y["Foot_R"])
     toes = [y[f"Toes_{s}"] for s in "LR" if f"Toes_{s}" in y]
-    leg = plan.ratio * float(np.mean([np.linalg.norm(plan.canon.offsets[plan.ck[f"{p}_L"]]) for p in ("LowerLeg", "Foot")])) * 2
     lowest = min([ankle] + toes)
-    if not 0.0 <= lowest <= 0.15 * leg:
+    if not 0.0 <= lowest <= 0.15 * plan.leg:
         return config
     toe = float(np.mean(toes)) if toes else ankle + plan.proxy.offsets[plan.ck["Toes_L"], 1]
-    return dataclasses.replace(config, ankle_height=float(ankle) / plan.ratio, toe_height=max(float(toe), 0.0) / plan.ratio)
+    return dataclasses.replace(config, ankle_height=float(ankle) / plan.ratio,
+                               toe_height=max(float(toe), 0.0) / plan.ratio)
 
 
 def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, *,

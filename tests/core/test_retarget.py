@@ -15,7 +15,7 @@ import synth
 from core.errors import RetargetError
 from core.motion import Motion
 from core.retarget import (CANONICAL_SLOTS, LIMBS, BoneMap, map_skeleton, parse_bone_name, retarget,
-                           to_canonical)
+                           root_scale, to_canonical)
 from core.rotations import axis_angle_to_matrix
 from core.skeleton import Skeleton, forward_kinematics
 
@@ -365,7 +365,7 @@ def rotation_drift(target_motion, bone_map, canonical_motion, rest_rotations):
     return out
 
 
-# (name, (names, parents, rest), rest given as offsets, roll seed, expected map or None)
+# family -> (maker of (names, parents, rest), map_skeleton keywords, the expected map; None: below)
 NAMED = {
     "rigify meta-rig": (rigify, {}, RIGIFY_MAP),
     "rigify generated": (lambda: rigify(generated=True), {}, {k: "DEF-" + v for k, v in RIGIFY_MAP.items()}),
@@ -531,8 +531,12 @@ def test_our_names_in_another_rest_pose_are_not_baked_45_degrees_off():
     arms = [("UpperArm_L", "LowerArm_L"), ("LowerArm_L", "Hand_L"), ("UpperArm_R", "LowerArm_R"), ("LowerArm_R", "Hand_R")]
     copied = direction_errors(m.retargeted(sk), bone_map, m, arms)
     assert min(copied.values()) > 44.0
-    errors = direction_errors(retarget(m, sk, bone_map), bone_map, m, _no_feet(bone_pairs(bone_map)))
+    out = retarget(m, sk, bone_map)
+    errors = direction_errors(out, bone_map, m, _no_feet(bone_pairs(bone_map)))
     assert max(errors.values()) < 2.0, errors
+    # The same rig's proportions as ours: nothing to scale, and the map is found alone.
+    assert root_scale(m.skeleton, sk) == pytest.approx(1.0)
+    np.testing.assert_allclose(retarget(m, sk).rotations, out.rotations, atol=1e-12)
 
 
 @pytest.mark.parametrize("key", ["mixamo, A-pose, rolled", "unreal, facing -Z, root bone", "rigify generated, A-pose, rolled"])
@@ -569,7 +573,7 @@ def test_one_spine_bone_no_neck_no_toes_still_transfers():
     """Canonical Spine + Chest turn the one spine bone (it turns exactly as the canonical chest),
     Neck + Head the head.  Limbs match within 2 degrees; the spine's two bones can only follow the
     canonical spine's three and neck's two within 5 (3.1 and 4.0 degrees on this walk, whose spine
-    bends by 15-20 degrees)."""
+    and neck bend by 10-20 degrees)."""
     names, parents, rest = minimal()
     sk, rest_rotations = skeleton(names, parents, rest, 7)
     m = walk()
@@ -613,7 +617,7 @@ def test_root_motion_is_scaled_by_leg_length_so_strides_land():
     leg_c = np.mean([np.linalg.norm(Pc[ci[f"LowerLeg_{s}"]] - Pc[ci[f"UpperLeg_{s}"]])
                      + np.linalg.norm(Pc[ci[f"Foot_{s}"]] - Pc[ci[f"LowerLeg_{s}"]]) for s in "LR"])
     ratio = leg_t / leg_c
-    assert 130 < ratio < 138
+    assert 130 < ratio < 138 and root_scale(m.skeleton, sk, bone_map, rest_rotations) == pytest.approx(ratio)
     mid_t = _hip_mid(out, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"]))
     mid_c = _hip_mid(m, ("UpperLeg_L", "UpperLeg_R"))
     np.testing.assert_allclose(mid_t, ratio * mid_c, atol=1e-9)
@@ -622,6 +626,10 @@ def test_root_motion_is_scaled_by_leg_length_so_strides_land():
     foot_t = out.positions()[:, i[bone_map["Foot_L"]]]
     foot_c = m.positions()[:, ci["Foot_L"]]
     assert travel(foot_t) == pytest.approx(ratio * travel(foot_c), rel=0.02)
+    # A scale given overrides the legs' ratio.
+    half = retarget(m, sk, bone_map, rest_rotations=rest_rotations, scale=0.5 * ratio)
+    np.testing.assert_allclose(_hip_mid(half, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"])), 0.5 * ratio * mid_c,
+                               atol=1e-9)
 
 
 @pytest.mark.parametrize("root_motion", ["translation", "heading"])
@@ -631,7 +639,7 @@ def test_a_root_bone_above_the_hips_carries_the_travel(root_motion):
     sk, rest, bone_map = target("unreal, facing -Z, root bone")
     m = walk()
     out = retarget(m, sk, bone_map, rest_rotations=rest, root_motion=root_motion)
-    ratio = retarget.__globals__["_plan"](m.skeleton, sk, bone_map, rest, None).ratio
+    ratio = root_scale(m.skeleton, sk, bone_map, rest)
     mid_t = _hip_mid(out, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"]))
     np.testing.assert_allclose(mid_t, ratio * _hip_mid(m, ("UpperLeg_L", "UpperLeg_R")), atol=1e-9)
     root = out.rotations[:, 0]
@@ -709,7 +717,7 @@ def test_a_bvh_of_another_skeleton_becomes_canonical_motion():
     assert len(err) == 10 and max(err.values()) < 2.0, err
     assert m.skeleton is walk().skeleton
     # Its hip joints' midpoint travels as the CMU's does, divided by the ratio of leg lengths.
-    ratio = retarget.__globals__["_plan"](m.skeleton, sk, bone_map, None, None).ratio
+    ratio = root_scale(m.skeleton, sk, bone_map)
     mid = _hip_mid(other, (bone_map["UpperLeg_L"], bone_map["UpperLeg_R"]))
     np.testing.assert_allclose(_hip_mid(m, ("UpperLeg_L", "UpperLeg_R")), mid / ratio, atol=1e-9)
 
