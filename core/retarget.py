@@ -78,6 +78,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from core.cleanup import CleanupConfig, clean_up, detect_contacts
 from core.errors import RetargetError
 from core.motion import Motion
 from core.rotations import rotation_between, rotation_y
@@ -970,7 +971,7 @@ def root_scale(canonical: Skeleton, target: Skeleton, bone_map: BoneMap | None =
     return _plan(canonical, target, bone_map, rest_rotations, None).ratio
 
 
-def _rest_heights(plan: _Plan, config):
+def _rest_heights(plan: _Plan, config: CleanupConfig) -> CleanupConfig:
     """The clean-up settings with the target's own resting ankle and toe heights, where its rest
     pose stands on the floor y = 0 (a Blender armature's does): its lowest foot joint is at most
     0.15 leg lengths above it.  In canonical size (divided by the ratio), as the clean-up runs."""
@@ -989,7 +990,8 @@ def _rest_heights(plan: _Plan, config):
 
 def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, *,
              rest_rotations: np.ndarray | None = None, scale: float | None = None,
-             root_motion: str = "translation", cleanup=None, contacts: np.ndarray | None = None,
+             root_motion: str = "translation", cleanup: CleanupConfig | None = None,
+             contacts: np.ndarray | None = None,
              loop: bool = False) -> Motion:
     """The canonical ``motion`` on another skeleton, keeping every mapped bone's world rotation.
 
@@ -1026,8 +1028,6 @@ def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, 
     hips = plan.ratio * mid_c - (Gc[:, ck["Hips"]] @ _hip_mid(plan.proxy, ck)[:, None])[..., 0]
     rotations = motion.rotations
     if cleanup is not None:
-        from core.cleanup import CleanupConfig, clean_up, detect_contacts
-
         if not isinstance(cleanup, CleanupConfig):
             raise RetargetError(f"cleanup must be a CleanupConfig or None, not {type(cleanup).__name__}")
         if contacts is None:

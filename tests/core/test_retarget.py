@@ -199,6 +199,16 @@ UNREAL_MAP = {"Hips": "pelvis", "Spine": "spine_01", "Chest": "spine_05", "Neck"
                   ("UpperLeg", "thigh"), ("LowerLeg", "calf"), ("Foot", "foot"), ("Toes", "ball"))}}
 
 
+def accad():
+    """MotionBuilder-style BVH names as ACCAD's files have them: Hips, ToSpine, Spine, Spine1 ..."""
+    names, parents, pos = mixamo(prefix="")
+    rename = {"Spine": "ToSpine", "Spine1": "Spine", "Spine2": "Spine1"}
+    return tuple(rename.get(n, n) for n in names), parents, pos
+
+
+ACCAD_MAP = {**MIXAMO_MAP, "Spine": "ToSpine", "Chest": "Spine1"}
+
+
 def cmu():
     names, parents, offsets = zip(*synth.CMU_HIERARCHY)
     return tuple(names), tuple(parents), np.array(offsets)
@@ -374,6 +384,7 @@ NAMED = {
     "mixamo other prefix": (lambda: mixamo(prefix="Character1:"), {}, {k: "Character1:" + v for k, v in MIXAMO_MAP.items()}),
     "unreal": (unreal, {}, UNREAL_MAP),
     "cmu bvh": (cmu, {"rest_is": "offsets"}, CMU_MAP),
+    "accad bvh": (accad, {}, ACCAD_MAP),
     "vroid": (vroid, {}, VROID_MAP),
     "vrm humanoid": (vrm_humanoid, {}, None),
     "bandai / canonical": (canonical_rest, {}, {s: s for s in CANONICAL_SLOTS}),
