@@ -439,9 +439,9 @@ def test_a_cleaned_loop_is_still_a_loop(gen, monkeypatch):
     calls = []
     real = core.cleanup.clean_up
 
-    def spy(motion, contacts=None, config=core.cleanup.CleanupConfig(), loop=False, next_root=None):
-        calls.append({"loop": loop, "next_root": next_root, "contacts": contacts})
-        return real(motion, contacts, config, loop, next_root)
+    def spy(motion, contacts=None, config=core.cleanup.CleanupConfig(), loop=False, next_root=None, rule=None):
+        calls.append({"loop": loop, "next_root": next_root, "contacts": contacts, "rule": rule})
+        return real(motion, contacts, config, loop, next_root, rule)
 
     monkeypatch.setattr(core.cleanup, "clean_up", spy)
     one = generate([Segment("a person waves", 3.0, loop=True, cycle=1.0)], SynthesisOptions(fps=30, seed=2), gen)
@@ -450,6 +450,7 @@ def test_a_cleaned_loop_is_still_a_loop(gen, monkeypatch):
     # It is cleaned as a loop, on the decoder's contact labels, and the root it is told follows the
     # last frame is the one the decoder makes there (the first frame of the second period).
     assert calls[0]["loop"] and calls[1]["loop"]
+    assert calls[0]["rule"] is gen.autoencoder.contact_rule  # the rig's calibration, where it has one
     np.testing.assert_array_equal(calls[0]["contacts"], one.features[:, -4:])
     position, rotation = calls[0]["next_root"]
     np.testing.assert_allclose(position, two.raw_motion.root_positions[T], atol=1e-5)
