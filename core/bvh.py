@@ -80,6 +80,20 @@ class BVH:
         """The hierarchy with OFFSETs as rest offsets (file units)."""
         return Skeleton(self.names, self.parents, self.offsets, self.end_sites)
 
+    def folds_root(self) -> bool:
+        """Whether :meth:`to_arrays` folds the root into its child: the root has one child, joint 1,
+        which has translation channels of its own, and no End Site (the Bandai corpus's ``joint_Root``)."""
+        kids = [c for c, p in enumerate(self.parents) if p == 0]
+        return len(self.names) > 1 and kids == [1] and not self.has_end_site[0] \
+            and any(c.endswith("position") for c in self.channels[1])
+
+    def topology(self) -> tuple[tuple[str, ...], tuple[int, ...]]:
+        """``(names, parents)`` of the skeleton :meth:`to_arrays` gives (the dummy root folded), without
+        reading the frames."""
+        if self.folds_root():
+            return tuple(self.names[1:]), tuple(p - 1 for p in self.parents[1:])
+        return tuple(self.names), tuple(self.parents)
+
     # --- to and from motion arrays -------------------------------------
 
     def to_arrays(self, fold_dummy_root: bool = True) -> tuple[Skeleton, np.ndarray, np.ndarray]:
@@ -105,7 +119,6 @@ class BVH:
             raise MotionError(f"{self.path or 'BVH'}: the file has no frames")
         rotations = np.broadcast_to(np.eye(3), (T, J, 3, 3)).copy()
         translations = np.broadcast_to(self.offsets, (T, J, 3)).copy()  # (T, J, 3)
-        moving = np.zeros(J, dtype=bool)
         for j, ((start, _), chans) in enumerate(zip(self.channel_slices(), self.channels)):
             rot_cols = [start + i for i, c in enumerate(chans) if c.endswith("rotation")]
             pos_cols = {c[0]: start + i for i, c in enumerate(chans) if c.endswith("position")}
@@ -113,15 +126,12 @@ class BVH:
                 order = "".join(chans[i - start][0] for i in rot_cols)
                 rotations[:, j] = euler_to_matrix(self.values[:, rot_cols], order)
             if pos_cols:
-                moving[j] = True
                 if j == 0:
                     translations[:, 0] = 0.0  # root channels are the world position
                 for axis, col in pos_cols.items():
                     translations[:, j, "XYZ".index(axis)] = self.values[:, col]
         names, parents, end_sites = self.names, self.parents, self.end_sites
-        kids = [c for c, p in enumerate(parents) if p == 0]
-        if fold_dummy_root and J > 1 and len(kids) == 1 and kids[0] == 1 and moving[1] \
-                and not self.has_end_site[0]:
+        if fold_dummy_root and self.folds_root():
             # p_child = p_root + R_root t_child;  G_child = R_root L_child
             root_pos = translations[:, 0] + (rotations[:, 0] @ translations[:, 1, :, None])[..., 0]
             rotations = np.concatenate([(rotations[:, 0] @ rotations[:, 1])[:, None], rotations[:, 2:]], 1)
@@ -175,6 +185,42 @@ class BVH:
                 ends[j] = skeleton.offsets[j] * 0.25
         return cls(skeleton.names, skeleton.parents, skeleton.offsets.copy(), tuple(channels),
                    ends, has_end, float(frame_time), values)
+
+    def with_motion(self, rotations: np.ndarray, root_positions: np.ndarray, frame_time: float) -> "BVH":
+        """This file's hierarchy, OFFSETs, End Sites and channels, with other frames.
+
+        Each joint keeps its channels in their order (its own rotation order); position channels
+        below the root hold the joint's OFFSET on every frame (as Maya writes them).  A root without
+        position channels gets ``Xposition Yposition Zposition`` first, so that it can travel.
+
+        Args:
+            rotations: ``(T, J, 3, 3)`` local rotations of :meth:`skeleton` (all joints, no fold).
+            root_positions: ``(T, 3)`` root positions, file units.
+            frame_time: seconds per frame.
+        """
+        rotations = np.asarray(rotations, dtype=np.float64)
+        root_positions = np.asarray(root_positions, dtype=np.float64)
+        T, J = rotations.shape[0], len(self.names)
+        if rotations.shape != (T, J, 3, 3) or root_positions.shape != (T, 3):
+            raise MotionError(
+                f"rotations {rotations.shape} and root positions {root_positions.shape} "
+                f"do not fit this {J}-joint BVH: expected ({T}, {J}, 3, 3) and ({T}, 3)"
+            )
+        if not (np.isfinite(rotations).all() and np.isfinite(root_positions).all()):
+            raise MotionError("motion contains NaN or infinite values; nothing was written")
+        channels = list(self.channels)
+        if not any(c.endswith("position") for c in channels[0]):
+            channels[0] = ("Xposition", "Yposition", "Zposition") + tuple(channels[0])
+        columns = []  # (T,) each, in file order
+        for j, chans in enumerate(channels):
+            order = "".join(c[0] for c in chans if c.endswith("rotation"))
+            euler = matrix_to_euler(rotations[:, j], order)  # (T, 3) in channel order
+            position = root_positions if j == 0 else np.broadcast_to(self.offsets[j], (T, 3))
+            turns = iter(euler.T)
+            for c in chans:
+                columns.append(next(turns) if c.endswith("rotation") else position[:, "XYZ".index(c[0])])
+        return BVH(self.names, self.parents, self.offsets.copy(), tuple(channels), self.end_sites.copy(),
+                   self.has_end_site.copy(), float(frame_time), np.stack(columns, axis=1))
 
 
 # --- reading --------------------------------------------------------------

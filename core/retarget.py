@@ -78,9 +78,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from core.bvh import BVH
 from core.cleanup import CleanupConfig, clean_up, detect_contacts
-from core.errors import RetargetError
-from core.motion import Motion
+from core.errors import RetargetError, SkeletonError
+from core.motion import Motion, snap_fps
 from core.rotations import rotation_between, rotation_y
 from core.skeleton import FORWARD, Skeleton, forward_kinematics
 
@@ -155,6 +156,11 @@ class BoneMap:
     def unfilled(self) -> tuple[str, ...]:
         """The slots no bone fills (their rotation is shared out along the chain)."""
         return tuple(s for s, n in self.bones.items() if n is None)
+
+    def describe(self) -> str:
+        """One line for the user: ``21 of 21 slots (mixamo)``, ``19 of 21 slots (mocap); no bone for Neck, Toes_R``."""
+        text = f"{len(CANONICAL_SLOTS) - len(self.unfilled)} of {len(CANONICAL_SLOTS)} slots ({self.family})"
+        return text + (f"; no bone for {', '.join(self.unfilled)}" if self.unfilled else "")
 
     def with_bone(self, slot: str, name: str | None) -> "BoneMap":
         """A copy with ``slot`` given to ``name`` (None empties it): an edit from the UI."""
@@ -1084,3 +1090,49 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
     mid = 0.5 * (Pt[:, plan.slot_of["UpperLeg_L"]] + Pt[:, plan.slot_of["UpperLeg_R"]])  # (T, 3) its hip joints
     root = mid / plan.ratio - (Gp[:, ck["Hips"]] @ _hip_mid(canonical, ck)[:, None])[..., 0]
     return Motion(canonical, local, root, motion.fps)
+
+
+# --- BVH files ---------------------------------------------------------------------------------
+
+def is_canonical(names, parents) -> bool:
+    """Whether a hierarchy is the canonical rig's: exactly the slots of :data:`CANONICAL_SLOTS`, the
+    hips at the root and every slot below the one above it (the rest pose is not looked at)."""
+    names = tuple(names)
+    if len(names) != len(CANONICAL_SLOTS) or set(names) != set(CANONICAL_SLOTS):
+        return False
+    try:
+        _canonical_index(Skeleton(names, parents, np.zeros((len(names), 3))))
+    except (RetargetError, SkeletonError):
+        return False
+    return True
+
+
+def bvh_motion(bvh: BVH) -> Motion:
+    """A BVH's motion on its own skeleton, in its own unit (:meth:`core.bvh.BVH.to_arrays`, the dummy
+    root folded).  A BVH's rest pose is its zero pose and its bones' frames are the world's, so the
+    motion goes to :func:`to_canonical` without ``rest_rotations``."""
+    skeleton, rotations, root = bvh.to_arrays()
+    return Motion(skeleton, rotations, root, snap_fps(bvh.fps))
+
+
+def bvh_to_canonical(bvh: BVH, canonical: Skeleton, bone_map: BoneMap | None = None) -> tuple[Motion, BoneMap]:
+    """The motion of a BVH of any humanoid skeleton on the canonical rig, and the bone map it went by.
+
+    Args:
+        bvh: the parsed file; its zero pose is its rest pose (any unit: root motion is scaled by
+            the ratio of leg lengths, :func:`to_canonical`).
+        canonical: the canonical rig (the model's).
+        bone_map: slot -> bone of the BVH's skeleton (after the dummy root is folded); None: found
+            from its rest pose (:func:`map_skeleton`).
+    Returns:
+        ``(motion on canonical, bone map)``.  Its rotations are in the convention :func:`retarget`
+        reads, so a motion retargeted onto a BVH skeleton and read back is the same motion.
+    Raises:
+        RetargetError: the skeleton is not a humanoid (naming the slots not found) or the map does
+            not fit it (the caller names the file).
+    """
+    motion = bvh_motion(bvh)
+    sk = motion.skeleton
+    if bone_map is None:
+        bone_map = map_skeleton(sk.names, sk.parents, sk.rest_positions())
+    return to_canonical(motion, bone_map, canonical), bone_map
