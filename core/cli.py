@@ -452,7 +452,7 @@ def request_from_args(args: argparse.Namespace):
     """``(segments, options)`` of a generation request's arguments (see :func:`add_request_arguments`),
     checked before any model loads."""
     from core.errors import SynthesisError
-    from core.synthesis import SWITCH_POSE_WEIGHT, Segment, SynthesisOptions, check_request
+    from core.synthesis import SWITCH_POSE_WEIGHT, Segment, SynthesisOptions, check_request, check_start_bvh
 
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
     pairs = [(args.prompt, seconds)] if args.prompt is not None else []
@@ -468,6 +468,8 @@ def request_from_args(args: argparse.Namespace):
         switch_pose_weight=SWITCH_POSE_WEIGHT if args.switch_pose_weight is None else args.switch_pose_weight,
         start_pose=args.start_bvh, cleanup=args.cleanup)
     check_request(segments, options.fps)
+    if args.start_bvh is not None:
+        check_start_bvh(args.start_bvh)
     return segments, options
 
 

@@ -96,8 +96,10 @@ class SynthesisOptions:
             cross-fade keeps the join smooth either way.  The default is chosen by
             ``benchmarks/chained_prompts.py``.
         start_pose: what to continue from (its last frame): a :class:`Motion` on the model's rig
-            (a previous result), a BVH file's path (any clip on the corpus's skeleton: it is
-            retargeted and given the rig's bone-twist corrections), or ``(D,)`` features; None: free.
+            (a previous result), a BVH file's path (a clip on the corpus's skeleton is put on the rig
+            and given its bone-twist corrections; a clip of another humanoid skeleton, Mixamo- or
+            CMU-named or any other, goes through :func:`core.retarget.bvh_to_canonical`), or ``(D,)``
+            features; None: free.
         join_pose: what conditions each piece after the first: ``"last"`` (the pose the previous
             piece ends in, §3.4), ``"none"``, or an ``(N, D)`` array of poses (features) to draw
             from at random (the comparisons of the paper's Fig. 5).
@@ -232,6 +234,28 @@ def _smoothstep(x: torch.Tensor) -> torch.Tensor:
     return x * x * (3 - 2 * x)
 
 
+def _unmappable(bvh, err: Exception) -> SynthesisError:
+    return SynthesisError(f"{bvh.path}: its skeleton ({len(bvh.topology()[0])} joints) is not the model's, and the "
+                          f"retargeter cannot map it: {err}")
+
+
+def check_start_bvh(path: str | os.PathLike) -> None:
+    """Refuse, before any model loads, a start clip that cannot be read, or whose skeleton is neither the
+    canonical rig's nor a humanoid the retargeter maps (:exc:`SynthesisError` naming the slots not found)."""
+    from core.bvh import read_bvh
+    from core.errors import RetargetError
+    from core.retarget import bvh_motion, is_canonical, map_skeleton
+
+    bvh = read_bvh(path)
+    if is_canonical(*bvh.topology()):
+        return
+    sk = bvh_motion(bvh).skeleton
+    try:
+        map_skeleton(sk.names, sk.parents, sk.rest_positions())
+    except RetargetError as err:
+        raise _unmappable(bvh, err) from None
+
+
 class Synthesis:
     """One request; :meth:`run` yields ``(done, total)`` and sets :attr:`result`.
 
@@ -302,19 +326,39 @@ class Synthesis:
         return layout_for(self.skeleton).rescale_velocities(last, motion.fps / self.base)
 
     def _read_start(self, path: str) -> Motion:
-        """A BVH clip on the model's rig, in the model's bone-twist convention."""
+        """A BVH clip on the model's rig, in the model's bone-twist convention.
+
+        A clip of the model's skeleton is put on its T-pose rig and given the rig's bone-twist
+        corrections, as the dataset's clips are; a clip of another humanoid skeleton goes through the
+        retargeter (:func:`core.retarget.bvh_to_canonical`), whose motion is in the model's convention.
+        """
+        from core.bvh import read_bvh
         from core.skeleton import apply_twist
 
-        motion = Motion.read(path)
-        if not motion.skeleton.same_topology(self.skeleton):
-            raise SynthesisError(f"{path}: its skeleton ({motion.skeleton.num_joints} joints) is not the "
-                                 f"model's ({self.skeleton.num_joints} joints: {', '.join(self.skeleton.names[:4])}, ...)")
+        bvh = read_bvh(path)
+        if bvh.topology() != (self.skeleton.names, self.skeleton.parents):
+            return self._read_other_start(bvh)
+        motion = Motion.from_bvh(bvh)
         motion = motion.retargeted(self.skeleton)
         twist = (getattr(self.generator.autoencoder, "meta", {}).get("dataset") or {}).get("rig_twist_deg")
         if twist is not None:
             motion = Motion(motion.skeleton, apply_twist(motion.skeleton, motion.rotations, np.radians(twist)),
                             motion.root_positions, motion.fps)
         return motion
+
+    def _read_other_start(self, bvh) -> Motion:
+        """A BVH clip of another skeleton on the model's rig, through the retargeter."""
+        from core.errors import RetargetError
+        from core.retarget import bvh_to_canonical, is_canonical
+
+        if not is_canonical(self.skeleton.names, self.skeleton.parents):
+            raise SynthesisError(f"{bvh.path}: its skeleton ({len(bvh.topology()[0])} joints) is not the model's "
+                                 f"({self.skeleton.num_joints} joints: {', '.join(self.skeleton.names[:4])}, ...), "
+                                 "and the retargeter maps only onto the canonical rig")
+        try:
+            return bvh_to_canonical(bvh, self.skeleton)[0]
+        except RetargetError as err:
+            raise _unmappable(bvh, err) from None
 
     # --- planning and sampling --------------------------------------------------------
     def _cycles(self) -> list[float]:
