@@ -7,6 +7,8 @@
 * :func:`cmu_like_bvh` has the CMU mocap shape: 31 joints, position
   channels on the root only, ``Zrotation Yrotation Xrotation``, T-pose rest
   with End Sites of real length, 120 fps.
+* :func:`mixamo_rig_bvh` is a Mixamo-named rig in an A-pose (its zero
+  pose), centimetres, with channel orders that vary from joint to joint.
 """
 
 from __future__ import annotations
@@ -169,6 +171,66 @@ def cmu_like_bvh(frames: int = 12, fps: float = 120.0, seed: int = 0) -> BVH:
     ends = np.zeros((J, 3))
     ends[has_end] = [0.0, 0.5, 0.3]
     return BVH(tuple(names), tuple(parents), offsets, channels, ends, has_end, 1.0 / fps, values)
+
+
+def mixamo_rig_bvh(arm_deg: float = 45.0, prefix: str = "mixamorig:", frames: int = 1) -> BVH:
+    """A Mixamo-named rig as a BVH: 1.8 m tall in centimetres, facing +Z, arms ``arm_deg`` below the
+    horizontal (an A-pose), three spine bones, fingers and toe ends; ``frames`` frames of its zero
+    pose.  Its channels vary as exporters' do: the root ``Xposition Yposition Zposition Zrotation
+    Xrotation Yrotation``, the Spine with position channels after its rotations, and the rotation
+    order of the other joints going round ``ZXY``, ``XYZ``, ``YZX``.
+    """
+    a = np.radians(arm_deg)
+    p = {"Hips": (0, 100, 0), "Spine": (0, 110, 0), "Spine1": (0, 120, 0), "Spine2": (0, 130, 0),
+         "Neck": (0, 150, 0), "Head": (0, 160, 1), "HeadTop_End": (0, 180, 2)}
+    spec = [("Hips", None), ("Spine", "Hips"), ("Spine1", "Spine"), ("Spine2", "Spine1"), ("Neck", "Spine2"),
+            ("Head", "Neck"), ("HeadTop_End", "Head")]
+    for side, w in ((1, "Left"), (-1, "Right")):
+        arm = np.array([side * np.cos(a), -np.sin(a), 0.0])
+        sh = np.array([side * 17.0, 143.0, 0.0])
+        p.update({f"{w}Shoulder": (side * 3.0, 142.0, 2.0), f"{w}Arm": sh, f"{w}ForeArm": sh + 28 * arm,
+                  f"{w}Hand": sh + 54 * arm, f"{w}HandMiddle1": sh + 63 * arm,
+                  f"{w}HandThumb1": sh + 56 * arm + np.array([0, 0, 3.0]),
+                  f"{w}UpLeg": (side * 9.0, 95.0, 0.0), f"{w}Leg": (side * 9.0, 52.0, 1.0),
+                  f"{w}Foot": (side * 9.0, 9.0, -2.0), f"{w}ToeBase": (side * 9.0, 2.0, 12.0),
+                  f"{w}Toe_End": (side * 9.0, 0.0, 20.0)})
+        spec += [(f"{w}Shoulder", "Spine2"), (f"{w}Arm", f"{w}Shoulder"), (f"{w}ForeArm", f"{w}Arm"),
+                 (f"{w}Hand", f"{w}ForeArm"), (f"{w}HandMiddle1", f"{w}Hand"), (f"{w}HandThumb1", f"{w}Hand"),
+                 (f"{w}UpLeg", "Hips"), (f"{w}Leg", f"{w}UpLeg"), (f"{w}Foot", f"{w}Leg"),
+                 (f"{w}ToeBase", f"{w}Foot"), (f"{w}Toe_End", f"{w}ToeBase")]
+    # BVH order: every joint after its parent, children in the order given (depth first).
+    kids: dict = {}
+    for n, par in spec:
+        kids.setdefault(par, []).append(n)
+    order, stack = [], ["Hips"]
+    while stack:
+        n = stack.pop()
+        order.append(n)
+        stack.extend(reversed(kids.get(n, [])))
+    parent_of = dict(spec)
+    parents = tuple(-1 if parent_of[n] is None else order.index(parent_of[n]) for n in order)
+    pos = {n: np.asarray(v, np.float64) for n, v in p.items()}
+    offsets = np.stack([pos[n] if parent_of[n] is None else pos[n] - pos[parent_of[n]] for n in order])
+    orders = (("Zrotation", "Xrotation", "Yrotation"), ("Xrotation", "Yrotation", "Zrotation"),
+              ("Yrotation", "Zrotation", "Xrotation"))
+    xyz = ("Xposition", "Yposition", "Zposition")
+    channels = []
+    for j, n in enumerate(order):
+        if j == 0:
+            channels.append(xyz + orders[0])
+        elif n == "Spine":
+            channels.append(orders[0] + xyz)
+        else:
+            channels.append(orders[j % 3])
+    J = len(order)
+    has_end = np.array([n not in kids for n in order])
+    ends = np.zeros((J, 3))
+    ends[has_end] = [0.0, 0.0, 2.0]
+    row = []
+    for j, chans in enumerate(channels):
+        row += [offsets[j]["XYZ".index(c[0])] if c.endswith("position") else 0.0 for c in chans]
+    values = np.tile(np.array(row), (frames, 1))
+    return BVH(tuple(prefix + n for n in order), parents, offsets, tuple(channels), ends, has_end, 1.0 / 30.0, values)
 
 
 def write(bvh: BVH, path) -> str:

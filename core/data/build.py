@@ -15,6 +15,14 @@ The cache is a folder (outside git; default ``$DIFFPHASE_CACHE`` or
 ``stats.npz``
     ``mean``/``std`` ``(D,)`` over the train split and its mirror image.
 
+The rig is the T-pose rig of the first clip (of the first clip on the
+canonical rig, ``core.retarget.CANONICAL_SLOTS``, among the first
+``TWIST_CLIPS`` where the first is not on it).  Clips of the rig's skeleton
+are put on it as they always were; where the rig is the canonical one, clips
+of any other humanoid skeleton (Mixamo, CMU, ...) go through the retargeter
+(``core.retarget.bvh_to_canonical``), and their records say so
+(``"retargeted": {"family", "unfilled"}``).
+
 It is written to a temporary sibling folder and moved into place at the
 end, so an interrupted or failed build never leaves a half-written cache.
 An interrupted or failed build terminates its worker processes at once
@@ -42,9 +50,10 @@ import numpy as np
 
 from core.bvh import parse_bvh
 from core.data.sources import RawClip, SkippedFile, count_source, default_archive, iter_source
-from core.errors import DatasetError, DiffusionPhaseError
+from core.errors import DatasetError, DiffusionPhaseError, RetargetError
 from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_features, round_trip
 from core.motion import Motion
+from core.retarget import CANONICAL_SLOTS, BoneMap, bvh_to_canonical, is_canonical
 from core.segments import SegmentConfig, pose_descriptors, primary_segments
 from core.skeleton import Skeleton, apply_twist, twist_corrections
 
@@ -105,24 +114,48 @@ def assign_splits(groups: dict[str, list[str]], config: BuildConfig) -> dict[str
 
 
 def _rig_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None) -> Motion:
-    """A clip on the dataset's rig, with the rig's bone-twist corrections applied."""
-    motion = Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit)
+    """A clip on the dataset's rig, in the rig's bone-twist convention (:func:`_clip_motion`)."""
+    return _clip_motion(raw, config, rig, twist)[0]
+
+
+def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
+                 twist: np.ndarray | None) -> tuple[Motion, BoneMap | None]:
+    """A clip on the dataset's rig, and the bone map it was retargeted by (None: not retargeted).
+
+    A clip of the rig's own skeleton is put on its T-pose rig (:meth:`Motion.from_bvh`), given the
+    rig's proportions (:meth:`Motion.retargeted`) and its bone-twist corrections ``twist``.  A clip
+    of another humanoid skeleton, where the rig is the canonical one, goes through the retargeter
+    (:func:`core.retarget.bvh_to_canonical`: world-space bone rotations, root motion scaled by the
+    ratio of leg lengths, so ``config.unit`` plays no part); its motion is already in the convention
+    of the rig's corrected rotations (the one :func:`core.retarget.retarget` reads), so ``twist`` is
+    not applied to it.
+    """
+    bvh = parse_bvh(raw.text, raw.path)
+    if rig is not None and bvh.topology() != (rig.names, rig.parents) and is_canonical(rig.names, rig.parents):
+        try:
+            return bvh_to_canonical(bvh, rig)
+        except RetargetError as err:
+            names = bvh.topology()[0]
+            raise DatasetError(f"{raw.path}: its skeleton ({len(names)} joints from {names[0]!r}) is not the "
+                               f"dataset's, and the retargeter cannot map it: {err}") from None
+    motion = Motion.from_bvh(bvh, config.unit)
     if rig is not None:
         if not rig.same_topology(motion.skeleton):
             raise DatasetError(f"{raw.path}: its skeleton ({motion.skeleton.num_joints} joints "
                                f"from {motion.skeleton.names[0]!r}) differs from the dataset's "
-                               f"({rig.num_joints} joints); a dataset needs one skeleton")
+                               f"({rig.num_joints} joints); a dataset needs one skeleton (clips of other "
+                               f"skeletons are retargeted only onto the canonical rig: {', '.join(CANONICAL_SLOTS[:3])}, ...)")
         motion = motion.retargeted(rig)
     if twist is not None:
         motion = Motion(motion.skeleton, apply_twist(motion.skeleton, motion.rotations, twist),
                         motion.root_positions, motion.fps)
-    return motion
+    return motion, None
 
 
 def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None = None) -> dict:
     """Worker: BVH text -> features and per-clip records (or an error record)."""
     try:
-        motion = _rig_motion(raw, config, rig, twist)
+        motion, bone_map = _clip_motion(raw, config, rig, twist)
         source_frames, source_fps = motion.num_frames, motion.fps
         motion = motion.resampled(config.fps).canonicalized()
         if motion.seconds < config.min_seconds:
@@ -132,6 +165,8 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.
         layout = layout_for(motion.skeleton)
         segs = primary_segments(pose_descriptors(feats, layout, motion.fps, config.segments),
                                 motion.fps, config.segments)
+        retargeted = {} if bone_map is None else \
+            {"retargeted": {"family": bone_map.family, "unfilled": list(bone_map.unfilled)}}
         return {
             "name": raw.name, "features": feats, "skeleton": motion.skeleton.to_dict(),
             "record": {
@@ -139,7 +174,7 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.
                 "group": raw.group, "captions": raw.captions, "length": int(feats.shape[0]),
                 "source": raw.path, "source_frames": source_frames, "source_fps": source_fps,
                 "segments": [[a, b, round(c, 5)] for a, b, c in segs],
-                "fk_error_mm": {"mean": float(err.mean()), "max": float(err.max())},
+                "fk_error_mm": {"mean": float(err.mean()), "max": float(err.max())}, **retargeted,
             },
         }
     except DiffusionPhaseError as e:
@@ -171,6 +206,19 @@ def _stop_workers(executor: ProcessPoolExecutor) -> None:
 def reference_rig(raw: RawClip, config: BuildConfig) -> Skeleton:
     """The dataset's rig, from its first clip: T-pose, metres, root above the origin."""
     return Motion.from_bvh(parse_bvh(raw.text, raw.path), config.unit).skeleton
+
+
+def _canonical_rig(head: list, config: BuildConfig) -> Skeleton | None:
+    """The rig of the first clip among ``head`` that is on the canonical rig, or None."""
+    for raw in head:
+        if isinstance(raw, SkippedFile):
+            continue
+        try:
+            if is_canonical(*parse_bvh(raw.text, raw.path).topology()):
+                return reference_rig(raw, config)
+        except DiffusionPhaseError:
+            continue
+    return None
 
 
 def _sha256(path: str) -> str | None:
@@ -256,6 +304,8 @@ class DatasetBuild:
                             raise
                         skipped.append(str(e))
                         continue
+                    if not is_canonical(rig.names, rig.parents):  # the others are retargeted onto the canonical rig
+                        rig = _canonical_rig(head, self.config) or rig
                     self.twist = self._twist(head, rig)
                 if executor is None:
                     results.append(_convert(raw, self.config, rig, self.twist))
@@ -298,9 +348,11 @@ class DatasetBuild:
             if isinstance(raw, SkippedFile):
                 continue
             try:
-                rotations.append(_rig_motion(raw, self.config, rig, None).rotations)
+                motion, bone_map = _clip_motion(raw, self.config, rig, None)
             except DiffusionPhaseError:
                 continue
+            if bone_map is None:  # a retargeted clip is in the corrected convention already
+                rotations.append(motion.rotations)
         if not rotations:
             return np.zeros(rig.num_joints)
         return twist_corrections(rig, rotations)

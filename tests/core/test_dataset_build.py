@@ -214,3 +214,50 @@ def test_build_refuses_a_bad_frame_rate_before_reading_clips(tmp_path, monkeypat
     err = capsys.readouterr().err
     assert err == f"error: the dataset's frame rate must be a number above 0, got {float(fps):g}\n"
     assert not (tmp_path / "c").exists()
+
+
+def test_clips_of_other_skeletons_are_retargeted_onto_the_canonical_rig(tmp_path):
+    """A captioned folder with two Bandai-shaped clips, clip a's motion on a Mixamo-named A-pose rig
+    (sorted first, so the first clip is not on the canonical rig) and a two-bone stick figure.  The
+    Mixamo clip is retargeted back onto the canonical rig and gives clip a's features again; the
+    Bandai clips, the rig and its bone-twist corrections are what a build without it gives."""
+    from core.motion import Motion
+    from core.retarget import retarget
+    from core.skeleton import Skeleton
+
+    src = tmp_path / "mine"
+    src.mkdir()
+    synth.write(synth.bandai_like_bvh(frames=30), src / "a.bvh")
+    synth.write(synth.bandai_like_bvh(frames=35, turn_deg=-30.0), src / "b.bvh")
+    captions = {"a.bvh": ["a person walks"], "b.bvh": ["a person walks and turns"]}
+    (src / "captions.json").write_text(json.dumps(captions))
+    list(DatasetBuild(str(src), str(tmp_path / "before"), workers=1).run())
+    before = MotionDataset(str(tmp_path / "before"))
+    a = next(c for c in before.clips() if c.name == "a")
+
+    rig = synth.mixamo_rig_bvh()
+    on_rig = retarget(before.motion(a), rig.skeleton())  # cm: the rig's legs over the canonical legs
+    synth.write(rig.with_motion(on_rig.rotations, on_rig.root_positions, 1.0 / on_rig.fps), src / "0_mixamo.bvh")
+    stick = Skeleton(("Hips", "Head"), (-1, 0), np.array([[0.0, 1.0, 0.0], [0.0, 0.5, 0.0]]))
+    Motion(stick, np.tile(np.eye(3), (30, 2, 1, 1)), np.zeros((30, 3)), 30.0).write_bvh(src / "1_stick.bvh")
+    captions.update({"0_mixamo.bvh": ["a person walks"], "1_stick.bvh": ["a stick"]})
+    (src / "captions.json").write_text(json.dumps(captions))
+    build = DatasetBuild(str(src), str(tmp_path / "after"), workers=1)
+    list(build.run())
+    after = MotionDataset(str(tmp_path / "after"))
+
+    assert after.skeleton.equals(before.skeleton)
+    assert after.meta["rig_twist_deg"] == before.meta["rig_twist_deg"]
+    records = {r["name"]: r for r in after.records}
+    assert sorted(records) == ["0_mixamo", "a", "b"]
+    assert records["0_mixamo"]["retargeted"] == {"family": "mixamo", "unfilled": []}
+    assert "retargeted" not in records["a"] and "retargeted" not in records["b"]
+    clips = {c.name: c for c in after.clips()}
+    for name in ("a", "b"):
+        np.testing.assert_array_equal(clips[name].features, next(c for c in before.clips() if c.name == name).features)
+    # The round trip canonical -> Mixamo BVH -> canonical is exact up to the file's 9 digits.
+    assert clips["0_mixamo"].features.shape == a.features.shape
+    np.testing.assert_allclose(clips["0_mixamo"].features, a.features, atol=1e-5)
+    [reason] = build.skipped
+    assert reason.startswith(f"{src / '1_stick.bvh'}: its skeleton (2 joints from 'Hips') is not the dataset's, "
+                             "and the retargeter cannot map it: ") and "UpperLeg_L" in reason, reason
