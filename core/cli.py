@@ -6,6 +6,7 @@
 ``python -m core train diffusion``     train the phase diffusion (§3.3)
 ``python -m core eval real``           the "Real" row of Table 1 on the test split
 ``python -m core generate PROMPT``     make a motion (BVH / npz, preview PNG / GIF)
+``python -m core retarget IN.bvh``     put a motion on another BVH skeleton (``--to RIG.bvh --out OUT.bvh``)
 
 Ctrl-C (SIGINT) and SIGTERM end a command through the same clean-up: temporary files are removed
 and the last line says which outputs were written (exit status 128 + the signal's number).  Files
@@ -527,6 +528,64 @@ def _generate_files(args: argparse.Namespace, segments, options) -> int:
     return 0
 
 
+def _canonical_rig(folder: str | None):
+    """The canonical rig: the skeleton in the autoencoder checkpoint's ``config.json`` (read without torch)."""
+    from core.checkpoint import read_config, shipped
+    from core.errors import CheckpointError
+    from core.skeleton import Skeleton
+
+    folder = folder or shipped("autoencoder")
+    meta = read_config(folder, "autoencoder")
+    if not isinstance(meta.get("skeleton"), dict):
+        raise CheckpointError(f"{folder}: its config.json holds no skeleton")
+    return Skeleton.from_dict(meta["skeleton"])
+
+
+def _retarget(args: argparse.Namespace) -> int:
+    """``python -m core retarget IN.bvh --to RIG.bvh --out OUT.bvh``: IN's motion on RIG's skeleton."""
+    from core.bvh import read_bvh, write_bvh
+    from core.cleanup import CleanupConfig
+    from core.errors import RetargetError
+    from core.motion import Motion
+    from core.retarget import BoneMap, bvh_to_canonical, is_canonical, map_skeleton, retarget
+
+    if os.path.splitext(args.out)[1].lower() != ".bvh":
+        raise RetargetError(f"{args.out}: the output must be a .bvh file")
+    check_writable(args.out, RetargetError)
+    source, rig = read_bvh(args.input), read_bvh(args.to)
+    target = rig.skeleton()  # every joint of RIG, its OFFSETs the rest pose (its zero pose)
+    if args.map:
+        bone_map = BoneMap.load(args.map)  # its errors name the map file
+    else:
+        try:
+            bone_map = map_skeleton(target.names, target.parents, target.rest_positions())
+        except RetargetError as err:
+            raise RetargetError(f"{args.to}: {err}") from None
+    if is_canonical(*source.topology()):
+        motion, came = Motion.from_bvh(source), "the canonical rig"
+    else:
+        try:
+            motion, in_map = bvh_to_canonical(source, _canonical_rig(args.autoencoder))
+        except RetargetError as err:
+            raise RetargetError(f"{args.input}: {err}") from None
+        came = f"mapped {in_map.describe()}"
+    try:
+        out = retarget(motion, target, bone_map, cleanup=CleanupConfig() if args.cleanup else None)
+    except RetargetError as err:
+        raise RetargetError(f"{args.to}: {err}") from None
+    outputs = Outputs(("file", args.out))
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+        write_bvh(rig.with_motion(out.rotations, out.root_positions, 1.0 / out.fps), args.out)
+    except KeyboardInterrupt as err:
+        raise Interrupted(getattr(err, "signum", signal.SIGINT), outputs.outcome()) from None
+    print(f"{args.input}: {motion.num_frames} frames at {motion.fps:g} fps, {came}")
+    print(f"{args.to}: mapped {bone_map.describe()}{', from ' + args.map if args.map else ''}")
+    print(f"{args.out}: {out.num_frames} frames on {os.path.basename(args.to)}'s skeleton "
+          f"({target.num_joints} joints), feet {'planted' if args.cleanup else 'as they were'}")
+    return 0
+
+
 def _train_arguments(p: argparse.ArgumentParser, kind: str) -> None:
     p.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
     p.add_argument("--set", action="append", default=[], metavar="[model.|train.]KEY=VALUE",
@@ -575,6 +634,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--preview", action="append", default=[], metavar="FILE",
                    help="also draw the skeleton: a filmstrip .png or an animated .gif (repeatable)")
     g.set_defaults(func=_generate)
+
+    r = sub.add_parser("retarget", help="put a motion on another BVH skeleton (Mixamo, CMU, any humanoid)",
+                       description="Write IN's motion onto RIG's skeleton: the same joint names, hierarchy, "
+                                   "OFFSETs and channels as RIG, each mapped bone keeping its world-space "
+                                   "rotation (core.retarget).")
+    r.add_argument("input", metavar="IN.bvh", help="the motion: on the canonical rig (what generate writes) "
+                                                    "or on any humanoid skeleton")
+    r.add_argument("--to", required=True, metavar="RIG.bvh", help="a BVH of the skeleton to write onto "
+                                                                   "(its zero pose is its rest pose; its frames are not read)")
+    r.add_argument("--out", required=True, metavar="OUT.bvh", help="the BVH file to write")
+    r.add_argument("--map", metavar="MAP.json", help="RIG's bone map (core.retarget.BoneMap JSON) instead of "
+                                                      "the one found from its names and rest pose")
+    r.add_argument("--no-cleanup", dest="cleanup", action="store_false",
+                   help="do not plant the feet on RIG's legs (core.cleanup; on by default)")
+    r.add_argument("--autoencoder", help="checkpoint whose rig is the canonical one, for an IN of another "
+                                         "skeleton (default: models/autoencoder; only its config.json is read)")
+    r.set_defaults(func=_retarget)
 
     ev = sub.add_parser("eval", help="evaluate motion").add_subparsers(dest="eval_command", required=True)
     er = ev.add_parser("real", help='the "Real" row of Table 1, probe accuracies and metric checks')
