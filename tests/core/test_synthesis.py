@@ -279,6 +279,20 @@ def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
         generate([("a person walks forward", 1.0)], SynthesisOptions(start_pose=str(other)), gen)
 
 
+def test_start_pose_from_a_bvh_of_another_skeleton(gen, tmp_path):
+    """A CMU-shaped BVH (tests/synth.py: 31 joints, its own unit, 120 fps) starts from its last frame
+    on the model's rig, as the retargeter puts it there; its bone-twist corrections are not applied."""
+    import synth
+    from core.bvh import read_bvh
+    from core.retarget import bvh_to_canonical
+
+    path = tmp_path / "cmu.bvh"
+    synth.write(synth.cmu_like_bvh(frames=12), path)
+    on_rig, bone_map = bvh_to_canonical(read_bvh(path), gen.autoencoder.skeleton)
+    assert bone_map.family == "mocap" and on_rig.skeleton is gen.autoencoder.skeleton
+    np.testing.assert_array_equal(start_features(gen, str(path)), start_features(gen, on_rig))
+
+
 def start_features(gen, pose):
     """The ``(D,)`` features a request conditions its first piece on, for ``start_pose=pose``."""
     return Synthesis(gen, [("a person walks forward", 1.0)], SynthesisOptions(start_pose=pose)).start_pose.numpy()
