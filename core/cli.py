@@ -641,8 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "rotation (core.retarget).")
     r.add_argument("input", metavar="IN.bvh", help="the motion: on the canonical rig (what generate writes) "
                                                     "or on any humanoid skeleton")
-    r.add_argument("--to", required=True, metavar="RIG.bvh", help="a BVH of the skeleton to write onto "
-                                                                   "(its zero pose is its rest pose; its frames are not read)")
+    r.add_argument("--to", required=True, metavar="RIG.bvh",
+                   help="a BVH of the skeleton to write onto (its zero pose is its rest pose; its frames are not read)")
     r.add_argument("--out", required=True, metavar="OUT.bvh", help="the BVH file to write")
     r.add_argument("--map", metavar="MAP.json", help="RIG's bone map (core.retarget.BoneMap JSON) instead of "
                                                       "the one found from its names and rest pose")

@@ -143,8 +143,8 @@ def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
         if not rig.same_topology(motion.skeleton):
             raise DatasetError(f"{raw.path}: its skeleton ({motion.skeleton.num_joints} joints "
                                f"from {motion.skeleton.names[0]!r}) differs from the dataset's "
-                               f"({rig.num_joints} joints); a dataset needs one skeleton (clips of other "
-                               f"skeletons are retargeted only onto the canonical rig: {', '.join(CANONICAL_SLOTS[:3])}, ...)")
+                               f"({rig.num_joints} joints); a dataset needs one skeleton (clips of other skeletons "
+                               f"are retargeted only onto the canonical rig: {', '.join(CANONICAL_SLOTS[:3])}, ...)")
         motion = motion.retargeted(rig)
     if twist is not None:
         motion = Motion(motion.skeleton, apply_twist(motion.skeleton, motion.rotations, twist),

@@ -145,7 +145,8 @@ def test_retarget_takes_a_saved_bone_map(files, tmp_path, capsys):
     assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 5.0  # the chest's turn is on Spine1 now
     edited.with_bone("Head", "mixamorig:Skull").save(tmp_path / "bad.json")
     os.remove(out)
-    assert cli.main(["retarget", str(walk), "--to", str(rig), "--out", str(out), "--map", str(tmp_path / "bad.json")]) == 2
+    bad = ["--map", str(tmp_path / "bad.json")]
+    assert cli.main(["retarget", str(walk), "--to", str(rig), "--out", str(out), *bad]) == 2
     err = capsys.readouterr().err
     assert err == f"error: {rig}: the bone map names bones this skeleton lacks: 'mixamorig:Skull'\n", err
     assert not out.exists()
