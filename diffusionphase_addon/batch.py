@@ -82,7 +82,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def generate_motion(args: argparse.Namespace):
-    """The motion of ``--prompt`` / ``--segment`` from the shipped models, and a name for its action.
+    """The motion of ``--prompt`` / ``--segment`` from the shipped models, a name for its action, and
+    the rig's contact calibration (:class:`core.contacts.ContactRule`, None for older checkpoints).
 
     The request is built and checked exactly as ``python -m core generate`` builds it.
     """
@@ -90,10 +91,11 @@ def generate_motion(args: argparse.Namespace):
     from core.synthesis import generate
 
     segments, options = request_from_args(args)
-    result = generate(segments, options, generator_from_args(args))
+    generator = generator_from_args(args)
+    result = generate(segments, options, generator)
     for s in result.segments:
         print(f"frame {s['start_frame'] + 1:>6}: {s['frames']} frames, cycle {s['cycle_s']:.2f} s, {s['prompt']!r}")
-    return result.motion, " + ".join(s.prompt for s in segments)
+    return result.motion, " + ".join(s.prompt for s in segments), generator.autoencoder.contact_rule
 
 
 def load_motion(args: argparse.Namespace):
@@ -110,11 +112,12 @@ def load_motion(args: argparse.Namespace):
     return Motion.from_bvh(bvh).canonicalized().resampled(args.fps)
 
 
-def write_preview(motion, path: str) -> None:
-    """Filmstrip PNG of ``motion`` (parent folders created)."""
+def write_preview(motion, path: str, rule=None) -> None:
+    """Filmstrip PNG of ``motion`` (parent folders created); ``rule``: the rig's contact calibration,
+    which the foot strip marks contacts by (see :func:`core.preview.foot_strip`)."""
     from core.preview import filmstrip
 
-    filmstrip(motion, path)
+    filmstrip(motion, path, rule=rule)
 
 
 def save_blend(path: str) -> str:
@@ -152,8 +155,9 @@ def run(args: argparse.Namespace) -> int:
     for path in [args.out] + ([args.preview] if args.preview else []):  # before any work
         check_writable(path, BatchError)
     started = time.perf_counter()
+    rule = None
     if args.prompt is not None or args.segment:
-        baked, name = generate_motion(args)
+        baked, name, rule = generate_motion(args)
         print(f"generated {baked.num_frames} frames at {baked.fps:g} fps in {time.perf_counter() - started:.2f} s")
     else:
         motion = load_motion(args)
@@ -162,7 +166,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"round trip: mean {err_mm.mean():.4f} mm, max {err_mm.max():.4f} mm "
               f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
     if args.preview:
-        write_preview(baked, args.preview)
+        write_preview(baked, args.preview, rule)
         print(f"preview: {os.path.abspath(args.preview)}")
 
     bpy.ops.wm.read_homefile(use_empty=True)
