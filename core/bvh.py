@@ -33,6 +33,22 @@ _CHANNEL_NAMES = {
 }
 
 
+def _frames(rotations, root_positions, J: int, article: str, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(rotations (T, J, 3, 3), root_positions (T, 3))`` as float64, checked to fit ``J`` joints
+    and to be finite (:class:`MotionError` naming ``article what``, e.g. "this BVH", otherwise)."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    root_positions = np.asarray(root_positions, dtype=np.float64)
+    T = rotations.shape[0] if rotations.ndim else 0
+    if rotations.shape != (T, J, 3, 3) or root_positions.shape != (T, 3):
+        raise MotionError(
+            f"rotations {rotations.shape} and root positions {root_positions.shape} "
+            f"do not fit {article} {J}-joint {what}: expected ({T}, {J}, 3, 3) and ({T}, 3)"
+        )
+    if not (np.isfinite(rotations).all() and np.isfinite(root_positions).all()):
+        raise MotionError("motion contains NaN or infinite values; nothing was written")
+    return rotations, root_positions
+
+
 @dataclass(eq=False)
 class BVH:
     """The contents of a BVH file.
@@ -162,16 +178,8 @@ class BVH:
             frame_time: seconds per frame.
             order: rotation channel order for every joint.
         """
-        rotations = np.asarray(rotations, dtype=np.float64)
-        root_positions = np.asarray(root_positions, dtype=np.float64)
+        rotations, root_positions = _frames(rotations, root_positions, skeleton.num_joints, "a", "skeleton")
         T, J = rotations.shape[0], skeleton.num_joints
-        if rotations.shape != (T, J, 3, 3) or root_positions.shape != (T, 3):
-            raise MotionError(
-                f"rotations {rotations.shape} and root positions {root_positions.shape} "
-                f"do not fit a {J}-joint skeleton: expected ({T}, {J}, 3, 3) and ({T}, 3)"
-            )
-        if not (np.isfinite(rotations).all() and np.isfinite(root_positions).all()):
-            raise MotionError("motion contains NaN or infinite values; nothing was written")
         order = order.upper()
         rot_names = tuple(f"{a}rotation" for a in order)
         channels = [("Xposition", "Yposition", "Zposition") + rot_names]
@@ -198,16 +206,8 @@ class BVH:
             root_positions: ``(T, 3)`` root positions, file units.
             frame_time: seconds per frame.
         """
-        rotations = np.asarray(rotations, dtype=np.float64)
-        root_positions = np.asarray(root_positions, dtype=np.float64)
+        rotations, root_positions = _frames(rotations, root_positions, len(self.names), "this", "BVH")
         T, J = rotations.shape[0], len(self.names)
-        if rotations.shape != (T, J, 3, 3) or root_positions.shape != (T, 3):
-            raise MotionError(
-                f"rotations {rotations.shape} and root positions {root_positions.shape} "
-                f"do not fit this {J}-joint BVH: expected ({T}, {J}, 3, 3) and ({T}, 3)"
-            )
-        if not (np.isfinite(rotations).all() and np.isfinite(root_positions).all()):
-            raise MotionError("motion contains NaN or infinite values; nothing was written")
         channels = list(self.channels)
         if not any(c.endswith("position") for c in channels[0]):
             channels[0] = ("Xposition", "Yposition", "Zposition") + tuple(channels[0])
