@@ -1,0 +1,427 @@
+"""How faithfully does :func:`core.retarget.retarget` move generated motion onto other rigs, and how fast?
+
+Generated motion (the shipped models, :func:`core.synthesis.generate`, 30 fps, seed 0: a walk, a run
+and a wave) is retargeted onto
+
+* **mixamo**: a Mixamo-named rig (``mixamorig:``), arms 45 degrees down (A-pose), every bone rolled at
+  random (its rest pose is ``rest_rotations``, not the identity);
+* **unreal**: an Unreal mannequin (root at the floor, five spine bones, twist and IK bones, facing
+  -Z), A-pose, rolled at random;
+* **rigify**: Blender's own Rigify human meta-rig (``armature_human_metarig_add`` in headless
+  ``bpy``), read into a Skeleton and ``rest_rotations`` from its ``Bone.matrix_local`` and heads as
+  :mod:`core.retarget`'s docstring says (skipped, with the reason in the JSON, where ``bpy`` or
+  Rigify is missing);
+* **canonical**: the canonical rig itself, a control (nothing should change);
+* **accad**: the skeleton of one ACCAD BVH from ``shared/data/extra-motion.tar.xz`` (read into memory,
+  never unpacked; centimetres, its zero pose as rest).
+
+Per rig and motion: the angle (degrees) between each mapped bone's world direction (joint to next
+mapped joint down the chain, by slot) in the source canonical motion and in the retargeted one --
+mean over bones and frames and the worst; the feet (ankle to ball) separately, since the retargeter
+keeps each rig's own rest foot pitch (an offset constant over the clip: its spread over frames is
+reported too); and the foot slide the transfer adds: the horizontal speed (m/s, target units divided
+by :func:`core.retarget.root_scale`, i.e. at the canonical size) of the target's foot and toe joints
+on the frames where the source's joint is planted (:func:`core.contacts.contact_mask` with the
+shipped autoencoder's ``contact_rule``), against the source's own, with ``retarget``'s clean-up off
+and on.  Timing: retargeting a 60 s walk at 30 fps (best of three), and, where ``bpy`` works,
+baking it as keyframes onto the Rigify meta-rig with the add-on's ``bake_motion`` (see the ``bake``
+entry: ``bake_motion`` takes canonical-convention motion, so the retargeted rotations are first
+converted; the keyed pose is checked against the retargeted joint positions).
+
+    .venv/bin/python benchmarks/retarget.py [--accad Male1_B03_Walk1.bvh] [--out ...]
+
+writes ``benchmarks/results/retarget.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import os
+import sys
+import tarfile
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from core.bvh import parse_bvh  # noqa: E402
+from core.cleanup import CleanupConfig  # noqa: E402
+from core.contacts import contact_mask  # noqa: E402
+from core.features import contact_joints  # noqa: E402
+from core.motion import Motion  # noqa: E402
+from core.retarget import LIMBS, map_skeleton, retarget, root_scale  # noqa: E402
+from core.rotations import axis_angle_to_matrix  # noqa: E402
+from core.skeleton import Skeleton  # noqa: E402
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from reporting import write_results  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ARCHIVE = os.path.join(os.path.dirname(ROOT), "shared", "data", "extra-motion.tar.xz")
+MOTIONS = [("walk", "a person walks forward", 8.0), ("run", "a person runs forward", 6.0),
+           ("wave", "a person waves with the right hand", 6.0)]
+LONG = ("walk 60 s", "a person walks forward", 60.0)
+FEET = (("Foot_L", "Toes_L"), ("Foot_R", "Toes_R"))
+CONTACT_SLOTS = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")  # core.features.contact_joints order
+#: ours -> Blender axes (as diffusionphase_addon.armature.AXIS_CHANGE; copied so no bpy is needed here)
+AXIS_CHANGE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+# --- scripted rigs (after tests/core/test_retarget.py) ------------------------------------------
+
+def _arm(side, deg):
+    a = np.radians(deg)
+    return np.array([side * np.cos(a), -np.sin(a), 0.0])
+
+
+def human(arm_deg=45.0):
+    """Key points of a 1.8 m human facing +Z (metres): name -> position."""
+    p = {"pelvis": (0, 1.0, 0), "spine1": (0, 1.1, 0), "spine2": (0, 1.2, 0), "spine3": (0, 1.3, 0),
+         "neck": (0, 1.5, 0), "neck2": (0, 1.55, 0.01), "head": (0, 1.6, 0.01), "headtop": (0, 1.8, 0.02)}
+    for s, side in (("L", 1), ("R", -1)):
+        p[f"hip{s}"] = (side * 0.09, 0.95, 0.0)
+        p[f"knee{s}"] = (side * 0.09, 0.52, 0.01)
+        p[f"ankle{s}"] = (side * 0.09, 0.09, -0.02)
+        p[f"ball{s}"] = (side * 0.09, 0.02, 0.12)
+        p[f"toe{s}"] = (side * 0.09, 0.0, 0.2)
+        p[f"clav{s}"] = (side * 0.03, 1.42, 0.02)
+        sh = np.array([side * 0.17, 1.43, 0.0])
+        d = _arm(side, arm_deg)
+        p[f"shoulder{s}"] = sh
+        p[f"elbow{s}"] = sh + 0.28 * d
+        p[f"wrist{s}"] = sh + 0.54 * d
+        p[f"knuckle{s}"] = sh + 0.63 * d
+        p[f"fingertip{s}"] = sh + 0.71 * d
+        p[f"thumb{s}"] = sh + 0.56 * d + np.array([0, 0, 0.03])
+    return {k: np.asarray(v, np.float64) for k, v in p.items()}
+
+
+def _lerp(a, b, t):
+    return a + t * (b - a)
+
+
+def _build(spec):
+    names = [n for n, _, _ in spec]
+    parents = [-1 if p is None else names.index(p) for _, p, _ in spec]
+    return tuple(names), tuple(parents), np.array([pos for _, _, pos in spec], np.float64)
+
+
+def rolled_skeleton(names, parents, positions, roll_seed):
+    """A Skeleton of that rest pose with every joint frame turned at random (bone rolls), and its
+    rest local rotations."""
+    J = len(names)
+    Q = axis_angle_to_matrix(np.random.default_rng(roll_seed).normal(scale=1.5, size=(J, 3)))
+    offsets, rest = np.zeros((J, 3)), np.zeros((J, 3, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            offsets[j], rest[j] = positions[j], Q[j]
+        else:
+            offsets[j], rest[j] = Q[p].T @ (positions[j] - positions[p]), Q[p].T @ Q[j]
+    return Skeleton(names, parents, offsets), rest
+
+
+def mixamo(prefix="mixamorig:", arm_deg=45.0):
+    h = human(arm_deg)
+    n = lambda x: prefix + x  # noqa: E731
+    spec = [(n("Hips"), None, h["pelvis"]), (n("Spine"), n("Hips"), h["spine1"]),
+            (n("Spine1"), n("Spine"), h["spine2"]), (n("Spine2"), n("Spine1"), h["spine3"]),
+            (n("Neck"), n("Spine2"), h["neck"]), (n("Head"), n("Neck"), h["head"]),
+            (n("HeadTop_End"), n("Head"), h["headtop"])]
+    for s, word in (("L", "Left"), ("R", "Right")):
+        spec += [(n(f"{word}Shoulder"), n("Spine2"), h[f"clav{s}"]),
+                 (n(f"{word}Arm"), n(f"{word}Shoulder"), h[f"shoulder{s}"]),
+                 (n(f"{word}ForeArm"), n(f"{word}Arm"), h[f"elbow{s}"]),
+                 (n(f"{word}Hand"), n(f"{word}ForeArm"), h[f"wrist{s}"]),
+                 (n(f"{word}HandMiddle1"), n(f"{word}Hand"), h[f"knuckle{s}"]),
+                 (n(f"{word}HandMiddle2"), n(f"{word}HandMiddle1"), h[f"fingertip{s}"]),
+                 (n(f"{word}HandThumb1"), n(f"{word}Hand"), h[f"thumb{s}"]),
+                 (n(f"{word}UpLeg"), n("Hips"), h[f"hip{s}"]),
+                 (n(f"{word}Leg"), n(f"{word}UpLeg"), h[f"knee{s}"]),
+                 (n(f"{word}Foot"), n(f"{word}Leg"), h[f"ankle{s}"]),
+                 (n(f"{word}ToeBase"), n(f"{word}Foot"), h[f"ball{s}"]),
+                 (n(f"{word}Toe_End"), n(f"{word}ToeBase"), h[f"toe{s}"])]
+    return _build(spec)
+
+
+def unreal(arm_deg=45.0):
+    """The Unreal mannequin (UE5) shape: root at the floor, five spine bones, two neck bones, twist
+    and IK bones; facing -Z."""
+    h = human(arm_deg)
+    sp = [_lerp(h["pelvis"], h["spine3"], t) for t in np.linspace(0.15, 1.0, 5)]
+    spec = [("root", None, np.zeros(3)), ("pelvis", "root", h["pelvis"]), ("spine_01", "pelvis", sp[0])]
+    spec += [(f"spine_0{i + 1}", f"spine_0{i}", sp[i]) for i in range(1, 5)]
+    spec += [("neck_01", "spine_05", h["neck"]), ("neck_02", "neck_01", h["neck2"]), ("head", "neck_02", h["head"]),
+             ("ik_foot_root", "root", np.zeros(3))]
+    for s in "LR":
+        b = lambda x: f"{x}_{s.lower()}"  # noqa: E731
+        spec += [(b("clavicle"), "spine_05", h[f"clav{s}"]), (b("upperarm"), b("clavicle"), h[f"shoulder{s}"]),
+                 (b("upperarm_twist_01"), b("upperarm"), _lerp(h[f"shoulder{s}"], h[f"elbow{s}"], 0.5)),
+                 (b("lowerarm"), b("upperarm"), h[f"elbow{s}"]),
+                 (b("lowerarm_twist_01"), b("lowerarm"), _lerp(h[f"elbow{s}"], h[f"wrist{s}"], 0.7)),
+                 (b("hand"), b("lowerarm"), h[f"wrist{s}"]), (b("middle_01"), b("hand"), h[f"knuckle{s}"]),
+                 (b("thigh"), "pelvis", h[f"hip{s}"]),
+                 (b("thigh_twist_01"), b("thigh"), _lerp(h[f"hip{s}"], h[f"knee{s}"], 0.5)),
+                 (b("calf"), b("thigh"), h[f"knee{s}"]), (b("foot"), b("calf"), h[f"ankle{s}"]),
+                 (b("ball"), b("foot"), h[f"ball{s}"]), (b("ik_foot"), "ik_foot_root", h[f"ankle{s}"])]
+    names, parents, pos = _build(spec)
+    return names, parents, pos * np.array([-1.0, 1.0, -1.0])
+
+
+def scripted(make, seed):
+    names, parents, rest = make()
+    sk, rest_rotations = rolled_skeleton(names, parents, rest, seed)
+    return {"skeleton": sk, "rest_rotations": rest_rotations, "bone_map": map_skeleton(names, parents, rest)}
+
+
+# --- Rigify (bpy) ------------------------------------------------------------------------------
+
+def rigify_metarig():
+    """The Rigify human meta-rig as ``(target dict, armature object)``; raises where bpy or Rigify fails."""
+    import bpy  # only here: the module imports without Blender
+
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj)
+    bpy.ops.preferences.addon_enable(module="rigify")
+    if bpy.ops.object.armature_human_metarig_add() != {"FINISHED"}:
+        raise RuntimeError("armature_human_metarig_add did not finish")
+    obj = bpy.context.active_object
+    if obj is None or obj.type != "ARMATURE":
+        raise RuntimeError(f"armature_human_metarig_add left {obj!r} active, not an armature")
+    bones = list(obj.data.bones)
+    names = tuple(b.name for b in bones)
+    index = {n: i for i, n in enumerate(names)}
+    parents = tuple(index[b.parent.name] if b.parent is not None else -1 for b in bones)
+    C = AXIS_CHANGE
+    A = np.array([C.T @ np.array(b.matrix_local.to_3x3()) for b in bones])  # bone frames in our axes
+    heads = np.array([C.T @ np.array(b.head_local) for b in bones])          # Y up, metres
+    offsets, rest = np.zeros((len(bones), 3)), np.zeros((len(bones), 3, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            offsets[j], rest[j] = heads[j], A[j]
+        else:
+            offsets[j], rest[j] = A[p].T @ (heads[j] - heads[p]), A[p].T @ A[j]
+    sk = Skeleton(names, parents, offsets)
+    target = {"skeleton": sk, "rest_rotations": rest, "bone_map": map_skeleton(names, parents, heads)}
+    return target, obj
+
+
+def bake_on_rigify(obj, motion: Motion, rest_rotations: np.ndarray) -> dict:
+    """Time ``bake_motion`` of a retargeted motion onto the meta-rig it was retargeted to, and check
+    the keyed pose.  ``bake_motion`` keys ``B = A^T C L C^T A`` (canonical convention: rest frames
+    are the world's); a motion in the rig's own bone frames needs ``B = rest^T L``, so the local
+    rotations are converted to ``L' = C^T A B A^T C`` first (the root's location is the same)."""
+    import bpy
+
+    from diffusionphase_addon.bake import bake_motion, rest_frames
+
+    sk = motion.skeleton
+    A, _ = rest_frames(obj, sk.names)
+    B = np.swapaxes(rest_rotations, -1, -2)[None] @ motion.rotations
+    C = AXIS_CHANGE
+    L = C.T @ A[None] @ B @ np.swapaxes(A, -1, -2)[None] @ C
+    canon_style = Motion(sk, L, motion.root_positions, motion.fps)
+    t0 = time.perf_counter()
+    action = bake_motion(obj, canon_style, "retarget_bench")
+    seconds = time.perf_counter() - t0
+    # Check: the evaluated pose's bone heads against the retargeted joints, on a few frames.
+    P = motion.positions()
+    scene = bpy.context.scene
+    worst = 0.0
+    for f in np.linspace(0, motion.num_frames - 1, 5).astype(int):
+        scene.frame_set(int(scene.frame_start + f))
+        heads = np.array([C.T @ np.array(pb.head) for pb in obj.pose.bones])
+        order = [sk.names.index(pb.name) for pb in obj.pose.bones]
+        worst = max(worst, float(np.abs(heads - P[f, order]).max()))
+    return {"seconds": seconds, "fcurves": len(action.layers[0].strips[0].channelbags[0].fcurves),
+            "frames": motion.num_frames, "bones": sk.num_joints, "worst_head_error_m": worst,
+            "note": "bake_motion assumes canonical-convention rotations (world-aligned rest frames); "
+                    "the retargeted rotations were converted to that convention before baking"}
+
+
+# --- ACCAD -------------------------------------------------------------------------------------
+
+def accad_skeleton(member: str | None):
+    """The skeleton of one ACCAD BVH (read from the archive into memory)."""
+    from core.retarget import bvh_motion
+
+    with tarfile.open(ARCHIVE, "r:xz") as tar:
+        names = sorted(m.name for m in tar.getmembers() if "/accad/" in m.name and m.name.endswith(".bvh"))
+        if not names:
+            raise RuntimeError(f"no ACCAD BVH in {ARCHIVE}")
+        want = [n for n in names if member and n.endswith(member)] or [n for n in names if "Walk" in n] or names
+        name = want[0]
+        text = tar.extractfile(name).read().decode("utf-8", "replace")
+    bvh = parse_bvh(text, name)
+    sk = bvh_motion(bvh).skeleton
+    bone_map = map_skeleton(sk.names, sk.parents, sk.rest_positions())
+    return {"skeleton": sk, "rest_rotations": None, "bone_map": bone_map}, os.path.basename(name)
+
+
+# --- measures ----------------------------------------------------------------------------------
+
+def bone_pairs(bone_map):
+    """``(slot a, slot b)``: consecutive filled slots down each chain (no feet) -- the mapped bones."""
+    pairs = []
+    for chain in [("Hips", "Spine", "Chest", "Neck", "Head")] + list(LIMBS.values()):
+        filled = [s for s in chain if bone_map[s] is not None]
+        pairs += [p for p in zip(filled[:-1], filled[1:]) if p not in FEET]
+    return pairs
+
+
+def angles(target_motion, bone_map, source, pairs):
+    """``{pair: (T,) degrees}`` between target and source world bone directions."""
+    Pt, Pc = target_motion.positions(), source.positions()
+    ti = {n: i for i, n in enumerate(target_motion.skeleton.names)}
+    ci = {n: i for i, n in enumerate(source.skeleton.names)}
+    out = {}
+    for a, b in pairs:
+        if bone_map[a] is None or bone_map[b] is None:
+            continue
+        vt = Pt[:, ti[bone_map[b]]] - Pt[:, ti[bone_map[a]]]
+        vc = Pc[:, ci[b]] - Pc[:, ci[a]]
+        nt = np.linalg.norm(vt, axis=-1)
+        if nt.max() < 1e-9:
+            continue
+        cos = np.sum(vt * vc, -1) / nt / np.linalg.norm(vc, axis=-1)
+        out[f"{a}-{b}"] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return out
+
+
+def planted_speed(P, fps, joints, mask, scale=1.0):
+    """Mean horizontal speed (m/s at canonical size) of ``joints`` of ``P (T, J, 3)`` on frames where
+    ``mask (T, C)`` is set."""
+    v = np.gradient(P[:, list(joints)][..., [0, 2]], axis=0) * fps / scale
+    speed = np.linalg.norm(v, axis=-1)
+    return float(speed[mask].mean()) if mask.any() else float("nan")
+
+
+def measure(target, source, mask, config):
+    sk, rest, bone_map = target["skeleton"], target["rest_rotations"], target["bone_map"]
+    scale = root_scale(source.skeleton, sk, bone_map, rest)
+    tj = [sk.names.index(bone_map[s]) for s in CONTACT_SLOTS]
+    src = planted_speed(source.positions(), source.fps, contact_joints(source.skeleton), mask)
+    row = {"source_slide_m_s": src}
+    for label, cleanup in (("off", None), ("on", config)):
+        out = retarget(source, sk, bone_map, rest_rotations=rest, cleanup=cleanup,
+                       contacts=None if cleanup is None else mask.astype(np.float64))
+        slide = planted_speed(out.positions(), out.fps, tj, mask, scale)
+        row[f"slide_cleanup_{label}_m_s"] = slide
+        row[f"slide_added_cleanup_{label}_m_s"] = slide - src
+        bones = angles(out, bone_map, source, bone_pairs(bone_map))
+        feet = angles(out, bone_map, source, FEET)
+        allb = np.concatenate(list(bones.values()))
+        row[f"angle_cleanup_{label}"] = {
+            "mean_deg": float(allb.mean()), "worst_deg": float(allb.max()),
+            "worst_bone": max(bones, key=lambda k: bones[k].max()),
+            "feet_mean_deg": float(np.mean([a.mean() for a in feet.values()])) if feet else None,
+            "feet_worst_deg": float(max(a.max() for a in feet.values())) if feet else None,
+            "feet_spread_deg": float(max(np.ptp(a) for a in feet.values())) if feet else None,
+            "per_bone_worst_deg": {k: float(v.max()) for k, v in bones.items()}}
+    row["root_scale"] = scale
+    return row
+
+
+def time_retarget(target, motion, repeats=3):
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = retarget(motion, target["skeleton"], target["bone_map"], rest_rotations=target["rest_rotations"])
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--accad", default=None, help="ACCAD file name in the archive (default: the first walk)")
+    ap.add_argument("--out", default="benchmarks/results/retarget.json")
+    args = ap.parse_args()
+    t_start = time.perf_counter()
+
+    from core.generator import PhaseGenerator
+    from core.synthesis import Segment, SynthesisOptions, generate
+
+    gen = PhaseGenerator.shipped()
+    rule = gen.autoencoder.contact_rule
+    if rule is None:
+        raise SystemExit("the shipped autoencoder carries no contact rule")
+    opts = SynthesisOptions(fps=30.0, seed=0)
+    motions = {}
+    for key, prompt, seconds in MOTIONS + [LONG]:
+        t0 = time.perf_counter()
+        motions[key] = generate([Segment(prompt, seconds)], opts, gen).motion
+        print(f"generated {key!r}: {motions[key].num_frames} frames in {time.perf_counter() - t0:.1f} s")
+    canon = motions["walk"].skeleton
+    cj = contact_joints(canon)
+    masks = {k: contact_mask(m.positions(), m.fps, cj, rule) for k, m in motions.items()}
+    config = CleanupConfig()
+
+    targets, skipped, rigify_obj = {}, {}, None
+    # Control: the canonical rig itself (the transfer should add nothing there).
+    targets["canonical"] = {"skeleton": canon, "rest_rotations": None,
+                            "bone_map": map_skeleton(canon.names, canon.parents, canon.rest_positions())}
+    targets["mixamo"] = scripted(mixamo, 1)
+    targets["unreal"] = scripted(unreal, 2)
+    try:
+        targets["rigify"], rigify_obj = rigify_metarig()
+    except Exception as err:  # noqa: BLE001 -- recorded, the row is skipped
+        skipped["rigify"] = f"{type(err).__name__}: {err}"
+    accad_file = None
+    try:
+        targets["accad"], accad_file = accad_skeleton(args.accad)
+    except Exception as err:  # noqa: BLE001
+        skipped["accad"] = f"{type(err).__name__}: {err}"
+
+    report = {"motions": {k: {"prompt": p, "seconds": s, "frames": motions[k].num_frames}
+                          for k, p, s in MOTIONS + [LONG]},
+              "fps": 30.0, "seed": 0, "contact_rule": {"rest": list(rule.rest), "height": rule.height, "speed": rule.speed},
+              "source_planted_fraction": {k: float(masks[k].mean()) for k in motions},
+              "accad_file": accad_file, "skipped": skipped, "rigs": {}}
+    for name, target in targets.items():
+        bm = target["bone_map"]
+        entry = {"bones": target["skeleton"].num_joints, "slots_mapped": len(bm.filled),
+                 "unfilled": list(bm.unfilled), "bone_map": bm.filled, "motions": {}}
+        for key, _, _ in MOTIONS:
+            entry["motions"][key] = measure(target, motions[key], masks[key], config)
+        seconds, long_out = time_retarget(target, motions[LONG[0]])
+        entry["retarget_60s_seconds"] = seconds
+        if name == "rigify" and rigify_obj is not None:
+            try:
+                entry["bake_60s"] = bake_on_rigify(rigify_obj, long_out, target["rest_rotations"])
+            except Exception as err:  # noqa: BLE001
+                entry["bake_60s"] = {"error": f"{type(err).__name__}: {err}"}
+        report["rigs"][name] = entry
+
+    print()
+    head = (f"{'rig':<10}{'bones':>6}{'slots':>6}  {'motion':<6}{'mean°':>7}{'worst°':>8}{'feet°':>7}{'spread°':>8}"
+            f"{'worst°on':>9}{'src slide':>10}{'+off':>8}{'+on':>8}{'time 60s':>10}")
+    print(head + "\n" + "-" * len(head))
+    for name, e in report["rigs"].items():
+        for i, (key, row) in enumerate(e["motions"].items()):
+            a = row["angle_cleanup_off"]
+            feet = f"{a['feet_mean_deg']:7.2f}{a['feet_spread_deg']:8.3f}" if a["feet_mean_deg"] is not None else f"{'-':>7}{'-':>8}"
+            lead = f"{name:<10}{e['bones']:>6}{e['slots_mapped']:>6}" if i == 0 else " " * 22
+            tail = f"{e['retarget_60s_seconds']:9.2f}s" if i == 0 else ""
+            print(f"{lead}  {key:<6}{a['mean_deg']:7.3f}{a['worst_deg']:8.3f}{feet}"
+                  f"{row['angle_cleanup_on']['worst_deg']:9.2f}"
+                  f"{row['source_slide_m_s']:10.3f}{row['slide_added_cleanup_off_m_s']:+8.3f}"
+                  f"{row['slide_added_cleanup_on_m_s']:+8.3f}{tail}")
+    for name, why in skipped.items():
+        print(f"{name:<8} skipped: {why}")
+    bake = report["rigs"].get("rigify", {}).get("bake_60s")
+    if bake:
+        if "error" in bake:
+            print(f"bake onto the Rigify meta-rig failed: {bake['error']}")
+        else:
+            print(f"bake 60 s onto the Rigify meta-rig ({bake['bones']} bones, {bake['fcurves']} F-curves): "
+                  f"{bake['seconds']:.2f} s; keyed pose vs retargeted joints, worst {1000 * bake['worst_head_error_m']:.3f} mm")
+    print("angles: cleanup off (worst°on: with the clean-up); 'canonical' is the control row; slide: m/s at canonical size on the source's planted frames, "
+          "source and added by the transfer with retarget's clean-up off / on")
+    report["seconds"] = time.perf_counter() - t_start
+    write_results(report, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
