@@ -154,6 +154,15 @@ def _add_fcurve(channelbag, data_path: str, index: int, group: str,
     fc.update()
 
 
+def new_action(obj: bpy.types.Object, name: str):
+    """A new, empty action for ``obj``: ``(action, slot, channelbag)`` (one layer, one keyframe
+    strip; Blender 5.0 has no ``Action.fcurves``).  It is not assigned to ``obj``."""
+    action = bpy.data.actions.new(name)
+    slot = action.slots.new(id_type="OBJECT", name=obj.name)
+    strip = action.layers.new("Layer").strips.new(type="KEYFRAME")
+    return action, slot, strip.channelbag(slot, ensure=True)
+
+
 def _scene_for(obj: bpy.types.Object) -> bpy.types.Scene:
     scene = getattr(bpy.context, "scene", None)
     if scene is not None and obj.name in scene.objects:
@@ -236,10 +245,7 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
             if pb.name != names[0]:
                 pb.location = (0.0, 0.0, 0.0)
             pb.scale = (1.0, 1.0, 1.0)
-        action = bpy.data.actions.new(action_name)
-        slot = action.slots.new(id_type="OBJECT", name=obj.name)
-        strip = action.layers.new("Layer").strips.new(type="KEYFRAME")
-        channelbag = strip.channelbag(slot, ensure=True)
+        action, slot, channelbag = new_action(obj, action_name)
         for j, joint in enumerate(names):
             bone_path = f'pose.bones["{bpy.utils.escape_identifier(joint)}"]'
             if j == 0:
