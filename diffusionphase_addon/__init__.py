@@ -238,9 +238,9 @@ def _menu_import(self, context: bpy.types.Context) -> None:
 
 
 def _classes() -> tuple:
-    from . import generate, prefs, ui
+    from . import generate, prefs, rig, ui
 
-    return (DIFFPHASE_OT_import_bvh, *prefs.classes, *generate.classes, *ui.classes)
+    return (DIFFPHASE_OT_import_bvh, *prefs.classes, *generate.classes, *rig.classes, *ui.classes)
 
 
 def register() -> None:

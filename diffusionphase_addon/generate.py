@@ -5,7 +5,8 @@ tick (one diffusion sample, or the final decode), the panel and the window's
 progress bar follow, and ESC cancels.  In background mode (``blender -b``,
 the ``bpy`` module) it runs to the end inside ``execute``.  Nothing in the
 scene changes until the motion is complete: then the armature is made or
-reused, the motion is baked into a new Action named after the prompts,
+reused (or, for a target that is not a DiffusionPhase armature, the motion is
+retargeted onto it by its bone map, :mod:`.rig`), the motion is baked into a new Action named after the prompts,
 the frame range is set and the segment markers are placed — one undo step.
 A cancelled or failed generation leaves the scene as it was.
 """
@@ -71,13 +72,16 @@ class Job:
         generator = shared_generator(_preferences_clip_weights(context))
         self.skeleton = generator.autoencoder.skeleton
         self.target = settings.target
+        self.cleanup = settings.cleanup
+        self.rig = self.bone_map = None  # set for a rig that is not ours (retargeted onto)
         if self.target is not None:
             if self.target.type != "ARMATURE":
                 raise SynthesisError(f"{self.target.name!r} is not an armature")
-            problems = armature_problems(self.target, self.skeleton)
-            if problems:
-                raise SynthesisError(f"{self.target.name!r} cannot carry DiffusionPhase motion: "
-                                     + "; ".join(problems[:3]) + " (clear the Armature field to make a new one)")
+            if armature_problems(self.target, self.skeleton):  # not our rig: retarget onto it
+                from .rig import checked_map, read_rig
+
+                self.rig = read_rig(self.target)
+                self.bone_map = checked_map(self.target, self.skeleton, self.rig)
         self.synthesis = Synthesis(generator, segments, options)
         self.frame_start = settings.frame_start
         self.steps = self.synthesis.run()
@@ -103,13 +107,30 @@ class Job:
             if obj is None:
                 obj = record.built = build_armature(context, self.skeleton)
             record.keep(obj)
-            action = record.action = bake_motion(obj, motion, action_name(self.prompts),
-                                                 frame_start=self.frame_start, scene=scene)
+            if self.rig is None:
+                action = record.action = bake_motion(obj, motion, action_name(self.prompts),
+                                                     frame_start=self.frame_start, scene=scene)
+            else:
+                action = record.action = self._bake_retargeted(obj, motion, scene)
             if self.loop_whole:
                 add_cycles(action)
             scene.diffusionphase.target = obj
             sync_markers(scene)
         return obj, action
+
+
+    def _bake_retargeted(self, obj, motion, scene) -> bpy.types.Action:
+        """Retarget the canonical motion onto the user's rig (feet planted when Clean Up Feet is
+        on) and key it into a new action there."""
+        from core.cleanup import CleanupConfig
+        from core.retarget import retarget
+
+        from .rig import bake_retargeted
+
+        out = retarget(motion, self.rig.skeleton, self.bone_map, rest_rotations=self.rig.rest_rotations,
+                       cleanup=CleanupConfig() if self.cleanup else None, loop=self.loop_whole)
+        return bake_retargeted(obj, out, self.rig, self.bone_map, action_name(self.prompts),
+                               frame_start=self.frame_start, scene=scene)
 
 
 def add_cycles(action: bpy.types.Action) -> None:

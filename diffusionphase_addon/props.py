@@ -91,6 +91,33 @@ class DIFFPHASE_PG_segment(bpy.types.PropertyGroup):
         default=False)
 
 
+def _slot_edited(self, context) -> None:
+    """A bone chosen by hand: the map is the user's now (``BoneMap.family`` ``custom``)."""
+    rig = getattr(self.id_data, "diffusionphase_rig", None)  # the armature object
+    if rig is not None and rig.family != "custom":
+        rig.family = "custom"
+
+
+class DIFFPHASE_PG_bone_slot(bpy.types.PropertyGroup):
+    """One slot of a bone map: a canonical joint and the rig's bone that fills it ('' for none)."""
+
+    slot: StringProperty(name="Slot", description="Joint of the DiffusionPhase rig")  # type: ignore[valid-type]
+    bone: StringProperty(  # type: ignore[valid-type]
+        name="Bone", description="Bone of this armature that follows the slot (empty: none)", update=_slot_edited)
+
+
+class DIFFPHASE_PG_rig(bpy.types.PropertyGroup):
+    """The bone map of one armature (``Object.diffusionphase_rig``): slot -> bone, and how it was found.
+
+    Empty until Auto Map, a loaded preset or the first Generate & Bake onto the armature fills it
+    (:func:`.rig.store_map`); Generate & Bake retargets by it.
+    """
+
+    slots: CollectionProperty(type=DIFFPHASE_PG_bone_slot)  # type: ignore[valid-type]
+    family: StringProperty(name="Rig Family", default="")  # type: ignore[valid-type]
+    show_map: BoolProperty(name="Bone Map", description="Show the slot -> bone map", default=False)  # type: ignore[valid-type]
+
+
 class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
     """Everything a generation needs, stored with the scene."""
 
@@ -105,7 +132,8 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
                                      "closely, lower gives more variety (1 = none)",
         default=model_guidance() or 1.0, min=1.0, max=10.0)
     target: PointerProperty(  # type: ignore[valid-type]
-        name="Armature", description="Armature to bake onto (empty: a new DiffusionPhase armature)",
+        name="Armature", description="Armature to bake onto: a DiffusionPhase armature or any humanoid rig, "
+                                     "which the motion is retargeted to (empty: a new DiffusionPhase armature)",
         type=bpy.types.Object, poll=_is_armature)
     frame_start: IntProperty(  # type: ignore[valid-type]
         name="Start Frame", description="Scene frame of the motion's first frame", default=1,
@@ -130,7 +158,7 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
     running: BoolProperty(name="Running", default=False)  # type: ignore[valid-type]
 
 
-classes = (DIFFPHASE_PG_segment, DIFFPHASE_PG_settings)
+classes = (DIFFPHASE_PG_segment, DIFFPHASE_PG_bone_slot, DIFFPHASE_PG_rig, DIFFPHASE_PG_settings)
 
 
 def register() -> None:
@@ -138,9 +166,12 @@ def register() -> None:
         if not getattr(cls, "is_registered", False):
             bpy.utils.register_class(cls)
     bpy.types.Scene.diffusionphase = PointerProperty(type=DIFFPHASE_PG_settings)
+    bpy.types.Object.diffusionphase_rig = PointerProperty(type=DIFFPHASE_PG_rig)
 
 
 def unregister() -> None:
+    if hasattr(bpy.types.Object, "diffusionphase_rig"):
+        del bpy.types.Object.diffusionphase_rig
     if hasattr(bpy.types.Scene, "diffusionphase"):
         del bpy.types.Scene.diffusionphase
     for cls in reversed(classes):

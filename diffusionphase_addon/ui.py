@@ -125,6 +125,9 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
         layout.label(text=f"{len(frames)} segment(s), {total} frames at {fps:g} fps", icon="TIME")
         col = layout.column(align=True)
         col.prop(settings, "target")
+        if ok and settings.target is not None and settings.target.type == "ARMATURE":
+            draw_bone_map(layout, settings.target)
+        col = layout.column(align=True)
         col.prop(settings, "frame_start")
         col.prop(settings, "seed")
         col.prop(settings, "blend")
@@ -147,6 +150,39 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             r.operator("diffphase.generate_bake", icon="PLAY")
             if settings.status:
                 layout.label(text=settings.status, icon="INFO")
+
+
+def draw_bone_map(layout, obj) -> None:
+    """The target rig's bone map: Auto Map, presets, one line of what is mapped, a warning for the
+    slots no bone fills, and (unfolded) every slot with a bone search field.  Nothing for a
+    DiffusionPhase armature, which is baked directly."""
+    from .rig import is_ours, stored_map
+
+    if is_ours(obj):
+        return
+    rig = obj.diffusionphase_rig
+    box = layout.box()
+    row = box.row(align=True)
+    row.operator("diffphase.auto_map", icon="AUTO")
+    row.operator("diffphase.load_map_preset", icon="IMPORT", text="Load")
+    row.operator("diffphase.save_map_preset", icon="EXPORT", text="Save")
+    try:
+        bone_map = stored_map(obj)
+    except Exception as err:  # noqa: BLE001  (an edit gave one bone to two slots: say so)
+        box.label(text=str(err), icon="ERROR")
+        bone_map = None
+    if bone_map is None and not len(rig.slots):
+        box.label(text="Retargeted by the automatic map (Auto Map to see and edit it)", icon="INFO")
+        return
+    if bone_map is not None:
+        box.label(text=bone_map.describe().split(";")[0], icon="BONE_DATA")
+        if bone_map.unfilled:
+            box.label(text="No bone for " + ", ".join(bone_map.unfilled), icon="ERROR")
+    box.prop(rig, "show_map", icon="TRIA_DOWN" if rig.show_map else "TRIA_RIGHT", emboss=False)
+    if rig.show_map:
+        col = box.column(align=True)
+        for item in rig.slots:
+            col.prop_search(item, "bone", obj.data, "bones", text=item.slot)
 
 
 def _wrap(text: str, width: int) -> list[str]:

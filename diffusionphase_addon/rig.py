@@ -1,0 +1,366 @@
+"""The user's own rig: read a Blender armature for :mod:`core.retarget`, and bake onto it.
+
+Reading (:func:`read_rig`) follows :mod:`core.retarget`'s recipe for a Blender armature.  With
+``C`` the axis change ours -> Blender (:data:`.armature.AXIS_CHANGE`), ``M_j`` a bone's rest
+rotation in armature space (``Bone.matrix_local``) and ``k_j`` its rest head (``head_local``), the
+bone's frame and head in our axes (Y up) are ``A_j = C^T M_j`` and ``h_j = C^T k_j``, and::
+
+    offsets_j = A_p^T (h_j - h_p)        rest_rotations_j = A_p^T A_j      (root: h_0, A_0)
+
+Lengths stay in the armature's own space (object transform not applied): the action moves bones
+relative to their object, and :func:`core.retarget.retarget` scales root motion by leg length.
+
+Baking (:func:`bake_retargeted`).  ``core.retarget.retarget`` gives local rotations ``L_j`` in the
+target's joint frames, with ``G_j = G_p L_j`` the bone frame's world rotation (our axes), equal to
+``A_j`` at rest.  Blender composes ``P_j = P_p (M_p^-1 M_j) B_j`` with ``P_j = C G_j`` the posed
+bone frame in armature space, and ``M_p^-1 M_j = A_p^T A_j = rest_rotations_j``, so::
+
+    C G_p L_j = C G_p rest_rotations_j B_j    =>    B_j = rest_rotations_j^T L_j
+
+(no axis change: both sides are in the bone's own axes).  The root head moves to
+``k_0 + M_0 loc`` and must be at ``C t``: ``loc = M_0^T (C t - k_0)``
+(:func:`.bake.root_locations`).  Only the bones the map drives are keyed: the mapped bones and
+the bones on the chains between them and up to the root (a spine bone the map skips gets its
+share of the bend); fingers, twist, face and helper bones get no keys.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+import bpy
+import numpy as np
+from bpy.props import StringProperty
+from bpy_extras.io_utils import ExportHelper, ImportHelper
+
+from . import DIFFPHASE_OperatorBase
+from .armature import AXIS_CHANGE
+from .bake import (BakeRecord, _add_fcurve, _scene_for, continuous_quaternions, frame_range_problem,
+                   new_action, root_locations)
+
+#: Object property holding the bone map of an armature (:class:`.props.DIFFPHASE_PG_rig`).
+RIG_PROP = "diffusionphase_rig"
+
+
+@dataclass(frozen=True)
+class Rig:
+    """An armature read for retargeting.
+
+    Attributes:
+        skeleton: ``core.skeleton.Skeleton`` of ``J`` bones (the root's tree, parents first), offsets
+            in the parent bone's frame, armature units.
+        rest_rotations: ``(J, 3, 3)`` rest local rotations ``A_p^T A_j`` (our axes).
+        names: ``J`` bone names, skeleton order.
+    """
+
+    skeleton: object
+    rest_rotations: np.ndarray
+    names: tuple[str, ...]
+
+
+def read_rig(obj: bpy.types.Object) -> Rig:
+    """The armature ``obj`` as a :class:`Rig` (module docstring).
+
+    An armature with several root bones keeps the tree of the root with the most bones (the
+    others, IK targets or props, are not part of the body).
+
+    Raises:
+        core.errors.RetargetError: ``obj`` is not an armature or has no bones.
+    """
+    from core.errors import RetargetError
+    from core.skeleton import Skeleton
+
+    if obj is None or obj.type != "ARMATURE":
+        raise RetargetError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
+    bones = obj.data.bones
+    roots = [b for b in bones if b.parent is None]
+    if not roots:
+        raise RetargetError(f"the armature {obj.name!r} has no bones")
+
+    def tree(b):  # parents first
+        out, stack = [], [b]
+        while stack:
+            k = stack.pop()
+            out.append(k)
+            stack.extend(reversed(list(k.children)))
+        return out
+
+    order = max((tree(r) for r in roots), key=len)
+    names = tuple(b.name for b in order)
+    index = {n: i for i, n in enumerate(names)}
+    parents = tuple(index[b.parent.name] if b.parent is not None else -1 for b in order)
+    C = AXIS_CHANGE
+    A = np.array([C.T @ np.array(b.matrix_local.to_3x3()) for b in order])   # (J, 3, 3), our axes
+    heads = np.array([C.T @ np.array(b.head_local) for b in order])          # (J, 3), Y up
+    J = len(order)
+    offsets, rest = np.zeros((J, 3)), np.zeros((J, 3, 3))
+    for j, p in enumerate(parents):
+        if p < 0:
+            offsets[j], rest[j] = heads[j], A[j]
+        else:
+            offsets[j], rest[j] = A[p].T @ (heads[j] - heads[p]), A[p].T @ A[j]
+    return Rig(Skeleton(names, parents, offsets), rest, names)
+
+
+def is_ours(obj: bpy.types.Object) -> bool:
+    """Whether ``obj`` is a DiffusionPhase armature (the canonical rig's bones): baked directly."""
+    from core.retarget import is_canonical
+
+    bones = obj.data.bones
+    names = [b.name for b in bones]
+    return is_canonical(names, [names.index(b.parent.name) if b.parent else -1 for b in bones])
+
+
+def auto_map(obj: bpy.types.Object, rig: Rig | None = None):
+    """``core.retarget.map_skeleton`` of the armature ``obj``.
+
+    Raises:
+        core.errors.RetargetError: with one short line naming the slots no bone was found for.
+    """
+    from core.errors import RetargetError
+    from core.retarget import map_skeleton
+
+    rig = rig or read_rig(obj)
+    sk = rig.skeleton
+    try:
+        return map_skeleton(sk.names, sk.parents, sk.rest_positions())
+    except RetargetError as err:
+        raise RetargetError(short_map_error(obj.name, str(err))) from None
+
+
+def short_map_error(name: str, message: str) -> str:
+    """``map_skeleton``'s refusal cut to one line for the status bar (the slots it names kept)."""
+    found = re.search(r"found no (.+?) \(", message)
+    if found is None:
+        return f"{name!r} cannot carry DiffusionPhase motion: {message}"
+    return (f"{name!r} cannot carry DiffusionPhase motion: not a humanoid rig, no bone found for "
+            f"{found.group(1)} (map them in the panel)")
+
+
+def checked_map(obj: bpy.types.Object, canonical, rig: Rig | None = None):
+    """The map to retarget onto ``obj`` (:func:`map_for`), checked against the rig and the canonical
+    skeleton before anything is generated.
+
+    Raises:
+        core.errors.RetargetError: one short line naming the armature and what is wrong.
+    """
+    from core.errors import RetargetError
+    from core.retarget import root_scale
+
+    rig = rig or read_rig(obj)
+    bone_map = map_for(obj, rig)
+    try:
+        root_scale(canonical, rig.skeleton, bone_map, rig.rest_rotations)
+    except RetargetError as err:
+        raise RetargetError(f"{obj.name!r} cannot carry DiffusionPhase motion: {err}") from None
+    return bone_map
+
+
+# --- the stored map ----------------------------------------------------------------------------
+
+
+def stored_map(obj: bpy.types.Object):
+    """The bone map stored on ``obj`` (:data:`RIG_PROP`), or None when it has none."""
+    from core.retarget import BoneMap
+
+    settings = getattr(obj, RIG_PROP, None)
+    if settings is None or not len(settings.slots):
+        return None
+    return BoneMap({s.slot: s.bone or None for s in settings.slots}, settings.family or "custom")
+
+
+def store_map(obj: bpy.types.Object, bone_map) -> None:
+    """Write ``bone_map`` onto ``obj`` (every canonical slot, empty ones as '')."""
+    from core.retarget import CANONICAL_SLOTS
+
+    settings = getattr(obj, RIG_PROP)
+    settings.slots.clear()
+    for slot in CANONICAL_SLOTS:
+        item = settings.slots.add()
+        item.slot, item.bone = slot, bone_map[slot] or ""
+    settings.family = bone_map.family
+
+
+def map_for(obj: bpy.types.Object, rig: Rig | None = None):
+    """The map to retarget onto ``obj`` by: the stored one, else the automatic one."""
+    return stored_map(obj) or auto_map(obj, rig)
+
+
+def keyed_bones(rig: Rig, bone_map) -> list[int]:
+    """Skeleton indices of the bones a bake keys: the mapped bones and all their ancestors."""
+    index = {n: i for i, n in enumerate(rig.names)}
+    out = set()
+    for name in bone_map.filled.values():
+        j = index.get(name)
+        while j is not None and j >= 0 and j not in out:
+            out.add(j)
+            j = rig.skeleton.parents[j]
+    return sorted(out)
+
+
+# --- baking ------------------------------------------------------------------------------------
+
+
+def rig_pose_keys(motion, rig: Rig, keyed: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Pose-bone quaternions and root locations of a motion on the rig (module docstring).
+
+    Args:
+        motion: ``core.motion.Motion`` on ``rig.skeleton`` (from ``core.retarget.retarget``).
+        rig: the rig it was retargeted to.
+        keyed: the ``K`` skeleton indices to key.
+    Returns:
+        ``quaternions (T, K, 4)`` as (w, x, y, z), sign-continuous, and root ``locations (T, 3)``
+        in the root bone's rest frame (Blender axes).
+    """
+    from core.rotations import matrix_to_quat
+
+    R = rig.rest_rotations[keyed]                                          # (K, 3, 3)
+    B = np.swapaxes(R, -1, -2)[None] @ motion.rotations[:, keyed]           # (T, K, 3, 3)
+    quats = continuous_quaternions(matrix_to_quat(B))                       # (T, K, 4)
+    M0 = AXIS_CHANGE @ rig.rest_rotations[0]                                # root: matrix_local
+    k0 = AXIS_CHANGE @ rig.skeleton.offsets[0]                              # root: head_local
+    return quats, root_locations(motion.root_positions, M0, k0)
+
+
+def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_name: str,
+                    frame_start: int = 1, scene: bpy.types.Scene | None = None) -> bpy.types.Action:
+    """Key a motion retargeted onto ``rig`` into a new action on ``obj`` and make it active.
+
+    The keyed bones (:func:`keyed_bones`) switch to quaternion rotation, their other channels
+    (location below the root, scale) go to rest; every other bone, and every other action, is
+    left as it was.  The scene's frame range becomes the motion's.  On failure the half-made
+    action is removed and the object, its pose and the frame range are restored.
+
+    Returns:
+        The new action: ``4 K + 3`` F-curves of ``T`` keys each.
+    """
+    from core.errors import MotionError
+
+    problem = frame_range_problem(frame_start, motion.num_frames)
+    if problem:
+        raise MotionError(problem)
+    scene = scene or _scene_for(obj)
+    keyed = keyed_bones(rig, bone_map)
+    quats, loc = rig_pose_keys(motion, rig, keyed)
+    record = BakeRecord(obj, scene)
+    action = None
+    try:
+        for j in keyed:
+            pb = obj.pose.bones[rig.names[j]]
+            pb.rotation_mode = "QUATERNION"
+            if j != 0:
+                pb.location = (0.0, 0.0, 0.0)
+            pb.scale = (1.0, 1.0, 1.0)
+        action, slot, channelbag = new_action(obj, action_name)
+        for k, j in enumerate(keyed):
+            joint = rig.names[j]
+            bone_path = f'pose.bones["{bpy.utils.escape_identifier(joint)}"]'
+            if j == 0:
+                for i in range(3):
+                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint, loc[:, i], frame_start)
+            for i in range(4):
+                _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint, quats[:, k, i], frame_start)
+        anim = obj.animation_data or obj.animation_data_create()
+        anim.action = action
+        anim.action_slot = slot
+        scene.frame_start = frame_start
+        scene.frame_end = frame_start + motion.num_frames - 1
+    except BaseException:
+        record.restore(action)
+        raise
+    return action
+
+
+def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_map=None,
+                      cleanup=None, loop: bool = False, frame_start: int = 1,
+                      scene: bpy.types.Scene | None = None) -> bpy.types.Action:
+    """Retarget a canonical ``motion`` onto the armature ``obj`` and bake it (:func:`bake_retargeted`).
+
+    Args:
+        bone_map: the map (None: the stored one, else the automatic one).
+        cleanup: a ``core.cleanup.CleanupConfig`` to plant the feet on the rig, or None.
+        loop: the motion is one period of a loop (for the clean-up).
+    """
+    from core.retarget import retarget
+
+    rig = read_rig(obj)
+    bone_map = bone_map or map_for(obj, rig)
+    out = retarget(motion, rig.skeleton, bone_map, rest_rotations=rig.rest_rotations,
+                   cleanup=cleanup, loop=loop)
+    return bake_retargeted(obj, out, rig, bone_map, action_name, frame_start=frame_start, scene=scene)
+
+
+# --- operators: the map in the panel -----------------------------------------------------------
+
+
+def _target(context):
+    """The panel's Armature, or a RetargetError saying to pick one."""
+    from core.errors import RetargetError
+
+    obj = context.scene.diffusionphase.target
+    if obj is None or obj.type != "ARMATURE":
+        raise RetargetError("pick the armature to map in the Armature field first")
+    return obj
+
+
+class DIFFPHASE_OT_auto_map(DIFFPHASE_OperatorBase, bpy.types.Operator):
+    """Find which bone of the armature fills each slot of the DiffusionPhase rig (by name, else by shape)"""
+
+    bl_idname = "diffphase.auto_map"
+    bl_label = "Auto Map"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def run(self, context):
+        obj = _target(context)
+        bone_map = auto_map(obj)
+        store_map(obj, bone_map)
+        self.report({"WARNING"} if bone_map.unfilled else {"INFO"}, f"{obj.name}: {bone_map.describe()}")
+        return {"FINISHED"}
+
+
+class DIFFPHASE_OT_save_map_preset(DIFFPHASE_OperatorBase, bpy.types.Operator, ExportHelper):
+    """Save the armature's bone map as a preset (JSON)"""
+
+    bl_idname = "diffphase.save_map_preset"
+    bl_label = "Save Map Preset"
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})  # type: ignore[valid-type]
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH")  # type: ignore[valid-type]
+
+    def run(self, context):
+        obj = _target(context)
+        bone_map = map_for(obj)
+        bone_map.save(self.filepath)
+        self.report({"INFO"}, f"saved the bone map of {obj.name} ({bone_map.describe()}) to {self.filepath}")
+        return {"FINISHED"}
+
+
+class DIFFPHASE_OT_load_map_preset(DIFFPHASE_OperatorBase, bpy.types.Operator, ImportHelper):
+    """Load a bone map preset (JSON) onto the armature"""
+
+    bl_idname = "diffphase.load_map_preset"
+    bl_label = "Load Map Preset"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".json"
+    filter_glob: StringProperty(default="*.json", options={"HIDDEN"})  # type: ignore[valid-type]
+    filepath: StringProperty(name="File Path", subtype="FILE_PATH")  # type: ignore[valid-type]
+
+    def run(self, context):
+        from core.errors import RetargetError
+        from core.retarget import BoneMap
+
+        obj = _target(context)
+        bone_map = BoneMap.load(self.filepath)
+        absent = [n for n in bone_map.filled.values() if n not in obj.data.bones]
+        if absent:
+            raise RetargetError(f"the preset names bones {obj.name} lacks: {', '.join(map(repr, absent[:3]))}"
+                                + (f" and {len(absent) - 3} more" if len(absent) > 3 else ""))
+        store_map(obj, bone_map)
+        self.report({"INFO"}, f"{obj.name}: {bone_map.describe()}")
+        return {"FINISHED"}
+
+
+classes = (DIFFPHASE_OT_auto_map, DIFFPHASE_OT_save_map_preset, DIFFPHASE_OT_load_map_preset)
