@@ -170,6 +170,23 @@ def test_a_rig_is_mapped_and_keyed_to_the_canonical_directions(registered, make,
     assert all(obj.pose.bones[n].rotation_mode == "QUATERNION" for n in keyed)
 
 
+@pytest.mark.parametrize("make", [metarig, mixamo_armature])
+def test_the_keyed_pose_is_cores_retargeted_motion(registered, make, motion):
+    """Every bone's evaluated head (root travel included, unkeyed bones following their parents)
+    is the FK of ``core.retarget.retarget``'s motion on the skeleton read from the rig."""
+    from core.retarget import retarget
+
+    obj = make()
+    rig = rig_mod.read_rig(obj)
+    out = retarget(motion, rig.skeleton, rig_mod.auto_map(obj, rig), rest_rotations=rig.rest_rotations)
+    rig_mod.bake_retargeted(obj, out, rig, rig_mod.auto_map(obj, rig), "retargeted")
+    P = out.positions() @ TO_BLENDER.T                                    # (T, J, 3), Blender axes
+    for f in (0, motion.num_frames // 2, motion.num_frames - 1):
+        bpy.context.scene.frame_set(1 + f)
+        heads = np.array([np.array(obj.pose.bones[n].head) for n in rig.names])
+        np.testing.assert_allclose(heads, P[f], atol=1e-4)
+
+
 def test_the_rolls_and_the_rest_pose_are_read_as_cores_recipe(registered):
     """Rest FK of the read skeleton (our axes) lands on Blender's bone heads, and each bone's
     world rest frame from ``rest_rotations`` is its ``matrix_local``."""
@@ -394,3 +411,18 @@ def test_the_panel_lists_the_slots_with_bone_search_and_warns_of_empty_ones(regi
     log.clear()
     ui.DIFFPHASE_PT_main.draw(types.SimpleNamespace(layout=MockLayout(log)), bpy.context)
     assert not [1 for name, *_ in log if name == "prop_search"]
+
+
+def test_a_failure_after_the_bake_onto_a_users_rig_changes_nothing(ready, helpers, monkeypatch):
+    obj = metarig()
+    mine = _other_action(obj, "spine")
+    ready.diffusionphase.target = obj
+    before = helpers.snapshot(ready)
+
+    def broken(scene):
+        raise RuntimeError("markers failed")
+
+    monkeypatch.setattr(gen_mod, "sync_markers", broken)
+    with pytest.raises(RuntimeError, match="markers failed"):
+        bpy.ops.diffphase.generate_bake()
+    assert helpers.snapshot(ready) == before and obj.animation_data.action == mine
