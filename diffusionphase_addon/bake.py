@@ -236,30 +236,42 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
     A, heads = rest_frames(obj, names)
     quats, loc = pose_keys(motion, A, heads[0])                     # (T, J, 4), (T, 3)
 
+    return write_action(obj, scene, action_name, [pb.name for pb in obj.pose.bones], names[0], names,
+                        quats, loc, frame_start)
+
+
+def write_action(obj, scene, action_name: str, reset: list[str], root: str, keyed: list[str],
+                 quats: np.ndarray, loc: np.ndarray, frame_start: int):
+    """Key ``quats (T, K, 4)`` on the bones ``keyed`` (``K`` names) and ``loc (T, 3)`` on ``root``
+    into a new action that becomes ``obj``'s active one; the scene's frame range becomes the keys'.
+
+    The bones ``reset`` switch to quaternion rotation, with location (except the root's) and
+    scale at rest.  On any failure the half-made action is removed and the object, its pose and
+    the frame range are restored (:class:`BakeRecord`).
+    """
     record = BakeRecord(obj, scene)
     action = None
     try:
-        for pb in obj.pose.bones:
+        for name in reset:
+            pb = obj.pose.bones[name]
             pb.rotation_mode = "QUATERNION"
             # Channels the action does not key keep their current value: make them rest.
-            if pb.name != names[0]:
+            if name != root:
                 pb.location = (0.0, 0.0, 0.0)
             pb.scale = (1.0, 1.0, 1.0)
         action, slot, channelbag = new_action(obj, action_name)
-        for j, joint in enumerate(names):
+        for k, joint in enumerate(keyed):
             bone_path = f'pose.bones["{bpy.utils.escape_identifier(joint)}"]'
-            if j == 0:
+            if joint == root:
                 for i in range(3):
-                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint,
-                                loc[:, i], frame_start)
+                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint, loc[:, i], frame_start)
             for i in range(4):
-                _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint,
-                            quats[:, j, i], frame_start)
+                _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint, quats[:, k, i], frame_start)
         anim = obj.animation_data or obj.animation_data_create()
         anim.action = action
         anim.action_slot = slot
         scene.frame_start = frame_start
-        scene.frame_end = frame_start + motion.num_frames - 1
+        scene.frame_end = frame_start + len(loc) - 1
     except BaseException:
         record.restore(action)
         raise

@@ -36,8 +36,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from . import DIFFPHASE_OperatorBase
 from .armature import AXIS_CHANGE
-from .bake import (BakeRecord, _add_fcurve, _scene_for, continuous_quaternions, frame_range_problem,
-                   new_action, root_locations)
+from .bake import _scene_for, continuous_quaternions, frame_range_problem, root_locations, write_action
 
 #: Object property holding the bone map of an armature (:class:`.props.DIFFPHASE_PG_rig`).
 RIG_PROP = "diffusionphase_rig"
@@ -243,33 +242,8 @@ def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_na
     scene = scene or _scene_for(obj)
     keyed = keyed_bones(rig, bone_map)
     quats, loc = rig_pose_keys(motion, rig, keyed)
-    record = BakeRecord(obj, scene)
-    action = None
-    try:
-        for j in keyed:
-            pb = obj.pose.bones[rig.names[j]]
-            pb.rotation_mode = "QUATERNION"
-            if j != 0:
-                pb.location = (0.0, 0.0, 0.0)
-            pb.scale = (1.0, 1.0, 1.0)
-        action, slot, channelbag = new_action(obj, action_name)
-        for k, j in enumerate(keyed):
-            joint = rig.names[j]
-            bone_path = f'pose.bones["{bpy.utils.escape_identifier(joint)}"]'
-            if j == 0:
-                for i in range(3):
-                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint, loc[:, i], frame_start)
-            for i in range(4):
-                _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint, quats[:, k, i], frame_start)
-        anim = obj.animation_data or obj.animation_data_create()
-        anim.action = action
-        anim.action_slot = slot
-        scene.frame_start = frame_start
-        scene.frame_end = frame_start + motion.num_frames - 1
-    except BaseException:
-        record.restore(action)
-        raise
-    return action
+    names = [rig.names[j] for j in keyed]
+    return write_action(obj, scene, action_name, names, rig.names[0], names, quats, loc, frame_start)
 
 
 def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_map=None,

@@ -22,6 +22,7 @@ import torch
 from mathutils import Vector
 
 import diffusionphase_addon as addon
+import diffusionphase_addon.bake as bake_mod
 from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon import rig as rig_mod
 from diffusionphase_addon import ui
@@ -209,7 +210,7 @@ def test_a_failing_bake_puts_the_rig_back(registered, motion, helpers, monkeypat
     def broken(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(rig_mod, "_add_fcurve", broken)
+    monkeypatch.setattr(bake_mod, "_add_fcurve", broken)
     with pytest.raises(RuntimeError, match="disk full"):
         rig_mod.retarget_and_bake(obj, motion, "retargeted")
     assert helpers.snapshot() == before and [pb.rotation_mode for pb in obj.pose.bones] == modes
