@@ -342,7 +342,7 @@ class SceneRecord:
     removes what was made, then goes on up: all or nothing.
 
     Recorded: the frame range, the frame rate, the timeline markers, the DiffusionPhase
-    target armature (``scene.diffusionphase.target``), and the active and
+    target armature and start frame (``scene.diffusionphase``), and the active and
     selected objects of the scene's view layer.
     """
 
@@ -354,6 +354,7 @@ class SceneRecord:
         self.markers = self._markers()
         settings = getattr(scene, "diffusionphase", None)
         self.target = settings.target if settings is not None else None
+        self.start = settings.frame_start if settings is not None else None
         self.active = self.view_layer.objects.active
         self.selected = {o.name for o in scene.objects if o.select_get(view_layer=self.view_layer)}
         self.built: bpy.types.Object | None = None
@@ -410,6 +411,8 @@ class SceneRecord:
         settings = getattr(self.scene, "diffusionphase", None)
         if settings is not None and settings.target != self.target:
             settings.target = self.target
+        if settings is not None and self.start is not None and settings.frame_start != self.start:
+            settings.frame_start = self.start
 
     def _restore_selection(self) -> None:
         # scene.objects, not view_layer.objects: the view layer's list is synced lazily and

@@ -9,9 +9,15 @@ reused (or, for a target that is not a DiffusionPhase armature, the motion is
 retargeted onto it by its bone map, :mod:`.rig`), the motion is baked into a new Action named after the prompts,
 the frame range is set and the segment markers are placed — one undo step.
 A cancelled or failed generation leaves the scene as it was.
+
+The motion can start from the character (``Start From``, :mod:`.start`): the target's pose at the
+start frame, or the end of its action, which the bake then extends in a new action that holds the
+old keys first.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import bpy
 
@@ -65,13 +71,19 @@ class Job:
                                    blend=settings.blend, switch_pose_weight=settings.follow_pose,
                                    cleanup=settings.cleanup)
         check_request(segments, options.fps)  # a bad request fails before the models load
+        self.target = settings.target
+        self.start_from = settings.start_from
+        self.continued = None  # (action, slot) a Continue Action bake extends, and its last key
+        self.last_key = None
+        self.frame_start = settings.frame_start
+        if self.start_from != "NONE":
+            self.frame_start = self._start_frame(settings)
         frames = sum(n for _start, n in segment_frames(settings, options.fps))
-        problem = frame_range_problem(settings.frame_start, frames)
+        problem = frame_range_problem(self.frame_start, frames)
         if problem:
             raise SynthesisError(problem)
         generator = shared_generator(_preferences_clip_weights(context))
         self.skeleton = generator.autoencoder.skeleton
-        self.target = settings.target
         self.cleanup = settings.cleanup
         self.rig = self.bone_map = None  # set for a rig that is not ours (retargeted onto)
         if self.target is not None:
@@ -82,9 +94,48 @@ class Job:
 
                 self.rig = read_rig(self.target)
                 self.bone_map = checked_map(self.target, self.skeleton, self.rig)
+        if self.start_from != "NONE":
+            options = dataclasses.replace(options, start_pose=self._start_pose(scene, options.fps))
         self.synthesis = Synthesis(generator, segments, options)
-        self.frame_start = settings.frame_start
         self.steps = self.synthesis.run()
+
+    def _start_frame(self, settings) -> int:
+        """The scene frame the new motion starts on when it starts from the character (and, for
+        Continue Action, the action it extends).
+
+        Raises:
+            core.errors.SynthesisError: no armature, or nothing to continue.
+        """
+        from core.errors import SynthesisError
+
+        from .start import current_action, last_key
+
+        what = "Start from Current Pose" if self.start_from == "CURRENT_POSE" else "Continue Action"
+        obj = self.target
+        if obj is None or obj.type != "ARMATURE":
+            raise SynthesisError(f"{what} needs the armature to start from: pick it in the Armature field")
+        if self.start_from == "CURRENT_POSE":
+            return settings.frame_start
+        action, slot = current_action(obj)
+        if action is None:
+            raise SynthesisError(f"{obj.name!r} has no action to continue (key it, or start from "
+                                 "its current pose instead)")
+        last = last_key(action, slot)
+        if last is None:
+            raise SynthesisError(f"{obj.name!r} has no action to continue: its action "
+                                 f"{action.name!r} has no keys")
+        self.continued = (action, slot)
+        self.last_key = last
+        return last + 1
+
+    def _start_pose(self, scene, fps: float):
+        """The rig's pose where the new motion starts, as a short Motion on the model's rig: the
+        start frame and the one before it (Current Pose), or the action's last two frames (Continue)."""
+        from .start import read_pose, start_frames
+
+        frame = self.frame_start if self.continued is None else self.last_key
+        return read_pose(self.target, scene, start_frames(frame), fps, self.skeleton,
+                         rig=self.rig, bone_map=self.bone_map)
 
     def bake(self, context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
         """Put the finished motion into the scene (all or nothing).
@@ -112,12 +163,33 @@ class Job:
                                                      frame_start=self.frame_start, scene=scene)
             else:
                 action = record.action = self._bake_retargeted(obj, motion, scene)
-            if self.loop_whole:
+            if self.continued is not None:
+                action = record.action = self._extend(obj, action, record)
+                scene.diffusionphase.frame_start = self.frame_start  # the markers follow the new motion
+            elif self.loop_whole:
                 add_cycles(action)
             scene.diffusionphase.target = obj
             sync_markers(scene)
         return obj, action
 
+
+    def _extend(self, obj, baked: bpy.types.Action, record) -> bpy.types.Action:
+        """Continue Action: a new action holding the continued action's keys, then the ``baked``
+        motion's; it becomes the active one, and the continued action is left as it was."""
+        from .start import extend_action
+
+        old, old_slot = self.continued
+        merged, slot = extend_action(old, old_slot, baked, action_name([old.name] + self.prompts))
+        record.action = merged  # the rollback removes it now; the bake's own is removed here
+        bpy.data.actions.remove(baked)
+        anim = obj.animation_data
+        anim.action = merged
+        anim.action_slot = slot
+        scene = record.scene
+        first = min(int(round(fc.keyframe_points[0].co[0])) for layer in merged.layers for strip in layer.strips
+                    for bag in strip.channelbags for fc in bag.fcurves if len(fc.keyframe_points))
+        scene.frame_start = min(first, self.frame_start)
+        return merged
 
     def _bake_retargeted(self, obj, motion, scene) -> bpy.types.Action:
         """Retarget the canonical motion onto the user's rig (feet planted when Clean Up Feet is

@@ -1,8 +1,9 @@
 """The add-on's settings: one PropertyGroup on the Scene, and the add-on preferences.
 
 ``scene.diffusionphase`` holds the chain of segments (prompt, seconds, mode,
-loop), the seed, the guidance scale, the target armature, the start
-frame and whether the feet are cleaned up.  The frame rate is the scene's (``render.fps / render.fps_base``).
+loop), the seed, the guidance scale, the target armature, what the motion
+starts from (free, the armature's current pose, or the end of its action), the
+start frame and whether the feet are cleaned up.  The frame rate is the scene's (``render.fps / render.fps_base``).
 Each segment shows on the timeline as a marker named by its prompt at its
 start frame; editing a segment's length or prompt moves and renames the
 markers after it (:func:`sync_markers`).
@@ -135,6 +136,14 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
         name="Armature", description="Armature to bake onto: a DiffusionPhase armature or any humanoid rig, "
                                      "which the motion is retargeted to (empty: a new DiffusionPhase armature)",
         type=bpy.types.Object, poll=_is_armature)
+    start_from: EnumProperty(  # type: ignore[valid-type]
+        name="Start From", description="What the new motion starts from",
+        items=[("NONE", "Free", "The motion starts from whatever pose the prompt brings"),
+               ("CURRENT_POSE", "Current Pose", "Start from the pose the armature has at the start frame"),
+               ("CONTINUE", "Continue Action", "Start after the last key of the armature's action, from its "
+                                               "last pose, in a new action that holds the old keys first "
+                                               "(the old action is kept as it was)")],
+        default="NONE")
     frame_start: IntProperty(  # type: ignore[valid-type]
         name="Start Frame", description="Scene frame of the motion's first frame", default=1,
         update=_changed)

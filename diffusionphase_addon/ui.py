@@ -125,6 +125,7 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
         layout.label(text=f"{len(frames)} segment(s), {total} frames at {fps:g} fps", icon="TIME")
         col = layout.column(align=True)
         col.prop(settings, "target")
+        draw_start_from(col, settings)
         if ok and settings.target is not None and settings.target.type == "ARMATURE":
             draw_bone_map(layout, settings.target)
         col = layout.column(align=True)
@@ -150,6 +151,25 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             r.operator("diffphase.generate_bake", icon="PLAY")
             if settings.status:
                 layout.label(text=settings.status, icon="INFO")
+
+
+def draw_start_from(layout, settings) -> None:
+    """Start From, under the Armature field: greyed out without an armature; Continue Action
+    says so when the armature has no action to continue."""
+    from .start import current_action
+
+    obj = settings.target
+    row = layout.row(align=True)
+    row.enabled = obj is not None and obj.type == "ARMATURE"
+    row.prop(settings, "start_from")
+    if not row.enabled:
+        return
+    if settings.start_from == "CONTINUE":
+        action, _slot = current_action(obj)
+        if action is None:
+            layout.label(text=f"{obj.name} has no action to continue", icon="ERROR")
+        else:
+            layout.label(text=f"Continues {action.name!r}; the start frame follows its last key", icon="INFO")
 
 
 def draw_bone_map(layout, obj) -> None:
