@@ -94,8 +94,11 @@ class Job:
 
                 self.rig = read_rig(self.target)
                 self.bone_map = checked_map(self.target, self.skeleton, self.rig)
+        self.start_motion = None  # the rig's pose the motion starts from, on the model's rig
+        self.blend_frames = int(round(settings.blend * options.fps))
         if self.start_from != "NONE":
-            options = dataclasses.replace(options, start_pose=self._start_pose(scene, options.fps))
+            self.start_motion = self._start_pose(scene, options.fps)
+            options = dataclasses.replace(options, start_pose=self.start_motion)
         self.synthesis = Synthesis(generator, segments, options)
         self.steps = self.synthesis.run()
 
@@ -148,7 +151,7 @@ class Job:
         from .bake import SceneRecord, bake_motion
 
         scene = context.scene
-        motion = self.synthesis.result.motion
+        motion = self.placed_motion()
         obj = self.target
         if obj is None:
             reuse = [o for o in scene.objects if o.type == "ARMATURE" and o.name.startswith("DiffusionPhase")
@@ -172,6 +175,20 @@ class Job:
             sync_markers(scene)
         return obj, action
 
+
+    def placed_motion(self):
+        """The synthesized motion; starting from the character, it stands where the character does
+        (:func:`.start.place`), and continuing an action it also fades in from its last pose over
+        the Blend time (:func:`.start.blend_in`)."""
+        motion = self.synthesis.result.motion
+        if self.start_motion is None:
+            return motion
+        from .start import blend_in, place
+
+        motion = place(motion, self.start_motion, one_step=self.continued is not None)
+        if self.continued is not None:
+            motion = blend_in(motion, self.start_motion, self.blend_frames)
+        return motion
 
     def _extend(self, obj, baked: bpy.types.Action, record) -> bpy.types.Action:
         """Continue Action: a new action holding the continued action's keys, then the ``baked``

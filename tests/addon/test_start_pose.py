@@ -74,6 +74,9 @@ def test_current_pose_on_our_rig_is_the_start_pose(ready, captured, tiny_generat
     np.testing.assert_allclose(start.positions()[0], start.positions()[-1], atol=1e-9)  # frame 1: read twice
     action = obj.animation_data.action
     assert action.name == "walk forward" and tuple(action.frame_range) == (1, 30)
+    # The motion starts where the character stands (on the ground: Blender X and Y).
+    scene.frame_set(1)
+    np.testing.assert_allclose(heads(obj, ["Hips"])[0, :2], want[0, :2], atol=1e-6)
 
 
 def test_current_pose_on_a_mixamo_rig_points_the_bones_its_way(ready, captured):
@@ -89,7 +92,12 @@ def test_current_pose_on_a_mixamo_rig_points_the_bones_its_way(ready, captured):
     scene.diffusionphase.target = obj
     scene.diffusionphase.start_from = "CURRENT_POSE"
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
-    start = captured[0].start_pose
+    assert_points_like(captured[0].start_pose, posed, bone_map)
+
+
+def assert_points_like(start, posed, bone_map, degrees=2.0):
+    """The start pose's last frame points each mapped chain the way the rig's bones (``posed``:
+    name -> head) did, within ``degrees``."""
     names = start.skeleton.names
     P = start.positions()[-1] @ TO_BLENDER.T
     pairs = slot_pairs(bone_map)
@@ -98,7 +106,37 @@ def test_current_pose_on_a_mixamo_rig_points_the_bones_its_way(ready, captured):
         vt = posed[bone_map[b]] - posed[bone_map[a]]
         vc = P[names.index(b)] - P[names.index(a)]
         cos = vt @ vc / np.linalg.norm(vt) / np.linalg.norm(vc)
-        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < 2.0, (a, b)
+        assert np.degrees(np.arccos(np.clip(cos, -1, 1))) < degrees, (a, b)
+
+
+def test_continue_action_on_a_mixamo_rig(ready, captured):
+    from diffusionphase_addon import rig as rig_mod
+
+    scene = ready
+    obj = mixamo_armature()
+    bone_map = rig_mod.auto_map(obj)
+    bones = {bone_map["UpperArm_L"]: (0.7, (1, 0, 0)), bone_map["LowerLeg_R"]: (0.9, (1, 0, 0)),
+             bone_map["Chest"]: (0.3, (0, 0, 1))}
+    obj.animation_data_create()
+    for f in range(1, 21):
+        pose(obj, bones, scale=f / 20)
+        for name in bones:
+            obj.pose.bones[name].keyframe_insert("rotation_quaternion", frame=f)
+    old = obj.animation_data.action
+    old_keys = all_keys(old)
+    scene.frame_set(20)
+    posed = {n: np.array(pb.head) for n, pb in obj.pose.bones.items()}
+    scene.frame_set(1)
+    scene.diffusionphase.target = obj
+    scene.diffusionphase.start_from = "CONTINUE"
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    assert_points_like(captured[0].start_pose, posed, bone_map)
+    new = obj.animation_data.action
+    assert new != old and all(np.array_equal(all_keys(old)[k], v) for k, v in old_keys.items())
+    keys = all_keys(new)
+    for k, co in old_keys.items():
+        np.testing.assert_array_equal(keys[k][: len(co)], co)
+    assert all(list(co[0::2][-30:]) == list(range(21, 51)) for k, co in keys.items() if k not in old_keys)
 
 
 def _keyed_action(obj, frames=20):
@@ -151,6 +189,15 @@ def test_continue_action_extends_a_copy_of_it(ready, captured, tiny_generator):
     assert after.keys() == old_keys.keys()
     assert all(np.array_equal(after[k], v) for k, v in old_keys.items())
     assert sorted(m.frame for m in scene.timeline_markers) == [21]
+    # Blended in: frame 21's bone rotations are nearly frame 20's (the first blend weight is
+    # about 0.01), and the root stands one step on.
+    for name in names:
+        path = f'pose.bones["{name}"].rotation_quaternion'
+        q20 = np.array([keys[path, i][2 * 19 + 1] for i in range(4)]) if (path, 0) in old_keys else np.array([1, 0, 0, 0])
+        q21 = np.array([keys[path, i][-2 * 30 + 1] for i in range(4)])
+        assert min(np.abs(q21 - q20).max(), np.abs(q21 + q20).max()) < 0.05, name
+    scene.frame_set(21)
+    np.testing.assert_allclose(heads(obj, ["Hips"])[0, :2], (2 * at_20 - at_19)[0, :2], atol=1e-6)
 
 
 def test_continue_without_an_action_is_refused_and_changes_nothing(ready, helpers, tiny_generator):
