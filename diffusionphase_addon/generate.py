@@ -192,7 +192,8 @@ class Job:
 
     def _extend(self, obj, baked: bpy.types.Action, record) -> bpy.types.Action:
         """Continue Action: a new action holding the continued action's keys, then the ``baked``
-        motion's; it becomes the active one, and the continued action is left as it was."""
+        motion's; it becomes the active one, and the continued action is left as it was (given a
+        fake user, so that it is still saved with the file)."""
         from .start import extend_action
 
         old, old_slot = self.continued
@@ -206,6 +207,7 @@ class Job:
         first = min(int(round(fc.keyframe_points[0].co[0])) for layer in merged.layers for strip in layer.strips
                     for bag in strip.channelbags for fc in bag.fcurves if len(fc.keyframe_points))
         scene.frame_start = min(first, self.frame_start)
+        old.use_fake_user = True  # the user's own action has no user left: keep it in the file
         return merged
 
     def _bake_retargeted(self, obj, motion, scene) -> bpy.types.Action:

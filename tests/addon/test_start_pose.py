@@ -133,6 +133,7 @@ def test_continue_action_on_a_mixamo_rig(ready, captured):
     assert_points_like(captured[0].start_pose, posed, bone_map)
     new = obj.animation_data.action
     assert new != old and all(np.array_equal(all_keys(old)[k], v) for k, v in old_keys.items())
+    assert old.use_fake_user  # kept in the file, though nothing plays it now
     keys = all_keys(new)
     for k, co in old_keys.items():
         np.testing.assert_array_equal(keys[k][: len(co)], co)
