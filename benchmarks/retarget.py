@@ -8,8 +8,7 @@ and a wave) is retargeted onto
 * **unreal**: an Unreal mannequin (root at the floor, five spine bones, twist and IK bones, facing
   -Z), A-pose, rolled at random;
 * **rigify**: Blender's own Rigify human meta-rig (``armature_human_metarig_add`` in headless
-  ``bpy``), read into a Skeleton and ``rest_rotations`` from its ``Bone.matrix_local`` and heads as
-  :mod:`core.retarget`'s docstring says (skipped, with the reason in the JSON, where ``bpy`` or
+  ``bpy``), read by the add-on's own reader (``diffusionphase_addon.rig.read_rig``) (skipped, with the reason in the JSON, where ``bpy`` or
   Rigify is missing);
 * **canonical**: the canonical rig itself, a control (nothing should change);
 * **accad**: the skeleton of one ACCAD BVH from ``shared/data/extra-motion.tar.xz`` (read into memory,
@@ -24,9 +23,9 @@ by :func:`core.retarget.root_scale`, i.e. at the canonical size) of the target's
 on the frames where the source's joint is planted (:func:`core.contacts.contact_mask` with the
 shipped autoencoder's ``contact_rule``), against the source's own, with ``retarget``'s clean-up off
 and on.  Timing: retargeting a 60 s walk at 30 fps (best of three), and, where ``bpy`` works,
-baking it as keyframes onto the Rigify meta-rig with the add-on's ``bake_motion`` (see the ``bake``
-entry: ``bake_motion`` takes canonical-convention motion, so the retargeted rotations are first
-converted; the keyed pose is checked against the retargeted joint positions).
+baking it as keyframes onto the Rigify meta-rig with the add-on's own bake
+(``diffusionphase_addon.rig.bake_retargeted``: the mapped bones and their ancestors), the keyed pose
+checked against the retargeted joint positions.
 
     .venv/bin/python benchmarks/retarget.py [--accad Male1_B03_Walk1.bvh] [--out ...]
 
@@ -189,55 +188,40 @@ def rigify_metarig():
     obj = bpy.context.active_object
     if obj is None or obj.type != "ARMATURE":
         raise RuntimeError(f"armature_human_metarig_add left {obj!r} active, not an armature")
-    bones = list(obj.data.bones)
-    names = tuple(b.name for b in bones)
-    index = {n: i for i, n in enumerate(names)}
-    parents = tuple(index[b.parent.name] if b.parent is not None else -1 for b in bones)
-    C = AXIS_CHANGE
-    A = np.array([C.T @ np.array(b.matrix_local.to_3x3()) for b in bones])  # bone frames in our axes
-    heads = np.array([C.T @ np.array(b.head_local) for b in bones])          # Y up, metres
-    offsets, rest = np.zeros((len(bones), 3)), np.zeros((len(bones), 3, 3))
-    for j, p in enumerate(parents):
-        if p < 0:
-            offsets[j], rest[j] = heads[j], A[j]
-        else:
-            offsets[j], rest[j] = A[p].T @ (heads[j] - heads[p]), A[p].T @ A[j]
-    sk = Skeleton(names, parents, offsets)
-    target = {"skeleton": sk, "rest_rotations": rest, "bone_map": map_skeleton(names, parents, heads)}
+    from diffusionphase_addon.rig import read_rig  # the add-on's own reader
+
+    rig = read_rig(obj)
+    heads = rig.skeleton.rest_positions()
+    target = {"skeleton": rig.skeleton, "rest_rotations": rig.rest_rotations, "rig": rig,
+              "bone_map": map_skeleton(rig.names, rig.skeleton.parents, heads)}
     return target, obj
 
 
-def bake_on_rigify(obj, motion: Motion, rest_rotations: np.ndarray) -> dict:
-    """Time ``bake_motion`` of a retargeted motion onto the meta-rig it was retargeted to, and check
-    the keyed pose.  ``bake_motion`` keys ``B = A^T C L C^T A`` (canonical convention: rest frames
-    are the world's); a motion in the rig's own bone frames needs ``B = rest^T L``, so the local
-    rotations are converted to ``L' = C^T A B A^T C`` first (the root's location is the same)."""
+def bake_on_rigify(obj, motion: Motion, target: dict) -> dict:
+    """Time the add-on's bake (``diffusionphase_addon.rig.bake_retargeted``) of a motion retargeted
+    onto the meta-rig, and check the keyed pose's bone heads against the retargeted joints."""
     import bpy
 
-    from diffusionphase_addon.bake import bake_motion, rest_frames
+    from diffusionphase_addon.rig import bake_retargeted
 
     sk = motion.skeleton
-    A, _ = rest_frames(obj, sk.names)
-    B = np.swapaxes(rest_rotations, -1, -2)[None] @ motion.rotations
-    C = AXIS_CHANGE
-    L = C.T @ A[None] @ B @ np.swapaxes(A, -1, -2)[None] @ C
-    canon_style = Motion(sk, L, motion.root_positions, motion.fps)
     t0 = time.perf_counter()
-    action = bake_motion(obj, canon_style, "retarget_bench")
+    action = bake_retargeted(obj, motion, target["rig"], target["bone_map"], "retarget_bench")
     seconds = time.perf_counter() - t0
-    # Check: the evaluated pose's bone heads against the retargeted joints, on a few frames.
     P = motion.positions()
     scene = bpy.context.scene
+    C = AXIS_CHANGE
+    keyed = {fc.data_path.split('"')[1] for fc in action.layers[0].strips[0].channelbags[0].fcurves}
     worst = 0.0
     for f in np.linspace(0, motion.num_frames - 1, 5).astype(int):
         scene.frame_set(int(scene.frame_start + f))
-        heads = np.array([C.T @ np.array(pb.head) for pb in obj.pose.bones])
-        order = [sk.names.index(pb.name) for pb in obj.pose.bones]
+        bones = [pb for pb in obj.pose.bones if pb.name in keyed]
+        heads = np.array([C.T @ np.array(pb.head) for pb in bones])
+        order = [sk.names.index(pb.name) for pb in bones]
         worst = max(worst, float(np.abs(heads - P[f, order]).max()))
     return {"seconds": seconds, "fcurves": len(action.layers[0].strips[0].channelbags[0].fcurves),
-            "frames": motion.num_frames, "bones": sk.num_joints, "worst_head_error_m": worst,
-            "note": "bake_motion assumes canonical-convention rotations (world-aligned rest frames); "
-                    "the retargeted rotations were converted to that convention before baking"}
+            "frames": motion.num_frames, "bones": sk.num_joints, "keyed_bones": len(keyed),
+            "worst_head_error_m": worst}
 
 
 # --- ACCAD -------------------------------------------------------------------------------------
@@ -388,7 +372,7 @@ def main() -> int:
         entry["retarget_60s_seconds"] = seconds
         if name == "rigify" and rigify_obj is not None:
             try:
-                entry["bake_60s"] = bake_on_rigify(rigify_obj, long_out, target["rest_rotations"])
+                entry["bake_60s"] = bake_on_rigify(rigify_obj, long_out, target)
             except Exception as err:  # noqa: BLE001
                 entry["bake_60s"] = {"error": f"{type(err).__name__}: {err}"}
         report["rigs"][name] = entry
