@@ -73,4 +73,11 @@ class SynthesisError(DiffusionPhaseError):
 
 
 class RetargetError(DiffusionPhaseError):
-    """A skeleton cannot be mapped onto the canonical rig, or a bone map does not fit a skeleton."""
+    """A skeleton cannot be mapped onto the canonical rig, or a bone map does not fit a skeleton.
+
+    ``slots``: the canonical slots no bone was found for, where that is the reason (else empty).
+    """
+
+    def __init__(self, message: str, slots: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.slots = tuple(slots)

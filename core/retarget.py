@@ -657,7 +657,8 @@ def map_skeleton(names, parents, rest, rest_is: str = "positions") -> BoneMap:
         raise RetargetError(
             f"this skeleton ({len(names)} bones) is not a humanoid the rig can map: found no "
             f"{', '.join(_short(failed))} (it needs two legs going down from the hips and two arms going "
-            "sideways from the spine, or bones named like a Rigify, Mixamo, Unreal, VRM or CMU rig)")
+            "sideways from the spine, or bones named like a Rigify, Mixamo, Unreal, VRM or CMU rig)",
+            slots=tuple(_short(failed)))
     slots = _centre(slots, tree, P)
     return BoneMap({s: names[j] for s, j in slots.items()}, family)
 

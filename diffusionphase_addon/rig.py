@@ -26,7 +26,6 @@ share of the bend); fingers, twist, face and helper bones get no keys.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 
 import bpy
@@ -125,16 +124,16 @@ def auto_map(obj: bpy.types.Object, rig: Rig | None = None):
     try:
         return map_skeleton(sk.names, sk.parents, sk.rest_positions())
     except RetargetError as err:
-        raise RetargetError(short_map_error(obj.name, str(err))) from None
+        raise RetargetError(short_map_error(obj.name, err), err.slots) from None
 
 
-def short_map_error(name: str, message: str) -> str:
-    """``map_skeleton``'s refusal cut to one line for the status bar (the slots it names kept)."""
-    found = re.search(r"found no (.+?) \(", message)
-    if found is None:
-        return f"{name!r} cannot carry DiffusionPhase motion: {message}"
+def short_map_error(name: str, err) -> str:
+    """``map_skeleton``'s refusal (a ``RetargetError``) cut to one line for the status bar, naming
+    the slots it found no bone for."""
+    if not err.slots:
+        return f"{name!r} cannot carry DiffusionPhase motion: {err}"
     return (f"{name!r} cannot carry DiffusionPhase motion: not a humanoid rig, no bone found for "
-            f"{found.group(1)} (map them in the panel)")
+            f"{', '.join(err.slots)} (map them in the panel)")
 
 
 def checked_map(obj: bpy.types.Object, canonical, rig: Rig | None = None):

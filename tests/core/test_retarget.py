@@ -454,6 +454,7 @@ def test_a_skeleton_that_is_not_humanoid_raises_a_short_error():
     with pytest.raises(RetargetError, match="UpperLeg_L, UpperLeg_R") as err:
         map_skeleton(*chain)
     assert len(str(err.value)) < 300 and "'a'" not in str(err.value)
+    assert err.value.slots == ("UpperLeg_L", "UpperLeg_R")  # what a caller shows, not parsed from the text
     # A quadruped: four legs down from a level spine, a neck and head forward, a tail.
     spec = [("q0", None, (0, 1.0, -0.5)), ("q1", "q0", (0, 1.0, 0.0)), ("q2", "q1", (0, 1.0, 0.5)),
             ("q3", "q2", (0, 1.3, 0.8)), ("q4", "q3", (0, 1.4, 1.0)), ("tail", "q0", (0, 0.9, -0.9))]
