@@ -35,7 +35,6 @@ writes ``benchmarks/results/retarget.json``.
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import sys
 import tarfile

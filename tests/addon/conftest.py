@@ -151,6 +151,53 @@ def bvh_path(tmp_path, motion):
     return path
 
 
+def _register_word_encoder() -> str:
+    """Register a text encoder of word hashes for the tiny random models; returns its name."""
+    import zlib
+
+    import torch
+
+    from core.text import TextEncoder, register_text_encoder
+
+    class Words(TextEncoder):
+        name, dim, max_tokens = "addon-test-words", 16, 64
+
+        def num_tokens(self, text):
+            return len(text.split())
+
+        def _encode(self, texts):
+            out = torch.zeros(len(texts), self.dim)
+            for i, t in enumerate(texts):
+                for w in t.split():
+                    out[i, zlib.crc32(w.encode()) % self.dim] += 1.0
+            return torch.nn.functional.normalize(out + 1e-3, dim=-1)
+
+    register_text_encoder(Words.name, Words)
+    return Words.name
+
+
+@pytest.fixture(scope="session")
+def tiny_generator():
+    """Random tiny models on the Bandai-like rig: fast, and the plumbing is what the add-on tests test."""
+    import dataclasses
+
+    import torch
+
+    from core.autoencoder import CONFIGS as AE_CONFIGS
+    from core.autoencoder import PhaseAutoencoder
+    from core.denoiser import CONFIGS, PhaseDenoiser
+    from core.features import layout_for
+    from core.generator import PhaseGenerator
+
+    words = _register_word_encoder()
+    skel = bandai_like_skeleton()
+    D = layout_for(skel).dim
+    torch.manual_seed(0)
+    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], np.zeros(D), np.full(D, 0.05), skel).eval()
+    cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=D, text_encoder=words, text_dim=16)
+    return PhaseGenerator(PhaseDenoiser(cfg).eval(), ae, fps=20.0)
+
+
 @pytest.fixture(scope="session")
 def helpers():
     """Module-level helpers for tests (conftest is not importable as a module)."""

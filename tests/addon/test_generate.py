@@ -7,51 +7,15 @@ Cycles modifier, and a cancelled or failed generation changes nothing.
 
 from __future__ import annotations
 
-import dataclasses
 import types
-import zlib
 
 import bpy
 import numpy as np
 import pytest
-import torch
 
 import diffusionphase_addon as addon
 from diffusionphase_addon import generate as gen_mod
-from core.autoencoder import CONFIGS as AE_CONFIGS
-from core.autoencoder import PhaseAutoencoder
-from core.denoiser import CONFIGS, PhaseDenoiser
-from core.features import layout_for
-from core.generator import PhaseGenerator
 from core.synthesis import SynthesisOptions, generate
-from core.text import TextEncoder, register_text_encoder
-
-
-class _Words(TextEncoder):
-    name, dim, max_tokens = "addon-test-words", 16, 64
-
-    def num_tokens(self, text):
-        return len(text.split())
-
-    def _encode(self, texts):
-        out = torch.zeros(len(texts), self.dim)
-        for i, t in enumerate(texts):
-            for w in t.split():
-                out[i, zlib.crc32(w.encode()) % self.dim] += 1.0
-        return torch.nn.functional.normalize(out + 1e-3, dim=-1)
-
-
-register_text_encoder("addon-test-words", _Words)
-
-
-@pytest.fixture(scope="module")
-def tiny_generator(helpers):
-    skel = helpers.bandai_like_skeleton()
-    D = layout_for(skel).dim
-    torch.manual_seed(0)
-    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], np.zeros(D), np.full(D, 0.05), skel).eval()
-    cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=D, text_encoder="addon-test-words", text_dim=16)
-    return PhaseGenerator(PhaseDenoiser(cfg).eval(), ae, fps=20.0)
 
 
 @pytest.fixture

@@ -11,14 +11,11 @@ Foot -> toe pairs are left out: the retargeter keeps each rig's own rest foot pi
 
 from __future__ import annotations
 
-import dataclasses
 import types
-import zlib
 
 import bpy
 import numpy as np
 import pytest
-import torch
 from mathutils import Vector
 
 import diffusionphase_addon as addon
@@ -27,7 +24,6 @@ from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon import rig as rig_mod
 from diffusionphase_addon import ui
 from core.retarget import LIMBS, BoneMap
-from core.text import TextEncoder, register_text_encoder
 from synth import mixamo_rig_bvh
 
 TO_BLENDER = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -218,40 +214,6 @@ def test_a_failing_bake_puts_the_rig_back(registered, motion, helpers, monkeypat
 
 
 # --- Generate & Bake -----------------------------------------------------------------------------
-
-class _Words(TextEncoder):
-    name, dim, max_tokens = "addon-retarget-words", 16, 64
-
-    def num_tokens(self, text):
-        return len(text.split())
-
-    def _encode(self, texts):
-        out = torch.zeros(len(texts), self.dim)
-        for i, t in enumerate(texts):
-            for w in t.split():
-                out[i, zlib.crc32(w.encode()) % self.dim] += 1.0
-        return torch.nn.functional.normalize(out + 1e-3, dim=-1)
-
-
-register_text_encoder("addon-retarget-words", _Words)
-
-
-@pytest.fixture(scope="module")
-def tiny_generator(helpers):
-    """Random tiny models (as test_generate's): fast, and the plumbing is what is tested."""
-    from core.autoencoder import CONFIGS as AE_CONFIGS
-    from core.autoencoder import PhaseAutoencoder
-    from core.denoiser import CONFIGS, PhaseDenoiser
-    from core.features import layout_for
-    from core.generator import PhaseGenerator
-
-    skel = helpers.bandai_like_skeleton()
-    D = layout_for(skel).dim
-    torch.manual_seed(0)
-    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], np.zeros(D), np.full(D, 0.05), skel).eval()
-    cfg = dataclasses.replace(CONFIGS["tiny"], feature_dim=D, text_encoder="addon-retarget-words", text_dim=16)
-    return PhaseGenerator(PhaseDenoiser(cfg).eval(), ae, fps=20.0)
-
 
 @pytest.fixture
 def ready(registered, tiny_generator):

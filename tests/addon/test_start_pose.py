@@ -19,7 +19,6 @@ import core.synthesis
 from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon.armature import build_armature
 from test_retarget_bake import TO_BLENDER, all_keys, mixamo_armature, ready, registered, slot_pairs  # noqa: F401
-from test_retarget_bake import tiny_generator  # noqa: F401
 
 
 @pytest.fixture
