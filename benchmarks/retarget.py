@@ -49,9 +49,8 @@ from core.cleanup import CleanupConfig  # noqa: E402
 from core.contacts import contact_mask  # noqa: E402
 from core.features import contact_joints  # noqa: E402
 from core.motion import Motion  # noqa: E402
-from core.retarget import LIMBS, map_skeleton, retarget, root_scale  # noqa: E402
+from core.retarget import LIMBS, map_skeleton, retarget, root_scale, skeleton_from_rest  # noqa: E402
 from core.rotations import axis_angle_to_matrix  # noqa: E402
-from core.skeleton import Skeleton  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from reporting import write_results  # noqa: E402
@@ -111,13 +110,7 @@ def rolled_skeleton(names, parents, positions, roll_seed):
     rest local rotations."""
     J = len(names)
     Q = axis_angle_to_matrix(np.random.default_rng(roll_seed).normal(scale=1.5, size=(J, 3)))
-    offsets, rest = np.zeros((J, 3)), np.zeros((J, 3, 3))
-    for j, p in enumerate(parents):
-        if p < 0:
-            offsets[j], rest[j] = positions[j], Q[j]
-        else:
-            offsets[j], rest[j] = Q[p].T @ (positions[j] - positions[p]), Q[p].T @ Q[j]
-    return Skeleton(names, parents, offsets), rest
+    return skeleton_from_rest(names, parents, positions, Q)
 
 
 def mixamo(prefix="mixamorig:", arm_deg=45.0):

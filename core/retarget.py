@@ -1093,6 +1093,22 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
     return Motion(canonical, local, root, motion.fps)
 
 
+def skeleton_from_rest(names, parents, heads: np.ndarray, frames: np.ndarray) -> tuple[Skeleton, np.ndarray]:
+    """A rig given by its rest pose in world space: ``(Skeleton, rest_rotations (J, 3, 3))``.
+
+    ``heads (J, 3)`` are the joints' rest positions and ``frames (J, 3, 3)`` their rest frames
+    (columns: the bone's local axes in the world, e.g. a Blender bone's ``matrix_local``); the
+    offsets are each head in its parent's frame, and ``rest_rotations`` each frame in its parent's
+    (the root's: in the world), as :func:`retarget` takes them.
+    """
+    heads, frames = np.asarray(heads, np.float64), np.asarray(frames, np.float64)
+    offsets, rest = heads.copy(), frames.copy()
+    for j, p in enumerate(parents):
+        if p >= 0:
+            offsets[j], rest[j] = frames[p].T @ (heads[j] - heads[p]), frames[p].T @ frames[j]
+    return Skeleton(tuple(names), tuple(parents), offsets), rest
+
+
 # --- BVH files ---------------------------------------------------------------------------------
 
 def is_canonical(names, parents) -> bool:

@@ -67,7 +67,7 @@ def read_rig(obj: bpy.types.Object) -> Rig:
         core.errors.RetargetError: ``obj`` is not an armature or has no bones.
     """
     from core.errors import RetargetError
-    from core.skeleton import Skeleton
+    from core.retarget import skeleton_from_rest
 
     if obj is None or obj.type != "ARMATURE":
         raise RetargetError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
@@ -91,14 +91,8 @@ def read_rig(obj: bpy.types.Object) -> Rig:
     C = AXIS_CHANGE
     A = np.array([C.T @ np.array(b.matrix_local.to_3x3()) for b in order])   # (J, 3, 3), our axes
     heads = np.array([C.T @ np.array(b.head_local) for b in order])          # (J, 3), Y up
-    J = len(order)
-    offsets, rest = np.zeros((J, 3)), np.zeros((J, 3, 3))
-    for j, p in enumerate(parents):
-        if p < 0:
-            offsets[j], rest[j] = heads[j], A[j]
-        else:
-            offsets[j], rest[j] = A[p].T @ (heads[j] - heads[p]), A[p].T @ A[j]
-    return Rig(Skeleton(names, parents, offsets), rest, names)
+    skeleton, rest = skeleton_from_rest(names, parents, heads, A)
+    return Rig(skeleton, rest, names)
 
 
 def is_ours(obj: bpy.types.Object) -> bool:

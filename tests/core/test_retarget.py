@@ -15,7 +15,7 @@ import synth
 from core.errors import RetargetError
 from core.motion import Motion
 from core.retarget import (CANONICAL_SLOTS, LIMBS, BoneMap, map_skeleton, parse_bone_name, retarget,
-                           root_scale, to_canonical)
+                           root_scale, skeleton_from_rest, to_canonical)
 from core.rotations import axis_angle_to_matrix
 from core.skeleton import Skeleton, forward_kinematics
 
@@ -72,14 +72,8 @@ def skeleton(names, parents, positions, roll_seed=None):
     Q = np.broadcast_to(np.eye(3), (J, 3, 3)).copy()
     if roll_seed is not None:
         Q = axis_angle_to_matrix(np.random.default_rng(roll_seed).normal(scale=1.5, size=(J, 3)))
-    offsets = np.zeros((J, 3))
-    rest = np.zeros((J, 3, 3))
-    for j, p in enumerate(parents):
-        if p < 0:
-            offsets[j], rest[j] = positions[j], Q[j]
-        else:
-            offsets[j], rest[j] = Q[p].T @ (positions[j] - positions[p]), Q[p].T @ Q[j]
-    return Skeleton(names, parents, offsets), (rest if roll_seed is not None else None)
+    skeleton, rest = skeleton_from_rest(names, parents, positions, Q)
+    return skeleton, (rest if roll_seed is not None else None)
 
 
 def _limb_spec(h, s, names, parents, extra=()):
