@@ -330,7 +330,7 @@ def parse_bone_name(name: str) -> tuple[int, str, int | None] | None:
         J_Bip_R_LowerArm   -> (-1, "lowerarm", None)  spine_03            -> (0, "spine", 3)
     """
     n = _NAMESPACE.sub("", name.strip())
-    if n.startswith("DEF-"):
+    if n.startswith(("DEF-", "ORG-")):  # Rigify's deform bones; its originals (the meta-rig's)
         n = n[4:]
     if _HELPER.match(n):
         return None

@@ -69,18 +69,19 @@ def pose_rotations(local_rotations: np.ndarray, rest_rotations: np.ndarray) -> n
 
 
 def root_locations(root_positions: np.ndarray, root_rest_rotation: np.ndarray,
-                   root_head: np.ndarray) -> np.ndarray:
+                   root_head: np.ndarray, axes: np.ndarray = AXIS_CHANGE) -> np.ndarray:
     """Root pose-bone ``location`` ``A_root^T (C t - h_root)``.
 
     Args:
         root_positions: ``(T, 3)`` root trajectory ``t`` (our axes, metres).
         root_rest_rotation: ``(3, 3)`` rest rotation of the root bone (armature space).
         root_head: ``(3,)`` rest head of the root bone (armature space).
+        axes: ``C``, our axes -> the armature's (a user's rig: ``.rig.Rig.axes``).
     Returns:
         ``(T, 3)`` locations in the root bone's rest frame.
     """
     t = np.asarray(root_positions, dtype=np.float64)
-    offset = t @ AXIS_CHANGE.T - np.asarray(root_head, dtype=np.float64)   # (T, 3)
+    offset = t @ np.asarray(axes).T - np.asarray(root_head, dtype=np.float64)   # (T, 3)
     return offset @ np.asarray(root_rest_rotation, dtype=np.float64)       # rows: A^T @ v
 
 
@@ -240,38 +241,50 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
                         quats, loc, frame_start)
 
 
-def write_action(obj, scene, action_name: str, reset: list[str], root: str, keyed: list[str],
-                 quats: np.ndarray, loc: np.ndarray, frame_start: int):
+def write_action(obj, scene, action_name: str, reset: list[str], root: str | None, keyed: list[str],
+                 quats: np.ndarray, loc: np.ndarray | None, frame_start: int, *,
+                 locations: dict[str, np.ndarray] | None = None,
+                 properties: list[tuple[str, str, float]] = ()):
     """Key ``quats (T, K, 4)`` on the bones ``keyed`` (``K`` names) and ``loc (T, 3)`` on ``root``
     into a new action that becomes ``obj``'s active one; the scene's frame range becomes the keys'.
 
-    The bones ``reset`` switch to quaternion rotation, with location (except the root's) and
-    scale at rest.  On any failure the half-made action is removed and the object, its pose and
-    the frame range are restored (:class:`BakeRecord`).
+    The bones ``reset`` switch to quaternion rotation, with location (except the located bones')
+    and scale at rest.  ``locations`` keys ``(T, 3)`` locations on more bones; ``properties``
+    keys ``(bone, custom property, value)`` constant over the action (a rig's IK/FK switch), and
+    sets it.  On any failure the half-made action is removed and the object, its pose, those
+    properties and the frame range are restored (:class:`BakeRecord`).
     """
-    record = BakeRecord(obj, scene)
+    located = dict(locations or {})
+    if root is not None and loc is not None:
+        located[root] = loc
+    record = BakeRecord(obj, scene, properties=[(b, k) for b, k, _ in properties])
     action = None
     try:
         for name in reset:
             pb = obj.pose.bones[name]
             pb.rotation_mode = "QUATERNION"
             # Channels the action does not key keep their current value: make them rest.
-            if name != root:
+            if name not in located:
                 pb.location = (0.0, 0.0, 0.0)
             pb.scale = (1.0, 1.0, 1.0)
         action, slot, channelbag = new_action(obj, action_name)
+        T = quats.shape[0]
         for k, joint in enumerate(keyed):
             bone_path = f'pose.bones["{bpy.utils.escape_identifier(joint)}"]'
-            if joint == root:
+            if joint in located:
                 for i in range(3):
-                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint, loc[:, i], frame_start)
+                    _add_fcurve(channelbag, f"{bone_path}.location", i, joint, located[joint][:, i], frame_start)
             for i in range(4):
                 _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint, quats[:, k, i], frame_start)
+        for bone, key, value in properties:
+            obj.pose.bones[bone][key] = value
+            path = f'pose.bones["{bpy.utils.escape_identifier(bone)}"]["{bpy.utils.escape_identifier(key)}"]'
+            _add_fcurve(channelbag, path, 0, bone, np.full(T, float(value)), frame_start)
         anim = obj.animation_data or obj.animation_data_create()
         anim.action = action
         anim.action_slot = slot
         scene.frame_start = frame_start
-        scene.frame_end = frame_start + len(loc) - 1
+        scene.frame_end = frame_start + T - 1
     except BaseException:
         record.restore(action)
         raise
@@ -295,7 +308,8 @@ class BakeRecord:
     and scales, and the scene's frame range; :meth:`restore` puts them back.
     """
 
-    def __init__(self, obj: bpy.types.Object, scene: bpy.types.Scene):
+    def __init__(self, obj: bpy.types.Object, scene: bpy.types.Scene,
+                 properties: list[tuple[str, str]] = ()):
         anim = obj.animation_data
         self.obj, self.scene = obj, scene
         self.had_anim = anim is not None
@@ -304,6 +318,7 @@ class BakeRecord:
         self.frame_range = (scene.frame_start, scene.frame_end)
         self.modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
         self.pose = {pb.name: (pb.location.copy(), pb.scale.copy()) for pb in obj.pose.bones}
+        self.properties = {(b, k): obj.pose.bones[b].get(k) for b, k in properties}
 
     def restore(self, new_action: bpy.types.Action | None = None) -> None:
         """Undo a bake, whole or half done, and remove its ``new_action`` (every step is tried)."""
@@ -326,6 +341,12 @@ class BakeRecord:
             if pb.name in self.modes:
                 pb.rotation_mode = self.modes[pb.name]
                 pb.location, pb.scale = self.pose[pb.name]
+        for (bone, key), value in self.properties.items():
+            pb = self.obj.pose.bones[bone]
+            if value is None:
+                pb.pop(key, None)
+            else:
+                pb[key] = value
 
     def _restore_frame_range(self) -> None:
         self.scene.frame_start, self.scene.frame_end = self.frame_range

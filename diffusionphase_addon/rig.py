@@ -7,8 +7,10 @@ bone's frame and head in our axes (Y up) are ``A_j = C^T M_j`` and ``h_j = C^T k
 
     offsets_j = A_p^T (h_j - h_p)        rest_rotations_j = A_p^T A_j      (root: h_0, A_0)
 
-Lengths stay in the armature's own space (object transform not applied): the action moves bones
+Lengths stay in the armature's own space (the object's scale not applied): the action moves bones
 relative to their object, and :func:`core.retarget.retarget` scales root motion by leg length.
+``C`` is the rig's own (:func:`rig_axes`): an armature whose object stands it upright (an FBX import,
+Y up inside, the object turned 90 degrees about X and scaled 0.01) walks upright in the scene.
 
 Baking (:func:`bake_retargeted`).  ``core.retarget.retarget`` gives local rotations ``L_j`` in the
 target's joint frames, with ``G_j = G_p L_j`` the bone frame's world rotation (our axes), equal to
@@ -26,7 +28,8 @@ share of the bend); fingers, twist, face and helper bones get no keys.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import partial
 
 import bpy
 import numpy as np
@@ -50,18 +53,41 @@ class Rig:
             in the parent bone's frame, armature units.
         rest_rotations: ``(J, 3, 3)`` rest local rotations ``A_p^T A_j`` (our axes).
         names: ``J`` bone names, skeleton order.
+        axes: ``(3, 3)`` our axes -> the armature's (:func:`rig_axes`).
+        controls: for a control rig (a generated Rigify rig), the
+            :class:`.controls.ControlSet` a bake keys instead of the skeleton's bones; else None.
     """
 
     skeleton: object
     rest_rotations: np.ndarray
     names: tuple[str, ...]
+    axes: np.ndarray = field(default_factory=lambda: AXIS_CHANGE)
+    controls: object = None
+
+
+def rig_axes(obj: bpy.types.Object) -> np.ndarray:
+    """``(3, 3)``: our axes (Y up) -> ``obj``'s armature space, so the motion is upright in the scene.
+
+    :data:`.armature.AXIS_CHANGE` when the armature's Z is the world's up (a turn of the object
+    about Z is where the user placed the character, and the motion turns with it); for an
+    armature its object tilts upright (an FBX import keeps Y up inside the armature and turns the
+    object 90 degrees about X), the shortest turn taking armature Z to the world's up as the
+    object shows it comes first.
+    """
+    from core.rotations import rotation_between
+
+    R = np.array(obj.matrix_world.to_quaternion().to_matrix())     # the object's turn, no scale
+    up = R.T @ np.array([0.0, 0.0, 1.0])                            # world up, armature space
+    return rotation_between(np.array([0.0, 0.0, 1.0]), up) @ AXIS_CHANGE
 
 
 def read_rig(obj: bpy.types.Object) -> Rig:
     """The armature ``obj`` as a :class:`Rig` (module docstring).
 
     An armature with several root bones keeps the tree of the root with the most bones (the
-    others, IK targets or props, are not part of the body).
+    others, IK targets or props, are not part of the body).  A control rig (a generated Rigify
+    rig, :func:`.controls.control_set`) is read as its ``ORG-`` bones, the meta-rig's skeleton,
+    each parented to its nearest ``ORG-`` ancestor; a bake keys its controls.
 
     Raises:
         core.errors.RetargetError: ``obj`` is not an armature or has no bones.
@@ -69,10 +95,21 @@ def read_rig(obj: bpy.types.Object) -> Rig:
     from core.errors import RetargetError
     from core.retarget import skeleton_from_rest
 
+    from .controls import control_set, skeleton_parent
+
     if obj is None or obj.type != "ARMATURE":
         raise RetargetError(f"{getattr(obj, 'name', 'nothing')!r} is not an armature")
-    bones = obj.data.bones
-    roots = [b for b in bones if b.parent is None]
+    controls = control_set(obj)
+    if controls is not None:
+        bones = [b for b in obj.data.bones if b.name.startswith(controls.prefix)]
+        parent = partial(skeleton_parent, obj.data.bones)
+    else:
+        bones, parent = list(obj.data.bones), (lambda b: b.parent)
+    children: dict[str | None, list] = {}
+    for b in bones:
+        p = parent(b)
+        children.setdefault(p.name if p is not None else None, []).append(b)
+    roots = children.get(None, [])
     if not roots:
         raise RetargetError(f"the armature {obj.name!r} has no bones")
 
@@ -81,18 +118,18 @@ def read_rig(obj: bpy.types.Object) -> Rig:
         while stack:
             k = stack.pop()
             out.append(k)
-            stack.extend(reversed(list(k.children)))
+            stack.extend(reversed(children.get(k.name, [])))
         return out
 
     order = max((tree(r) for r in roots), key=len)
     names = tuple(b.name for b in order)
     index = {n: i for i, n in enumerate(names)}
-    parents = tuple(index[b.parent.name] if b.parent is not None else -1 for b in order)
-    C = AXIS_CHANGE
+    parents = tuple(index[parent(b).name] if parent(b) is not None else -1 for b in order)
+    C = rig_axes(obj)
     A = np.array([C.T @ np.array(b.matrix_local.to_3x3()) for b in order])   # (J, 3, 3), our axes
     heads = np.array([C.T @ np.array(b.head_local) for b in order])          # (J, 3), Y up
     skeleton, rest = skeleton_from_rest(names, parents, heads, A)
-    return Rig(skeleton, rest, names)
+    return Rig(skeleton, rest, names, C, controls)
 
 
 def is_ours(obj: bpy.types.Object) -> bool:
@@ -210,16 +247,16 @@ def rig_pose_keys(motion, rig: Rig, keyed: list[int]) -> tuple[np.ndarray, np.nd
     R = rig.rest_rotations[keyed]                                          # (K, 3, 3)
     B = np.swapaxes(R, -1, -2)[None] @ motion.rotations[:, keyed]           # (T, K, 3, 3)
     quats = continuous_quaternions(matrix_to_quat(B))                       # (T, K, 4)
-    M0 = AXIS_CHANGE @ rig.rest_rotations[0]                                # root: matrix_local
-    k0 = AXIS_CHANGE @ rig.skeleton.offsets[0]                              # root: head_local
-    return quats, root_locations(motion.root_positions, M0, k0)
+    M0 = rig.axes @ rig.rest_rotations[0]                                   # root: matrix_local
+    k0 = rig.axes @ rig.skeleton.offsets[0]                                 # root: head_local
+    return quats, root_locations(motion.root_positions, M0, k0, rig.axes)
 
 
 def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_name: str,
                     frame_start: int = 1, scene: bpy.types.Scene | None = None) -> bpy.types.Action:
     """Key a motion retargeted onto ``rig`` into a new action on ``obj`` and make it active.
 
-    The keyed bones (:func:`keyed_bones`) switch to quaternion rotation, their other channels
+    A control rig's controls are keyed instead (:func:`.controls.bake_controls`).  The keyed bones (:func:`keyed_bones`) switch to quaternion rotation, their other channels
     (location below the root, scale) go to rest; every other bone, and every other action, is
     left as it was.  The scene's frame range becomes the motion's.  On failure the half-made
     action is removed and the object, its pose and the frame range are restored.
@@ -233,6 +270,10 @@ def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_na
     if problem:
         raise MotionError(problem)
     scene = scene or _scene_for(obj)
+    if rig.controls is not None:
+        from .controls import bake_controls
+
+        return bake_controls(obj, motion, rig, action_name, frame_start, scene)
     keyed = keyed_bones(rig, bone_map)
     quats, loc = rig_pose_keys(motion, rig, keyed)
     names = [rig.names[j] for j in keyed]

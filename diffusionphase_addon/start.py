@@ -91,7 +91,7 @@ def read_pose(obj, scene, frames, fps: float, canonical, rig=None, bone_map=None
     from core.motion import Motion
     from core.retarget import to_canonical
 
-    C = AXIS_CHANGE
+    C = AXIS_CHANGE if rig is None else rig.axes
     index = {pb.name: i for i, pb in enumerate(obj.pose.bones)}
     skeleton = canonical if rig is None else rig.skeleton
     sel = [index[n] for n in skeleton.names]
