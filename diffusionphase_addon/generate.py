@@ -94,6 +94,10 @@ class Job:
 
                 self.rig = read_rig(self.target)
                 self.bone_map = checked_map(self.target, self.skeleton, self.rig)
+                # The feet are planted once, on the rig's own legs (_bake_retargeted), not first
+                # on the model's rig as well.
+                options = dataclasses.replace(options, cleanup=False)
+        self.contact_rule = generator.autoencoder.contact_rule
         self.start_motion = None  # the rig's pose the motion starts from, on the model's rig
         self.blend_frames = int(round(settings.blend * options.fps))
         if self.start_from != "NONE":
@@ -213,13 +217,17 @@ class Job:
     def _bake_retargeted(self, obj, motion, scene) -> bpy.types.Action:
         """Retarget the canonical motion onto the user's rig (feet planted when Clean Up Feet is
         on) and key it into a new action there."""
-        from core.cleanup import CleanupConfig
+        from core.cleanup import CleanupConfig, detect_contacts
         from core.retarget import retarget
 
         from .rig import bake_retargeted
 
+        config = contacts = None
+        if self.cleanup:  # found on the model's rig by its calibrated contact rule, planted on the user's
+            config = CleanupConfig()
+            contacts = detect_contacts(motion, config, loop=self.loop_whole, rule=self.contact_rule)
         out = retarget(motion, self.rig.skeleton, self.bone_map, rest_rotations=self.rig.rest_rotations,
-                       cleanup=CleanupConfig() if self.cleanup else None, loop=self.loop_whole)
+                       cleanup=config, contacts=contacts, loop=self.loop_whole)
         return bake_retargeted(obj, out, self.rig, self.bone_map, action_name(self.prompts),
                                frame_start=self.frame_start, scene=scene)
 

@@ -281,21 +281,25 @@ def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_na
 
 
 def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_map=None,
-                      cleanup=None, loop: bool = False, frame_start: int = 1,
+                      cleanup=None, rule=None, loop: bool = False, frame_start: int = 1,
                       scene: bpy.types.Scene | None = None) -> bpy.types.Action:
     """Retarget a canonical ``motion`` onto the armature ``obj`` and bake it (:func:`bake_retargeted`).
 
     Args:
         bone_map: the map (None: the stored one, else the automatic one).
         cleanup: a ``core.cleanup.CleanupConfig`` to plant the feet on the rig, or None.
+        rule: the model's ``core.contacts.ContactRule`` the contacts are found by on ``motion``
+            (None: the clean-up's fixed heights).
         loop: the motion is one period of a loop (for the clean-up).
     """
+    from core.cleanup import detect_contacts
     from core.retarget import retarget
 
     rig = read_rig(obj)
     bone_map = bone_map or map_for(obj, rig)
+    contacts = None if cleanup is None else detect_contacts(motion, cleanup, loop=loop, rule=rule)
     out = retarget(motion, rig.skeleton, bone_map, rest_rotations=rig.rest_rotations,
-                   cleanup=cleanup, loop=loop)
+                   cleanup=cleanup, contacts=contacts, loop=loop)
     return bake_retargeted(obj, out, rig, bone_map, action_name, frame_start=frame_start, scene=scene)
 
 

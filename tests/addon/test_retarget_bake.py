@@ -389,3 +389,31 @@ def test_a_failure_after_the_bake_onto_a_users_rig_changes_nothing(ready, helper
     with pytest.raises(RuntimeError, match="markers failed"):
         bpy.ops.diffphase.generate_bake()
     assert helpers.snapshot(ready) == before and obj.animation_data.action == mine
+
+
+def test_the_feet_are_planted_once_on_the_users_rig_by_the_models_contact_rule(ready, tiny_generator, monkeypatch):
+    """Clean Up Feet on a user's rig: the synthesis leaves the feet alone, the retargeter plants
+    them on the rig's own legs, with contacts found by the model's calibrated rule."""
+    import core.cleanup as cleanup_mod
+    from core.contacts import ContactRule
+
+    calls, rules = [], []
+    real_clean, real_detect = cleanup_mod.clean_up, cleanup_mod.detect_contacts
+
+    def clean(motion, *a, **k):
+        calls.append(motion.skeleton.num_joints)
+        return real_clean(motion, *a, **k)
+
+    def detect(*a, rule=None, **k):
+        rules.append(rule)
+        return real_detect(*a, rule=rule, **k)
+
+    monkeypatch.setattr(cleanup_mod, "clean_up", clean)
+    monkeypatch.setattr(cleanup_mod, "detect_contacts", detect)
+    monkeypatch.setattr("core.retarget.clean_up", clean)
+    rule = ContactRule(rest=(0.1, 0.05, 0.1, 0.05))
+    monkeypatch.setattr(tiny_generator.autoencoder, "contact_rule", rule)
+    ready.diffusionphase.target = mixamo_armature()
+    ready.diffusionphase.cleanup = True
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    assert len(calls) == 1 and rules == [rule]
