@@ -10,6 +10,9 @@ and a wave) is retargeted onto
 * **rigify**: Blender's own Rigify human meta-rig (``armature_human_metarig_add`` in headless
   ``bpy``), read by the add-on's own reader (``diffusionphase_addon.rig.read_rig``) (skipped, with the reason in the JSON, where ``bpy`` or
   Rigify is missing);
+* **rigify-generated**: the rig Rigify generates from that meta-rig (``pose.rigify_generate``,
+  headless), read as its ``ORG-`` skeleton and baked onto its FK controls
+  (``diffusionphase_addon.controls``);
 * **canonical**: the canonical rig itself, a control (nothing should change);
 * **accad**: the skeleton of one ACCAD BVH from ``shared/data/extra-motion.tar.xz`` (read into memory,
   never unpacked; centimetres, its zero pose as rest).
@@ -23,9 +26,11 @@ by :func:`core.retarget.root_scale`, i.e. at the canonical size) of the target's
 on the frames where the source's joint is planted (:func:`core.contacts.contact_mask` with the
 shipped autoencoder's ``contact_rule``), against the source's own, with ``retarget``'s clean-up off
 and on.  Timing: retargeting a 60 s walk at 30 fps (best of three), and, where ``bpy`` works,
-baking it as keyframes onto the Rigify meta-rig with the add-on's own bake
-(``diffusionphase_addon.rig.bake_retargeted``: the mapped bones and their ancestors), the keyed pose
-checked against the retargeted joint positions.
+baking it as keyframes onto the Rigify meta-rig and the generated rig with the add-on's own bake
+(``diffusionphase_addon.rig.bake_retargeted``: the meta-rig's mapped bones and their ancestors, the
+generated rig's FK controls), the meta-rig's keyed pose checked against the retargeted joint
+positions; and the baked walk's bone directions as Blender evaluates them (the generated rig's
+``DEF-`` bones, which only its constraints move) against the source's.
 
     .venv/bin/python benchmarks/retarget.py [--accad Male1_B03_Walk1.bvh] [--out ...]
 
@@ -216,6 +221,70 @@ def bake_on_rigify(obj, motion: Motion, target: dict) -> dict:
             "worst_head_error_m": worst}
 
 
+def rigify_generated(metarig_obj):
+    """The rig Rigify generates from the meta-rig (``pose.rigify_generate``, headless), read by the
+    add-on as its ``ORG-`` skeleton with its FK controls: ``(target dict, armature object)``."""
+    import bpy
+
+    bpy.context.view_layer.objects.active = metarig_obj
+    if bpy.ops.pose.rigify_generate() != {"FINISHED"}:
+        raise RuntimeError("pose.rigify_generate did not finish")
+    obj = next(o for o in bpy.data.objects if o.type == "ARMATURE" and o is not metarig_obj and "rig_id" in o.data)
+    from diffusionphase_addon.rig import read_rig
+
+    rig = read_rig(obj)
+    if rig.controls is None:
+        raise RuntimeError("the generated rig was not recognised as a control rig")
+    target = {"skeleton": rig.skeleton, "rest_rotations": rig.rest_rotations, "rig": rig,
+              "bone_map": map_skeleton(rig.names, rig.skeleton.parents, rig.skeleton.rest_positions())}
+    return target, obj
+
+
+def baked_angles(obj, source: Motion, out: Motion, target: dict, deform_prefix: str | None = None,
+                 step: int = 2) -> dict:
+    """Bake ``out`` (``source`` retargeted onto the rig) with the add-on's own bake, then compare
+    the *evaluated* bones' world directions in Blender (constraints and all) with the source's, on
+    every ``step``-th frame.  ``deform_prefix``: compare these bones instead of the mapped ones
+    (a generated Rigify rig: the ``DEF-`` twins of its ``ORG-`` bones, what the mesh follows)."""
+    import bpy
+
+    from diffusionphase_addon.rig import bake_retargeted
+
+    bm = target["bone_map"]
+    t0 = time.perf_counter()
+    action = bake_retargeted(obj, out, target["rig"], bm, "retarget_bench_angles")
+    bake_s = time.perf_counter() - t0
+    bone = {s: (deform_prefix + b[4:] if deform_prefix else b) for s, b in bm.filled.items()}
+    scene = bpy.context.scene
+    C = target["rig"].axes
+    Pc, ci = source.positions(), {n: i for i, n in enumerate(source.skeleton.names)}
+    per = {f"{a}-{b}": [] for a, b in bone_pairs(bm)}
+    for f in range(0, out.num_frames, step):
+        scene.frame_set(scene.frame_start + f)
+        for a, b in bone_pairs(bm):
+            vt = C.T @ (np.array(obj.pose.bones[bone[b]].head) - np.array(obj.pose.bones[bone[a]].head))
+            vc = Pc[f, ci[b]] - Pc[f, ci[a]]
+            cos = vt @ vc / np.linalg.norm(vt) / np.linalg.norm(vc)
+            per[f"{a}-{b}"].append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    keyed = {fc.data_path.split('"')[1] for fc in action.layers[0].strips[0].channelbags[0].fcurves}
+    bpy.data.actions.remove(action)
+    allb = np.concatenate([np.asarray(v) for v in per.values()])
+    return {"frames_checked": len(range(0, out.num_frames, step)), "compared": "DEF- bones" if deform_prefix else "mapped bones",
+            "mean_deg": float(allb.mean()), "worst_deg": float(allb.max()),
+            "worst_bone": max(per, key=lambda k: max(per[k])), "keyed_bones": sorted(keyed), "bake_seconds": bake_s}
+
+
+def bake_60s(obj, motion: Motion, target: dict) -> dict:
+    """Time the add-on's bake of a 60 s motion retargeted onto the rig."""
+    from diffusionphase_addon.rig import bake_retargeted
+
+    t0 = time.perf_counter()
+    action = bake_retargeted(obj, motion, target["rig"], target["bone_map"], "retarget_bench_60s")
+    seconds = time.perf_counter() - t0
+    return {"seconds": seconds, "frames": motion.num_frames,
+            "fcurves": len(action.layers[0].strips[0].channelbags[0].fcurves)}
+
+
 # --- ACCAD -------------------------------------------------------------------------------------
 
 def accad_skeleton(member: str | None):
@@ -339,10 +408,16 @@ def main() -> int:
                             "bone_map": map_skeleton(canon.names, canon.parents, canon.rest_positions())}
     targets["mixamo"] = scripted(mixamo, 1)
     targets["unreal"] = scripted(unreal, 2)
+    generated_obj = None
     try:
         targets["rigify"], rigify_obj = rigify_metarig()
     except Exception as err:  # noqa: BLE001 -- recorded, the row is skipped
         skipped["rigify"] = f"{type(err).__name__}: {err}"
+    if rigify_obj is not None:
+        try:
+            targets["rigify-generated"], generated_obj = rigify_generated(rigify_obj)
+        except Exception as err:  # noqa: BLE001
+            skipped["rigify-generated"] = f"{type(err).__name__}: {err}"
     accad_file = None
     try:
         targets["accad"], accad_file = accad_skeleton(args.accad)
@@ -362,22 +437,28 @@ def main() -> int:
             entry["motions"][key] = measure(target, motions[key], masks[key], config)
         seconds, long_out = time_retarget(target, motions[LONG[0]])
         entry["retarget_60s_seconds"] = seconds
-        if name == "rigify" and rigify_obj is not None:
+        blender_obj = {"rigify": rigify_obj, "rigify-generated": generated_obj}.get(name)
+        if blender_obj is not None:
             try:
-                entry["bake_60s"] = bake_on_rigify(rigify_obj, long_out, target)
+                entry["bake_60s"] = (bake_on_rigify(blender_obj, long_out, target) if name == "rigify"
+                                     else bake_60s(blender_obj, long_out, target))
+                walk = retarget(motions["walk"], target["skeleton"], target["bone_map"],
+                                rest_rotations=target["rest_rotations"])
+                entry["baked_walk_angles"] = baked_angles(blender_obj, motions["walk"], walk, target,
+                                                          "DEF-" if name == "rigify-generated" else None)
             except Exception as err:  # noqa: BLE001
                 entry["bake_60s"] = {"error": f"{type(err).__name__}: {err}"}
         report["rigs"][name] = entry
 
     print()
-    head = (f"{'rig':<10}{'bones':>6}{'slots':>6}  {'motion':<6}{'mean°':>7}{'worst°':>8}{'feet°':>7}{'spread°':>8}"
+    head = (f"{'rig':<17}{'bones':>6}{'slots':>6}  {'motion':<6}{'mean°':>7}{'worst°':>8}{'feet°':>7}{'spread°':>8}"
             f"{'worst°on':>9}{'src slide':>10}{'+off':>8}{'+on':>8}{'time 60s':>10}")
     print(head + "\n" + "-" * len(head))
     for name, e in report["rigs"].items():
         for i, (key, row) in enumerate(e["motions"].items()):
             a = row["angle_cleanup_off"]
             feet = f"{a['feet_mean_deg']:7.2f}{a['feet_spread_deg']:8.3f}" if a["feet_mean_deg"] is not None else f"{'-':>7}{'-':>8}"
-            lead = f"{name:<10}{e['bones']:>6}{e['slots_mapped']:>6}" if i == 0 else " " * 22
+            lead = f"{name:<17}{e['bones']:>6}{e['slots_mapped']:>6}" if i == 0 else " " * 29
             tail = f"{e['retarget_60s_seconds']:9.2f}s" if i == 0 else ""
             print(f"{lead}  {key:<6}{a['mean_deg']:7.3f}{a['worst_deg']:8.3f}{feet}"
                   f"{row['angle_cleanup_on']['worst_deg']:9.2f}"
@@ -385,13 +466,20 @@ def main() -> int:
                   f"{row['slide_added_cleanup_on_m_s']:+8.3f}{tail}")
     for name, why in skipped.items():
         print(f"{name:<8} skipped: {why}")
-    bake = report["rigs"].get("rigify", {}).get("bake_60s")
-    if bake:
+    for name, what in (("rigify", "the Rigify meta-rig"), ("rigify-generated", "the generated Rigify rig (FK controls)")):
+        e = report["rigs"].get(name, {})
+        bake = e.get("bake_60s")
+        if not bake:
+            continue
         if "error" in bake:
-            print(f"bake onto the Rigify meta-rig failed: {bake['error']}")
-        else:
-            print(f"bake 60 s onto the Rigify meta-rig ({bake['bones']} bones, {bake['fcurves']} F-curves): "
-                  f"{bake['seconds']:.2f} s; keyed pose vs retargeted joints, worst {1000 * bake['worst_head_error_m']:.3f} mm")
+            print(f"bake onto {what} failed: {bake['error']}")
+            continue
+        extra = (f"; keyed pose vs retargeted joints, worst {1000 * bake['worst_head_error_m']:.3f} mm"
+                 if "worst_head_error_m" in bake else "")
+        print(f"bake 60 s onto {what} ({bake['fcurves']} F-curves): {bake['seconds']:.2f} s{extra}")
+        a = e["baked_walk_angles"]
+        print(f"  baked walk, evaluated in Blender ({a['compared']}, {a['frames_checked']} frames): "
+              f"mean {a['mean_deg']:.4f}°, worst {a['worst_deg']:.4f}° ({a['worst_bone']})")
     print("angles: cleanup off (worst°on: with the clean-up); 'canonical' is the control row; slide: m/s at canonical size on the source's planted frames, "
           "source and added by the transfer with retarget's clean-up off / on")
     report["seconds"] = time.perf_counter() - t_start
