@@ -182,12 +182,12 @@ class Job:
 
     def placed_motion(self):
         """The synthesized motion; starting from the character, it stands where the character does
-        (:func:`.start.place`), and continuing an action it also fades in from its last pose over
-        the Blend time (:func:`.start.blend_in`)."""
+        (:func:`core.continuation.place`), and continuing an action it also fades in from its last
+        pose over the Blend time (:func:`core.continuation.blend_in`)."""
         motion = self.synthesis.result.motion
         if self.start_motion is None:
             return motion
-        from .start import blend_in, place
+        from core.continuation import blend_in, place
 
         motion = place(motion, self.start_motion, one_step=self.continued is not None)
         if self.continued is not None:
