@@ -241,19 +241,42 @@ def bake_motion(obj: bpy.types.Object, motion, action_name: str, frame_start: in
                         quats, loc, frame_start)
 
 
+#: Blender's Euler rotation modes (``PoseBone.rotation_mode``).
+EULER_MODES = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+def euler_keys(quats: np.ndarray, order: str, compat=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """``(T, 3)`` Euler angles in Blender's ``order`` for ``quats (T, 4)`` (w, x, y, z), each frame
+    the solution nearest the one before (``compat`` before the first), so keys never jump by a turn."""
+    from mathutils import Euler, Quaternion
+
+    out = np.empty((len(quats), 3))
+    prev = Euler(tuple(compat), order)
+    for t, q in enumerate(quats):
+        prev = Quaternion(q).to_euler(order, prev)
+        out[t] = prev
+    return out
+
+
 def write_action(obj, scene, action_name: str, reset: list[str], root: str | None, keyed: list[str],
                  quats: np.ndarray, loc: np.ndarray | None, frame_start: int, *,
                  locations: dict[str, np.ndarray] | None = None,
-                 properties: list[tuple[str, str, float]] = ()):
+                 properties: list[tuple[str, str, float]] = (), keep_euler: bool = False):
     """Key ``quats (T, K, 4)`` on the bones ``keyed`` (``K`` names) and ``loc (T, 3)`` on ``root``
     into a new action that becomes ``obj``'s active one; the scene's frame range becomes the keys'.
 
     The bones ``reset`` switch to quaternion rotation, with location (except the located bones')
     and scale at rest.  ``locations`` keys ``(T, 3)`` locations on more bones; ``properties``
     keys ``(bone, custom property, value)`` constant over the action (a rig's IK/FK switch), and
-    sets it.  On any failure the half-made action is removed and the object, its pose, those
-    properties and the frame range are restored (:class:`BakeRecord`).
+    sets it.  ``keep_euler``: a bone in an Euler rotation mode stays in it and is keyed in it
+    (the user's other actions of the rig, keyed that way, still play; a continued action's curves
+    go on); otherwise every keyed bone switches to quaternions.  On any failure the half-made
+    action is removed and the object, its pose, those properties and the frame range are
+    restored (:class:`BakeRecord`).
     """
+    pbs = obj.pose.bones
+    euler = {n: pbs[n].rotation_mode for n in keyed if keep_euler and pbs[n].rotation_mode in EULER_MODES}
+    compat = {n: tuple(pbs[n].rotation_euler) for n in euler}
     located = dict(locations or {})
     if root is not None and loc is not None:
         located[root] = loc
@@ -262,7 +285,8 @@ def write_action(obj, scene, action_name: str, reset: list[str], root: str | Non
     try:
         for name in reset:
             pb = obj.pose.bones[name]
-            pb.rotation_mode = "QUATERNION"
+            if name not in euler:
+                pb.rotation_mode = "QUATERNION"
             # Channels the action does not key keep their current value: make them rest.
             if name not in located:
                 pb.location = (0.0, 0.0, 0.0)
@@ -274,6 +298,11 @@ def write_action(obj, scene, action_name: str, reset: list[str], root: str | Non
             if joint in located:
                 for i in range(3):
                     _add_fcurve(channelbag, f"{bone_path}.location", i, joint, located[joint][:, i], frame_start)
+            if joint in euler:
+                angles = euler_keys(quats[:, k], euler[joint], compat[joint])
+                for i in range(3):
+                    _add_fcurve(channelbag, f"{bone_path}.rotation_euler", i, joint, angles[:, i], frame_start)
+                continue
             for i in range(4):
                 _add_fcurve(channelbag, f"{bone_path}.rotation_quaternion", i, joint, quats[:, k, i], frame_start)
         for bone, key, value in properties:

@@ -248,4 +248,4 @@ def bake_controls(obj: bpy.types.Object, motion, rig, action_name: str,
     moved = np.abs(locs).max(axis=(0, 2)) > 1e-6 * size
     located = {c: locs[:, k] for k, c in enumerate(followers) if c in controls.located or moved[k]}
     return write_action(obj, scene, action_name, controls.keyed, None, controls.keyed, all_quats, None,
-                        frame_start, locations=located, properties=list(controls.switches))
+                        frame_start, locations=located, properties=list(controls.switches), keep_euler=True)

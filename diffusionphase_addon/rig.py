@@ -256,9 +256,10 @@ def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_na
                     frame_start: int = 1, scene: bpy.types.Scene | None = None) -> bpy.types.Action:
     """Key a motion retargeted onto ``rig`` into a new action on ``obj`` and make it active.
 
-    A control rig's controls are keyed instead (:func:`.controls.bake_controls`).  The keyed bones (:func:`keyed_bones`) switch to quaternion rotation, their other channels
-    (location below the root, scale) go to rest; every other bone, and every other action, is
-    left as it was.  The scene's frame range becomes the motion's.  On failure the half-made
+    A control rig's controls are keyed instead (:func:`.controls.bake_controls`).  The keyed
+    bones (:func:`keyed_bones`) are keyed in their own rotation mode (an Euler one stays, else
+    quaternions: :func:`.bake.write_action`), their other channels (location below the root,
+    scale) go to rest; every other bone, and every other action, is left as it was.  The scene's frame range becomes the motion's.  On failure the half-made
     action is removed and the object, its pose and the frame range are restored.
 
     Returns:
@@ -277,7 +278,8 @@ def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_na
     keyed = keyed_bones(rig, bone_map)
     quats, loc = rig_pose_keys(motion, rig, keyed)
     names = [rig.names[j] for j in keyed]
-    return write_action(obj, scene, action_name, names, rig.names[0], names, quats, loc, frame_start)
+    return write_action(obj, scene, action_name, names, rig.names[0], names, quats, loc, frame_start,
+                        keep_euler=True)
 
 
 def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_map=None,

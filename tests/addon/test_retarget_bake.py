@@ -151,6 +151,7 @@ def registered():
 @pytest.mark.parametrize("make, family", [(metarig, "rigify"), (mixamo_armature, "mixamo")])
 def test_a_rig_is_mapped_and_keyed_to_the_canonical_directions(registered, make, family, motion):
     obj = make()
+    modes = {pb.name: pb.rotation_mode for pb in obj.pose.bones}
     rig = rig_mod.read_rig(obj)
     bone_map = rig_mod.auto_map(obj, rig)
     assert bone_map.family == family and not bone_map.unfilled
@@ -164,7 +165,13 @@ def test_a_rig_is_mapped_and_keyed_to_the_canonical_directions(registered, make,
     assert set(bone_map.filled.values()) <= keyed <= allowed
     untouched = [b.name for b in obj.data.bones if b.name not in allowed]
     assert untouched and not keyed & set(untouched)
-    assert all(obj.pose.bones[n].rotation_mode == "QUATERNION" for n in keyed)
+    # Each keyed bone is keyed in its own rotation mode (Euler stays Euler), and keeps it.
+    curves = {k[0] for k in all_keys(action)}
+    for n in keyed:
+        euler = modes[n] in bake_mod.EULER_MODES
+        assert obj.pose.bones[n].rotation_mode == (modes[n] if euler else "QUATERNION")
+        assert (f'pose.bones["{n}"].rotation_euler' in curves) == euler
+        assert (f'pose.bones["{n}"].rotation_quaternion' in curves) != euler
 
 
 @pytest.mark.parametrize("make", [metarig, mixamo_armature])

@@ -139,6 +139,50 @@ def test_continue_action_on_a_mixamo_rig(ready, captured):
     assert all(list(co[0::2][-30:]) == list(range(21, 51)) for k, co in keys.items() if k not in old_keys)
 
 
+def test_an_euler_rig_is_continued_in_euler(ready, captured, tiny_generator):
+    """A rig animated in Euler rotation (Mixamo's FBX imports are): Continue Action goes on in
+    Euler on the same curves, the bones stay in their mode, and the new frames show the motion."""
+    from mathutils import Euler
+
+    from core.synthesis import SynthesisOptions, generate
+    from diffusionphase_addon import rig as rig_mod
+    from test_retarget_bake import worst_angle
+
+    scene = ready
+    obj = mixamo_armature()
+    bone_map = rig_mod.auto_map(obj)
+    for pb in obj.pose.bones:
+        pb.rotation_mode = "ZXY"
+    arm = obj.pose.bones[bone_map["UpperArm_L"]]
+    obj.animation_data_create()
+    for f in range(1, 11):
+        arm.rotation_euler = Euler((0.05 * f, 0.0, 3.0 + 0.01 * f), "ZXY")  # near a half turn: continuity matters
+        arm.keyframe_insert("rotation_euler", frame=f)
+    old_keys = all_keys(obj.animation_data.action)
+    scene.diffusionphase.target = obj
+    scene.diffusionphase.start_from = "CONTINUE"
+    scene.diffusionphase.cleanup = False
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    new = obj.animation_data.action
+    keys = all_keys(new)
+    assert not [k for k in keys if k[0].endswith("rotation_quaternion")]
+    assert all(pb.rotation_mode == "ZXY" for pb in obj.pose.bones)
+    euler_path = f'pose.bones["{arm.name}"].rotation_euler'
+    for i in range(3):  # the old keys first, then the new ones on the same curve, no turn-sized jump
+        co = keys[euler_path, i]
+        np.testing.assert_array_equal(co[: len(old_keys[euler_path, i])], old_keys[euler_path, i])
+        assert np.abs(np.diff(co[1::2][9:])).max() < np.pi  # the tiny random model is jerky, not a turn off
+    # The new frames (11 on) point the bones as the motion does (the fade-in is over by frame 11 + blend).
+    ref = generate([("walk forward", 1.0)], SynthesisOptions(fps=30.0, seed=0, cleanup=False,
+                                                              start_pose=captured[0].start_pose),
+                   tiny_generator).motion
+    from core.continuation import place
+
+    ref = place(ref, captured[0].start_pose, one_step=True)
+    blend = int(round(scene.diffusionphase.blend * 30))
+    assert worst_angle(obj, bone_map, ref, frame_start=11, frames=range(blend + 1, ref.num_frames, 5)) < 2.0
+
+
 def _keyed_action(obj, frames=20):
     """The user's own animation: frames 1..``frames`` keyed on a few bones and the root."""
     scene = bpy.context.scene
