@@ -177,7 +177,17 @@ class Job:
                 add_cycles(action)
             scene.diffusionphase.target = obj
             sync_markers(scene)
+            if self.rig is not None:
+                self._keep_map(obj)
         return obj, action
+
+    def _keep_map(self, obj) -> None:
+        """The automatic map a bake went by is stored on the rig (the panel shows it, the next bake
+        uses it until the user edits it); a map already stored is left as it is."""
+        from .rig import store_map, stored_map
+
+        if stored_map(obj) is None:
+            store_map(obj, self.bone_map)
 
 
     def placed_motion(self):

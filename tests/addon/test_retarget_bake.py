@@ -268,6 +268,8 @@ def test_generate_and_bake_onto_a_users_rig(ready, make, tiny_generator):
     ref = generate([("walk forward", 1.0)], SynthesisOptions(fps=30.0, seed=0, cleanup=False), tiny_generator).motion
     bone_map = rig_mod.auto_map(obj)
     assert worst_angle(obj, bone_map, ref, frames=(0, 10, ref.num_frames - 1)) < 2.0
+    # The map it went by is now the rig's: the panel shows it, the next bake goes by it.
+    assert rig_mod.stored_map(obj).filled == bone_map.filled
 
 
 def test_generate_and_bake_with_the_feet_cleaned_up(ready, tiny_generator):
@@ -396,6 +398,7 @@ def test_a_failure_after_the_bake_onto_a_users_rig_changes_nothing(ready, helper
     with pytest.raises(RuntimeError, match="markers failed"):
         bpy.ops.diffphase.generate_bake()
     assert helpers.snapshot(ready) == before and obj.animation_data.action == mine
+    assert rig_mod.stored_map(obj) is None
 
 
 def test_the_feet_are_planted_once_on_the_users_rig_by_the_models_contact_rule(ready, tiny_generator, monkeypatch):
