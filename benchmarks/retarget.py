@@ -54,10 +54,11 @@ from core.cleanup import CleanupConfig  # noqa: E402
 from core.contacts import contact_mask  # noqa: E402
 from core.features import contact_joints  # noqa: E402
 from core.motion import Motion  # noqa: E402
-from core.retarget import LIMBS, map_skeleton, retarget, root_scale, skeleton_from_rest  # noqa: E402
-from core.rotations import axis_angle_to_matrix  # noqa: E402
+from core.retarget import LIMBS, map_skeleton, retarget, root_scale  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests"))
+import rigs  # noqa: E402 -- the scripted Mixamo and Unreal rigs of tests/rigs.py
 from reporting import write_results  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -71,103 +72,12 @@ CONTACT_SLOTS = ("Foot_L", "Toes_L", "Foot_R", "Toes_R")  # core.features.contac
 AXIS_CHANGE = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
-# --- scripted rigs (after tests/core/test_retarget.py) ------------------------------------------
-
-def _arm(side, deg):
-    a = np.radians(deg)
-    return np.array([side * np.cos(a), -np.sin(a), 0.0])
-
-
-def human(arm_deg=45.0):
-    """Key points of a 1.8 m human facing +Z (metres): name -> position."""
-    p = {"pelvis": (0, 1.0, 0), "spine1": (0, 1.1, 0), "spine2": (0, 1.2, 0), "spine3": (0, 1.3, 0),
-         "neck": (0, 1.5, 0), "neck2": (0, 1.55, 0.01), "head": (0, 1.6, 0.01), "headtop": (0, 1.8, 0.02)}
-    for s, side in (("L", 1), ("R", -1)):
-        p[f"hip{s}"] = (side * 0.09, 0.95, 0.0)
-        p[f"knee{s}"] = (side * 0.09, 0.52, 0.01)
-        p[f"ankle{s}"] = (side * 0.09, 0.09, -0.02)
-        p[f"ball{s}"] = (side * 0.09, 0.02, 0.12)
-        p[f"toe{s}"] = (side * 0.09, 0.0, 0.2)
-        p[f"clav{s}"] = (side * 0.03, 1.42, 0.02)
-        sh = np.array([side * 0.17, 1.43, 0.0])
-        d = _arm(side, arm_deg)
-        p[f"shoulder{s}"] = sh
-        p[f"elbow{s}"] = sh + 0.28 * d
-        p[f"wrist{s}"] = sh + 0.54 * d
-        p[f"knuckle{s}"] = sh + 0.63 * d
-        p[f"fingertip{s}"] = sh + 0.71 * d
-        p[f"thumb{s}"] = sh + 0.56 * d + np.array([0, 0, 0.03])
-    return {k: np.asarray(v, np.float64) for k, v in p.items()}
-
-
-def _lerp(a, b, t):
-    return a + t * (b - a)
-
-
-def _build(spec):
-    names = [n for n, _, _ in spec]
-    parents = [-1 if p is None else names.index(p) for _, p, _ in spec]
-    return tuple(names), tuple(parents), np.array([pos for _, _, pos in spec], np.float64)
-
-
-def rolled_skeleton(names, parents, positions, roll_seed):
-    """A Skeleton of that rest pose with every joint frame turned at random (bone rolls), and its
-    rest local rotations."""
-    J = len(names)
-    Q = axis_angle_to_matrix(np.random.default_rng(roll_seed).normal(scale=1.5, size=(J, 3)))
-    return skeleton_from_rest(names, parents, positions, Q)
-
-
-def mixamo(prefix="mixamorig:", arm_deg=45.0):
-    h = human(arm_deg)
-    n = lambda x: prefix + x  # noqa: E731
-    spec = [(n("Hips"), None, h["pelvis"]), (n("Spine"), n("Hips"), h["spine1"]),
-            (n("Spine1"), n("Spine"), h["spine2"]), (n("Spine2"), n("Spine1"), h["spine3"]),
-            (n("Neck"), n("Spine2"), h["neck"]), (n("Head"), n("Neck"), h["head"]),
-            (n("HeadTop_End"), n("Head"), h["headtop"])]
-    for s, word in (("L", "Left"), ("R", "Right")):
-        spec += [(n(f"{word}Shoulder"), n("Spine2"), h[f"clav{s}"]),
-                 (n(f"{word}Arm"), n(f"{word}Shoulder"), h[f"shoulder{s}"]),
-                 (n(f"{word}ForeArm"), n(f"{word}Arm"), h[f"elbow{s}"]),
-                 (n(f"{word}Hand"), n(f"{word}ForeArm"), h[f"wrist{s}"]),
-                 (n(f"{word}HandMiddle1"), n(f"{word}Hand"), h[f"knuckle{s}"]),
-                 (n(f"{word}HandMiddle2"), n(f"{word}HandMiddle1"), h[f"fingertip{s}"]),
-                 (n(f"{word}HandThumb1"), n(f"{word}Hand"), h[f"thumb{s}"]),
-                 (n(f"{word}UpLeg"), n("Hips"), h[f"hip{s}"]),
-                 (n(f"{word}Leg"), n(f"{word}UpLeg"), h[f"knee{s}"]),
-                 (n(f"{word}Foot"), n(f"{word}Leg"), h[f"ankle{s}"]),
-                 (n(f"{word}ToeBase"), n(f"{word}Foot"), h[f"ball{s}"]),
-                 (n(f"{word}Toe_End"), n(f"{word}ToeBase"), h[f"toe{s}"])]
-    return _build(spec)
-
-
-def unreal(arm_deg=45.0):
-    """The Unreal mannequin (UE5) shape: root at the floor, five spine bones, two neck bones, twist
-    and IK bones; facing -Z."""
-    h = human(arm_deg)
-    sp = [_lerp(h["pelvis"], h["spine3"], t) for t in np.linspace(0.15, 1.0, 5)]
-    spec = [("root", None, np.zeros(3)), ("pelvis", "root", h["pelvis"]), ("spine_01", "pelvis", sp[0])]
-    spec += [(f"spine_0{i + 1}", f"spine_0{i}", sp[i]) for i in range(1, 5)]
-    spec += [("neck_01", "spine_05", h["neck"]), ("neck_02", "neck_01", h["neck2"]), ("head", "neck_02", h["head"]),
-             ("ik_foot_root", "root", np.zeros(3))]
-    for s in "LR":
-        b = lambda x: f"{x}_{s.lower()}"  # noqa: E731
-        spec += [(b("clavicle"), "spine_05", h[f"clav{s}"]), (b("upperarm"), b("clavicle"), h[f"shoulder{s}"]),
-                 (b("upperarm_twist_01"), b("upperarm"), _lerp(h[f"shoulder{s}"], h[f"elbow{s}"], 0.5)),
-                 (b("lowerarm"), b("upperarm"), h[f"elbow{s}"]),
-                 (b("lowerarm_twist_01"), b("lowerarm"), _lerp(h[f"elbow{s}"], h[f"wrist{s}"], 0.7)),
-                 (b("hand"), b("lowerarm"), h[f"wrist{s}"]), (b("middle_01"), b("hand"), h[f"knuckle{s}"]),
-                 (b("thigh"), "pelvis", h[f"hip{s}"]),
-                 (b("thigh_twist_01"), b("thigh"), _lerp(h[f"hip{s}"], h[f"knee{s}"], 0.5)),
-                 (b("calf"), b("thigh"), h[f"knee{s}"]), (b("foot"), b("calf"), h[f"ankle{s}"]),
-                 (b("ball"), b("foot"), h[f"ball{s}"]), (b("ik_foot"), "ik_foot_root", h[f"ankle{s}"])]
-    names, parents, pos = _build(spec)
-    return names, parents, pos * np.array([-1.0, 1.0, -1.0])
-
+# --- scripted rigs (tests/rigs.py, the retargeting tests' own) -----------------------------------
 
 def scripted(make, seed):
+    """A scripted rig with every bone rolled at random: its target dict."""
     names, parents, rest = make()
-    sk, rest_rotations = rolled_skeleton(names, parents, rest, seed)
+    sk, rest_rotations = rigs.skeleton(names, parents, rest, roll_seed=seed)
     return {"skeleton": sk, "rest_rotations": rest_rotations, "bone_map": map_skeleton(names, parents, rest)}
 
 
@@ -406,8 +316,8 @@ def main() -> int:
     # Control: the canonical rig itself (the transfer should add nothing there).
     targets["canonical"] = {"skeleton": canon, "rest_rotations": None,
                             "bone_map": map_skeleton(canon.names, canon.parents, canon.rest_positions())}
-    targets["mixamo"] = scripted(mixamo, 1)
-    targets["unreal"] = scripted(unreal, 2)
+    targets["mixamo"] = scripted(rigs.mixamo, 1)
+    targets["unreal"] = scripted(rigs.unreal, 2)
     generated_obj = None
     try:
         targets["rigify"], rigify_obj = rigify_metarig()

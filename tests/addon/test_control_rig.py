@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 from mathutils import Matrix
 
-import diffusionphase_addon as addon
 import diffusionphase_addon.bake as bake_mod
 from diffusionphase_addon import controls as controls_mod
 from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon import rig as rig_mod
-from test_retarget_bake import TO_BLENDER, edit_armature, keyed_bone_names, mixamo_armature, slot_pairs
+from test_retarget_bake import (TO_BLENDER, edit_armature, keyed_bone_names, mixamo_armature,  # noqa: F401
+                               registered, slot_pairs)
 
 
 @pytest.fixture(scope="session")
@@ -43,13 +43,6 @@ def generated_rig(path):
     bpy.context.scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
     return obj
-
-
-@pytest.fixture
-def registered():
-    addon.register()
-    yield bpy.context.scene
-    addon.unregister()
 
 
 def deform_map(bone_map):
