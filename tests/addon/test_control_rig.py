@@ -191,3 +191,36 @@ def test_an_fbx_style_rig_walks_upright_in_the_scene(registered, motion):
         hips.append(np.array(obj.matrix_world @ obj.pose.bones[bone_map["Hips"]].head))
     src = motion.root_positions[[0, -1]] @ TO_BLENDER.T
     assert abs(hips[0][2] - src[0][2]) < 0.25 and abs(hips[1][2] - hips[0][2] - (src[1][2] - src[0][2])) < 0.05
+
+
+# --- through Blender's FBX importer ------------------------------------------------------------
+
+
+def unreal_armature():
+    """tests/rigs.py's Unreal mannequin (root at the floor, five spine bones, twist and IK bones,
+    facing -Z, A-pose) as a Blender armature, every bone rolled."""
+    import rigs
+
+    names, parents, pos = rigs.unreal()
+    heads = {n: TO_BLENDER @ pos[j] for j, n in enumerate(names)}
+    par = {n: (names[p] if p >= 0 else None) for n, p in zip(names, parents)}
+    return edit_armature("Mannequin", heads, par, {n: (k * 1.3) % math.pi for k, n in enumerate(names)})
+
+
+@pytest.mark.parametrize("make", [mixamo_armature, unreal_armature])
+def test_a_rig_through_an_fbx_round_trip_is_baked_upright(registered, make, motion, tmp_path):
+    """Exported with Blender's FBX exporter (Y up, scaled 100, leaf bones added) and imported again
+    as a user's FBX would be (the importer leaves the object scaled 100, its leaf bones in the
+    tree): it maps, and its evaluated bones follow the source."""
+    obj = make()
+    with bpy.context.temp_override(selected_objects=[obj], active_object=obj):
+        assert bpy.ops.export_scene.fbx(filepath=str(tmp_path / "rig.fbx"), use_selection=True,
+                                        object_types={"ARMATURE"}, global_scale=100.0, axis_up="Y",
+                                        axis_forward="-Z", add_leaf_bones=True) == {"FINISHED"}
+    bpy.data.objects.remove(obj)
+    assert bpy.ops.import_scene.fbx(filepath=str(tmp_path / "rig.fbx")) == {"FINISHED"}
+    (imported,) = [o for o in bpy.context.scene.objects if o.type == "ARMATURE"]
+    bone_map = rig_mod.auto_map(imported)
+    assert not bone_map.unfilled
+    rig_mod.retarget_and_bake(imported, motion, "retargeted")
+    assert world_angle(imported, bone_map, motion, range(0, motion.num_frames, 3)) < 2.0
