@@ -26,6 +26,9 @@ from .props import scene_fps, segment_frames, sync_markers
 
 _GENERATOR = None
 
+#: How far (m) a bone's rest head may be from the model's rig for an armature to be baked as ours.
+OUR_REST_TOLERANCE = 1e-3
+
 
 def shared_generator(clip_weights: str | None = None):
     """The (cached) :class:`core.generator.PhaseGenerator` of the shipped models."""
@@ -89,7 +92,8 @@ class Job:
         if self.target is not None:
             if self.target.type != "ARMATURE":
                 raise SynthesisError(f"{self.target.name!r} is not an armature")
-            if armature_problems(self.target, self.skeleton):  # not our rig: retarget onto it
+            # Not our rig, or our bones in another rest pose (an A-pose copy): retarget onto it.
+            if armature_problems(self.target, self.skeleton, rest_tolerance=OUR_REST_TOLERANCE):
                 from .rig import checked_map, read_rig
 
                 self.rig = read_rig(self.target)
@@ -159,7 +163,7 @@ class Job:
         obj = self.target
         if obj is None:
             reuse = [o for o in scene.objects if o.type == "ARMATURE" and o.name.startswith("DiffusionPhase")
-                     and not armature_problems(o, self.skeleton)]
+                     and not armature_problems(o, self.skeleton, rest_tolerance=OUR_REST_TOLERANCE)]
             obj = reuse[0] if reuse else None
         with SceneRecord(scene) as record:
             if obj is None:

@@ -224,3 +224,42 @@ def test_a_rig_through_an_fbx_round_trip_is_baked_upright(registered, make, moti
     assert not bone_map.unfilled
     rig_mod.retarget_and_bake(imported, motion, "retargeted")
     assert world_angle(imported, bone_map, motion, range(0, motion.num_frames, 3)) < 2.0
+
+
+# --- our names, another rest pose --------------------------------------------------------------
+
+
+def test_our_rig_in_an_a_pose_is_retargeted_not_baked_45_degrees_off(registered, tiny_generator):
+    """A copy of the DiffusionPhase rig with the arms 45 degrees down: the names and parents are
+    ours, the rest pose is not, so Generate & Bake goes through the retargeter."""
+    from core.synthesis import SynthesisOptions, generate
+    from diffusionphase_addon.armature import build_armature
+
+    scene = registered
+    gen_mod.set_generator(tiny_generator)
+    try:
+        scene.render.fps, scene.render.fps_base = 30, 1.0
+        seg = scene.diffusionphase.segments.add()
+        seg.prompt, seg.seconds = "walk forward", 1.0
+        obj = build_armature(scene, tiny_generator.autoencoder.skeleton)
+        with bpy.context.temp_override(active_object=obj, object=obj):
+            bpy.ops.object.mode_set(mode="EDIT")
+            bones = obj.data.edit_bones
+            for s, side in (("L", 1), ("R", -1)):
+                pivot = bones[f"UpperArm_{s}"].head.copy()
+                R = Matrix.Rotation(side * math.radians(45), 3, "Y")  # the arm 45 degrees down
+                chain = [f"UpperArm_{s}", f"LowerArm_{s}", f"Hand_{s}"]
+                moved = {n: [pivot + R @ (getattr(bones[n], e) - pivot) for e in ("head", "tail")] for n in chain}
+                for n in chain:
+                    bones[n].head, bones[n].tail = moved[n]
+            bpy.ops.object.mode_set(mode="OBJECT")
+        assert obj.data.bones["Hand_L"].head_local.z < obj.data.bones["UpperArm_L"].head_local.z - 0.2
+        scene.diffusionphase.target = obj
+        scene.diffusionphase.cleanup = False
+        assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+        ref = generate([("walk forward", 1.0)], SynthesisOptions(fps=30.0, seed=0, cleanup=False),
+                       tiny_generator).motion
+        bone_map = rig_mod.auto_map(obj)
+        assert world_angle(obj, bone_map, ref, (0, 10, 29)) < 2.0
+    finally:
+        gen_mod.set_generator(None)
