@@ -158,6 +158,26 @@ def auto_map(obj: bpy.types.Object, rig: Rig | None = None):
         raise RetargetError(short_map_error(obj.name, err), err.slots) from None
 
 
+_PREVIEW: dict = {}
+
+
+def preview_map(obj: bpy.types.Object):
+    """The automatic map of ``obj`` for the panel to show before anything is stored: a BoneMap, or
+    the one-line reason it cannot be mapped (a str).  Cached per armature and bone set, so drawing
+    the panel does not map the rig again on every redraw."""
+    from core.errors import RetargetError
+
+    key = (obj.name, obj.data.name, tuple((b.name, b.parent.name if b.parent else "") for b in obj.data.bones))
+    if key not in _PREVIEW:
+        if len(_PREVIEW) > 16:
+            _PREVIEW.clear()
+        try:
+            _PREVIEW[key] = auto_map(obj)
+        except RetargetError as err:
+            _PREVIEW[key] = str(err)
+    return _PREVIEW[key]
+
+
 def short_map_error(name: str, err) -> str:
     """``map_skeleton``'s refusal (a ``RetargetError``) cut to one line for the status bar, naming
     the slots it found no bone for."""

@@ -176,7 +176,7 @@ def draw_bone_map(layout, obj) -> None:
     """The target rig's bone map: Auto Map, presets, one line of what is mapped, a warning for the
     slots no bone fills, and (unfolded) every slot with a bone search field.  Nothing for a
     DiffusionPhase armature, which is baked directly."""
-    from .rig import is_ours, stored_map
+    from .rig import is_ours, preview_map, stored_map
 
     if is_ours(obj):
         return
@@ -192,7 +192,15 @@ def draw_bone_map(layout, obj) -> None:
         box.label(text=str(err), icon="ERROR")
         bone_map = None
     if bone_map is None and not len(rig.slots):
-        box.label(text="Retargeted by the automatic map (Auto Map to see and edit it)", icon="INFO")
+        auto = preview_map(obj)
+        if isinstance(auto, str):
+            for line in _wrap(auto, 60):
+                box.label(text=line, icon="ERROR")
+            return
+        box.label(text="Automatic map: " + auto.describe().split(";")[0], icon="BONE_DATA")
+        if auto.unfilled:
+            box.label(text="No bone for " + ", ".join(auto.unfilled), icon="ERROR")
+        box.label(text="Auto Map to see and edit it", icon="INFO")
         return
     if bone_map is not None:
         box.label(text=bone_map.describe().split(";")[0], icon="BONE_DATA")

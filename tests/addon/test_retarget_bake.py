@@ -365,6 +365,9 @@ def test_the_panel_lists_the_slots_with_bone_search_and_warns_of_empty_ones(regi
     log = []
     ui.DIFFPHASE_PT_main.draw(types.SimpleNamespace(layout=MockLayout(log)), bpy.context)
     assert ("operator", ("diffphase.auto_map",), {"icon": "AUTO"}) in log
+    # Before anything is stored the panel shows the automatic map the bake would go by.
+    labels = [kw.get("text", "") for name, _, kw in log if name == "label"]
+    assert "Automatic map: 21 of 21 slots (mixamo)" in labels and not len(obj.diffusionphase_rig.slots)
     bpy.ops.diffphase.auto_map()
     obj.diffusionphase_rig.show_map = True
     for item in obj.diffusionphase_rig.slots:
