@@ -46,7 +46,10 @@ from core.contacts import ContactRule
 from core.errors import ConfigError, MotionError
 from core.features import contact_joints
 from core.motion import Motion
-from core.rotations import axis_angle_to_matrix, rotation_between, rotation_y
+from core.loops import GroundTurn as _Turn
+from core.loops import ground_turn as _loop_turn
+from core.loops import seam_root as _seam_turn
+from core.rotations import axis_angle_to_matrix, heading_of, rotation_between, rotation_y, wrap_angle
 from core.skeleton import FORWARD, Skeleton, joint_side
 
 
@@ -142,14 +145,8 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
     return x * x * (3.0 - 2.0 * x)
 
 
-def _wrap(angle: np.ndarray) -> np.ndarray:
-    return (angle + np.pi) % (2 * np.pi) - np.pi
-
-
-def _yaw(root_rotations: np.ndarray) -> np.ndarray:
-    """``(T,)`` heading of root rotations ``(T, 3, 3)``: yaw of the forward (+Z) axis, as :meth:`Motion.heading`."""
-    fwd = root_rotations[..., :, 2]
-    return np.arctan2(fwd[..., 0], fwd[..., 2])
+_wrap = wrap_angle
+_yaw = heading_of  # (T,) heading of root rotations (T, 3, 3)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -326,35 +323,6 @@ def _fades(mask: np.ndarray, frames: int, loop: bool):
     return p, wp, h1, v1, n, wn, h2, v2, faded
 
 
-# --- the loop's rigid motion -----------------------------------------------------------------
-
-class _Turn:
-    """A rigid motion of the ground plane: ``x -> R_y(theta) x + b`` (``b`` horizontal), and its powers.
-
-    XZ is written as the complex number ``w = z + i x``, so ``R_y(theta)`` is ``w -> e^{i theta} w``
-    and the motion's ``alpha``-th power is ``w -> e^{i alpha theta} w + b (1 - e^{i alpha theta}) /
-    (1 - e^{i theta})`` (the fraction in a form that holds at ``theta = 0``).
-    """
-
-    def __init__(self, theta: float, b: np.ndarray):
-        self.theta = float(theta)
-        self.beta = complex(b[2], b[0])
-        self.rotation = rotation_y(np.array(self.theta))
-
-    def apply(self, x: np.ndarray, alpha=1.0) -> np.ndarray:
-        """``x (N, 3)`` moved by the ``alpha (N,)``-th power (1: the motion itself, -1: its inverse)."""
-        alpha = np.broadcast_to(np.asarray(alpha, np.float64), x.shape[:-1])
-        th = self.theta
-        spin = np.exp(1j * alpha * th)
-        frac = np.exp(1j * (alpha - 1) * th / 2) * alpha * np.sinc(alpha * th / (2 * np.pi)) / np.sinc(th / (2 * np.pi))
-        w = (x[..., 2] + 1j * x[..., 0]) * spin + self.beta * frac
-        return np.stack([w.imag, x[..., 1], w.real], -1)
-
-    def spin(self, alpha) -> np.ndarray:
-        """``(N, 3, 3)`` the rotation part of the ``alpha``-th power."""
-        return rotation_y(np.asarray(alpha, np.float64) * self.theta)
-
-
 # --- legs -------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -443,39 +411,6 @@ def _joint_clearances(skeleton: Skeleton, config: CleanupConfig, rule: ContactRu
 
 
 # --- contacts ---------------------------------------------------------------------------------
-
-def _seam_turn(motion: Motion, next_root) -> tuple[np.ndarray, np.ndarray]:
-    """``(position (3,), rotation (3, 3))`` of the root in the frame after the last of a loop: given,
-    or continued from the steps on either side of the seam (their mean, in the heading frame)."""
-    if next_root is not None:
-        pos, rot = next_root
-        pos, rot = np.asarray(pos, np.float64), np.asarray(rot, np.float64)
-        if pos.shape != (3,) or rot.shape != (3, 3) or not (np.isfinite(pos).all() and np.isfinite(rot).all()):
-            raise MotionError("next_root is (position (3,), rotation (3, 3)) of the frame after the last, "
-                              f"got shapes {pos.shape} and {rot.shape}")
-        return pos, rot
-    root, R0 = motion.root_positions, motion.rotations[:, 0]
-    T = len(root)
-    yaw = _yaw(R0)
-    if T < 3:
-        return root[0].copy(), R0[0].copy()
-    H = rotation_y(yaw)
-    v_last = H[-2].T @ (root[-1] - root[-2])
-    v_first = H[0].T @ (root[1] - root[0])
-    turn = 0.5 * (_wrap(yaw[-1] - yaw[-2]) + _wrap(yaw[1] - yaw[0]))
-    pos = root[-1] + H[-1] @ (0.5 * (v_last + v_first))
-    pos[1] = root[0, 1]
-    rot = rotation_y(np.array(yaw[-1] + turn - yaw[0])) @ R0[0]
-    return pos, rot
-
-
-def _loop_turn(root0: np.ndarray, R0: np.ndarray, next_pos: np.ndarray, next_rot: np.ndarray) -> _Turn:
-    """The rigid motion taking the first frame's body onto its repetition after the last."""
-    theta = _yaw(next_rot[None])[0] - _yaw(R0[None])[0]
-    b = next_pos - rotation_y(np.array(theta)) @ root0
-    b[1] = 0.0
-    return _Turn(theta, b)
-
 
 def _detect(p: np.ndarray, fps: float, skeleton: Skeleton, config: CleanupConfig,
             turn: _Turn | None, rule: ContactRule | None = None) -> np.ndarray:
@@ -863,7 +798,26 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
     Returns:
         a new :class:`Motion` (same skeleton, rate and length).  Rigs without recognisable legs come
         back unchanged.
-    """
+        """
+    return _clean_up(motion, contacts, config, loop, next_root, rule)[0]
+
+
+def clean_up_loop(motion: Motion, contacts: np.ndarray | None = None, config: CleanupConfig = CleanupConfig(),
+                  next_root=None, rule: ContactRule | None = None) -> tuple[Motion, tuple[np.ndarray, np.ndarray]]:
+    """:func:`clean_up` of one period of a loop, and ``(position (3,), rotation (3, 3))`` of the
+    cleaned root in the frame after the last: the taking-out of drift changes how far and how
+    much a loop turns each cycle, so the decoder's own next root no longer applies."""
+    cleaned, next_after = _clean_up(motion, contacts, config, True, next_root, rule)
+    if next_after is None:  # nothing cleaned (no legs): the seam is the motion's own
+        from core.loops import seam_root
+
+        next_after = seam_root(motion, next_root)
+    return cleaned, next_after
+
+
+def _clean_up(motion: Motion, contacts, config: CleanupConfig, loop: bool, next_root, rule):
+    """:func:`clean_up`, and for a loop the cleaned root in the frame after the last (None when
+    the motion came back unchanged)."""
     if not isinstance(config, CleanupConfig):
         raise ConfigError(f"config must be a CleanupConfig, not {type(config).__name__}")
     sk, fps, T = motion.skeleton, motion.fps, motion.num_frames
@@ -888,7 +842,7 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
         if not np.isfinite(weights).all():
             raise MotionError("contacts contain NaN or infinite values")
     if not leg_list or T < 2:
-        return motion
+        return motion, None
     min_len = max(1, int(round(config.min_contact_seconds * fps)))
     max_gap = int(round(config.max_gap_seconds * fps))
     trim = int(round(config.trim_seconds * fps))
@@ -989,4 +943,7 @@ def clean_up(motion: Motion, contacts: np.ndarray | None = None, config: Cleanup
         new_rot[i, leg.hip] = np.swapaxes(parent_R, -1, -2) @ thigh2
         new_rot[i, leg.knee] = np.swapaxes(thigh2, -1, -2) @ shin2
         new_rot[i, leg.foot] = np.swapaxes(shin2, -1, -2) @ foot_target[i]
-    return Motion(sk, new_rot, new_root, fps)
+    after = None
+    if loop:  # the cleaned loop's first frame carried on by its own period's turn and travel
+        after = (turn.apply(new_root[:1])[0], turn.rotation @ new_rot[0, 0])
+    return Motion(sk, new_rot, new_root, fps), after

@@ -174,3 +174,14 @@ def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         n = n / np.linalg.norm(n, axis=-1, keepdims=True)
         R[opposite] = 2 * n[..., :, None] * n[..., None, :] - np.eye(3)
     return R
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles (radians) wrapped into ``[-pi, pi)``."""
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def heading_of(rotations: np.ndarray) -> np.ndarray:
+    """``(...,)`` heading of rotations ``(..., 3, 3)``: the yaw of their forward (+Z) axis about +Y,
+    as :meth:`core.motion.Motion.heading` reads a root's."""
+    fwd = np.asarray(rotations)[..., :, 2]
+    return np.arctan2(fwd[..., 0], fwd[..., 2])

@@ -164,6 +164,9 @@ class SynthesisResult:
         segments: per segment: ``start_frame``, ``frames``, ``cycle_s``, ``periods``, ``pieces``.
         pieces: the sampled latents, in order.
         raw_motion: the decoder's motion before the clean-up (``motion`` itself without one).
+        loop_next_root: for a single looping segment, ``(position (3,), rotation (3, 3))`` of
+            ``motion``'s root in the frame after the last (where the loop's next cycle starts:
+            :func:`core.loops.loop_root`); None otherwise.
     """
 
     motion: Motion
@@ -172,6 +175,7 @@ class SynthesisResult:
     segments: list[dict]
     pieces: list[Piece] = field(repr=False)
     raw_motion: Motion | None = field(default=None, repr=False)
+    loop_next_root: tuple | None = field(default=None, repr=False)
 
 
 def _as_segment(seg) -> Segment:
@@ -423,8 +427,11 @@ class Synthesis:
         features = self._decode(pieces)
         raw = self._to_motion(features)
         self.timings["decode_s"] += time.perf_counter() - t0
+        next_root = self._loop_next_root(features)
         t0 = time.perf_counter()
-        motion = self._cleaned(raw, features) if self.options.cleanup else raw
+        motion = raw
+        if self.options.cleanup:
+            motion, next_root = self._cleaned(raw, features, next_root)
         self.timings["cleanup_s"] += time.perf_counter() - t0
         segs = []
         frames = segment_frames([s.seconds for s in self.segments], self.fps)
@@ -432,7 +439,7 @@ class Synthesis:
             segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "start_frame": start,
                          "frames": n, "cycle_s": c, "periods": s.seconds / c,
                          "pieces": sum(1 for p in pieces if p.segment == i)})
-        self.result = SynthesisResult(motion, features, self.fps, segs, pieces, raw)
+        self.result = SynthesisResult(motion, features, self.fps, segs, pieces, raw, next_root)
         yield total, total
 
     # --- decoding -----------------------------------------------------------------------
@@ -499,7 +506,15 @@ class Synthesis:
     def _to_motion(self, features: np.ndarray) -> Motion:
         return decode(features, self.skeleton, self.fps)
 
-    def _cleaned(self, motion: Motion, features: np.ndarray) -> Motion:
+    def _loop_next_root(self, features: np.ndarray):
+        """For a single looping segment, ``(position, rotation)`` of the decoder's root in the frame
+        after the last (the loop's first frame again, reached by the last frame's step); else None."""
+        if not (len(self.segments) == 1 and self.segments[0].loop):
+            return None
+        after = decode(np.concatenate([features, features[:1]]), self.skeleton, self.fps)
+        return after.root_positions[-1], after.rotations[-1, 0]
+
+    def _cleaned(self, motion: Motion, features: np.ndarray, next_root=None):
         """The clean-up of ``motion`` on the decoder's own contact labels (see :mod:`core.cleanup`).
 
         The labels agree with the decoded feet (shipped models: labelled frames move 0.05-0.5 m/s,
@@ -507,18 +522,17 @@ class Synthesis:
         is still planted.  A single looping segment is cleaned as a loop, its seam carried by the
         decoder's own last step (the features' velocities of the last frame lead into the first).
         Planted joints rest at the heights the autoencoder's checkpoint calibrated for its rig.
+        Returns ``(motion, next_root)``: for a loop the cleaned root in the frame after the last.
         """
-        from core.cleanup import clean_up
+        from core.cleanup import clean_up, clean_up_loop
 
         layout = layout_for(self.skeleton)
         contacts = features[:, layout.slices["contacts"]].astype(np.float64)
-        loop = len(self.segments) == 1 and self.segments[0].loop
-        next_root = None
-        if loop:  # the frame after the last is the first again, reached by the last frame's step
-            after = decode(np.concatenate([features, features[:1]]), self.skeleton, self.fps)
-            next_root = (after.root_positions[-1], after.rotations[-1, 0])
+        loop = next_root is not None
         rule = getattr(self.generator.autoencoder, "contact_rule", None)
-        return clean_up(motion, contacts, loop=loop, next_root=next_root, rule=rule)
+        if loop:  # the cleaned loop's own seam: the taking-out of drift changes its travel and turn
+            return clean_up_loop(motion, contacts, next_root=next_root, rule=rule)
+        return clean_up(motion, contacts, rule=rule), None
 
 
 def generate(segments: Sequence, options: SynthesisOptions | None = None, generator: PhaseGenerator | None = None,

@@ -451,13 +451,13 @@ def test_a_cleaned_loop_is_still_a_loop(gen, monkeypatch):
     from core.features import encode
 
     calls = []
-    real = core.cleanup.clean_up
+    real = core.cleanup._clean_up
 
-    def spy(motion, contacts=None, config=core.cleanup.CleanupConfig(), loop=False, next_root=None, rule=None):
+    def spy(motion, contacts, config, loop, next_root, rule):
         calls.append({"loop": loop, "next_root": next_root, "contacts": contacts, "rule": rule})
         return real(motion, contacts, config, loop, next_root, rule)
 
-    monkeypatch.setattr(core.cleanup, "clean_up", spy)
+    monkeypatch.setattr(core.cleanup, "_clean_up", spy)
     one = generate([Segment("a person waves", 3.0, loop=True, cycle=1.0)], SynthesisOptions(fps=30, seed=2), gen)
     two = generate([Segment("a person waves", 6.0, loop=True, cycle=1.0)], SynthesisOptions(fps=30, seed=2), gen)
     T = one.motion.num_frames
@@ -473,6 +473,10 @@ def test_a_cleaned_loop_is_still_a_loop(gen, monkeypatch):
     a, b = encode(one.motion), encode(two.motion)
     np.testing.assert_allclose(b[T: 2 * T - 1], a[: T - 1], atol=1e-5)
     np.testing.assert_allclose(b[: T - 1], a[: T - 1], atol=1e-5)
+    # The cleaned loop says where its next cycle starts: where the twice-as-long loop's second does.
+    position, rotation = one.loop_next_root
+    np.testing.assert_allclose(position[[0, 2]], two.motion.root_positions[T, [0, 2]], atol=2e-3)
+    np.testing.assert_allclose(rotation, two.motion.rotations[T, 0], atol=2e-3)
     generate([("a person walks forward", 1.0), ("a person waves", 1.0)], SynthesisOptions(fps=30), gen)
     assert not calls[-1]["loop"]  # a chain is no loop
 
