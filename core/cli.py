@@ -167,6 +167,10 @@ def _progress(iterator, desc: str, unit: str = "clip"):
             close()
 
 
+#: The progress bar of every long command (the batch's generation too).
+progress = _progress
+
+
 def _data_build(args: argparse.Namespace) -> int:
     from core.data.build import BuildConfig, DatasetBuild, format_summary
 
@@ -520,12 +524,18 @@ def _generate_files(args: argparse.Namespace, segments, options) -> int:
             animation(motion, path, title=None, rule=rule)
         else:
             filmstrip(motion, path, frames=8, title=f"{title} (seed {options.seed})", rule=rule)
-    for s in result.segments:
-        print(f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  {s['mode']}"
-              f"{' loop' if s['loop'] else ''}  {s['prompt']!r}")
+    for line in segment_lines(result):
+        print(line)
     print(f"{args.out}: {motion.num_frames} frames at {motion.fps:g} fps ({motion.seconds:.2f} s)"
           + "".join(f", {p}" for p in args.preview))
     return 0
+
+
+def segment_lines(result) -> list[str]:
+    """One line per segment of a :class:`core.synthesis.SynthesisResult`: its first frame (0-based: the
+    motion's own frame index), its length in frames, cycle, mode and prompt (``generate`` and the batch)."""
+    return [f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  {s['mode']}"
+            f"{' loop' if s['loop'] else ''}  {s['prompt']!r}" for s in result.segments]
 
 
 def _canonical_rig(folder: str | None):
