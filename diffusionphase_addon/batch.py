@@ -6,19 +6,36 @@ Runs inside Blender or with the ``bpy`` module::
     blender -b --python diffusionphase_addon/batch.py -- --prompt "a person jogs" --seconds 8 --out jog.blend
     .venv/bin/python -m diffusionphase_addon.batch --clip dataset-2_walk_normal_001 --out out/walk.blend
 
-With ``--prompt`` / ``--segment`` the shipped models generate the motion
-(:func:`core.synthesis.generate`) at ``--fps`` (default 30, by phase
-interpolation), which is baked as it is.  With ``--bvh`` / ``--clip``:
-read the clip (a BVH file, or one member of the corpus archive,
-streamed out of the ``.tar.xz`` without unpacking the rest) -> canonical
-:class:`core.motion.Motion` -> canonicalized -> resampled to ``--fps`` ->
-``core.features.encode`` -> ``decode`` (the round trip every generated
-motion takes) -> print the round-trip error -> build the armature in a
-fresh empty file -> bake the decoded motion -> set the scene's frame rate
--> save.
+With ``--prompt`` / ``--segment`` the batch makes the scene the panel's
+Generate & Bake makes: it registers the add-on in a fresh empty file, sets
+the scene's frame rate to ``--fps`` (default 30) and fills
+``scene.diffusionphase`` (the segments, seed, guidance, blend, follow pose,
+clean-up, loop) from the request, then runs the panel's own
+:class:`diffusionphase_addon.generate.Job`, with the progress on stderr (the
+``python -m core generate`` bar): the armature, the action named after the
+prompts, the frame range, a ``DP: <prompt>`` marker per segment, and Cycles
+modifiers on a ``--loop``.  Opened in Blender, the panel shows the segments.
+The motion is the one ``python -m core generate`` makes of the same flags
+(its request is built by that command's own argument code); where a flag has
+no field in the panel (``--cycle``, ``--start-bvh``) or a value lies outside
+a field's range, the scene's settings hold the nearest the panel can, and a
+note on stderr says so.  Segment lines give each segment's first frame as
+the core CLI does: the motion's own 0-based frame index (the ``.blend`` puts
+frame 0 on scene frame 1, where the first marker is).
+
+With ``--bvh`` / ``--clip``: read the clip (a BVH file, or one member of the
+corpus archive, streamed out of the ``.tar.xz`` without unpacking the rest)
+-> canonical :class:`core.motion.Motion` -> canonicalized -> at its own
+frame rate, or resampled to ``--fps`` when given -> ``core.features.encode``
+-> ``decode`` (the round trip every generated motion takes) -> print the
+round-trip error -> build the armature in a fresh empty file -> bake the
+decoded motion -> set the scene's frame rate -> save.
+
+``--out`` must end in ``.blend`` and be writable; both are checked before
+any work.
 
 Exit status: 0 on success, 1 on a user error (bad file, unknown clip,
-unwritable output; a one-line message, no traceback), 2 on bad arguments,
+unwritable output, an ``--out`` not named ``.blend``; a one-line message, no traceback), 2 on bad arguments,
 130 on Ctrl-C and 143 on SIGTERM (one line saying which files were written;
 Blender's half-written ``<file>.blend@`` is removed).
 """
@@ -70,10 +87,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if len(sources) != 1:
         parser.error("give exactly one of --prompt/--segment, --bvh or --clip"
                      + (f" (got {', '.join(sources)})" if sources else ""))
-    if not args.out.lower().endswith(".blend"):  # a .blend it is, whatever the name says
-        parser.error(f"--out must name a .blend file, got {args.out!r}")
-    if args.fps is None and not (args.prompt is not None or args.segment):
-        args.fps = 20.0  # a clip plays at the model's rate unless asked otherwise
     from core.synthesis import MAX_FPS
 
     if args.fps is not None and not 0 < args.fps <= MAX_FPS:  # generation's cap, for clips too (nan fails)
@@ -81,25 +94,114 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def generate_motion(args: argparse.Namespace):
-    """The motion of ``--prompt`` / ``--segment`` from the shipped models, a name for its action, and
-    the rig's contact calibration (:class:`core.contacts.ContactRule`, None for older checkpoints).
+def load_generator(args: argparse.Namespace):
+    """The :class:`core.generator.PhaseGenerator` the arguments name (the shipped models by default)."""
+    from core.cli import generator_from_args
 
-    The request is built and checked exactly as ``python -m core generate`` builds it.
+    return generator_from_args(args)
+
+
+def fill_settings(scene, segments, options) -> list[str]:
+    """Put the request into ``scene.diffusionphase`` as the panel would hold it; returns a note for
+    each part the panel's fields cannot hold exactly (the motion still follows the request)."""
+    settings = scene.diffusionphase
+    settings.segments.clear()
+    for seg in segments:
+        item = settings.segments.add()
+        item.prompt, item.seconds, item.mode, item.loop = seg.prompt, seg.seconds, seg.mode, seg.loop
+    settings.active_index = 0
+    settings.frame_start = 1
+    settings.seed = options.seed
+    settings.use_model_guidance = options.guidance is None
+    if options.guidance is not None:
+        settings.guidance = options.guidance
+    settings.blend = options.blend
+    settings.follow_pose = options.switch_pose_weight
+    settings.cleanup = options.cleanup
+    settings.start_from = "NONE"
+    settings.target = None
+    notes = []
+    held = [(f"segment {i + 1}'s seconds", seg.seconds, item.seconds)
+            for i, (seg, item) in enumerate(zip(segments, settings.segments))]
+    held += [("--blend", options.blend, settings.blend), ("--switch-pose-weight", options.switch_pose_weight,
+                                                           settings.follow_pose)]
+    if options.guidance is not None:
+        held.append(("--guidance", options.guidance, settings.guidance))
+    for what, wanted, stored in held:
+        if abs(stored - wanted) > 1e-5 * max(1.0, abs(wanted)):  # float32 fields hold 1e-7 relative
+            notes.append(f"{what} {wanted:g} is outside the panel's range; the scene's settings hold {stored:g}")
+    for what, given in (("--cycle", any(seg.cycle is not None for seg in segments)),
+                        ("--start-bvh", options.start_pose is not None)):
+        if given:
+            notes.append(f"{what} has no field in the panel; the scene's settings do not show it")
+    return notes
+
+
+def panel_job(context, segments, options):
+    """The panel's :class:`.generate.Job` for the scene's settings, playing exactly ``segments`` and
+    ``options`` (``python -m core generate``'s request): where the panel's fields cannot hold the
+    request exactly (float32 fields, ``--cycle``, ``--start-bvh``), its synthesis is made of the
+    request itself, and the rest of the job (the bake, markers, Cycles) stays the panel's."""
+    import dataclasses
+
+    from core.synthesis import Synthesis, check_request
+
+    from diffusionphase_addon.generate import Job
+
+    job = Job(context)
+    own = job.synthesis
+    options = dataclasses.replace(options, fps=own.fps)  # the scene's rate, which the request set
+    keys = ("seed", "guidance", "blend", "switch_pose_weight", "cleanup", "start_pose")
+    if own.segments != check_request(segments, own.fps) or any(getattr(own.options, k) != getattr(options, k) for k in keys):
+        job.synthesis = Synthesis(own.generator, segments, options)
+        job.steps = job.synthesis.run()
+    return job
+
+
+def generate_scene(args: argparse.Namespace):
+    """Make the panel's scene of ``--prompt`` / ``--segment`` in a fresh empty file; returns
+    ``(motion, armature, action, rule)``, ``rule`` the rig's contact calibration
+    (:class:`core.contacts.ContactRule`, None for older checkpoints).
+
+    The request is built and checked exactly as ``python -m core generate`` builds it, before the
+    models load; the preview (when asked for) is written before the bake.
     """
-    from core.cli import generator_from_args, request_from_args
-    from core.synthesis import generate
+    import bpy
+
+    import diffusionphase_addon
+    from diffusionphase_addon import generate as panel
+    from diffusionphase_addon import set_scene_fps
+
+    from core.cli import progress, request_from_args, segment_lines
 
     segments, options = request_from_args(args)
-    generator = generator_from_args(args)
-    result = generate(segments, options, generator)
-    for s in result.segments:
-        print(f"frame {s['start_frame'] + 1:>6}: {s['frames']} frames, cycle {s['cycle_s']:.2f} s, {s['prompt']!r}")
-    return result.motion, " + ".join(s.prompt for s in segments), generator.autoencoder.contact_rule
+    generator = load_generator(args)
+    bpy.ops.wm.read_homefile(use_empty=True)
+    diffusionphase_addon.register()
+    scene = bpy.context.scene
+    set_scene_fps(scene, options.fps)
+    for note in fill_settings(scene, segments, options):
+        print(f"diffusionphase batch: note: {note}", file=sys.stderr)
+    previous = panel._GENERATOR
+    panel.set_generator(generator)
+    try:
+        job = panel_job(bpy.context, segments, options)
+        progress(job.steps, "generating", unit="sample")
+        result = job.synthesis.result
+        for line in segment_lines(result):
+            print(line)
+        rule = generator.autoencoder.contact_rule
+        if args.preview:
+            write_preview(result.motion, args.preview, rule)
+            print(f"preview: {os.path.abspath(args.preview)}")
+        obj, action = job.bake(bpy.context)
+    finally:
+        panel.set_generator(previous)
+    return result.motion, obj, action, rule
 
 
 def load_motion(args: argparse.Namespace):
-    """The clip as a canonicalized :class:`core.motion.Motion` at ``args.fps``."""
+    """The clip as a canonicalized :class:`core.motion.Motion`, at its own rate (``args.fps``: resampled)."""
     from core.bvh import parse_bvh, read_bvh
     from core.data.sources import read_archive_clip
     from core.motion import Motion
@@ -109,7 +211,8 @@ def load_motion(args: argparse.Namespace):
     else:
         text, label = read_archive_clip(args.corpus, args.clip)
         bvh = parse_bvh(text, label)
-    return Motion.from_bvh(bvh).canonicalized().resampled(args.fps)
+    motion = Motion.from_bvh(bvh).canonicalized()
+    return motion if args.fps is None else motion.resampled(args.fps)
 
 
 def write_preview(motion, path: str, rule=None) -> None:
@@ -141,6 +244,15 @@ def save_blend(path: str) -> str:
     return path
 
 
+def check_out(path: str) -> None:
+    """Refuse, before any work, an ``--out`` that is not a ``.blend`` or cannot be written."""
+    from core.cli import check_writable
+
+    if os.path.splitext(path)[1].lower() != ".blend":  # Blender would write a .blend under any name
+        raise BatchError(f"--out must name a .blend file (the scene is saved as one), got {path!r}")
+    check_writable(path, BatchError)
+
+
 def run(args: argparse.Namespace) -> int:
     """The job; raises ``DiffusionPhaseError`` / :class:`BatchError` on user errors."""
     import bpy
@@ -152,12 +264,12 @@ def run(args: argparse.Namespace) -> int:
     from core.cli import check_writable
     from core.features import round_trip
 
-    for path in [args.out] + ([args.preview] if args.preview else []):  # before any work
-        check_writable(path, BatchError)
+    check_out(args.out)  # before any work
+    if args.preview:
+        check_writable(args.preview, BatchError)
     started = time.perf_counter()
-    rule = None
     if args.prompt is not None or args.segment:
-        baked, name, rule = generate_motion(args)
+        baked, obj, action, _rule = generate_scene(args)
         print(f"generated {baked.num_frames} frames at {baked.fps:g} fps in {time.perf_counter() - started:.2f} s")
     else:
         motion = load_motion(args)
@@ -165,15 +277,14 @@ def run(args: argparse.Namespace) -> int:
         name = os.path.splitext(os.path.basename(args.bvh or args.clip))[0]
         print(f"round trip: mean {err_mm.mean():.4f} mm, max {err_mm.max():.4f} mm "
               f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
-    if args.preview:
-        write_preview(baked, args.preview, rule)
-        print(f"preview: {os.path.abspath(args.preview)}")
-
-    bpy.ops.wm.read_homefile(use_empty=True)
-    scene = bpy.context.scene
-    obj = build_armature(scene, baked.skeleton)
-    action = bake_motion(obj, baked, name, frame_start=1, scene=scene)
-    set_scene_fps(scene, baked.fps)
+        if args.preview:
+            write_preview(baked, args.preview)
+            print(f"preview: {os.path.abspath(args.preview)}")
+        bpy.ops.wm.read_homefile(use_empty=True)
+        scene = bpy.context.scene
+        obj = build_armature(scene, baked.skeleton)
+        action = bake_motion(obj, baked, name, frame_start=1, scene=scene)
+        set_scene_fps(scene, baked.fps)
     out = save_blend(args.out)
     print(f"saved {out}: {baked.num_frames} frames ({baked.seconds:.2f} s at {baked.fps:g} fps), "
           f"{len(obj.data.bones)} bones, {count_keys(action)} keys, action {action.name!r}, "

@@ -65,7 +65,7 @@ def test_parse_args_reads_after_double_dash(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["blender", "-b", "--python", "batch.py", "--",
                                       "--clip", "walk", "--out", "x.blend"])
     args = batch.parse_args()
-    assert (args.clip, args.out, args.fps, args.bvh) == ("walk", "x.blend", 20.0, None)
+    assert (args.clip, args.out, args.fps, args.bvh) == ("walk", "x.blend", None, None)  # the clip's own rate
     assert args.corpus == os.path.normpath(os.path.join(REPO_ROOT, "..", "shared", "data",
                                                         "bandai-namco-motion.tar.xz"))
     with pytest.raises(SystemExit):
@@ -202,7 +202,10 @@ def test_ctrl_c_during_the_batch_prints_one_line_and_exits_130(tmp_path):
             proc.kill()
             proc.communicate()
     assert proc.returncode == 130, stderr
-    assert stderr == "diffusionphase batch: interrupted; nothing was written\n"
+    # Before it, only the progress line (tqdm's \r updates) may be on stderr.
+    assert stderr.endswith("\n") and stderr.count("\n") <= 2, stderr
+    assert stderr.strip().splitlines()[-1].rsplit("\r", 1)[-1] == \
+        "diffusionphase batch: interrupted; nothing was written"
     assert os.listdir(tmp_path) == []
 
 
@@ -228,12 +231,16 @@ def test_batch_refuses_an_unwritable_output_before_any_work(tmp_path, bvh_path, 
     assert not os.path.exists(tmp_path / "ok.blend")
 
 
-@pytest.mark.parametrize("out", ["x.bvh", "scene", "scene.blend1", "out.blend/x.bvh"])
-def test_batch_refuses_an_out_that_is_not_a_blend(capsys, out):
-    with pytest.raises(SystemExit) as exc:
-        batch.parse_args(["--clip", "walk", "--out", out])
-    assert exc.value.code == 2
-    assert f"--out must name a .blend file, got {out!r}" in capsys.readouterr().err
+@pytest.mark.parametrize("out", ["x.bvh", "e10.txt", "scene", "scene.blend1", "out.blend/x.bvh"])
+@pytest.mark.parametrize("source", [["--clip", "walk"], ["--segment", "a person walks forward:6"]])
+def test_batch_refuses_an_out_that_is_not_a_blend(tmp_path, monkeypatch, capsys, out, source):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(batch, "load_generator", lambda args: pytest.fail("the models loaded before the check"))
+    monkeypatch.setattr(batch, "load_motion", lambda args: pytest.fail("the clip was read before the check"))
+    assert batch.main([*source, "--out", out]) == 1
+    err = capsys.readouterr().err
+    assert err == f"diffusionphase batch: error: --out must name a .blend file (the scene is saved as one), got {out!r}\n"
+    assert os.listdir(tmp_path) == []
     assert batch.parse_args(["--clip", "walk", "--out", "Scene.BLEND"]).out == "Scene.BLEND"
 
 
@@ -268,3 +275,106 @@ def test_batch_refuses_bad_options_in_one_line_before_the_models_load(flags, mes
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "x.blend").exists()
+
+
+# --- the batch makes the panel's scene (issue 17, point 7) ------------------------------------------------
+
+
+@pytest.fixture
+def tiny_batch(monkeypatch, tiny_generator):
+    """The batch on the tiny random models (the plumbing is what is tested); the add-on unregistered after."""
+    import diffusionphase_addon as addon
+
+    monkeypatch.setattr(batch, "load_generator", lambda args: tiny_generator)
+    yield
+    addon.unregister()
+
+
+def _fcurves(action):
+    return [fc for layer in action.layers for strip in layer.strips for bag in strip.channelbags for fc in bag.fcurves]
+
+
+def test_batch_saves_the_scene_the_panel_makes(tmp_path, tiny_batch, capsys):
+    from diffusionphase_addon.props import MARKER_PREFIX
+
+    out = tmp_path / "walk_wave.blend"
+    assert batch.main(["--segment", "a person walks forward:1", "--segment", "a person waves:0.5", "--fps", "24",
+                       "--seed", "3", "--guidance", "2", "--blend", "0.25", "--no-cleanup", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    # Segment lines as `python -m core generate` prints them: the motion's 0-based first frame.
+    lines = [line for line in captured.out.splitlines() if "frames  cycle" in line]
+    assert [line.split()[:2] for line in lines] == [["0", "24"], ["24", "12"]]
+    assert "generating" in captured.err  # the progress bar, on stderr
+
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    scene = bpy.context.scene
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(24.0)
+    markers = sorted((m.frame, m.name) for m in scene.timeline_markers)
+    assert markers == [(1, MARKER_PREFIX + "a person walks forward"), (25, MARKER_PREFIX + "a person waves")]
+    settings = scene.diffusionphase
+    assert [(s.prompt, s.seconds, s.mode, s.loop) for s in settings.segments] == \
+        [("a person walks forward", 1.0, "repeat", False), ("a person waves", 0.5, "repeat", False)]
+    assert (settings.seed, settings.use_model_guidance, settings.guidance, settings.blend, settings.cleanup) == \
+        (3, False, 2.0, 0.25, False)
+    (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert settings.target == obj
+    action = obj.animation_data.action
+    assert action.name == "a person walks forward + a person waves"
+    assert tuple(action.frame_range) == (1, 36) and (scene.frame_start, scene.frame_end) == (1, 36)
+    assert not any(m.type == "CYCLES" for fc in _fcurves(action) for m in fc.modifiers)  # not a loop
+
+
+def test_batch_loop_gets_the_panel_s_cycles_modifiers(tmp_path, tiny_batch):
+    out = tmp_path / "jog_loop.blend"
+    assert batch.main(["--prompt", "a person jogs", "--seconds", "1", "--loop", "--out", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    scene = bpy.context.scene
+    (seg,) = scene.diffusionphase.segments
+    assert (seg.prompt, seg.seconds, seg.loop) == ("a person jogs", 1.0, True)
+    assert [m.frame for m in scene.timeline_markers] == [1]
+    (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    curves = _fcurves(obj.animation_data.action)
+    assert curves and all(any(m.type == "CYCLES" for m in fc.modifiers) for fc in curves)
+
+
+def test_batch_plays_flags_the_panel_cannot_hold_and_says_so(tmp_path, tiny_batch, capsys):
+    out = tmp_path / "slow.blend"
+    assert batch.main(["--prompt", "a person walks forward", "--seconds", "1", "--cycle", "0.8",
+                       "--guidance", "0.5", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    assert "cycle 0.80 s" in captured.out  # the motion follows the request, as `core generate` does
+    assert "note: --cycle has no field in the panel" in captured.err
+    assert "note: --guidance 0.5 is outside the panel's range; the scene's settings hold 1" in captured.err
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert [s.prompt for s in bpy.context.scene.diffusionphase.segments] == ["a person walks forward"]
+
+
+@pytest.mark.parametrize("where", ["under a file", "not a blend"])
+def test_batch_refuses_a_bad_out_before_generating(tmp_path, monkeypatch, capsys, where):
+    from core.generator import PhaseGenerator
+
+    def no_models(*args, **kwargs):
+        raise AssertionError("the models were loaded for an --out that cannot be written")
+
+    monkeypatch.setattr(PhaseGenerator, "shipped", classmethod(no_models))
+    monkeypatch.setattr(batch, "load_generator", no_models)
+    (tmp_path / "a_file").write_text("x")
+    out = str(tmp_path / "a_file" / "x.blend") if where == "under a file" else str(tmp_path / "e10.txt")
+    rc = batch.main(["--segment", "a person walks forward:6", "--segment", "a person waves:4", "--out", out])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert err.startswith("diffusionphase batch: error: ") and err.count("\n") == 1 and out in err, err
+    assert "generating" not in err
+    assert os.listdir(tmp_path) == ["a_file"]
+
+
+def test_a_bvh_keeps_its_own_frame_rate_unless_fps_is_given(tmp_path, bvh_path, motion, capsys):
+    out = tmp_path / "clip.blend"
+    assert motion.fps == 30.0
+    assert batch.main(["--bvh", str(bvh_path), "--out", str(out)]) == 0
+    assert f"saved {out}: {motion.num_frames} frames" in capsys.readouterr().out
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    scene = bpy.context.scene
+    assert scene.render.fps / scene.render.fps_base == pytest.approx(30.0)
+    (obj,) = [o for o in bpy.data.objects if o.type == "ARMATURE"]
+    assert tuple(obj.animation_data.action.frame_range) == (1, motion.num_frames)
