@@ -81,7 +81,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="corpus archive (.tar.xz) for --clip (default: %(default)s)")
     parser.add_argument("--out", required=True, help=".blend file to write")
     parser.add_argument("--preview", help="optional PNG filmstrip of the motion")
+    parser.add_argument("--loop-root", choices=("offset", "in_place", "offset_turn"), default="offset",
+                        help="with --loop, what the root does from cycle to cycle: carries on straight (Cycles "
+                             "repeat with offset), stays in place, or carries on turning with the cycles written "
+                             "out (the panel's Loop Root; default %(default)s)")
+    parser.add_argument("--loop-cycles", type=int, default=4,
+                        help="with --loop-root offset_turn, how many cycles to write out (default %(default)s)")
     args = parser.parse_args(argv)
+    if not 1 <= args.loop_cycles <= 1000:
+        parser.error(f"--loop-cycles must be 1 to 1000, got {args.loop_cycles}")
     sources = [name for name, given in (("--prompt/--segment", args.prompt is not None or args.segment),
                                         ("--bvh", args.bvh), ("--clip", args.clip)) if given]
     if len(sources) != 1:
@@ -120,6 +128,7 @@ def fill_settings(scene, segments, options) -> list[str]:
     settings.cleanup = options.cleanup
     settings.start_from = "NONE"
     settings.target = None
+    settings.frame_range = "EXACT"  # a new file: its range is the bake
     notes = []
     held = [(f"segment {i + 1}'s seconds", seg.seconds, item.seconds)
             for i, (seg, item) in enumerate(zip(segments, settings.segments))]
@@ -182,6 +191,8 @@ def generate_scene(args: argparse.Namespace):
     set_scene_fps(scene, options.fps)
     for note in fill_settings(scene, segments, options):
         print(f"diffusionphase batch: note: {note}", file=sys.stderr)
+    scene.diffusionphase.loop_root = args.loop_root.upper()
+    scene.diffusionphase.loop_cycles = args.loop_cycles
     previous = panel._GENERATOR
     panel.set_generator(generator)
     try:

@@ -26,6 +26,9 @@ from .props import scene_fps, segment_frames, sync_markers
 
 _GENERATOR = None
 
+#: This add-on's version (blender_manifest.toml), stored with every take.
+ADDON_VERSION = "0.1.0"
+
 #: How far (m) a bone's rest head may be from the model's rig for an armature to be baked as ours.
 OUR_REST_TOLERANCE = 1e-3
 
@@ -55,7 +58,9 @@ def action_name(prompts: list[str], limit: int = 60) -> str:
 class Job:
     """One generation: the request read from the scene, the synthesis, and where to bake."""
 
-    def __init__(self, context: bpy.types.Context):
+    def __init__(self, context: bpy.types.Context, new_seed: bool = False):
+        """Read the request from the scene (``new_seed``: the next seed after the scene's, for
+        Regenerate; the scene's seed becomes it only when the bake succeeds)."""
         from core.errors import SynthesisError
         from core.synthesis import Segment, Synthesis, SynthesisOptions, check_request
 
@@ -69,11 +74,21 @@ class Job:
         segments = [Segment(s.prompt, s.seconds, s.mode, s.loop) for s in settings.segments]
         self.prompts = [s.prompt for s in settings.segments]
         self.loop_whole = len(segments) == 1 and segments[0].loop
-        options = SynthesisOptions(fps=scene_fps(scene), seed=settings.seed,
+        self.loop_root = settings.loop_root.lower()
+        self.loop_cycles = settings.loop_cycles
+        self.frame_range = settings.frame_range
+        self.seed = next_seed(settings.seed) if new_seed else settings.seed
+        options = SynthesisOptions(fps=scene_fps(scene), seed=self.seed,
                                    guidance=None if settings.use_model_guidance else settings.guidance,
                                    blend=settings.blend, switch_pose_weight=settings.follow_pose,
                                    cleanup=settings.cleanup)
         check_request(segments, options.fps)  # a bad request fails before the models load
+        self.request = {"segments": [{"prompt": sg.prompt, "seconds": float(sg.seconds), "mode": sg.mode,
+                                      "loop": bool(sg.loop)} for sg in segments],
+                        "seed": int(self.seed), "guidance": options.guidance, "blend": float(options.blend),
+                        "follow_pose": float(options.switch_pose_weight), "fps": float(options.fps),
+                        "cleanup": bool(options.cleanup), "start_from": settings.start_from,
+                        "loop_root": settings.loop_root if self.loop_whole else ""}
         self.target = settings.target
         self.start_from = settings.start_from
         self.continued = None  # (action, slot) a Continue Action bake extends, and its last key
@@ -86,6 +101,7 @@ class Job:
         if problem:
             raise SynthesisError(problem)
         generator = shared_generator(_preferences_clip_weights(context))
+        self.generator = generator
         self.skeleton = generator.autoencoder.skeleton
         self.cleanup = settings.cleanup
         self.rig = self.bone_map = None  # set for a rig that is not ours (retargeted onto)
@@ -160,6 +176,7 @@ class Job:
 
         scene = context.scene
         motion = self.placed_motion()
+        settings = scene.diffusionphase
         obj = self.target
         if obj is None:
             reuse = [o for o in scene.objects if o.type == "ARMATURE" and o.name.startswith("DiffusionPhase")
@@ -169,21 +186,52 @@ class Job:
             if obj is None:
                 obj = record.built = build_armature(context, self.skeleton)
             record.keep(obj)
+            before = record.frame_range
             if self.rig is None:
                 action = record.action = bake_motion(obj, motion, action_name(self.prompts),
                                                      frame_start=self.frame_start, scene=scene)
             else:
                 action = record.action = self._bake_retargeted(obj, motion, scene)
+            frames = motion.num_frames - (1 if self.loop_offset is not None else 0)  # the closing key is the next cycle's
             if self.continued is not None:
                 action = record.action = self._extend(obj, action, record)
-                scene.diffusionphase.frame_start = self.frame_start  # the markers follow the new motion
-            elif self.loop_whole:
-                add_cycles(action)
-            scene.diffusionphase.target = obj
+                settings.frame_start = self.frame_start  # the markers follow the new motion
+            elif self.loop_offset is not None:
+                add_cycles(action, offset=[self._root_location_path()] if self.loop_root == "offset" else ())
+            self._hold_range(scene, before, frames)
+            self._keep_take(action)
+            settings.target = obj
             sync_markers(scene)
             if self.rig is not None:
                 self._keep_map(obj)
+            settings.seed = self.seed
         return obj, action
+
+    def _root_location_path(self) -> str:
+        """The data path of the location that carries the character: the root bone's, or a control
+        rig's master control's."""
+        if self.rig is None:
+            bone = self.skeleton.names[0]
+        elif self.rig.controls is not None:
+            bone = self.rig.controls.located[0]
+        else:
+            bone = self.rig.names[0]
+        return f'pose.bones["{bpy.utils.escape_identifier(bone)}"].location'
+
+    def _hold_range(self, scene, before: tuple[int, int], frames: int) -> None:
+        """The scene's range holds the bake (Extend), or is the bake (Set to Bake)."""
+        first = scene.frame_start if self.continued is not None else self.frame_start
+        last = self.frame_start + frames - 1
+        if self.frame_range == "EXACT":
+            scene.frame_start, scene.frame_end = first, last
+        else:
+            scene.frame_start, scene.frame_end = min(before[0], first), max(before[1], last)
+
+    def _keep_take(self, action) -> None:
+        """Every take stays in the file (a fake user: the next bake takes the armature's slot) and
+        says how it was made (:func:`provenance`)."""
+        action.use_fake_user = True
+        action[PROVENANCE_KEY] = provenance(self.request, self.generator)
 
     def _keep_map(self, obj) -> None:
         """The automatic map a bake went by is stored on the rig (the panel shows it, the next bake
@@ -195,17 +243,35 @@ class Job:
 
 
     def placed_motion(self):
-        """The synthesized motion; starting from the character, it stands where the character does
-        (:func:`core.continuation.place`), and continuing an action it also fades in from its last
-        pose over the Blend time (:func:`core.continuation.blend_in`)."""
-        motion = self.synthesis.result.motion
+        """The motion to key: the synthesized one; a loop that is the whole action with its root
+        as Loop Root says and a closing frame (:mod:`core.loops`: ``self.loop_offset`` is then the
+        closing frame's ground offset from the first); starting from the character, standing where
+        the character does (:func:`core.continuation.place`), and continuing an action, faded in
+        from its last pose over the Blend time (:func:`core.continuation.blend_in`)."""
+        result = self.synthesis.result
+        motion = result.motion
+        self.loop_offset = None
+        if self.loop_whole and self.continued is None:
+            from core.loops import closed, loop_root
+
+            motion, offset = loop_root(motion, result.loop_next_root, self.loop_root, self.loop_cycles)
+            if offset is not None:
+                motion = closed(motion, offset)
         if self.start_motion is None:
-            return motion
+            return self._loop_offset_of(motion)
         from core.continuation import blend_in, place
 
         motion = place(motion, self.start_motion, one_step=self.continued is not None)
         if self.continued is not None:
             motion = blend_in(motion, self.start_motion, self.blend_frames)
+        return self._loop_offset_of(motion)
+
+    def _loop_offset_of(self, motion):
+        """Note the closing frame's ground offset (after any placement turned it); pass ``motion`` on."""
+        if self.loop_whole and self.continued is None and self.loop_root != "offset_turn":
+            offset = motion.root_positions[-1] - motion.root_positions[0]
+            offset[1] = 0.0
+            self.loop_offset = offset
         return motion
 
     def _extend(self, obj, baked: bpy.types.Action, record) -> bpy.types.Action:
@@ -237,23 +303,69 @@ class Job:
         from .rig import bake_retargeted
 
         config = contacts = None
+        closing = self.loop_offset is not None
+        if closing:  # retarget the period; its closing frame is its first, moved by the offset
+            motion = motion.slice(0, motion.num_frames - 1)
+        loop = self.loop_whole and self.loop_root != "offset_turn" and self.continued is None
         if self.cleanup:  # found on the model's rig by its calibrated contact rule, planted on the user's
             config = CleanupConfig()
-            contacts = detect_contacts(motion, config, loop=self.loop_whole, rule=self.contact_rule)
+            contacts = detect_contacts(motion, config, loop=loop, rule=self.contact_rule)
         out = retarget(motion, self.rig.skeleton, self.bone_map, rest_rotations=self.rig.rest_rotations,
-                       cleanup=config, contacts=contacts, loop=self.loop_whole)
+                       cleanup=config, contacts=contacts, loop=loop)
+        if closing:
+            from core.loops import closed
+            from core.retarget import root_scale
+
+            ratio = root_scale(self.skeleton, self.rig.skeleton, self.bone_map, self.rig.rest_rotations)
+            out = closed(out, ratio * self.loop_offset)
         return bake_retargeted(obj, out, self.rig, self.bone_map, action_name(self.prompts),
                                frame_start=self.frame_start, scene=scene)
 
 
-def add_cycles(action: bpy.types.Action) -> None:
-    """A Cycles F-modifier on every F-curve: the action plays on as the loop it is."""
+def add_cycles(action: bpy.types.Action, offset=()) -> None:
+    """A Cycles F-modifier on every F-curve: the action plays on as the loop it is.  The curves of
+    the data paths in ``offset`` repeat with offset (each cycle goes on from where the last ended:
+    the root's location of a loop that travels)."""
     for layer in action.layers:
         for strip in layer.strips:
             for channelbag in strip.channelbags:
                 for fc in channelbag.fcurves:
-                    if not any(m.type == "CYCLES" for m in fc.modifiers):
-                        fc.modifiers.new("CYCLES")
+                    mod = next((m for m in fc.modifiers if m.type == "CYCLES"), None) or fc.modifiers.new("CYCLES")
+                    mode = "REPEAT_OFFSET" if fc.data_path in offset else "REPEAT"
+                    mod.mode_before = mod.mode_after = mode
+
+
+#: The custom property of a baked action that says how it was made (:func:`provenance`).
+PROVENANCE_KEY = "diffusionphase"
+
+
+def next_seed(seed: int) -> int:
+    """The seed after ``seed`` (Regenerate), wrapping at core's largest."""
+    from core.synthesis import MAX_SEED
+
+    return (int(seed) + 1) % (MAX_SEED + 1)
+
+
+def provenance(request: dict, generator) -> dict:
+    """What a take was made from, as an action's custom property: the segments (prompt, seconds,
+    mode, loop), seed, guidance (None: the model's), blend, follow pose, fps, clean-up, start and
+    loop settings, and the models (name, version, training data) and text encoder it came from."""
+    import json
+
+    def model(m) -> str:  # "autoencoder format 2, weights d386031f587e, data 9aca9ae2039d"
+        meta = getattr(m, "meta", None) or {}
+        if not meta:
+            return f"{type(m).__name__} (not from a checkpoint)"
+        data = (meta.get("dataset") or {}).get("source_sha256") or "unknown"
+        return (f"{meta.get('kind', type(m).__name__)} format {meta.get('format_version', '?')}, "
+                f"weights {str(meta.get('weights_sha256', 'unknown'))[:12]}, data {data[:12]}")
+
+    guidance = request["guidance"] if request["guidance"] is not None else generator.resolve_guidance(None)
+    return {**{k: v for k, v in request.items() if k not in ("segments", "guidance")},
+            "guidance": float(guidance), "segments": json.dumps(request["segments"]),
+            "autoencoder": model(generator.autoencoder), "diffusion": model(generator.denoiser),
+            "text_encoder": getattr(generator.text, "name", "") or type(generator.text).__name__,
+            "addon_version": ADDON_VERSION}
 
 
 def _preferences_clip_weights(context) -> str | None:

@@ -160,6 +160,23 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
                                           "put them on the floor, and take out the slow drift of a figure "
                                           "standing in place; off keeps the generated motion as it is",
         default=True)
+    loop_root: EnumProperty(  # type: ignore[valid-type]
+        name="Loop Root", description="What the root does from cycle to cycle of a loop that is the whole action",
+        items=[("OFFSET", "Cycle with Offset", "The character carries on each cycle, straight: the turn is taken "
+                                               "out and the root's location repeats with offset"),
+               ("IN_PLACE", "In Place", "Travel and turn taken out: the cycle stays where it is "
+                                        "(for game engines, which move the character themselves)"),
+               ("OFFSET_TURN", "Cycle with Offset, Turning", "The character carries on each cycle, turning "
+                                                            "as it does: the cycles are written out one "
+                                                            "after another (a curve's offset cannot turn)")],
+        default="OFFSET")
+    loop_cycles: IntProperty(  # type: ignore[valid-type]
+        name="Cycles", description="How many cycles a turning loop writes out", default=4, min=1, max=1000)
+    frame_range: EnumProperty(  # type: ignore[valid-type]
+        name="Scene Range", description="What a bake does to the scene's frame range",
+        items=[("EXTEND", "Extend", "Make the scene's range hold the bake, keeping the rest of it"),
+               ("EXACT", "Set to Bake", "Set the scene's range to the bake")],
+        default="EXTEND")
     # Shown while a generation runs.
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0,  # type: ignore[valid-type]
                             subtype="FACTOR")

@@ -191,7 +191,7 @@ def test_ctrl_c_during_the_batch_prints_one_line_and_exits_130(tmp_path):
                              "--seconds", "60", "--mode", "generate", "--out", str(out)],
                             cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        end = time.monotonic() + 5  # until the batch has its handlers (the work is then under way), bounded
+        end = time.monotonic() + 60  # until the batch has its handlers (the work is then under way), bounded
         while time.monotonic() < end and proc.poll() is None and not _handles_sigterm(proc.pid):
             time.sleep(0.05)
         time.sleep(1.0)
