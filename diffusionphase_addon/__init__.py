@@ -14,9 +14,11 @@ folder holding ``core/`` and ``diffusionphase_addon/``) at the front of
 :func:`unregister` if it put it there.  :func:`import_core` checks that the
 ``core`` it gets is ours, not another package of that name.
 
-``core`` needs numpy and torch.  Nothing here imports it at module level,
-so a Blender without torch can still enable the add-on; the operators say
-what is missing when they run.
+``core`` needs torch and the rest of ``requirements-runtime.txt``
+(:mod:`.deps`).  Nothing here imports it at module level, so a Blender
+without torch can still enable the add-on; the preferences and the
+operators name what is missing, and the preferences' *Install
+Dependencies* button installs it.
 """
 
 from __future__ import annotations
@@ -51,18 +53,28 @@ class CoreUnavailableError(Exception):
 def import_core():
     """Import and return the ``core`` package, or raise :class:`CoreUnavailableError`.
 
-    The message says what to install or what shadows ours.
+    First puts the folder *Install Dependencies* fills on ``sys.path`` (if it
+    exists) and checks ``requirements-runtime.txt`` by import name, so the
+    message names exactly the packages that are missing; then checks that
+    the ``core`` it gets is ours, not another package of that name.
     """
+    from . import deps, prefs
+
     _ensure_core_importable()
+    prefs.add_installed_dependencies()
+    try:
+        absent = deps.missing()
+    except deps.DependencyError as err:
+        raise CoreUnavailableError(str(err)) from None
+    if absent:
+        raise CoreUnavailableError(deps.missing_message(absent))
     try:
         import core
         import core.motion  # noqa: F401  (pulls numpy, torch, roma, scipy)
     except ImportError as err:
-        missing = getattr(err, "name", None) or str(err)
         raise CoreUnavailableError(
-            f"DiffusionPhase needs the Python package {missing!r} in Blender's Python "
-            f"({err}); install torch, roma and scipy there and restart Blender"
-        ) from err
+            f"a Python package DiffusionPhase needs does not import in Blender's Python ({err}); "
+            "press Install Dependencies in the add-on's preferences and restart Blender") from err
     here = os.path.realpath(os.path.join(EXTENSION_ROOT, "core"))
     found = os.path.realpath(os.path.dirname(core.__file__ or ""))
     if found != here:

@@ -2,7 +2,8 @@
 # Create (or update) the project's virtual environment in .venv.
 # Idempotent: a second run with nothing to change takes a few seconds.
 #
-#   bash scripts/setup_env.sh          # .venv from requirements.txt (everything the product needs)
+#   bash scripts/setup_env.sh          # .venv from requirements.txt (development: the add-on's
+#                                      # requirements-runtime.txt, plus bpy, previews, tests)
 #   bash scripts/setup_env.sh --clip   # also .venv-clip from requirements-clip.txt: the optional
 #                                      # CLIP text encoder (open_clip needs torchvision, which does
 #                                      # not load beside the main venv's CPU torch)
@@ -16,7 +17,8 @@ make_venv() {  # make_venv DIR REQUIREMENTS CHECK_IMPORTS
     "$PY" -m venv "$dir"
   fi
   local stamp=$dir/.requirements.sha want
-  want=$(sha256sum "$req" | cut -d' ' -f1)
+  # The stamp covers the file and the files it includes (`-r requirements-runtime.txt`).
+  want=$(cat "$req" $(sed -n 's/^-r[[:space:]]*//p' "$req") | sha256sum | cut -d' ' -f1)
   if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     "$dir/bin/python" -m pip install --quiet --disable-pip-version-check -r "$req" 2>&1 \
       | grep -v "is ignored: it is neither a file nor a directory" || true
