@@ -25,7 +25,7 @@ import numpy as np
 
 from core.errors import BVHError, MotionError
 from core.rotations import euler_to_matrix, matrix_to_euler
-from core.skeleton import Skeleton
+from core.skeleton import Skeleton, forward_kinematics
 
 _CHANNEL_NAMES = {
     "xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition",
@@ -486,3 +486,173 @@ def write_bvh(bvh: BVH, path: str | os.PathLike, precision: int = 9) -> None:
         if isinstance(err, OSError):
             raise BVHError(f"cannot write the file: {err.strerror}", path) from None
         raise
+
+
+# --- units and axes -------------------------------------------------------
+
+#: Metres per file unit.
+UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
+
+#: The axis names an axis option takes (Blender's importer's spelling).
+AXES = ("X", "Y", "Z", "-X", "-Y", "-Z")
+
+_NAME_WORDS_HEAD = ("head",)
+_NAME_WORDS_FEET = ("foot", "ankle", "toe")
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    """``(3,)`` unit vector of an axis name such as ``"Y"`` or ``"-Z"``."""
+    if axis not in AXES:
+        raise BVHError(f"unknown axis {axis!r}; use one of {', '.join(AXES)}")
+    v = np.zeros(3)
+    v["XYZ".index(axis[-1])] = -1.0 if axis.startswith("-") else 1.0
+    return v
+
+
+def _snap(v: np.ndarray, cos_min: float = 0.7) -> str | None:
+    """The axis name ``v`` points along, or None when it is short or more than ~45 degrees off every axis."""
+    n = float(np.linalg.norm(v))
+    if n < 1e-9:
+        return None
+    i = int(np.argmax(np.abs(v)))
+    if abs(v[i]) < cos_min * n:
+        return None
+    return ("-" if v[i] < 0 else "") + "XYZ"[i]
+
+
+def axes_matrix(up: str, facing: str) -> np.ndarray:
+    """Rotation ``C`` ``(3, 3)`` taking file coordinates to ours (Y up, the rest pose facing +Z).
+
+    ``C @ up = +Y``, ``C @ facing = +Z`` and ``C @ (up x facing) = +X``, so ``C`` is a proper rotation.
+    """
+    u, f = axis_vector(up), axis_vector(facing)
+    if abs(float(u @ f)) > 0.5:
+        raise BVHError(f"the up axis ({up}) and the forward axis ({facing}) must be different axes")
+    return np.stack([np.cross(u, f), u, f])  # rows: C^T e_x = u x f, C^T e_y = u, C^T e_z = f
+
+
+def guess_unit(skeleton: Skeleton) -> str | None:
+    """The length unit a rest pose's size suggests: ``"m"`` (spans under 3 units), ``"cm"`` (50 to 500),
+    ``"mm"`` (500 and more), or None in between (a 3 to 50 units tall figure is no human in any unit)."""
+    height = float(np.ptp(skeleton.rest_positions(), axis=0).max())
+    if height > 50.0:
+        return "cm" if height < 500.0 else "mm"
+    if height < 3.0:
+        return "m"
+    return None
+
+
+def _subtree(skeleton: Skeleton, j: int) -> list[int]:
+    out, todo = [], [j]
+    while todo:
+        k = todo.pop()
+        out.append(k)
+        todo.extend(skeleton.children(k))
+    return out
+
+
+def _body_parts(skeleton: Skeleton) -> tuple[list[int], list[int]]:
+    """``(head-side joints, foot-side joints)`` of a humanoid rest pose, by name, else by structure.
+
+    By name: joints named ``head`` / ``foot``, ``ankle``, ``toe``.  By structure: below the first joint
+    with more than one child (the hips), the child with the largest subtree is the torso (its leaves:
+    head and hands) and the other children are the legs (their leaves: the feet).  ``([], [])`` when
+    neither says.
+    """
+    low = [n.lower() for n in skeleton.names]
+    head = [j for j, n in enumerate(low) if any(w in n for w in _NAME_WORDS_HEAD)]
+    feet = [j for j, n in enumerate(low) if any(w in n for w in _NAME_WORDS_FEET)]
+    if head and feet:
+        return head, feet
+    hips = 0
+    while len(skeleton.children(hips)) == 1:
+        hips = skeleton.children(hips)[0]
+    kids = skeleton.children(hips)
+    if len(kids) < 2:
+        return [], []
+    trees = sorted((_subtree(skeleton, c) for c in kids), key=len, reverse=True)
+    leaves = lambda tree: [j for j in tree if skeleton.is_leaf(j)]  # noqa: E731
+    return leaves(trees[0]), [j for t in trees[1:] for j in leaves(t)]
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """How a BVH file's rest pose stands: which file axis points up, which way the figure faces, its unit.
+
+    Attributes:
+        up: the file axis from the feet to the head (``"Y"``, ``"Z"``, ``"-X"``...), None when the rest
+            pose does not say (too far from every axis, or no head / feet found).
+        facing: the file axis the figure faces (its toes point along it), perpendicular to ``up``; None
+            when it does not say (no toes or sides, or no ``up``).
+        unit: :func:`guess_unit` of the rest pose (``"m"``, ``"cm"``, ``"mm"`` or None).
+    """
+
+    up: str | None
+    facing: str | None
+    unit: str | None
+
+
+def _pose_up(points: np.ndarray, head: list[int], feet: list[int]) -> str | None:
+    return _snap(points[head].mean(0) - points[feet].mean(0)) if head and feet else None
+
+
+def _stands(points: np.ndarray, hips: int, feet: list[int], up: str) -> bool:
+    """Whether every foot-side joint lies below the hips, within about 60 degrees of straight down."""
+    u = axis_vector(up)
+    for j in feet:
+        v = points[j] - points[hips]
+        n = float(np.linalg.norm(v))
+        if n < 1e-9 or -(v @ u) < 0.5 * n:
+            return False
+    return True
+
+
+def detect_orientation(bvh: BVH, up: str | None = None) -> Orientation:
+    """Guess a BVH's up axis, facing axis and unit from its rest pose (pure numpy).
+
+    Up is the direction from the feet to the head; facing is where the toes point, taken
+    perpendicular to up (else, with left / right joint names, ``left x up``).  Each is snapped to the
+    nearest file axis when within about 45 degrees of it.  The pose read is the zero pose (the
+    OFFSETs) when the figure stands in it, both legs below the hips; files whose zero pose is no
+    standing figure (the Bandai corpus's: every bone along its own X) are read in their first frame.
+
+    Args:
+        bvh: the parsed file.
+        up: the up axis when it is known (an import option); only the facing axis is then detected.
+    """
+    from core.skeleton import joint_side
+
+    skeleton, rotations, root = bvh.to_arrays()
+    head, feet = _body_parts(skeleton)
+    hips = 0
+    while len(skeleton.children(hips)) == 1:
+        hips = skeleton.children(hips)[0]
+    points = skeleton.rest_positions()  # (J, 3), file units
+    tips = skeleton.end_sites  # (J, 3) End Site offsets in the world of the zero pose
+    rest_up = up or _pose_up(points, head, feet)
+    if rest_up is None or not _stands(points, hips, feet, rest_up):
+        P, G = forward_kinematics(skeleton, rotations[:1], root[:1])  # (1, J, 3), (1, J, 3, 3)
+        points, tips = P[0], (G[0] @ skeleton.end_sites[..., None])[..., 0]
+        frame_up = up or _pose_up(points, head, feet)
+        up = frame_up if frame_up is not None else rest_up
+    else:
+        up = rest_up
+    facing = None
+    if up is not None:
+        u = axis_vector(up)
+        flat = lambda v: v - (v @ u) * u  # noqa: E731  (the part of v perpendicular to up)
+        toes = np.zeros(3)
+        for j in feet:
+            if skeleton.is_leaf(j):
+                toes += flat(tips[j])
+                if j > 0:
+                    toes += flat(points[j] - points[skeleton.parents[j]])
+        facing = _snap(toes)
+        if facing is None:
+            sides = np.array([joint_side(n) for n in skeleton.names], dtype=np.float64)
+            if (sides > 0).any() and (sides < 0).any():
+                left = points[sides > 0].mean(0) - points[sides < 0].mean(0)
+                facing = _snap(np.cross(flat(left), u))
+        if facing is not None and abs(axis_vector(facing) @ u) > 0.5:
+            facing = None
+    return Orientation(up, facing, guess_unit(skeleton))

@@ -14,12 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from core.bvh import BVH, read_bvh, write_bvh
+from core.bvh import UNIT_SCALES, BVH, axes_matrix, guess_unit, read_bvh, write_bvh
 from core.errors import MotionError, SkeletonError
 from core.rotations import matrix_to_quat, quat_slerp, quat_to_matrix, rotation_y
 from core.skeleton import FORWARD, MIRROR, Skeleton, forward_kinematics, mirror_rotations, to_tpose_rig
-
-UNIT_SCALES = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,15 +77,26 @@ class Motion:
     # --- conversions ----------------------------------------------------
 
     @classmethod
-    def from_bvh(cls, bvh: BVH, unit: str = "auto") -> "Motion":
-        """Motion of a BVH in the canonical rig, metres.
+    def from_bvh(cls, bvh: BVH, unit: str = "auto", up: str = "Y", facing: str = "Z") -> "Motion":
+        """Motion of a BVH in the canonical rig, metres, Y up, facing +Z.
 
         Args:
-            bvh: parsed file, Y up.
+            bvh: parsed file.
             unit: file length unit, one of ``m, cm, mm, inch`` or ``auto``
                 (guessed from the rest height of the skeleton).
+            up: the file axis that points up (``"Y"``, ``"Z"``, ``"-X"``...;
+                :func:`core.bvh.detect_orientation` guesses it).
+            facing: the file axis the figure faces, perpendicular to ``up``.
         """
         skeleton, rotations, root = bvh.to_arrays()
+        if (up, facing) != ("Y", "Z"):
+            # The whole file turned by C (file -> ours): offsets and the root by C, every local
+            # rotation as C R C^T, so FK gives C p for every joint (G'_j = C G_j C^T by induction).
+            C = axes_matrix(up, facing)
+            skeleton = Skeleton(skeleton.names, skeleton.parents, skeleton.offsets @ C.T,
+                                skeleton.end_sites @ C.T)
+            rotations = C @ rotations @ C.T  # (T, J, 3, 3)
+            root = root @ C.T
         scale = unit_scale(skeleton, unit, bvh.path)
         rig, rig_rot = to_tpose_rig(skeleton.scaled(scale), rotations)
         rest_root = np.array([0.0, rig.offsets[0, 1], 0.0])  # rest pose stands above the origin
@@ -95,8 +104,14 @@ class Motion:
         return cls(rig, rig_rot, root * scale, snap_fps(bvh.fps))
 
     @classmethod
-    def read(cls, path: str | os.PathLike, unit: str = "auto") -> "Motion":
-        return cls.from_bvh(read_bvh(path), unit)
+    def read(cls, path: str | os.PathLike, unit: str = "auto", up: str = "Y", facing: str = "Z") -> "Motion":
+        return cls.from_bvh(read_bvh(path), unit, up, facing)
+
+    def scaled(self, factor: float) -> "Motion":
+        """The same motion on a rig ``factor`` times the size (offsets and root trajectory scaled)."""
+        if not (np.isfinite(factor) and factor > 0):
+            raise MotionError(f"a scale must be a positive number, got {factor}")
+        return Motion(self.skeleton.scaled(factor), self.rotations, self.root_positions * factor, self.fps)
 
     def to_bvh(self, order: str = "ZXY", unit: str = "m") -> BVH:
         """A BVH of this motion (6 root channels, 3 elsewhere) in ``unit``."""
@@ -215,12 +230,10 @@ def unit_scale(skeleton: Skeleton, unit: str, path: str | None = None) -> float:
         if unit not in UNIT_SCALES:
             raise MotionError(f"unknown unit {unit!r}; use one of {sorted(UNIT_SCALES)} or 'auto'")
         return UNIT_SCALES[unit]
-    rest = skeleton.rest_positions()
-    height = float(np.ptp(rest, axis=0).max())
-    if height > 50.0:
-        return 0.01 if height < 500.0 else 0.001
-    if height < 3.0:
-        return 1.0
+    guess = guess_unit(skeleton)
+    if guess is not None:
+        return UNIT_SCALES[guess]
+    height = float(np.ptp(skeleton.rest_positions(), axis=0).max())
     where = f"{path}: " if path else ""
     raise MotionError(
         f"{where}cannot tell the length unit (rest pose spans {height:.2f} units); "
