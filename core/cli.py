@@ -630,7 +630,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
     add_request_arguments(g)
     g.add_argument("--out", required=True, help="output file: .bvh or .npz")
-    g.add_argument("--unit", choices=["m", "cm"], default="cm", help="BVH length unit (default cm)")
+    g.add_argument("--unit", choices=["m", "cm", "mm", "inch"], default="m",
+                   help="BVH length unit (default m: Blender's BVH importer reads it at its defaults; "
+                        "cm for MotionBuilder / Maya). Always Y up, the figure facing +Z")
     g.add_argument("--preview", action="append", default=[], metavar="FILE",
                    help="also draw the skeleton: a filmstrip .png or an animated .gif (repeatable)")
     g.set_defaults(func=_generate)
