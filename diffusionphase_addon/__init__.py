@@ -26,7 +26,7 @@ import sys
 import traceback
 
 import bpy
-from bpy.props import BoolProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ImportHelper
 
 EXTENSION_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -134,6 +134,42 @@ class DIFFPHASE_OperatorBase:
             return {"CANCELLED"}
 
 
+_AXIS_ITEMS = [(a, a, "") for a in ("X", "Y", "Z", "-X", "-Y", "-Z")]
+
+
+def _opposite(axis: str) -> str:
+    return axis[1:] if axis.startswith("-") else f"-{axis}"
+
+
+def file_axes(bvh, axis_up: str, axis_forward: str) -> tuple[str, str]:
+    """``(up, facing)`` of a BVH for :meth:`core.motion.Motion.from_bvh`: the import options, or what the
+    rest pose says where they are ``AUTO`` (:func:`core.bvh.detect_orientation`); where it says nothing,
+    Blender's importer's defaults (Y up, forward -Z).
+
+    Blender's ``axis_forward`` is the file axis that becomes Blender's +Y; a figure faces Blender's -Y,
+    so the figure faces the opposite of ``axis_forward``.
+
+    Raises:
+        core.errors.BVHError: Forward and Up are the same axis.
+    """
+    from core.bvh import detect_orientation
+    from core.errors import BVHError
+
+    if "AUTO" not in (axis_up, axis_forward) and axis_up[-1] == axis_forward[-1]:
+        raise BVHError(f"Forward ({axis_forward}) and Up ({axis_up}) must be different axes")
+    up = None if axis_up == "AUTO" else axis_up
+    facing = None if axis_forward == "AUTO" else _opposite(axis_forward)
+    if up is None or facing is None:
+        found = detect_orientation(bvh, up=up)
+        if up is None:  # the detected up, unless it runs along a Forward given
+            up = found.up if found.up and (facing is None or found.up[-1] != facing[-1]) else \
+                ("Y" if facing is None or facing[-1] != "Y" else "Z")
+        if facing is None:
+            facing = found.facing if found.facing and found.facing[-1] != up[-1] else \
+                ("Z" if up[-1] != "Z" else "-Y")
+    return up, facing
+
+
 class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, ImportHelper):
     """Read a BVH file into the canonical rig and bake it onto an armature"""
 
@@ -150,16 +186,155 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
     update_scene_fps: BoolProperty(  # type: ignore[valid-type]
         name="Set Scene Frame Rate", description="Set the scene's frame rate to the clip's",
         default=True)
+    use_fps_scale: BoolProperty(  # type: ignore[valid-type]
+        name="Scale FPS", description="Resample the clip to the scene's frame rate, so it plays at its own "
+        "speed (used when Set Scene Frame Rate is off; else one clip frame per scene frame)", default=False)
+    unit: EnumProperty(  # type: ignore[valid-type]
+        name="Unit", description="Length unit of the file",
+        items=[("auto", "Automatic", "Guess from the skeleton's size (a human is 1 to 3 m tall)"),
+               ("m", "Metres", ""), ("cm", "Centimetres", ""), ("mm", "Millimetres", ""), ("inch", "Inches", "")],
+        default="auto")
+    global_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Scale", description="Scale the figure by this, after the unit", default=1.0,
+        min=0.0001, max=1000.0, soft_min=0.01, soft_max=100.0)
+    axis_forward: EnumProperty(  # type: ignore[valid-type]
+        name="Forward", description="The file axis that becomes Blender's +Y, as Blender's BVH importer "
+        "means it (a figure facing the file's +Z needs -Z)",
+        items=[("AUTO", "Automatic", "From the rest pose: where its toes point"), *_AXIS_ITEMS], default="AUTO")
+    axis_up: EnumProperty(  # type: ignore[valid-type]
+        name="Up", description="The file axis that points up",
+        items=[("AUTO", "Automatic", "From the rest pose: the axis from its feet to its head"), *_AXIS_ITEMS],
+        default="AUTO")
+
+    def run(self, context: bpy.types.Context) -> set[str]:
+        raise NotImplementedError
+
+    def execute(self, context: bpy.types.Context) -> set[str]:
+        try:
+            import_core()
+        except CoreUnavailableError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        from core.errors import DiffusionPhaseError
+
+        try:
+            return self.run(context)
+        except DiffusionPhaseError as err:
+            self.report({"ERROR"}, str(err))
+            return {"CANCELLED"}
+        except Exception as err:  # noqa: BLE001  (an operator must not leak exceptions)
+            traceback.print_exc()
+            self.report({"ERROR"}, f"DiffusionPhase failed ({type(err).__name__}: {err}); "
+                                   "see the system console")
+            return {"CANCELLED"}
+
+
+_AXIS_ITEMS = [(a, a, "") for a in ("X", "Y", "Z", "-X", "-Y", "-Z")]
+
+
+def _opposite(axis: str) -> str:
+    return axis[1:] if axis.startswith("-") else f"-{axis}"
+
+
+def file_axes(bvh, axis_up: str, axis_forward: str) -> tuple[str, str]:
+    """``(up, facing)`` of a BVH for :meth:`core.motion.Motion.from_bvh`: the import options, or what the
+    rest pose says where they are ``AUTO`` (:func:`core.bvh.detect_orientation`); where it says nothing,
+    Blender's importer's defaults (Y up, forward -Z).
+
+    Blender's ``axis_forward`` is the file axis that becomes Blender's +Y; a figure faces Blender's -Y,
+    so the figure faces the opposite of ``axis_forward``.
+
+    Raises:
+        core.errors.BVHError: Forward and Up are the same axis.
+    """
+    from core.bvh import detect_orientation
+    from core.errors import BVHError
+
+    if "AUTO" not in (axis_up, axis_forward) and axis_up[-1] == axis_forward[-1]:
+        raise BVHError(f"Forward ({axis_forward}) and Up ({axis_up}) must be different axes")
+    up = None if axis_up == "AUTO" else axis_up
+    facing = None if axis_forward == "AUTO" else _opposite(axis_forward)
+    if up is None or facing is None:
+        found = detect_orientation(bvh, up=up)
+        if up is None:  # the detected up, unless it runs along a Forward given
+            up = found.up if found.up and (facing is None or found.up[-1] != facing[-1]) else \
+                ("Y" if facing is None or facing[-1] != "Y" else "Z")
+        if facing is None:
+            facing = found.facing if found.facing and found.facing[-1] != up[-1] else \
+                ("Z" if up[-1] != "Z" else "-Y")
+    return up, facing
+
+
+class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, ImportHelper):
+    """Read a BVH file into the canonical rig and bake it onto an armature"""
+
+    bl_idname = "diffphase.import_bvh"
+    bl_label = "Import BVH through DiffusionPhase"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filename_ext = ".bvh"
+    filter_glob: StringProperty(default="*.bvh", options={"HIDDEN"})  # type: ignore[valid-type]
+    filepath: StringProperty(  # type: ignore[valid-type]
+        name="File Path", description="BVH file to import", subtype="FILE_PATH")
+    frame_start: IntProperty(  # type: ignore[valid-type]
+        name="Start Frame", description="Scene frame of the clip's first frame", default=1)
+    update_scene_fps: BoolProperty(  # type: ignore[valid-type]
+        name="Set Scene Frame Rate", description="Set the scene's frame rate to the clip's",
+        default=True)
+    use_fps_scale: BoolProperty(  # type: ignore[valid-type]
+        name="Scale FPS", description="Resample the clip to the scene's frame rate, so it plays at its own "
+        "speed (used when Set Scene Frame Rate is off; else one clip frame per scene frame)", default=False)
+    unit: EnumProperty(  # type: ignore[valid-type]
+        name="Unit", description="Length unit of the file",
+        items=[("auto", "Automatic", "Guess from the skeleton's size (a human is 1 to 3 m tall)"),
+               ("m", "Metres", ""), ("cm", "Centimetres", ""), ("mm", "Millimetres", ""), ("inch", "Inches", "")],
+        default="auto")
+    global_scale: FloatProperty(  # type: ignore[valid-type]
+        name="Scale", description="Scale the figure by this, after the unit", default=1.0,
+        min=0.0001, max=1000.0, soft_min=0.01, soft_max=100.0)
+    axis_forward: EnumProperty(  # type: ignore[valid-type]
+        name="Forward", description="The file axis that becomes Blender's +Y, as Blender's BVH importer "
+        "means it (a figure facing the file's +Z needs -Z)",
+        items=[("AUTO", "Automatic", "From the rest pose: where its toes point"), *_AXIS_ITEMS], default="AUTO")
+    axis_up: EnumProperty(  # type: ignore[valid-type]
+        name="Up", description="The file axis that points up",
+        items=[("AUTO", "Automatic", "From the rest pose: the axis from its feet to its head"), *_AXIS_ITEMS],
+        default="AUTO")
+
+    def file_axes(self, bvh) -> tuple[str, str]:
+        """``(up, facing)`` of the file: the options, or what its rest pose says where they are Automatic
+        (Blender's importer's Y up, -Z forward where the rest pose says nothing).
+
+        Blender's ``axis_forward`` is the file axis that becomes Blender's +Y; a figure faces Blender's -Y,
+        so the figure faces the opposite of ``axis_forward``.
+        """
+        from core.bvh import detect_orientation
+
+        up = None if self.axis_up == "AUTO" else self.axis_up
+        facing = None if self.axis_forward == "AUTO" else _opposite(self.axis_forward)
+        if up is None or facing is None:
+            found = detect_orientation(bvh, up=up)
+            up = up or found.up or "Y"
+            facing = facing or found.facing or ("Z" if up[-1] != "Z" else "-Y")
+        return up, facing
 
     def run(self, context: bpy.types.Context) -> set[str]:
         """Read, check, then build / bake / set the frame rate as one step: all or nothing."""
+        from core.bvh import read_bvh
         from core.errors import MotionError
         from core.motion import Motion
 
         from .armature import armature_problems, build_armature
         from .bake import SceneRecord, bake_motion, frame_range_problem
 
-        motion = Motion.read(self.filepath)
+        bvh = read_bvh(self.filepath)
+        up, facing = file_axes(bvh, self.axis_up, self.axis_forward)
+        motion = Motion.from_bvh(bvh, self.unit, up, facing)
+        if self.global_scale != 1.0:
+            motion = motion.scaled(self.global_scale)
+        scene = context.scene
+        if not self.update_scene_fps and self.use_fps_scale:
+            motion = motion.resampled(scene.render.fps / scene.render.fps_base)
         filename = os.path.basename(self.filepath)
         problem = frame_range_problem(self.frame_start, motion.num_frames, filename)
         if problem:
@@ -169,7 +344,6 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
             if problem:
                 raise MotionError(f"{filename} runs at {_rate(motion.fps)} fps, {problem}; import it with "
                                   "Set Scene Frame Rate off to key one clip frame per scene frame")
-        scene = context.scene
         obj = context.active_object
         name = os.path.splitext(filename)[0] or "DiffusionPhase"
         with SceneRecord(scene) as record:
@@ -180,7 +354,7 @@ class DIFFPHASE_OT_import_bvh(DIFFPHASE_OperatorBase, bpy.types.Operator, Import
             if self.update_scene_fps:
                 set_scene_fps(scene, motion.fps)
         self.report({"INFO"}, f"Imported {motion.num_frames} frames onto {obj.name!r} "
-                              f"as action {action.name!r}")
+                              f"as action {action.name!r} (file {up} up, facing {facing})")
         return {"FINISHED"}
 
 

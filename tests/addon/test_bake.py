@@ -292,11 +292,15 @@ def test_import_operator_cancels_on_a_truncated_bvh(registered, bvh_path, tmp_pa
     assert len(bpy.data.objects) == 0 and len(bpy.data.actions) == 0
 
 
+#: The import operator's other options at their defaults (DIFFPHASE_OT_import_bvh).
+IMPORT_DEFAULTS = dict(use_fps_scale=False, unit="auto", global_scale=1.0, axis_forward="AUTO", axis_up="AUTO")
+
+
 def import_bvh(context, filepath, frame_start=1, update_scene_fps=True) -> tuple[set[str], list]:
     """The import operator's ``execute`` itself: ``(result, reports)``."""
     reports = []
     op = types.SimpleNamespace(filepath=str(filepath), frame_start=frame_start, update_scene_fps=update_scene_fps,
-                               report=lambda kind, msg: reports.append((kind, msg)))
+                               report=lambda kind, msg: reports.append((kind, msg)), **IMPORT_DEFAULTS)
     op.run = types.MethodType(addon.DIFFPHASE_OT_import_bvh.run, op)
     return addon.DIFFPHASE_OT_import_bvh.execute(op, context), reports
 
