@@ -48,7 +48,7 @@ def one(seconds: float, fps: float, mode: str, prompt: str) -> dict:
     total = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        run.result.motion.write_bvh(os.path.join(tmp, "m.bvh"), unit="cm")
+        run.result.motion.write_bvh(os.path.join(tmp, "m.bvh"))  # as the CLI writes it (metres)
         export = time.perf_counter() - t0
     return {"seconds_of_motion": seconds, "fps": fps, "mode": mode, "frames": run.result.motion.num_frames,
             "diffusion_calls": len(run.result.pieces), "diffusion_s": round(run.timings["diffusion_s"], 3),
