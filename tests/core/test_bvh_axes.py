@@ -10,7 +10,7 @@ import synth
 from core.bvh import AXES, BVH, Orientation, axes_matrix, axis_vector, detect_orientation, format_bvh, guess_unit, parse_bvh
 from core.errors import BVHError, MotionError
 from core.motion import Motion
-from core.skeleton import Skeleton, forward_kinematics
+from core.skeleton import Skeleton
 
 #: Every (up, facing) pair of perpendicular axes: 24 ways a file can stand.
 FRAMES = [(u, f) for u, f in itertools.product(AXES, AXES) if u[-1] != f[-1]]
@@ -28,11 +28,6 @@ def turned(bvh: BVH, up: str, facing: str) -> BVH:
     moved = Skeleton(sk.names, sk.parents, sk.offsets @ M.T, sk.end_sites @ M.T)
     out = BVH.from_motion(moved, M @ R @ M.T, root @ M.T, bvh.frame_time)
     return parse_bvh(format_bvh(out), f"{up}_{facing}.bvh")
-
-
-def fk(bvh: BVH) -> np.ndarray:
-    """``(T, J, 3)`` joint positions of the file in its own axes and units."""
-    return forward_kinematics(*bvh.to_arrays())[0]
 
 
 @pytest.mark.parametrize("up,facing", FRAMES)
