@@ -515,15 +515,15 @@ def _generate_files(args: argparse.Namespace, segments, options) -> int:
         motion.write_bvh(args.out, unit=args.unit)
     else:
         motion.save_npz(args.out)
-    from core.preview import animation, filmstrip
+    from core.preview import animation, filmstrip, prompt_title
 
     rule = run.generator.autoencoder.contact_rule  # where the rig's feet stand (None: older checkpoints)
+    title = prompt_title(segments, options.seed)  # "walk forward (6 s) → wave (4 s) · seed 0"
     for path in args.preview:
-        title = " / ".join(s.prompt for s in segments)
         if path.lower().endswith(".gif"):
-            animation(motion, path, title=None, rule=rule)
+            animation(motion, path, title=title, rule=rule)
         else:
-            filmstrip(motion, path, frames=8, title=f"{title} (seed {options.seed})", rule=rule)
+            filmstrip(motion, path, frames=8, title=title, rule=rule)
     for line in segment_lines(result):
         print(line)
     print(f"{args.out}: {motion.num_frames} frames at {motion.fps:g} fps ({motion.seconds:.2f} s)"

@@ -5,6 +5,13 @@ each foot and toe joint is above the floor and when it is planted, so an
 animator sees at a glance whether the feet stay flat on the floor during a
 contact or float, slide or vibrate (:func:`foot_strip` computes its data).
 
+Both are labelled in Blender's terms, so what a person reads matches what the
+add-on bakes: heights are Blender's Z (our Y, see :func:`to_blender_axes`),
+the ground is Blender's X / Y, lengths are metres (the foot strip's
+centimetres say so), time is seconds and frames (the first frame is 1, where
+the batch bakes it).  A legend says which colour is the left and which the
+right side, and the title carries the prompts (:func:`prompt_title`).
+
 Uses matplotlib's Agg backend, so it works headless and inside Blender's
 Python when matplotlib is installed there.  A picture is written to
 ``<path>.part`` and renamed when complete; a failed or interrupted write
@@ -14,6 +21,7 @@ removes the ``.part`` file.
 from __future__ import annotations
 
 import os
+import textwrap
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +48,50 @@ def _write_atomic(path: str | os.PathLike, write) -> str:
 
 
 SIDE_COLOURS = {1: "tab:red", -1: "tab:blue", 0: "black"}  # left red, right blue: the bones' colours
-SIDE_LETTERS = {1: "L", -1: "R", 0: "C"}
+SIDE_NAMES = {1: "left", -1: "right", 0: "centre"}
+#: The frame number a motion's first frame gets, as the batch bakes it (Blender's default scene start).
+FIRST_FRAME = 1
+
+
+def to_blender_axes(points: np.ndarray) -> np.ndarray:
+    """Points ``(..., 3)`` from our axes (Y up, +Z forward) to Blender's (Z up, facing -Y):
+    ``(x, y, z) -> (x, -z, y)``, the add-on's ``diffusionphase_addon.armature.AXIS_CHANGE``
+    (written out here because ``core`` does not import the add-on)."""
+    p = np.asarray(points, dtype=np.float64)
+    return np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)
+
+
+def prompt_title(segments, seed: int | None = None) -> str:
+    """The title of a preview: the prompts in order with their lengths, e.g.
+    ``"walk forward (6 s) → wave (4 s) · seed 0"``.
+
+    Args:
+        segments: :class:`core.synthesis.Segment` s, or ``(prompt, seconds)`` pairs.
+        seed: added at the end when given.
+    """
+    parts = []
+    for s in segments:
+        prompt, seconds = (s.prompt, s.seconds) if hasattr(s, "prompt") else s
+        parts.append(f"{prompt} ({float(seconds):g} s)")
+    return " → ".join(parts) + ("" if seed is None else f" · seed {seed}")
+
+
+def _time_label(frame: int, fps: float) -> str:
+    """``"1.00 s · frame 31"`` for the frame index ``frame`` (0-based)."""
+    return f"{frame / fps:.2f} s · frame {frame + FIRST_FRAME}"
+
+
+def gif_delays(num_frames: int, fps: float, stride: int) -> list[int]:
+    """Centiseconds each picture of a GIF shows, for pictures at every ``stride``-th of ``num_frames``
+    frames at ``fps``: picture ``k`` starts at frame ``k * stride``, and its delay is the difference
+    of the rounded start times of it and the next (the last runs to ``num_frames / fps``), so the
+    delays add up to the motion's length to half a centisecond and each picture starts within half a
+    centisecond of its frame's time (GIF delays are whole centiseconds; one that does not divide the
+    frame step evenly alternates, e.g. 7, 7, 6 cs for every 2nd frame at 30 fps)."""
+    starts = np.arange(0, num_frames, stride)
+    edges = np.append(starts, num_frames) / fps  # (N + 1,) s
+    cs = np.floor(100.0 * edges + 0.5).astype(np.int64)  # half up, so a whole shift rounds alike
+    return np.diff(cs).tolist()
 
 
 def _bones(motion: Motion) -> list[tuple[int, int]]:
@@ -144,14 +195,14 @@ def _floor(P: np.ndarray, joints: tuple[int, ...], names: tuple[str, ...],
            floor: float | str | None) -> tuple[float, str]:
     """The floor's height Y (m) and its rule in words."""
     if floor is not None and not isinstance(floor, str):
-        return float(floor), f"floor: Y = {100 * float(floor):.1f} cm (given)"
+        return float(floor), f"floor: Z = {100 * float(floor):.1f} cm (given)"
     if floor not in (None, "lowest"):
         raise ValueError(f"floor must be 'lowest', None or a height in metres, got {floor!r}")
     toes = [j for j in joints if _is_toe(names[j])] or list(joints)
     if not toes:
-        return 0.0, "floor: Y = 0 (no foot joints)"
+        return 0.0, "floor: Z = 0 (no foot joints)"
     y = float(P[:, toes, 1].min())
-    return y, f"floor: lowest toe, Y = {100 * y:.1f} cm"
+    return y, f"floor: lowest toe, Z = {100 * y:.1f} cm"
 
 
 def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int = 1200,
@@ -237,8 +288,9 @@ def foot_strip(motion: Motion, floor: float | str | None = None, max_points: int
 
 
 def _joint_label(strip: FootStrip, c: int) -> str:
+    """``"left foot"``, ``"right toe"``, ..."""
     kind = "toe" if _is_toe(strip.names[c]) else "foot"
-    return f"{SIDE_LETTERS[strip.sides[c]]} {kind}"
+    return f"{SIDE_NAMES[strip.sides[c]]} {kind}"
 
 
 def _draw_feet(ax_h, ax_c, strip: FootStrip, marks=(), compact: bool = False) -> list:
@@ -266,7 +318,7 @@ def _draw_feet(ax_h, ax_c, strip: FootStrip, marks=(), compact: bool = False) ->
     bottom = min(float(strip.heights.min()) if strip.heights.size else 0.0, 0.0)
     pad = 0.08 * (top - bottom)
     ax_h.set_ylim(bottom - pad, top + pad)
-    ax_h.set_ylabel("cm above\nfloor", fontsize=fs)
+    ax_h.set_ylabel("Z above floor\n(cm)", fontsize=fs)
     ax_h.tick_params(labelsize=fs - 1, labelbottom=False, length=2)
     ax_h.grid(axis="y", color="0.9", lw=0.5)
     # one bar per joint, top to bottom in the order L foot, L toe, R foot, R toe
@@ -280,13 +332,35 @@ def _draw_feet(ax_h, ax_c, strip: FootStrip, marks=(), compact: bool = False) ->
     ax_c.set_yticks(range(C))
     ax_c.set_yticklabels([_joint_label(strip, c) for c in reversed(range(C))], fontsize=fs - 1)
     ax_c.tick_params(labelsize=fs - 1, length=2)
-    if not compact:
-        ax_c.set_xlabel("seconds  (bars: planted frames)", fontsize=fs)
     end = max(strip.num_frames - 1, 1) / strip.fps
     ax_c.set_xlim(0.0, end)
+    from matplotlib.ticker import FuncFormatter
+
+    ax_c.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g} s"))  # time in seconds
+    if not compact:  # and Blender's frame numbers under it
+        fps = strip.fps
+        frames = ax_c.secondary_xaxis(-0.55, functions=(lambda t: t * fps + FIRST_FRAME,
+                                                        lambda f: (f - FIRST_FRAME) / fps))
+        frames.set_xlabel(f"time: seconds above, frame (at {fps:g} fps) below;  bars: planted frames",
+                          fontsize=fs)
+        frames.tick_params(labelsize=fs - 1, length=2)
+        ax_c.preview_frames = frames
     for t in marks:
         for ax in (ax_h, ax_c):
             ax.axvline(t, color="0.55", lw=0.7, ls=(0, (2, 2)), zorder=0)
+    return handles
+
+
+def _side_handles(planted: bool = True) -> list:
+    """Legend handles for the poses' colours: the left side, the right side, the centre line, and
+    the ring on a planted joint."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=SIDE_COLOURS[k], lw=2, label=f"{SIDE_NAMES[k]} side") for k in (1, -1)]
+    handles.append(Line2D([], [], color=SIDE_COLOURS[0], lw=2, label="spine, head"))
+    if planted:
+        handles.append(Line2D([], [], ls="none", marker="o", ms=4, mfc="white", mec="0.3", mew=1.2,
+                              label="planted joint"))
     return handles
 
 
@@ -352,9 +426,15 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
                      floor: float | str | None = None, max_points: int = 1200, rule: ContactRule | None = None):
     """The matplotlib figure :func:`filmstrip` saves (the caller closes it with ``plt.close``).
 
+    ``title`` (e.g. :func:`prompt_title`) heads it, wrapped to the figure's width; under it a legend
+    says which colour is the left and which the right side.  The poses' height axis is Blender's
+    Z in metres, the top view Blender's X and Y, the strip's time axis seconds with the frame
+    numbers under it (from :data:`FIRST_FRAME`).
+
     The figure's ``preview_axes`` attribute names its axes: ``poses`` (a
-    list), ``top``, and with ``feet`` ``heights``, ``contacts`` and ``legend``;
-    ``preview_strip`` is the :class:`FootStrip` (``None`` without ``feet``).
+    list), ``top``, and with ``feet`` ``heights``, ``contacts`` and ``legend``,
+    and ``sides`` is the colours' legend; ``preview_strip`` is the :class:`FootStrip`
+    (``None`` without ``feet``).
     """
     import matplotlib
 
@@ -370,8 +450,11 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
     strip = foot_strip(motion, floor=floor, max_points=max_points, positions=P, rule=rule) if feet else None
     floor_y = strip.floor if strip else _floor(P, tuple(contact_joints(motion.skeleton)),
                                                 motion.skeleton.names, floor)[0]
-    strip_h = 2.3
-    fig = plt.figure(figsize=(2.0 * n + 3, 3.6 + (strip_h if feet else 0.0)))
+    strip_h = 2.9  # the strip, its time axis in seconds and the frame numbers under it
+    width = 2.0 * n + 3
+    lines = textwrap.wrap(title, max(30, int(width * 11))) if title else []
+    head = 0.3 + 0.2 * len(lines)  # inches above the poses: the title, then the colours' legend
+    fig = plt.figure(figsize=(width, 3.6 + head + (strip_h if feet else 0.0)))
     try:
         if feet:
             gs = fig.add_gridspec(3, n + 1, height_ratios=[2.9, 1.8, 0.8])
@@ -388,16 +471,25 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
             ax.set_ylim(lo - 0.05, hi + 0.1)
             ax.set_aspect("equal")
             ax.set_xticks([])
-            ax.set_yticks([])
-            ax.set_title(f"{f / motion.fps:.2f} s", fontsize=8)
+            if k == 0:  # one height scale for all the poses: our Y is Blender's Z
+                ax.set_ylabel("Z (m)", fontsize=8)
+                ax.tick_params(axis="y", labelsize=7, length=2)
+            else:
+                ax.set_yticks([])
+            ax.set_title(_time_label(int(f), motion.fps), fontsize=8)
             poses.append(ax)
+        poses[0].set_xlabel("front view (from -Y)", fontsize=7)
         ax = fig.add_subplot(gs[0, n])
-        ax.plot(P[:, 0, 0], P[:, 0, 2], "k-", lw=1)
-        ax.plot(P[picks, 0, 0], P[picks, 0, 2], "ko", ms=3)
-        ax.plot(P[0, 0, 0], P[0, 0, 2], "go", ms=6)
+        root = to_blender_axes(P[:, 0])  # (T, 3) Blender X, Y, Z
+        ax.plot(root[:, 0], root[:, 1], "k-", lw=1)
+        ax.plot(root[picks, 0], root[picks, 1], "ko", ms=3)
+        ax.plot(root[0, 0], root[0, 1], "go", ms=6, label="start")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title("root, top view (X, Z)", fontsize=8)
+        ax.set_title("root path, top view", fontsize=8)
+        ax.set_xlabel("X (m)", fontsize=7, labelpad=1)
+        ax.set_ylabel("Y (m)", fontsize=7, labelpad=1)
         ax.tick_params(labelsize=6)
+        ax.legend(loc="best", fontsize=6, frameon=False, handlelength=0.8, borderaxespad=0.2)
         names = {"poses": poses, "top": ax}
         if feet:
             ax_h = fig.add_subplot(gs[1, :n])
@@ -410,9 +502,13 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
             ax_l.text(0.0, 0.70, _strip_notes(strip), transform=ax_l.transAxes, fontsize=8, va="top",
                       family="monospace", linespacing=1.15)
             names.update(heights=ax_h, contacts=ax_c, legend=ax_l)
-        if title:
-            fig.suptitle(title, fontsize=9)
-        fig.tight_layout()
+        H = fig.get_figheight()
+        if lines:
+            fig.suptitle("\n".join(lines), fontsize=10, y=1.0 - 0.08 / H, va="top")
+        names["sides"] = fig.legend(handles=_side_handles(feet), loc="upper center", ncol=4, fontsize=8,
+                                    frameon=False, bbox_to_anchor=(0.5, 1.0 - (0.1 + 0.2 * len(lines)) / H),
+                                    handlelength=1.8, columnspacing=1.5, borderaxespad=0.0)
+        fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - head / H))
         if feet:
             _align_strip(fig, poses, names["heights"], names["contacts"], names["legend"])
     except BaseException:
@@ -432,10 +528,10 @@ def _strip_notes(strip: FootStrip) -> str:
              f"planted: < {cm:.0f} cm above", *where,
              f"  and slower than {strip.contact_speed:g} m/s",
              "",
-             "        planted  lift slide shake",
+             "         planted lift slide shake",
              "                   cm    cm    mm"]
     for c in range(len(strip.joints)):
-        lines.append(f"{_joint_label(strip, c):<7} {100 * frac[c]:5.0f} % {strip.lift[c]:5.1f} {strip.slide[c]:5.1f}"
+        lines.append(f"{_joint_label(strip, c):<10}{100 * frac[c]:4.0f} %{strip.lift[c]:5.1f} {strip.slide[c]:5.1f}"
                      f" {strip.shake[c]:5.1f}")
     lines += ["while planted: lift = mean height",
               "over that level; slide = drift",
@@ -487,7 +583,7 @@ def _strip_picture(strip: FootStrip, width_in: float, height_in: float, dpi: flo
         ax_h = fig.add_subplot(gs[0])
         ax_c = fig.add_subplot(gs[1], sharex=ax_h)
         _draw_feet(ax_h, ax_c, strip, compact=True)
-        ax_h.set_ylabel("cm", fontsize=6)
+        ax_h.set_ylabel("Z (cm)", fontsize=6)
         fig.canvas.draw()
         rgb = np.array(fig.canvas.buffer_rgba())[..., :3]
         H = rgb.shape[0]
@@ -506,9 +602,13 @@ def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, ma
 
     The motion is played at its own speed with at most ``max_fps`` pictures a
     second and ``max_frames`` pictures in all (longer motions are sampled more
-    sparsely).  With ``feet`` a small foot-height strip of the whole clip is
-    drawn under the figure with a cursor at the current time (``floor`` and ``rule`` as in
-    :func:`foot_strip`).
+    sparsely): each picture lasts until the next one's frame is due, in whole
+    centiseconds (:func:`gif_delays`), so the GIF lasts as long as the motion to
+    half a centisecond.  ``title`` (e.g. :func:`prompt_title`) heads each picture,
+    wrapped; each picture says its time and frame, and a legend which colour is the
+    left and which the right side.  With ``feet`` a small foot-height strip of the
+    whole clip is drawn under the figure with a cursor at the current time (``floor``
+    and ``rule`` as in :func:`foot_strip`).
     """
     import matplotlib
 
@@ -518,17 +618,27 @@ def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, ma
 
     P = motion.positions()  # (T, J, 3)
     T = len(P)
-    stride = max(1, int(np.ceil(motion.fps / max_fps)), int(np.ceil(T / max_frames)))
+    # at least 2 cs a picture: viewers play a delay of 0 or 1 cs as 10 cs
+    stride = max(1, int(np.ceil(motion.fps / max_fps)), int(np.ceil(T / max_frames)),
+                 int(np.ceil(0.02 * motion.fps - 1e-9)))
     picks = np.arange(0, T, stride)
+    delays = gif_delays(T, motion.fps, stride)
+    if len(picks) > 1 and delays[-1] < 2:  # a last picture too short to show: the one before runs on
+        picks, delays = picks[:-1], delays[:-2] + [delays[-2] + delays[-1]]
     bones = _bones(motion)
     side = [joint_side(n) for n in motion.skeleton.names]
     strip = foot_strip(motion, floor=floor, max_points=400, positions=P, rule=rule) if feet else None
     floor_y = strip.floor if strip else _floor(P, tuple(contact_joints(motion.skeleton)),
                                                 motion.skeleton.names, floor)[0]
     lo, hi = min(P[..., 1].min(), floor_y), P[..., 1].max()
-    fig = plt.figure(figsize=(3.2, 3.3 if feet else 3.6), dpi=70)
+    lines = textwrap.wrap(title, 48) if title else []
+    head = 0.13 * len(lines)  # inches for the title
+    height = (3.3 if feet else 3.6) + head
+    fig = plt.figure(figsize=(3.2, height), dpi=70)
     ax = fig.add_subplot(1, 1, 1)
-    fig.subplots_adjust(left=0.03, right=0.97, bottom=0.02, top=0.93)
+    fig.subplots_adjust(left=0.03, right=0.97, bottom=0.02, top=1.0 - (0.23 + head) / height)
+    if lines:
+        fig.suptitle("\n".join(lines), fontsize=6.5, y=1.0 - 0.04 / height, va="top")
     if feet:  # drawn once; each picture gets a copy with the cursor at its time
         strip_rgb, x_pixel, (row0, row1) = _strip_picture(strip, 3.2, 1.4, 70)
     images = []
@@ -544,7 +654,9 @@ def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, ma
             ax.set_anchor("S")  # any spare height above the figure, not between it and the strip
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(f"{title + '  ' if title else ''}{f / motion.fps:.2f} s", fontsize=7)
+            ax.set_title(_time_label(int(f), motion.fps), fontsize=7)
+            ax.legend(handles=_side_handles(False)[:2], loc="upper left", fontsize=5.5, frameon=False,
+                      handlelength=1.2, borderaxespad=0.2, labelspacing=0.2)
             fig.canvas.draw()
             rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
             if feet:
@@ -555,6 +667,6 @@ def animation(motion: Motion, path: str | os.PathLike, max_fps: float = 15.0, ma
             images.append(Image.fromarray(rgb).convert("P", palette=Image.Palette.ADAPTIVE, colors=64))
     finally:
         plt.close(fig)
-    duration = max(20, int(round(1000 * stride / motion.fps)))
+    ms = [10 * d for d in delays]  # Pillow writes ms // 10 centiseconds: whole ones go through exactly
     return _write_atomic(path, lambda tmp: images[0].save(tmp, format="GIF", save_all=True,
-                                                          append_images=images[1:], loop=0, duration=duration))
+                                                          append_images=images[1:], loop=0, duration=ms))

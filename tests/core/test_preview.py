@@ -14,7 +14,8 @@ from PIL import Image  # noqa: E402
 import synth  # noqa: E402
 from core.features import contact_joints  # noqa: E402
 from core.motion import Motion  # noqa: E402
-from core.preview import animation, filmstrip, filmstrip_figure, foot_strip  # noqa: E402
+from core.preview import (SIDE_COLOURS, animation, filmstrip, filmstrip_figure, foot_strip, gif_delays,  # noqa: E402
+                          prompt_title)
 from core.rotations import axis_angle_to_matrix  # noqa: E402
 from core.skeleton import to_tpose_rig  # noqa: E402
 
@@ -168,7 +169,7 @@ def test_filmstrip_has_the_strip_under_the_poses(rig, tmp_path):
             assert flat == pytest.approx([strip.floor])
         # left and right in different colours
         colours = {line.get_label(): line.get_color() for line in ax["heights"].get_lines()}
-        assert colours["L foot"] != colours["R foot"] and colours["L toe"] != colours["R toe"]
+        assert colours["left foot"] != colours["right foot"] and colours["left toe"] != colours["right toe"]
         texts = " ".join(t.get_text() for t in ax["legend"].texts)
         assert "lowest toe" in texts
     finally:
@@ -259,3 +260,129 @@ def test_filmstrip_poses_do_not_all_show_the_same_moment_of_a_cycle():
     P[:, 1, 1] = 1.0 + 0.3 * np.sin(2 * np.pi * t / 0.7)
     P[:, 2, 0] = 0.2 * np.cos(2 * np.pi * t / 0.7)
     np.testing.assert_array_equal(pose_frames(P, 8, fps), even)  # 1 s is 1.43 cycles of 0.7 s
+
+
+def walk_along_z(rig, frames, fps=FPS):
+    """The still rig carried 1 m along our +Z (its forward; Blender's -Y) and 0.3 m along +X."""
+    rot, root = still(rig, frames, fps)
+    root[:, 2] = np.linspace(0.0, 1.0, frames)
+    root[:, 0] = np.linspace(0.0, 0.3, frames)
+    return Motion(rig, rot, root, fps)
+
+
+def gif_durations(path) -> list[int]:
+    """Each picture's delay in ms, as a viewer reads it from the file."""
+    gif = Image.open(path)
+    out = []
+    for k in range(gif.n_frames):
+        gif.seek(k)
+        out.append(gif.info["duration"])
+    return out
+
+
+def test_prompt_title_chains_the_prompts_with_their_lengths():
+    from core.synthesis import Segment
+
+    assert prompt_title([Segment("walk forward", 6.0), Segment("wave", 4.0)]) == "walk forward (6 s) → wave (4 s)"
+    assert prompt_title([("a person jogs", 2.5)], seed=7) == "a person jogs (2.5 s) · seed 7"
+
+
+def test_filmstrip_says_which_side_is_which_what_was_asked_and_its_units(rig):
+    m = walk_along_z(rig, 60)
+    title = prompt_title([("walk forward", 6.0), ("wave", 4.0)], seed=0)
+    fig = filmstrip_figure(m, frames=4, title=title)
+    try:
+        ax = fig.preview_axes
+        assert fig._suptitle.get_text() == "walk forward (6 s) → wave (4 s) · seed 0"
+        # the poses' legend names the colours the bones are drawn in
+        sides = {t.get_text(): h.get_color() for t, h in zip(ax["sides"].get_texts(), ax["sides"].legend_handles)}
+        assert sides["left side"] == SIDE_COLOURS[1] and sides["right side"] == SIDE_COLOURS[-1]
+        bone_colours = {line.get_color() for line in ax["poses"][0].get_lines()}
+        assert {SIDE_COLOURS[1], SIDE_COLOURS[-1]} <= bone_colours
+        # the strip's legend says left and right in words, in the colours of its lines
+        strip_legend = ax["legend"].get_legend()
+        labels = [t.get_text() for t in strip_legend.get_texts()]
+        assert {"left foot", "left toe", "right foot", "right toe"} <= set(labels)
+        lines = {line.get_label(): line.get_color() for line in ax["heights"].get_lines()}
+        assert lines["left foot"] == SIDE_COLOURS[1] and lines["right toe"] == SIDE_COLOURS[-1]
+        assert [t.get_text() for t in ax["contacts"].get_yticklabels()] == [
+            "right toe", "right foot", "left toe", "left foot"]
+        # Blender's axes and units: Z up in metres, the ground X / Y, time in seconds and frames
+        assert ax["poses"][0].get_ylabel() == "Z (m)"
+        assert (ax["top"].get_xlabel(), ax["top"].get_ylabel()) == ("X (m)", "Y (m)")
+        assert "Z" in ax["heights"].get_ylabel() and "(cm)" in ax["heights"].get_ylabel()
+        assert "floor: lowest toe, Z =" in " ".join(t.get_text() for t in ax["legend"].texts)
+        # the top view is Blender's: our +Z forward is its -Y
+        (path, *_) = ax["top"].get_lines()
+        P = m.positions()
+        np.testing.assert_allclose(path.get_xdata(), P[:, 0, 0])
+        np.testing.assert_allclose(path.get_ydata(), -P[:, 0, 2])
+        # each pose says its time and its frame number (the first frame is 1, as the batch bakes it)
+        picks = np.unique(np.linspace(0, 59, 4).round().astype(int))
+        assert [a.get_title() for a in ax["poses"]] == [f"{f / FPS:.2f} s · frame {f + 1}" for f in picks]
+        fig.canvas.draw()
+        assert all(t.get_text().endswith(" s") for t in ax["contacts"].get_xticklabels() if t.get_text())
+        (frames,) = ax["contacts"].child_axes
+        assert "frame" in frames.get_xlabel() and "30 fps" in frames.get_xlabel()
+        # the frame axis is the time axis counted in frames: frame 1 at 0 s, frame 31 at 1 s
+        to_px = ax["contacts"].transData.transform
+        frame_ticks = {float(t.get_text()): t.get_position()[0] for t in frames.get_xticklabels() if t.get_text()}
+        for frame, x in frame_ticks.items():
+            assert frames.transData.transform([[x, 0]])[0, 0] == pytest.approx(
+                to_px([[(frame - 1) / FPS, 0]])[0, 0], abs=0.5)
+    finally:
+        plt.close(fig)
+    # a title too long for one line is wrapped, not cut
+    long = prompt_title([("a person walks forward slowly, looking around", 6.0)] * 6)
+    fig = filmstrip_figure(m, frames=3, title=long, feet=False)
+    try:
+        text = fig._suptitle.get_text()
+        assert "\n" in text and text.replace("\n", " ") == long
+    finally:
+        plt.close(fig)
+
+
+def test_gif_delays_add_up_to_the_motion_and_start_each_picture_on_time():
+    delays = gif_delays(300, 30.0, 2)  # every 2nd frame of 10 s at 30 fps: 6.67 cs a picture
+    assert len(delays) == 150 and sum(delays) == 1000 and set(delays) == {6, 7}
+    starts = np.concatenate([[0], np.cumsum(delays)[:-1]])  # cs
+    assert np.abs(starts - 100 * np.arange(0, 300, 2) / 30.0).max() <= 0.5
+    assert gif_delays(200, 20.0, 2) == [10] * 100
+    assert gif_delays(7, 30.0, 3) == [10, 10, 3]  # the last picture shows one frame
+
+
+@pytest.mark.parametrize("fps, frames", [(30.0, 300), (20.0, 200), (24.0, 241), (60.0, 601), (30.0, 97),
+                                         (25.0, 133)])
+def test_gif_plays_as_long_as_the_motion(rig, tmp_path, fps, frames):
+    """Was 9.00 s for 10 s at 30 fps (150 pictures of 60 ms: 66.7 ms truncated to whole centiseconds)."""
+    m = walk_along_z(rig, frames, fps)
+    ms = gif_durations(animation(m, tmp_path / "m.gif", feet=False))
+    assert abs(sum(ms) / 1000 - m.seconds) <= 0.01
+    assert min(ms) >= 20  # viewers play a delay under 2 cs as 10 cs
+    assert max(ms[:-1]) - min(ms[:-1]) <= 10  # an even pace: the delays differ by a centisecond at most
+    assert len(ms) <= 15 * m.seconds + 1  # still at most max_fps pictures a second
+
+
+def test_gif_has_the_prompt_over_it(rig, tmp_path):
+    m = walk_along_z(rig, 20)
+    plain = Image.open(animation(m, tmp_path / "plain.gif", feet=False))
+    titled = Image.open(animation(m, tmp_path / "titled.gif", feet=False,
+                                  title=prompt_title([("a person walks forward and then turns around", 6.0),
+                                                      ("a person waves", 4.0)], 0)))
+    assert titled.size[0] == plain.size[0] and titled.size[1] > plain.size[1]  # two lines of title
+
+
+def test_cli_previews_carry_the_chain_of_prompts(tiny_generator, tmp_path, monkeypatch):
+    """``python -m core generate`` titles both previews with the prompts, their lengths and the seed."""
+    import core.preview
+    from core import cli
+
+    titles = {}
+    monkeypatch.setattr(cli, "generator_from_args", lambda args: tiny_generator)
+    monkeypatch.setattr(core.preview, "filmstrip", lambda motion, path, **kw: titles.setdefault(path, kw["title"]))
+    monkeypatch.setattr(core.preview, "animation", lambda motion, path, **kw: titles.setdefault(path, kw["title"]))
+    png, gif = str(tmp_path / "x.png"), str(tmp_path / "x.gif")
+    assert cli.main(["generate", "--segment", "walk forward:2", "--segment", "wave:1.5", "--seed", "3",
+                     "--out", str(tmp_path / "x.bvh"), "--preview", png, "--preview", gif]) == 0
+    assert titles == {png: "walk forward (2 s) → wave (1.5 s) · seed 3",
+                      gif: "walk forward (2 s) → wave (1.5 s) · seed 3"}
