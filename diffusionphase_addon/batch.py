@@ -202,8 +202,10 @@ def generate_scene(args: argparse.Namespace):
         for line in segment_lines(result):
             print(line)
         rule = generator.autoencoder.contact_rule
-        if args.preview:
-            write_preview(result.motion, args.preview, rule)
+        if args.preview:  # titled with the prompts and their lengths, as the CLI's preview is
+            from core.preview import prompt_title
+
+            write_preview(result.motion, args.preview, rule, prompt_title(segments, options.seed))
             print(f"preview: {os.path.abspath(args.preview)}")
         obj, action = job.bake(bpy.context)
     finally:
@@ -226,12 +228,12 @@ def load_motion(args: argparse.Namespace):
     return motion if args.fps is None else motion.resampled(args.fps)
 
 
-def write_preview(motion, path: str, rule=None) -> None:
+def write_preview(motion, path: str, rule=None, title: str | None = None) -> None:
     """Filmstrip PNG of ``motion`` (parent folders created); ``rule``: the rig's contact calibration,
-    which the foot strip marks contacts by (see :func:`core.preview.foot_strip`)."""
+    which the foot strip marks contacts by (see :func:`core.preview.foot_strip`); ``title`` heads it."""
     from core.preview import filmstrip
 
-    filmstrip(motion, path, rule=rule)
+    filmstrip(motion, path, rule=rule, title=title)
 
 
 def save_blend(path: str) -> str:
@@ -289,7 +291,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"round trip: mean {err_mm.mean():.4f} mm, max {err_mm.max():.4f} mm "
               f"({motion.num_frames} frames x {motion.skeleton.num_joints} joints at {motion.fps:g} fps)")
         if args.preview:
-            write_preview(baked, args.preview)
+            write_preview(baked, args.preview, title=name)
             print(f"preview: {os.path.abspath(args.preview)}")
         bpy.ops.wm.read_homefile(use_empty=True)
         scene = bpy.context.scene
