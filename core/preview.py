@@ -483,13 +483,14 @@ def filmstrip_figure(motion: Motion, frames: int = 8, title: str | None = None, 
         root = to_blender_axes(P[:, 0])  # (T, 3) Blender X, Y, Z
         ax.plot(root[:, 0], root[:, 1], "k-", lw=1)
         ax.plot(root[picks, 0], root[picks, 1], "ko", ms=3)
-        ax.plot(root[0, 0], root[0, 1], "go", ms=6, label="start")
+        ax.plot(root[0, 0], root[0, 1], "go", ms=6)
+        ax.annotate("start", (root[0, 0], root[0, 1]), xytext=(5, 3), textcoords="offset points", fontsize=6,
+                    color="green")
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title("root path, top view", fontsize=8)
         ax.set_xlabel("X (m)", fontsize=7, labelpad=1)
         ax.set_ylabel("Y (m)", fontsize=7, labelpad=1)
         ax.tick_params(labelsize=6)
-        ax.legend(loc="best", fontsize=6, frameon=False, handlelength=0.8, borderaxespad=0.2)
         names = {"poses": poses, "top": ax}
         if feet:
             ax_h = fig.add_subplot(gs[1, :n])
