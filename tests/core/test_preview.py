@@ -351,10 +351,11 @@ def test_gif_delays_add_up_to_the_motion_and_start_each_picture_on_time():
     assert gif_delays(7, 30.0, 3) == [10, 10, 3]  # the last picture shows one frame
 
 
-@pytest.mark.parametrize("fps, frames", [(30.0, 300), (20.0, 200), (24.0, 241), (60.0, 601), (30.0, 97),
-                                         (25.0, 133)])
+@pytest.mark.parametrize("fps, frames", [(30.0, 300), (20.0, 61), (24.0, 73), (60.0, 181), (30.0, 97),
+                                         (25.0, 133), (60.0, 17)])
 def test_gif_plays_as_long_as_the_motion(rig, tmp_path, fps, frames):
-    """Was 9.00 s for 10 s at 30 fps (150 pictures of 60 ms: 66.7 ms truncated to whole centiseconds)."""
+    """Was 9.00 s for 10 s at 30 fps (150 pictures of 60 ms: 66.7 ms truncated to whole centiseconds).
+    17 frames at 60 fps would end on a picture of 1 cs (frame 16 alone), which the one before absorbs."""
     m = walk_along_z(rig, frames, fps)
     ms = gif_durations(animation(m, tmp_path / "m.gif", feet=False))
     assert abs(sum(ms) / 1000 - m.seconds) <= 0.01
