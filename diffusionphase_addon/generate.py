@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 
 import bpy
+from bpy.props import BoolProperty
 
 from . import DIFFPHASE_OperatorBase, import_core
 from .props import scene_fps, segment_frames, sync_markers
@@ -382,12 +383,23 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
     bl_label = "Generate & Bake"
     bl_options = {"REGISTER", "UNDO"}
 
+    new_seed: BoolProperty(  # type: ignore[valid-type]
+        name="New Seed", description="Make the next take: the same segments with the seed after the scene's "
+                                     "(the scene's seed becomes it when the bake succeeds)",
+        default=False, options={"SKIP_SAVE"})
+
     _job: Job | None = None
     _timer = None
 
+    @classmethod
+    def description(cls, context, properties):
+        if properties.new_seed:
+            return "Generate the same segments again with the next seed, as a new take (the others stay)"
+        return cls.__doc__
+
     def run(self, context: bpy.types.Context) -> set[str]:
         """Background / scripted path: the whole generation inside ``execute``."""
-        job = Job(context)
+        job = Job(context, new_seed=getattr(self, "new_seed", False))
         for _ in job.steps:
             pass
         return self._finish(context, job)
@@ -402,7 +414,7 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
         try:
-            self._job = Job(context)
+            self._job = Job(context, new_seed=getattr(self, "new_seed", False))
         except DiffusionPhaseError as err:
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}

@@ -49,6 +49,7 @@ def model_guidance() -> float | None:
 def sync_markers(scene: bpy.types.Scene) -> None:
     """Make the add-on's timeline markers match the segments (the user's markers stay)."""
     settings = scene.diffusionphase
+    settings.marker_fps = scene_fps(scene)
     ours = [m for m in scene.timeline_markers if m.name.startswith(MARKER_PREFIX)]
     frames = segment_frames(settings, scene_fps(scene))
     wanted = [(MARKER_PREFIX + (seg.prompt.strip() or "(empty prompt)"), start)
@@ -66,6 +67,18 @@ def _changed(self, context) -> None:
     scene = getattr(context, "scene", None)
     if scene is not None and hasattr(scene, "diffusionphase"):
         sync_markers(scene)
+
+
+@bpy.app.handlers.persistent
+def follow_frame_rate(scene=None, depsgraph=None) -> None:
+    """After a change of a scene's frame rate, its segment markers move to where the segments now
+    fall (``depsgraph_update_post``, which a frame-rate change sets off): no new bake needed."""
+    for sc in bpy.data.scenes:
+        settings = getattr(sc, "diffusionphase", None)
+        if settings is None or not len(settings.segments) or settings.running:
+            continue
+        if abs(settings.marker_fps - scene_fps(sc)) > 1e-6 * scene_fps(sc):
+            sync_markers(sc)
 
 
 def _is_armature(self, obj) -> bool:
@@ -177,6 +190,9 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
         items=[("EXTEND", "Extend", "Make the scene's range hold the bake, keeping the rest of it"),
                ("EXACT", "Set to Bake", "Set the scene's range to the bake")],
         default="EXTEND")
+    marker_fps: FloatProperty(  # type: ignore[valid-type]
+        name="Marker Frame Rate", description="The frame rate the segment markers were placed at",
+        default=0.0, options={"HIDDEN"})
     # Shown while a generation runs.
     progress: FloatProperty(name="Progress", default=0.0, min=0.0, max=1.0,  # type: ignore[valid-type]
                             subtype="FACTOR")
@@ -193,9 +209,13 @@ def register() -> None:
             bpy.utils.register_class(cls)
     bpy.types.Scene.diffusionphase = PointerProperty(type=DIFFPHASE_PG_settings)
     bpy.types.Object.diffusionphase_rig = PointerProperty(type=DIFFPHASE_PG_rig)
+    if follow_frame_rate not in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.append(follow_frame_rate)
 
 
 def unregister() -> None:
+    if follow_frame_rate in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.remove(follow_frame_rate)
     if hasattr(bpy.types.Object, "diffusionphase_rig"):
         del bpy.types.Object.diffusionphase_rig
     if hasattr(bpy.types.Scene, "diffusionphase"):

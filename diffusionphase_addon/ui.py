@@ -149,6 +149,15 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             r.scale_y = 1.4
             r.enabled = ok and len(settings.segments) > 0
             r.operator("diffphase.generate_bake", icon="PLAY")
+            again = r.row(align=True)
+            again.enabled = r.enabled
+            again.operator("diffphase.generate_bake", text="Regenerate", icon="FILE_REFRESH").new_seed = True
+            if len(settings.segments) == 1 and settings.segments[0].loop:
+                box = layout.box()
+                box.prop(settings, "loop_root")
+                if settings.loop_root == "OFFSET_TURN":
+                    box.prop(settings, "loop_cycles")
+            layout.prop(settings, "frame_range")
             if settings.status:
                 layout.label(text=settings.status, icon="INFO")
 

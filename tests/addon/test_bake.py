@@ -408,5 +408,5 @@ def test_register_works_without_torch_and_the_operator_says_why(bvh_path, tmp_pa
     proc = subprocess.run([sys.executable, "-c", _NO_TORCH, repo, str(bvh_path)], cwd=tmp_path,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "REPORTED" in proc.stdout and "needs the Python package 'torch'" in proc.stdout
+    assert "REPORTED" in proc.stdout and "needs the Python package torch" in proc.stdout
     assert "CLEAN False 0" in proc.stdout

@@ -65,7 +65,8 @@ def test_generate_and_bake_at_the_scene_rate(ready, fps, frames, tiny_generator,
     action = obj.animation_data.action
     assert action.name == "walk forward + wave"
     J = len(obj.data.bones)
-    assert tuple(action.frame_range) == (1, frames) and (scene.frame_start, scene.frame_end) == (1, frames)
+    assert tuple(action.frame_range) == (1, frames)
+    assert (scene.frame_start, scene.frame_end) == (1, max(250, frames))  # the new file's 1-250, extended
     from diffusionphase_addon.bake import count_keys
 
     assert count_keys(action) == frames * (4 * J + 3)
@@ -96,7 +97,7 @@ def test_a_second_bake_reuses_the_armature_and_keeps_the_first_action(ready):
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
     obj = ready.diffusionphase.target
     first = obj.animation_data.action
-    assert first.users == 1  # the armature plays it
+    assert first.users == 2 and first.use_fake_user  # the armature plays it, and the take is kept
     first_keys = keyframes(first)
     ready.diffusionphase.seed = 3
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
@@ -164,6 +165,7 @@ def test_a_looped_segment_bakes_with_cycles(ready):
 ])
 def test_bad_requests_leave_the_scene_as_it_was(ready, change, message, helpers):
     change(ready.diffusionphase, ready)
+    bpy.context.view_layer.update()  # what the change itself sets off (markers follow a frame rate)
     before = helpers.snapshot(ready)
     with pytest.raises(RuntimeError, match=message):
         bpy.ops.diffphase.generate_bake()
@@ -231,8 +233,8 @@ def test_a_failure_adding_cycles_leaves_the_scene_as_it_was(ready, helpers, monk
     before = helpers.snapshot(ready)
     real = gen_mod.add_cycles
 
-    def failing(action):
-        real(action)
+    def failing(action, **kw):
+        real(action, **kw)
         raise RuntimeError("cycles broke")
 
     monkeypatch.setattr(gen_mod, "add_cycles", failing)
@@ -287,5 +289,5 @@ def test_keys_past_blenders_last_frame_are_refused_up_front(ready, helpers, monk
     # Ending exactly on the last frame is fine.
     s.frame_start = 1_048_470
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
-    assert (ready.frame_start, ready.frame_end) == (1_048_470, last)
+    assert (ready.frame_start, ready.frame_end) == (1, last)  # extended to hold the bake
     assert tuple(s.target.animation_data.action.frame_range) == (1_048_470, last)

@@ -218,7 +218,7 @@ def test_continue_action_extends_a_copy_of_it(ready, captured, tiny_generator):
     # A new action plays: the old keys on 1..20, the new motion's from 21.
     new = obj.animation_data.action
     assert new != old and new.name == "users walk + walk forward"
-    assert (scene.frame_start, scene.frame_end) == (1, 50) and scene.diffusionphase.frame_start == 21
+    assert (scene.frame_start, scene.frame_end) == (1, 250) and scene.diffusionphase.frame_start == 21  # 1-50 held
     keys = all_keys(new)
     assert len(keys) == 4 * len(names) + 3
     for k, co in keys.items():
