@@ -70,10 +70,17 @@ def import_core():
             f"another Python package named 'core' ({found}) is loaded and hides "
             f"DiffusionPhase's ({here}); disable the add-on that brings it and restart Blender"
         )
+    global _threads_applied
+    if not _threads_applied:  # torch's threads for Blender (.threads), once core is there
+        _threads_applied = True
+        from .threads import apply_preference
+
+        apply_preference()
     return core
 
 
 _core_status: tuple[bool, str] | None = None
+_threads_applied = False
 
 
 def core_status() -> tuple[bool, str]:

@@ -13,7 +13,7 @@ import os
 import sys
 
 import bpy
-from bpy.props import StringProperty
+from bpy.props import IntProperty, StringProperty
 
 
 def addon_id() -> str:
@@ -40,6 +40,13 @@ def _site_packages_changed(self, context) -> None:
     forget_core_status()
 
 
+def _threads_changed(self, context) -> None:
+    if "torch" in sys.modules:  # otherwise import_core applies it when torch comes
+        from .threads import configure_torch
+
+        configure_torch(self.threads)
+
+
 class DIFFPHASE_AP_preferences(bpy.types.AddonPreferences):
     bl_idname = addon_id()
 
@@ -51,11 +58,17 @@ class DIFFPHASE_AP_preferences(bpy.types.AddonPreferences):
     clip_weights: StringProperty(  # type: ignore[valid-type]
         name="CLIP Weights", subtype="FILE_PATH",
         description="ViT-B/32 weights file, only for models trained with the clip text encoder")
+    threads: IntProperty(  # type: ignore[valid-type]
+        name="Threads", min=0, max=256, default=0,
+        description="CPU threads torch generates with (0: automatic, half the cores, at most 4; "
+                    "more threads than free cores make generation slower and unsteady)",
+        update=_threads_changed)
 
     def draw(self, context) -> None:
         layout = self.layout
         layout.prop(self, "site_packages")
         layout.prop(self, "clip_weights")
+        layout.prop(self, "threads")
         from . import core_status
 
         ok, message = core_status()
