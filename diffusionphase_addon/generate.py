@@ -24,26 +24,23 @@ import bpy
 from . import DIFFPHASE_OperatorBase, import_core
 from .props import scene_fps, segment_frames, sync_markers
 
-_GENERATOR = None
-
 #: How far (m) a bone's rest head may be from the model's rig for an armature to be baked as ours.
 OUR_REST_TOLERANCE = 1e-3
 
 
 def shared_generator(clip_weights: str | None = None):
-    """The (cached) :class:`core.generator.PhaseGenerator` of the shipped models."""
-    global _GENERATOR
-    if _GENERATOR is None:
-        from core.generator import PhaseGenerator
+    """The (cached) :class:`core.generator.PhaseGenerator` of the shipped models: the one the
+    panel's background load made (waited for while it runs), or loaded now (:mod:`.loading`)."""
+    from .loading import MODELS
 
-        _GENERATOR = PhaseGenerator.shipped(text_weights=clip_weights or None)
-    return _GENERATOR
+    return MODELS.get(clip_weights)
 
 
 def set_generator(generator) -> None:
     """Use ``generator`` instead of the shipped models (tests, custom checkpoints); None resets."""
-    global _GENERATOR
-    _GENERATOR = generator
+    from .loading import MODELS
+
+    MODELS.set(generator)
 
 
 def action_name(prompts: list[str], limit: int = 60) -> str:

@@ -101,6 +101,10 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             for line in _wrap(message, 48):
                 box.label(text=line)
             box.label(text="Set Site-packages in the add-on's preferences.")
+        else:
+            from .loading import draw_status
+
+            draw_status(layout, context)
         row = layout.row()
         row.template_list("DIFFPHASE_UL_segments", "", settings, "segments", settings, "active_index", rows=4)
         col = row.column(align=True)
