@@ -2,9 +2,10 @@
 
 torch starts one intra-op thread per core.  Inside Blender those threads share the cores with
 Blender's own (drawing, the depsgraph) and with whatever else runs, and torch's OpenMP workers
-wait on each other whenever one of them is descheduled: on a busy two-core machine the same
-generation took 0.3-30 s with torch's default of two threads and 0.6-0.9 s with one
-(``benchmarks/addon_first_press.py`` measures it).  So the add-on sets torch's threads itself
+wait on each other whenever one of them is descheduled.  On this project's shared two-core
+machine (load average about 5), Generate & Bake of 10 s with the models loaded took 0.20-12.7 s
+(median 3.2 s) with torch's default of two threads and 0.51-0.91 s (median 0.68 s) with one
+(``benchmarks/addon_first_press.py``, ``benchmarks/results/addon_first_press.json``).  So the add-on sets torch's threads itself
 when it first imports ``core``: the *Threads* preference, or with 0 (the default)
 :func:`automatic_threads`.
 
