@@ -147,13 +147,21 @@ class ModelLoader:
 MODELS = ModelLoader()
 
 
-def preload(context=None) -> bool:
-    """Start loading the shipped models in the background (not headless, not twice); True when
-    a load started.  Call it from Blender's main thread: it reads the preferences here, and
-    keeps the panel redrawn while the load runs."""
+def headless() -> bool:
+    """True without a window (``bpy.app.background``): the models load on demand there."""
     import bpy
 
-    if bpy.app.background:
+    return bool(bpy.app.background)
+
+
+def preload(context=None) -> bool:
+    """Start loading the shipped models in the background, once: not headless, not after a
+    failed load (Generate & Bake tries again, on demand); True when a load started.  Call it from
+    Blender's main thread: it reads the preferences here, and keeps the panel redrawn while the
+    load runs."""
+    import bpy
+
+    if headless() or MODELS.state().state != IDLE:
         return False
     from .generate import _preferences_clip_weights
 

@@ -16,6 +16,7 @@ import pytest
 import torch
 
 import diffusionphase_addon as addon
+from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon import loading, prefs, threads, ui
 from diffusionphase_addon.loading import FAILED, IDLE, LOADING, READY, ModelLoader
 
@@ -155,6 +156,26 @@ def test_headless_nothing_loads_in_the_background(monkeypatch, tiny_generator):
     assert bpy.app.background
     assert loading.preload(bpy.context) is False
     assert loading.MODELS.state().state == IDLE and load.calls == []
+
+
+def test_with_a_window_the_first_draw_starts_one_load_and_a_failure_stays_shown(
+        scene_with_a_segment, tiny_generator, monkeypatch):
+    load = CountingLoad(tiny_generator, fail="no space left")
+    monkeypatch.setattr(loading, "MODELS", ModelLoader(load))
+    monkeypatch.setattr(loading, "headless", lambda: False)
+    try:
+        assert loading.preload(bpy.context) is True
+        assert bpy.app.timers.is_registered(loading._redraw_while_loading)
+        assert loading.MODELS.wait(10).state == FAILED
+        assert loading.preload(bpy.context) is False  # redraws do not start it again
+        assert "OSError: no space left" in " ".join(panel_labels())
+        assert len(load.calls) == 1
+        load.fail = None
+        assert gen_mod.shared_generator() is tiny_generator  # the press tries again
+        assert len(load.calls) == 2
+    finally:
+        if bpy.app.timers.is_registered(loading._redraw_while_loading):
+            bpy.app.timers.unregister(loading._redraw_while_loading)
 
 
 class MockLayout:
