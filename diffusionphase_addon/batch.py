@@ -193,7 +193,9 @@ def generate_scene(args: argparse.Namespace):
         print(f"diffusionphase batch: note: {note}", file=sys.stderr)
     scene.diffusionphase.loop_root = args.loop_root.upper()
     scene.diffusionphase.loop_cycles = args.loop_cycles
-    previous = panel._GENERATOR
+    from diffusionphase_addon.loading import MODELS
+
+    previous = MODELS.current
     panel.set_generator(generator)
     try:
         job = panel_job(bpy.context, segments, options)
