@@ -76,6 +76,9 @@ def main() -> int:
     addon.unregister()
     print(json.dumps(out, indent=1))
     path = os.path.join(ROOT, "benchmarks", "results", "addon_bake.json")
+    if os.path.exists(path):  # keep what other scripts measured into it (addon_first_press.py: first_press)
+        with open(path) as fh:
+            out = {**{k: v for k, v in json.load(fh).items() if k not in out}, **out}
     with open(path, "w") as fh:
         json.dump(out, fh, indent=1)
     print(f"results: {os.path.relpath(path, ROOT)}")
