@@ -85,9 +85,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="with --loop, what the root does from cycle to cycle: carries on straight (Cycles "
                              "repeat with offset), stays in place, or carries on turning with the cycles written "
                              "out (the panel's Loop Root; default %(default)s)")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch threads (default 0: automatic, half the cores, at most 4, as the add-on "
+                             "uses in Blender)")
     parser.add_argument("--loop-cycles", type=int, default=4,
                         help="with --loop-root offset_turn, how many cycles to write out (default %(default)s)")
     args = parser.parse_args(argv)
+    if args.threads < 0:
+        parser.error(f"--threads must be 0 (automatic) or more, got {args.threads}")
     if not 1 <= args.loop_cycles <= 1000:
         parser.error(f"--loop-cycles must be 1 to 1000, got {args.loop_cycles}")
     sources = [name for name, given in (("--prompt/--segment", args.prompt is not None or args.segment),
@@ -106,6 +111,9 @@ def load_generator(args: argparse.Namespace):
     """The :class:`core.generator.PhaseGenerator` the arguments name (the shipped models by default)."""
     from core.cli import generator_from_args
 
+    from diffusionphase_addon.threads import configure_torch
+
+    configure_torch(args.threads)  # as the add-on does in Blender: steady beside other work
     return generator_from_args(args)
 
 
