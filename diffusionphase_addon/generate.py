@@ -410,11 +410,15 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
         except Exception as err:  # noqa: BLE001  (CoreUnavailableError: say what to install)
             self.report({"ERROR"}, str(err))
             return {"CANCELLED"}
-        try:
-            self._job = Job(context, new_seed=getattr(self, "new_seed", False))
-        except DiffusionPhaseError as err:
-            self.report({"ERROR"}, str(err))
-            return {"CANCELLED"}
+        from .loading import LOADING, MODELS
+
+        self._job = None
+        if MODELS.state().state != LOADING:  # else the modal waits for the models, the window live
+            try:
+                self._job = Job(context, new_seed=getattr(self, "new_seed", False))
+            except DiffusionPhaseError as err:
+                self.report({"ERROR"}, str(err))
+                return {"CANCELLED"}
         settings = context.scene.diffusionphase
         settings.running, settings.progress, settings.status = True, 0.0, "starting"
         wm = context.window_manager
@@ -432,6 +436,23 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
             return {"CANCELLED"}
         if event.type != "TIMER":
             return {"PASS_THROUGH"}
+        if self._job is None:  # the models are still loading in the background
+            from .loading import LOADING, MODELS
+
+            state = MODELS.state()
+            if state.state == LOADING:
+                context.scene.diffusionphase.status = f"loading models… {state.seconds:.1f} s"
+                return {"RUNNING_MODAL"}
+            try:
+                self._job = Job(context, new_seed=getattr(self, "new_seed", False))
+            except DiffusionPhaseError as err:
+                self._stop(context, "failed")
+                self.report({"ERROR"}, str(err))
+                return {"CANCELLED"}
+            except Exception as err:  # noqa: BLE001
+                self._stop(context, "failed")
+                return self._failed(err)
+            return {"RUNNING_MODAL"}
         try:
             done, total = next(self._job.steps)
         except StopIteration:

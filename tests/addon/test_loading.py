@@ -259,3 +259,33 @@ def test_changing_the_threads_preference_applies_it(keep_threads):
         assert (prop.default, prop.hard_min) == (0, 0)
     finally:
         addon.unregister()
+
+
+def test_the_modal_bake_waits_for_the_models_with_the_window_live(scene_with_a_segment, tiny_generator,
+                                                                   monkeypatch):
+    """Pressed while the background load runs, the modal operator keeps returning to Blender (timer
+    ticks say "loading models"), then makes the job and bakes, the models loaded once."""
+    import types
+
+    from diffusionphase_addon import generate as gen_mod
+
+    gate = threading.Event()
+    load = CountingLoad(tiny_generator, gate)
+    monkeypatch.setattr(loading, "MODELS", ModelLoader(load))
+    loading.MODELS.start()
+    op = types.SimpleNamespace(report=lambda *a: None, _timer=None, _job=None, new_seed=False)
+    for name in ("modal", "_stop", "_finish", "_failed"):
+        setattr(op, name, types.MethodType(getattr(gen_mod.DIFFPHASE_OT_generate_bake, name), op))
+    tick = types.SimpleNamespace(type="TIMER")
+    try:
+        assert op.modal(bpy.context, tick) == {"RUNNING_MODAL"}
+        assert op._job is None and scene_with_a_segment.diffusionphase.status.startswith("loading models")
+    finally:
+        gate.set()
+    assert loading.MODELS.wait(10).state == READY
+    for _ in range(30):
+        result = op.modal(bpy.context, tick)
+        if result != {"RUNNING_MODAL"}:
+            break
+    assert result == {"FINISHED"} and len(load.calls) == 1
+    assert scene_with_a_segment.diffusionphase.target.animation_data.action is not None
