@@ -100,7 +100,7 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             box.label(text="DiffusionPhase cannot run yet:", icon="ERROR")
             for line in _wrap(message, 48):
                 box.label(text=line)
-            box.label(text="Set Site-packages in the add-on's preferences.")
+            box.label(text="Install Dependencies (or set Site-packages) in the add-on's preferences.")
         else:
             from .loading import draw_status
 
