@@ -443,17 +443,10 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
             if state.state == LOADING:
                 context.scene.diffusionphase.status = f"loading models… {state.seconds:.1f} s"
                 return {"RUNNING_MODAL"}
-            try:
-                self._job = Job(context, new_seed=getattr(self, "new_seed", False))
-            except DiffusionPhaseError as err:
-                self._stop(context, "failed")
-                self.report({"ERROR"}, str(err))
-                return {"CANCELLED"}
-            except Exception as err:  # noqa: BLE001
-                self._stop(context, "failed")
-                return self._failed(err)
-            return {"RUNNING_MODAL"}
         try:
+            if self._job is None:  # the models are there now
+                self._job = Job(context, new_seed=getattr(self, "new_seed", False))
+                return {"RUNNING_MODAL"}
             done, total = next(self._job.steps)
         except StopIteration:
             job, self._job = self._job, None

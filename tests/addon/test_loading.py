@@ -19,6 +19,7 @@ import diffusionphase_addon as addon
 from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon import loading, prefs, threads, ui
 from diffusionphase_addon.loading import FAILED, IDLE, LOADING, READY, ModelLoader
+from mock_layout import MockLayout
 
 
 class CountingLoad:
@@ -178,21 +179,6 @@ def test_with_a_window_the_first_draw_starts_one_load_and_a_failure_stays_shown(
             bpy.app.timers.unregister(loading._redraw_while_loading)
 
 
-class MockLayout:
-    """Records what a panel draws (a stand-in for bpy.types.UILayout)."""
-
-    def __init__(self, log):
-        self.log = log
-        self.enabled = True
-        self.scale_x = self.scale_y = 1.0
-
-    def __getattr__(self, name):
-        def call(*args, **kw):
-            self.log.append((name, args, kw))
-            if name in ("row", "column", "box", "split"):
-                return MockLayout(self.log)
-            return types.SimpleNamespace(direction=None)
-        return call
 
 
 def panel_labels() -> list[str]:

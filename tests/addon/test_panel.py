@@ -9,6 +9,7 @@ import pytest
 
 import diffusionphase_addon as addon
 from diffusionphase_addon import props, ui
+from mock_layout import MockLayout
 
 
 @pytest.fixture
@@ -97,21 +98,6 @@ def test_segment_frames_follow_the_scene_rate(registered):
         assert props.segment_frames(s, props.scene_fps(scene)) == want
 
 
-class MockLayout:
-    """Records what a panel draws (a stand-in for bpy.types.UILayout)."""
-
-    def __init__(self, log):
-        self.log = log
-        self.enabled = True
-        self.scale_x = self.scale_y = 1.0
-
-    def __getattr__(self, name):
-        def call(*args, **kw):
-            self.log.append((name, args, kw))
-            if name in ("row", "column", "box", "split"):
-                return MockLayout(self.log)
-            return types.SimpleNamespace(direction=None)
-        return call
 
 
 def test_panel_draw_with_a_mock_layout(registered):

@@ -25,6 +25,7 @@ from diffusionphase_addon import rig as rig_mod
 from diffusionphase_addon import ui
 from core.retarget import LIMBS, BoneMap
 from synth import mixamo_rig_bvh
+from mock_layout import MockLayout
 
 TO_BLENDER = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 FEET = {("Foot_L", "Toes_L"), ("Foot_R", "Toes_R")}
@@ -342,19 +343,6 @@ def test_a_preset_for_another_rig_is_refused(registered, tmp_path):
     assert len(obj.diffusionphase_rig.slots) == 0
 
 
-class MockLayout:
-    def __init__(self, log):
-        self.log = log
-        self.enabled = True
-        self.scale_x = self.scale_y = 1.0
-
-    def __getattr__(self, name):
-        def call(*args, **kw):
-            self.log.append((name, args, kw))
-            if name in ("row", "column", "box", "split"):
-                return MockLayout(self.log)
-            return types.SimpleNamespace(direction=None)
-        return call
 
 
 def test_the_panel_lists_the_slots_with_bone_search_and_warns_of_empty_ones(registered, monkeypatch, helpers):

@@ -285,7 +285,7 @@ def test_the_panel_shows_start_from_under_the_armature(registered, monkeypatch, 
 
     import diffusionphase_addon as addon
     from diffusionphase_addon import ui
-    from test_retarget_bake import MockLayout
+    from mock_layout import MockLayout
 
     monkeypatch.setattr(addon, "core_status", lambda: (True, ""))
     settings = registered.diffusionphase
