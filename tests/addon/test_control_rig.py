@@ -18,10 +18,9 @@ from mathutils import Matrix
 
 import diffusionphase_addon.bake as bake_mod
 from diffusionphase_addon import controls as controls_mod
-from diffusionphase_addon import generate as gen_mod
 from diffusionphase_addon import rig as rig_mod
 from test_retarget_bake import (TO_BLENDER, edit_armature, keyed_bone_names, mixamo_armature,  # noqa: F401
-                               registered, slot_pairs)
+                               ready, registered, slot_pairs)
 
 
 @pytest.fixture(scope="session")
@@ -129,20 +128,12 @@ def test_a_pose_read_back_from_the_generated_rig_is_the_baked_one(registered, ri
         assert np.degrees(np.arccos(np.clip(vt @ vc / np.linalg.norm(vt) / np.linalg.norm(vc), -1, 1))) < 2.0
 
 
-def test_generate_and_bake_onto_a_generated_rig(registered, rigify_file, tiny_generator):
-    scene = registered
-    gen_mod.set_generator(tiny_generator)
-    try:
-        scene.render.fps, scene.render.fps_base = 30, 1.0
-        seg = scene.diffusionphase.segments.add()
-        seg.prompt, seg.seconds = "walk forward", 1.0
-        obj = generated_rig(rigify_file)
-        scene.diffusionphase.target = obj
-        assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
-        keyed = keyed_bone_names(obj.animation_data.action)
-        assert "torso" in keyed and not any(n.startswith("DEF-") for n in keyed)
-    finally:
-        gen_mod.set_generator(None)
+def test_generate_and_bake_onto_a_generated_rig(ready, rigify_file):
+    obj = generated_rig(rigify_file)
+    ready.diffusionphase.target = obj
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    keyed = keyed_bone_names(obj.animation_data.action)
+    assert "torso" in keyed and not any(n.startswith("DEF-") for n in keyed)
 
 
 def test_a_plain_armature_is_no_control_rig(registered):
@@ -229,37 +220,30 @@ def test_a_rig_through_an_fbx_round_trip_is_baked_upright(registered, make, moti
 # --- our names, another rest pose --------------------------------------------------------------
 
 
-def test_our_rig_in_an_a_pose_is_retargeted_not_baked_45_degrees_off(registered, tiny_generator):
+def test_our_rig_in_an_a_pose_is_retargeted_not_baked_45_degrees_off(ready, tiny_generator):
     """A copy of the DiffusionPhase rig with the arms 45 degrees down: the names and parents are
     ours, the rest pose is not, so Generate & Bake goes through the retargeter."""
     from core.synthesis import SynthesisOptions, generate
     from diffusionphase_addon.armature import build_armature
 
-    scene = registered
-    gen_mod.set_generator(tiny_generator)
-    try:
-        scene.render.fps, scene.render.fps_base = 30, 1.0
-        seg = scene.diffusionphase.segments.add()
-        seg.prompt, seg.seconds = "walk forward", 1.0
-        obj = build_armature(scene, tiny_generator.autoencoder.skeleton)
-        with bpy.context.temp_override(active_object=obj, object=obj):
-            bpy.ops.object.mode_set(mode="EDIT")
-            bones = obj.data.edit_bones
-            for s, side in (("L", 1), ("R", -1)):
-                pivot = bones[f"UpperArm_{s}"].head.copy()
-                R = Matrix.Rotation(side * math.radians(45), 3, "Y")  # the arm 45 degrees down
-                chain = [f"UpperArm_{s}", f"LowerArm_{s}", f"Hand_{s}"]
-                moved = {n: [pivot + R @ (getattr(bones[n], e) - pivot) for e in ("head", "tail")] for n in chain}
-                for n in chain:
-                    bones[n].head, bones[n].tail = moved[n]
-            bpy.ops.object.mode_set(mode="OBJECT")
-        assert obj.data.bones["Hand_L"].head_local.z < obj.data.bones["UpperArm_L"].head_local.z - 0.2
-        scene.diffusionphase.target = obj
-        scene.diffusionphase.cleanup = False
-        assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
-        ref = generate([("walk forward", 1.0)], SynthesisOptions(fps=30.0, seed=0, cleanup=False),
-                       tiny_generator).motion
-        bone_map = rig_mod.auto_map(obj)
-        assert world_angle(obj, bone_map, ref, (0, 10, 29)) < 2.0
-    finally:
-        gen_mod.set_generator(None)
+    scene = ready
+    obj = build_armature(scene, tiny_generator.autoencoder.skeleton)
+    with bpy.context.temp_override(active_object=obj, object=obj):
+        bpy.ops.object.mode_set(mode="EDIT")
+        bones = obj.data.edit_bones
+        for s, side in (("L", 1), ("R", -1)):
+            pivot = bones[f"UpperArm_{s}"].head.copy()
+            R = Matrix.Rotation(side * math.radians(45), 3, "Y")  # the arm 45 degrees down
+            chain = [f"UpperArm_{s}", f"LowerArm_{s}", f"Hand_{s}"]
+            moved = {n: [pivot + R @ (getattr(bones[n], e) - pivot) for e in ("head", "tail")] for n in chain}
+            for n in chain:
+                bones[n].head, bones[n].tail = moved[n]
+        bpy.ops.object.mode_set(mode="OBJECT")
+    assert obj.data.bones["Hand_L"].head_local.z < obj.data.bones["UpperArm_L"].head_local.z - 0.2
+    scene.diffusionphase.target = obj
+    scene.diffusionphase.cleanup = False
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    ref = generate([("walk forward", 1.0)], SynthesisOptions(fps=30.0, seed=0, cleanup=False),
+                   tiny_generator).motion
+    bone_map = rig_mod.auto_map(obj)
+    assert world_angle(obj, bone_map, ref, (0, 10, 29)) < 2.0
