@@ -317,6 +317,480 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
 
 
 # ---------------------------------------------------------------------------
+# Actions of the extra sources (ACCAD, CMU, DeepMimic)
+# ---------------------------------------------------------------------------
+# The extra clips carry no style, only what the body does; each action their
+# names and descriptions hold is a content of its own here (see
+# extra_captions below).  Where an action is one the Bandai corpora already
+# have (walk, run, walk-back, the sidesteps walk-left/-right, the walking
+# turns, punch, kick) the Bandai label is reused, so both sources share it.
+
+_RUN_TURN_LEFT = (
+    "runs and turns left",
+    "runs forward and turns to the left",
+    "makes a left turn while running",
+    "turns left while running",
+    "runs ahead and then turns left",
+    "takes a left turn at a run",
+)
+
+_TURN_LEFT = (
+    "turns left",
+    "turns to the left",
+    "makes a left turn",
+    "turns around to the left",
+    "swivels to the left",
+    "turns the body to the left",
+)
+
+_ACTION_PHRASES: dict[str, tuple[str, ...]] = {
+    # --- standing, idling ------------------------------------------------
+    "stand": (
+        "stands still",
+        "stands in place",
+        "stands upright",
+        "is standing still",
+        "stands without moving much",
+        "comes to a standstill",
+    ),
+    "idle": (
+        "waits in place",
+        "stands and waits",
+        "idles on the spot",
+        "is waiting around",
+        "shifts weight while waiting",
+        "stands around idly",
+    ),
+    "sway": (
+        "sways from side to side",
+        "sways gently in place",
+        "rocks the body from side to side",
+        "is swaying on the spot",
+        "sways back and forth",
+        "shifts the weight from foot to foot",
+    ),
+    "swing-arms": (
+        "swings the arms",
+        "swings both arms back and forth",
+        "lets the arms swing",
+        "is swinging the arms",
+        "swings the arms loosely",
+        "swings the arms around",
+    ),
+    "look-around": (
+        "looks around",
+        "looks around in every direction",
+        "turns the head to look around",
+        "is looking around",
+        "glances around",
+        "looks about curiously",
+    ),
+    "gesture": (
+        "gestures while talking",
+        "talks with the hands",
+        "makes conversational hand gestures",
+        "gestures as if in a conversation",
+        "is gesturing while speaking",
+        "moves the hands while chatting",
+    ),
+    "random-moves": (
+        "moves around",
+        "does a mix of movements",
+        "moves about in various ways",
+        "performs a variety of movements",
+        "is moving around",
+        "does a few different movements",
+    ),
+    # --- locomotion --------------------------------------------------------
+    "jog": (
+        "jogs forward",
+        "jogs along",
+        "is jogging forward",
+        "jogs at an easy pace",
+        "goes for a jog",
+        "jogs straight ahead",
+    ),
+    "run-back": (
+        "runs backward",
+        "runs backwards",
+        "is running backward",
+        "jogs backward",
+        "runs in reverse",
+        "backpedals quickly",
+    ),
+    "run-turn-left": _RUN_TURN_LEFT,
+    "run-turn-right": _mirrored(_RUN_TURN_LEFT),
+    "turn-left": _TURN_LEFT,
+    "turn-right": _mirrored(_TURN_LEFT),
+    "turn-around": (
+        "turns around",
+        "turns all the way around",
+        "turns to face the other way",
+        "spins around to face back",
+        "is turning around",
+        "does an about-face",
+    ),
+    "change-direction": (
+        "changes direction",
+        "turns to change direction",
+        "switches direction",
+        "heads off in a new direction",
+        "is changing direction",
+        "turns and goes another way",
+    ),
+    "skip": (
+        "skips forward",
+        "skips along",
+        "is skipping forward",
+        "skips happily along",
+        "skips ahead",
+        "moves forward with skipping steps",
+    ),
+    "hop": (
+        "hops",
+        "hops forward",
+        "hops on one foot",
+        "takes a hop",
+        "is hopping",
+        "makes a little hop",
+    ),
+    "leap": (
+        "leaps",
+        "leaps forward",
+        "takes a big leap",
+        "leaps over something",
+        "is leaping forward",
+        "makes a long leap",
+    ),
+    "jump": (
+        "jumps",
+        "jumps forward",
+        "jumps up",
+        "takes a jump",
+        "is jumping",
+        "jumps with both feet",
+    ),
+    "sneak": (
+        "sneaks forward",
+        "walks stealthily",
+        "creeps forward quietly",
+        "tiptoes ahead",
+        "is sneaking forward",
+        "sneaks along",
+    ),
+    "zombie-walk": (
+        "walks like a zombie",
+        "shambles forward like a zombie",
+        "lurches forward like a zombie",
+        "staggers ahead like the undead",
+        "is walking like a zombie",
+        "shuffles along like a zombie",
+    ),
+    # --- ground --------------------------------------------------------------
+    "crouch": (
+        "crouches",
+        "crouches down",
+        "squats down",
+        "is crouching",
+        "bends the knees into a crouch",
+        "ducks down into a crouch",
+    ),
+    "lie-down": (
+        "lies down",
+        "lies down on the ground",
+        "lies flat on the floor",
+        "gets down and lies on the floor",
+        "is lying on the ground",
+        "stretches out on the floor",
+    ),
+    "get-up-face-down": (
+        "gets up from lying face down",
+        "gets up off the floor from lying on the stomach",
+        "pushes up from the floor and stands",
+        "rises from a face-down position",
+        "stands up after lying face down",
+        "is getting up from lying face down",
+    ),
+    "get-up-face-up": (
+        "gets up from lying on the back",
+        "gets up off the floor from lying face up",
+        "sits up from the floor and stands",
+        "rises from a face-up position",
+        "stands up after lying on the back",
+        "is getting up from lying on the back",
+    ),
+    "stand-up": (
+        "stands up",
+        "rises",
+        "gets to the feet",
+        "straightens up",
+        "rises to a standing position",
+        "is standing up",
+    ),
+    "crawl": (
+        "crawls forward",
+        "crawls on hands and knees",
+        "crawls along the floor",
+        "is crawling forward",
+        "crawls ahead on all fours",
+        "moves forward on all fours",
+    ),
+    "crawl-back": (
+        "crawls backward",
+        "crawls backwards",
+        "crawls backward on hands and knees",
+        "is crawling backward",
+        "backs up on all fours",
+        "moves backward on all fours",
+    ),
+    "roll": (
+        "rolls",
+        "rolls on the ground",
+        "does a forward roll",
+        "tucks and rolls",
+        "rolls over the floor",
+        "is rolling on the ground",
+    ),
+    # --- acrobatics --------------------------------------------------------
+    "cartwheel": (
+        "does a cartwheel",
+        "turns a cartwheel",
+        "performs a cartwheel",
+        "cartwheels",
+        "is doing a cartwheel",
+        "does a cartwheel across the floor",
+    ),
+    "backflip": (
+        "does a backflip",
+        "does a back flip",
+        "flips backward",
+        "performs a backflip",
+        "is doing a backflip",
+        "jumps into a backflip",
+    ),
+    "sideflip": (
+        "does a side flip",
+        "does a sideflip",
+        "flips sideways",
+        "performs a side flip",
+        "is doing a side flip",
+        "jumps into a sideways flip",
+    ),
+    "spin": (
+        "spins",
+        "spins around",
+        "spins on the spot",
+        "does a spin",
+        "is spinning around",
+        "twirls around",
+    ),
+    "spinkick": (
+        "does a spinning kick",
+        "does a spin kick",
+        "spins and kicks",
+        "performs a spinning kick",
+        "is doing a spin kick",
+        "kicks with a full spin",
+    ),
+    # --- objects -------------------------------------------------------------
+    "pick-up": (
+        "picks up a box",
+        "picks something up",
+        "bends down and picks up a box",
+        "lifts a box off the floor",
+        "is picking up a box",
+        "picks an object up from the floor",
+    ),
+    "put-down": (
+        "puts down a box",
+        "sets a box down",
+        "puts something down",
+        "bends down and puts a box on the floor",
+        "is putting down a box",
+        "places a box on the floor",
+    ),
+    "lift": (
+        "lifts a box",
+        "lifts a heavy box",
+        "picks up a box and lifts it",
+        "heaves a box up",
+        "is lifting a box",
+        "raises a box up",
+    ),
+    "carry": (
+        "walks carrying a box",
+        "carries a box",
+        "walks with a box",
+        "carries a box while walking",
+        "is carrying a box",
+        "walks along holding a box",
+    ),
+    "carry-run": (
+        "runs carrying a box",
+        "runs with a box",
+        "carries a box while running",
+        "is running with a box",
+        "runs along holding a box",
+        "hurries along with a box",
+    ),
+    # --- dance ---------------------------------------------------------------
+    "dance": (
+        "dances",
+        "is dancing",
+        "does a dance",
+        "dances a few steps",
+        "moves to a beat",
+        "performs a dance",
+    ),
+    "dance-spin": (
+        "dances and spins",
+        "spins while dancing",
+        "does a spinning dance move",
+        "twirls in a dance",
+        "is dancing and spinning",
+        "dances with a pirouette",
+    ),
+    # --- fighting, tools -----------------------------------------------------
+    "swordplay": (
+        "swings a sword",
+        "fights with a sword",
+        "does swordplay",
+        "fences with a sword",
+        "is sword fighting",
+        "practises sword moves",
+    ),
+    # --- playground, climbing (CMU subject 01) -------------------------------
+    "climb": (
+        "climbs",
+        "climbs up",
+        "climbs a ladder",
+        "is climbing",
+        "clambers up",
+        "climbs up the bars",
+    ),
+    "climb-down": (
+        "climbs down",
+        "descends",
+        "climbs back down",
+        "is climbing down",
+        "clambers down",
+        "makes the way down",
+    ),
+    "hang": (
+        "hangs from a bar",
+        "hangs by the hands",
+        "hangs from the bars",
+        "is hanging from a bar",
+        "dangles from a bar",
+        "holds on and hangs",
+    ),
+    "swing": (
+        "swings from a bar",
+        "swings while hanging",
+        "swings back and forth on a bar",
+        "is swinging from a bar",
+        "hangs and swings",
+        "swings the body while hanging",
+    ),
+    "crawl-under": (
+        "goes under something",
+        "crawls underneath",
+        "ducks under a bar",
+        "squeezes underneath",
+        "is going under a bar",
+        "passes under a bar",
+    ),
+    "sit": (
+        "sits",
+        "sits down",
+        "sits and dangles the legs",
+        "takes a seat",
+        "is sitting",
+        "sits with the legs dangling",
+    ),
+    "lean": (
+        "leans",
+        "leans back",
+        "leans over",
+        "is leaning",
+        "tilts the body back",
+        "rocks back",
+    ),
+    "drop-down": (
+        "drops down",
+        "drops to the ground",
+        "lets go and drops",
+        "lowers down to the ground",
+        "is dropping down",
+        "comes down to the ground",
+    ),
+    "jump-down": (
+        "jumps down",
+        "jumps down to the ground",
+        "hops down",
+        "jumps off",
+        "is jumping down",
+        "leaps down to the ground",
+    ),
+    "pull-up": (
+        "pulls up",
+        "does a pull-up",
+        "pulls the body up",
+        "pulls up on a bar",
+        "is pulling up",
+        "hauls the body up",
+    ),
+    "push-off": (
+        "pushes off with the legs",
+        "pushes off with the feet",
+        "kicks off with the legs",
+        "is pushing off",
+        "pushes away with the legs",
+        "shoves off with both feet",
+    ),
+    # --- everyday (CMU subject 02) -------------------------------------------
+    "balance": (
+        "balances",
+        "keeps the balance",
+        "balances on one foot",
+        "is balancing",
+        "holds a balance",
+        "steadies the body",
+    ),
+    "bend-over": (
+        "bends over",
+        "bends forward",
+        "bends down",
+        "is bending over",
+        "leans over at the waist",
+        "stoops down",
+    ),
+    "raise-arm": (
+        "raises an arm",
+        "lifts an arm",
+        "lifts one arm up",
+        "puts an arm up",
+        "is raising an arm",
+        "holds an arm up high",
+    ),
+    "wash": (
+        "washes",
+        "washes the body",
+        "washes as if in the shower",
+        "is washing",
+        "scrubs the body",
+        "takes a shower",
+    ),
+}
+
+#: The Bandai-Namco content labels (both corpora).
+BANDAI_CONTENTS: frozenset[str] = frozenset(_CONTENT_PHRASES)
+#: The actions of the extra sources that are not Bandai content labels.
+EXTRA_ACTIONS: frozenset[str] = frozenset(_ACTION_PHRASES)
+_CONTENT_PHRASES.update(_ACTION_PHRASES)
+
+
+# ---------------------------------------------------------------------------
 # Style table: styled subjects and adverbials
 # ---------------------------------------------------------------------------
 
@@ -642,7 +1116,83 @@ _STYLE_TABLE: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     ),
 }
 
-#: Every content label of both corpora.
+
+# Everyday synonyms of each style, added after the first six phrasings of each
+# (issue 22: the phrasings must hold the words people use, not only the label).
+_STYLE_SYNONYMS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "normal": (("an ordinary person", "an average person", "a typical person"), ()),
+    "happy": (
+        ("a glad person", "a merry man", "a delighted woman"),
+        ("gladly", "merrily", "with delight"),
+    ),
+    "sad": (
+        ("a miserable person", "a melancholy man", "a downcast woman"),
+        ("miserably", "mournfully", "with a downcast look"),
+    ),
+    "angry": (
+        ("an enraged person", "a fuming man", "a cross woman"),
+        ("crossly", "in a rage", "with clenched fists"),
+    ),
+    "proud": (
+        ("a confident person", "an arrogant man", "a dignified woman"),
+        ("arrogantly", "boastfully", "with dignity"),
+    ),
+    "not-confident": (
+        ("an anxious person", "a bashful man", "a meek woman"),
+        ("anxiously", "meekly", "bashfully"),
+    ),
+    "masculine": (
+        ("a brawny man", "a rugged man", "a muscular man"),
+        ("ruggedly", "in a brawny way", "with a broad-shouldered bearing"),
+    ),
+    "feminine": (
+        ("a dainty woman", "a poised lady", "a graceful lady"),
+        ("with grace", "softly and gracefully", "in a girlish way"),
+    ),
+    "childish": (
+        ("a small child", "a kid", "a young boy"),
+        ("childishly", "like a small kid", "with a child's excitement"),
+    ),
+    "youthful": (
+        ("a youngster", "a young adult", "a teen"),
+        ("nimbly", "with a spring in the step", "in a fresh young way"),
+    ),
+    "elderly": (
+        ("a senior", "an old lady", "an older man", "a pensioner"),
+        ("stiffly", "with a stoop", "shakily"),
+    ),
+    "tired": (
+        ("a sleepy person", "a drowsy man", "a fatigued person"),
+        ("drowsily", "lethargically", "with a sleepy droop"),
+    ),
+    "exhausted": (
+        ("a wiped-out man", "an overworked woman", "a depleted person"),
+        ("limply", "with no energy to spare", "in total exhaustion"),
+    ),
+    "active": (
+        ("a dynamic person", "a spirited man", "an athletic woman"),
+        ("dynamically", "spiritedly", "with vigor"),
+    ),
+    "musical": (
+        ("a showman", "a broadway performer", "an actor on stage"),
+        ("flamboyantly", "with a flourish", "like on a broadway stage"),
+    ),
+    "giant": (
+        ("a huge man", "a massive person", "a hulking figure"),
+        ("like a colossus", "like a hulking brute", "with massive heavy movements"),
+    ),
+    "chimpira": (
+        ("a gangster", "a ruffian", "a yakuza underling"),
+        ("like a gangster", "with a menacing strut", "roughly"),
+    ),
+}
+# The label pairs of the two corpora share their phrasings.
+_STYLE_SYNONYMS["masculinity"] = _STYLE_SYNONYMS["masculine"]
+_STYLE_SYNONYMS["old"] = _STYLE_SYNONYMS["elderly"]
+for _style, (_subjects, _adverbs) in _STYLE_SYNONYMS.items():
+    _STYLE_TABLE[_style] = (_STYLE_TABLE[_style][0] + _subjects, _STYLE_TABLE[_style][1] + _adverbs)
+
+#: Every content label of both corpora and every action of the extra sources.
 KNOWN_CONTENTS: frozenset[str] = frozenset(_CONTENT_PHRASES)
 #: Every style label of both corpora.
 KNOWN_STYLES: frozenset[str] = frozenset(_STYLE_TABLE)

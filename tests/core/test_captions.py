@@ -7,6 +7,8 @@ import re
 import pytest
 
 from core.data.captions import (
+    BANDAI_CONTENTS,
+    EXTRA_ACTIONS,
     KNOWN_CONTENTS,
     KNOWN_STYLES,
     captions_for,
@@ -66,7 +68,9 @@ def _well_formed(text: str) -> bool:
 # --- tables ----------------------------------------------------------------
 
 def test_known_labels_cover_both_corpora():
-    assert KNOWN_CONTENTS == DATASET_1_CONTENTS | DATASET_2_CONTENTS
+    assert BANDAI_CONTENTS == DATASET_1_CONTENTS | DATASET_2_CONTENTS
+    assert KNOWN_CONTENTS == BANDAI_CONTENTS | EXTRA_ACTIONS
+    assert not BANDAI_CONTENTS & EXTRA_ACTIONS
     assert KNOWN_STYLES == DATASET_1_STYLES | DATASET_2_STYLES
     assert isinstance(KNOWN_CONTENTS, frozenset)
     assert isinstance(KNOWN_STYLES, frozenset)
@@ -214,11 +218,11 @@ def test_unknown_style_raises_caption_error():
 
 
 @pytest.mark.parametrize("call", [
-    lambda: content_phrases("jump"),
+    lambda: content_phrases("moonwalk"),
     lambda: style_phrases("bored"),
     lambda: style_subjects("bored"),
     lambda: style_adverbs("bored"),
-    lambda: mirror_label("jump"),
+    lambda: mirror_label("moonwalk"),
 ])
 def test_lookups_reject_unknown_labels(call):
     with pytest.raises(CaptionError):
