@@ -1,4 +1,4 @@
-"""Synthetic English captions for the Bandai Namco motion corpus.
+"""Synthetic English captions for the Bandai Namco corpus and the extra sources.
 
 The two Bandai-Namco-Research-Motiondataset corpora carry no free text, only
 two labels per clip: a *content* (what the body does: ``walk``, ``bow``,
@@ -47,6 +47,38 @@ clip's label (:func:`mirror_label`).  No other phrase in the tables contains
 the words "left" or "right", so mirroring leaves the captions of the other
 contents unchanged.
 
+Extra sources (ACCAD, CMU, DeepMimic)
+-------------------------------------
+The clips of ``extra-motion.tar.xz`` have no style label, only what the body
+does, and :func:`extra_captions` reads that from each source's own text:
+
+* **ACCAD** file names (``Male1_C04_RunToHopToWalk``): the action part is
+  split at its capitals, numbers and take marks dropped (``Walk1``,
+  ``TurnLeft90``, ``SwayT2``, ``S2_``, ``_Take_001``), ``To`` (or ``2``
+  between words: ``Run2Hop2Walk``) separates actions, and word groups map
+  to actions (``WalkTurnLeft`` -> ``walk-turn-left``, ``SideStepLeft`` ->
+  ``walk-left``, ``WalkWithBox`` -> ``carry``, ``Stop`` -> ``stand``).  The
+  subject names the performer: "a man", "a guy" for Male1, "a woman", "a
+  lady" for Female1, or "a person", "someone".
+* **DeepMimic** clip stems (``humanoid3d_cartwheel``) map one to one.
+* **CMU** trials: each KIT-ML sentence is a caption (cleaned to the
+  convention above), then the index text made a sentence ("playground -
+  climb, sit" -> "a person on a playground climbs, then sits"), then
+  phrasings of the actions its clauses name.  A trial without an index text
+  takes its actions from the verbs of its sentences.
+
+The actions are contents of the table above (:data:`EXTRA_ACTIONS`, 5-6
+phrasings each; Bandai labels are reused where the motion is the same), and
+the subjects carry no style words: these sources have no style.
+
+A take that holds several actions (``RunToHopToWalk``) is captioned as the
+sequence, "a person runs, then hops, then walks", and not cut into one clip
+per action: the name says which actions follow each other but not where one
+ends and the next begins, and a cut at a guessed frame would label part of
+a run as a hop.  The motion itself is whole and real, so a caption that reads
+it in order is true of every frame range the data build takes from it.
+Side words work as for the Bandai contents (:func:`mirror_extra`).
+
 Everything here is deterministic and pure Python: the same ``(content,
 style, n, seed)`` gives the same captions on every machine and Python
 version (the random generator is seeded from a CRC-32 of the arguments, not
@@ -58,15 +90,21 @@ from __future__ import annotations
 import random
 import re
 import zlib
+from dataclasses import dataclass
 
 from core.errors import CaptionError
 
 __all__ = [
+    "BANDAI_CONTENTS",
+    "EXTRA_ACTIONS",
+    "ExtraCaption",
     "KNOWN_CONTENTS",
     "KNOWN_STYLES",
     "captions_for",
     "content_phrases",
+    "extra_captions",
     "mirror_caption",
+    "mirror_extra",
     "mirror_label",
     "style_adverbs",
     "style_phrases",
@@ -442,7 +480,7 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "skips forward",
         "skips along",
         "is skipping forward",
-        "skips happily along",
+        "moves along with a skip",
         "skips ahead",
         "moves forward with skipping steps",
     ),
@@ -598,7 +636,7 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "picks something up",
         "bends down and picks up a box",
         "lifts a box off the floor",
-        "is picking up a box",
+        "is picking something up",
         "picks an object up from the floor",
     ),
     "put-down": (
@@ -1364,3 +1402,401 @@ def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[st
             seen.add(caption)
             captions.append(caption)
     return captions
+
+
+# ---------------------------------------------------------------------------
+# Captions of the extra sources (ACCAD, CMU, DeepMimic)
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ExtraCaption:
+    """The actions and captions of one clip of an extra source.
+
+    ``actions``: content labels (:data:`KNOWN_CONTENTS`) in the order the
+    clip performs them, e.g. ``("run", "hop", "walk")``.  ``captions``: that
+    many distinct phrasings as :func:`extra_captions` was asked for.
+    """
+
+    actions: tuple[str, ...]
+    captions: tuple[str, ...]
+
+
+# --- ACCAD: performer, take code, CamelCase action --------------------------
+
+_ACCAD_NAME = re.compile(r"^(Female|Male)\d+_[A-Z]\d+_(?:S\d+_)?([A-Za-z0-9]+?)(?:_Take_\d+|_Working)?$")
+
+# Word sequences of an ACCAD name (lower case, after the fixes below) and the
+# actions they stand for.  Longest match first; "forward" on its own repeats
+# the last way of moving the name named ("WalkBackwardsStopForwards": walks
+# backward, stops, walks forward).
+_ACCAD_WORDS: dict[tuple[str, ...], tuple[str, ...]] = {
+    ("stand",): ("stand",),
+    ("stop",): ("stand",),
+    ("wait",): ("idle",),
+    ("sway",): ("sway",),
+    ("swing",): ("swing-arms",),
+    ("swing", "arms"): ("swing-arms",),
+    ("look",): ("look-around",),
+    ("look", "around"): ("look-around",),
+    ("conversation", "gestures"): ("gesture",),
+    ("random", "stuff"): ("random-moves",),
+    # ACCAD's "Urban" take: the name says nothing more than general movement.
+    ("urban",): ("random-moves",),
+    ("pick", "up", "box"): ("pick-up",),
+    ("pick", "up"): ("pick-up",),
+    ("put", "down", "box"): ("put-down",),
+    ("lift", "box"): ("lift",),
+    ("crouch",): ("crouch",),
+    ("lie",): ("lie-down",),
+    ("lie", "down"): ("lie-down",),
+    ("crawl",): ("crawl",),
+    ("crawl", "forward"): ("crawl",),
+    ("crawl", "backward"): ("crawl-back",),
+    ("crawl", "backwards"): ("crawl-back",),
+    ("skip",): ("skip",),
+    ("skipping",): ("skip",),
+    ("hop",): ("hop",),
+    ("leap",): ("leap",),
+    ("jump",): ("jump",),
+    ("cartwheel",): ("cartwheel",),
+    ("walk",): ("walk",),
+    ("walk", "back"): ("walk-back",),
+    ("walk", "backwards"): ("walk-back",),
+    ("walk", "turn", "left"): ("walk-turn-left",),
+    ("walk", "turn", "right"): ("walk-turn-right",),
+    ("walk", "turn", "around"): ("walk", "turn-around"),
+    ("walk", "turn", "change"): ("walk", "change-direction"),
+    ("walk", "turn", "change", "direction"): ("walk", "change-direction"),
+    ("walk", "with", "box"): ("carry",),
+    ("run",): ("run",),
+    ("run", "forward"): ("run",),
+    ("run", "back"): ("run-back",),
+    ("run", "backwards"): ("run-back",),
+    ("run", "turn", "left"): ("run-turn-left",),
+    ("run", "turn", "right"): ("run-turn-right",),
+    ("run", "turn", "around"): ("run", "turn-around"),
+    ("run", "change", "direction"): ("run", "change-direction"),
+    ("run", "turn", "change", "direction"): ("run", "change-direction"),
+    ("run", "with", "box"): ("carry-run",),
+    ("turn",): ("turn-around",),
+    ("turn", "forward"): ("turn-around",),
+    ("turn", "forwards"): ("turn-around",),
+    ("turn", "left"): ("turn-left",),
+    ("turn", "right"): ("turn-right",),
+    ("side", "step", "left"): ("walk-left",),
+    ("side", "step", "right"): ("walk-right",),
+    ("quick", "side", "step", "left"): ("walk-left",),
+    ("quick", "side", "step", "right"): ("walk-right",),
+}
+_ACCAD_LONGEST = max(len(k) for k in _ACCAD_WORDS)
+# Spelling in the names: "WalkTrunChange", "CartWheel", "RunToPickupBox".
+_ACCAD_FIXES = {("trun",): ("turn",), ("cart", "wheel"): ("cartwheel",), ("pickup",): ("pick", "up")}
+
+
+def _accad_words(action: str) -> list[str]:
+    """``"Run2Hop2WalkT2"`` -> ``["run", "to", "hop", "to", "walk"]`` (takes and numbers dropped)."""
+    text = re.sub(r"(?<=[a-z])2(?=[A-Z])", "To", action)  # "Run2Hop2Walk": 2 is "to"
+    text = re.sub(r"(?<=[a-z])T\d+$", "", text)            # "SwayT2": take 2
+    text = re.sub(r"\d+", "", text)                         # "Walk1", "TurnLeft90"
+    if not re.fullmatch(r"(?:[A-Z][a-z]*)+", text):
+        return []
+    words = [w.lower() for w in re.findall(r"[A-Z][a-z]*", text)]
+    out: list[str] = []
+    i = 0
+    while i < len(words):
+        for old, new in _ACCAD_FIXES.items():
+            if tuple(words[i:i + len(old)]) == old:
+                out += new
+                i += len(old)
+                break
+        else:
+            out.append(words[i])
+            i += 1
+    return out
+
+
+def _accad_actions(name: str) -> tuple[str, ...]:
+    match = _ACCAD_NAME.match(name)
+    words = _accad_words(match.group(2)) if match else []
+    if not words:
+        raise CaptionError(f"{name!r} is not an ACCAD clip name (Performer1_Code_ActionInCamelCase)")
+    actions: list[str] = []
+    last_gait = "walk"
+    i = 0
+    while i < len(words):
+        if words[i] == "to":
+            i += 1
+            continue
+        if words[i] in ("forward", "forwards"):
+            actions.append(last_gait)
+            i += 1
+            continue
+        for size in range(min(_ACCAD_LONGEST, len(words) - i), 0, -1):
+            key = tuple(words[i:i + size])
+            if key in _ACCAD_WORDS:
+                actions += _ACCAD_WORDS[key]
+                if key[0] in ("walk", "run"):
+                    last_gait = key[0]
+                i += size
+                break
+        else:
+            raise CaptionError(f"ACCAD clip {name!r}: no action is known for the word {words[i]!r}")
+    return _dedupe(actions)
+
+
+def _dedupe(actions: list[str]) -> tuple[str, ...]:
+    """Drop an action that repeats the one before it ("sit, dangle legs": sit)."""
+    return tuple(a for i, a in enumerate(actions) if i == 0 or a != actions[i - 1])
+
+
+# --- DeepMimic: humanoid3d_<clip> -------------------------------------------
+
+_DEEPMIMIC_CLIPS: dict[str, tuple[str, ...]] = {
+    "backflip": ("backflip",),
+    "cartwheel": ("cartwheel",),
+    "crawl": ("crawl",),
+    "dance_a": ("dance",),
+    "dance_b": ("dance",),
+    "dance_spin": ("dance-spin",),
+    "getup_facedown": ("get-up-face-down",),
+    "getup_faceup": ("get-up-face-up",),
+    "jog": ("jog",),
+    "jump": ("jump",),
+    "kick": ("kick",),
+    "punch": ("punch",),
+    "roll": ("roll",),
+    "run": ("run",),
+    "sideflip": ("sideflip",),
+    "spin": ("spin",),
+    "spinkick": ("spinkick",),
+    "stealthy_walk": ("sneak",),
+    "walk": ("walk",),
+    "zombie_walk": ("zombie-walk",),
+}
+
+
+def _deepmimic_actions(name: str) -> tuple[str, ...]:
+    clip = name[len("humanoid3d_"):] if name.startswith("humanoid3d_") else name
+    if clip == "character":
+        raise CaptionError(f"{name!r} is DeepMimic's character file (the skeleton), not a motion clip")
+    if clip not in _DEEPMIMIC_CLIPS:
+        raise CaptionError(
+            f"{name!r} is not a known DeepMimic clip; known clips are: "
+            + ", ".join("humanoid3d_" + c for c in sorted(_DEEPMIMIC_CLIPS))
+        )
+    return _DEEPMIMIC_CLIPS[clip]
+
+
+# --- CMU: the index text of the trial and its KIT-ML sentences ---------------
+
+_CMU_TRIAL = re.compile(r"^\d{2,3}_\d{2,3}$")
+# Where a description's "place - ..." prefix puts the subject.
+_CMU_PLACES = {"playground": "on a playground"}
+# Each comma-separated clause of the CMU index text: (action, verb phrase).
+_CMU_CLAUSES: dict[str, tuple[str, str]] = {
+    "walk": ("walk", "walks"),
+    "walk on uneven terrain": ("walk", "walks on uneven terrain"),
+    "run/jog": ("run", "runs"),
+    "jump": ("jump", "jumps"),
+    "forward jumps": ("jump", "jumps forward"),
+    "jump down": ("jump-down", "jumps down"),
+    "balance": ("balance", "balances"),
+    "turn around": ("turn-around", "turns around"),
+    "punch/strike": ("punch", "punches"),
+    "swordplay": ("swordplay", "does swordplay"),
+    "bend over": ("bend-over", "bends over"),
+    "scoop up": ("pick-up", "scoops something up"),
+    "rise": ("stand-up", "rises"),
+    "lift arm": ("raise-arm", "lifts an arm"),
+    "wash self": ("wash", "washes"),
+    "climb": ("climb", "climbs"),
+    "descend": ("climb-down", "climbs down"),
+    "hang": ("hang", "hangs"),
+    "dangle": ("hang", "dangles"),
+    "swing": ("swing", "swings"),
+    "go under": ("crawl-under", "goes under"),
+    "sit": ("sit", "sits"),
+    "dangle legs": ("sit", "dangles the legs"),
+    "rock back": ("lean", "rocks back"),
+    "lean back": ("lean", "leans back"),
+    "lean over": ("lean", "leans over"),
+    "drop": ("drop-down", "drops down"),
+    "lower self to ground": ("drop-down", "lowers down to the ground"),
+    "pull up": ("pull-up", "pulls up"),
+    "hold self up with arms straight": ("pull-up", "holds the body up on straight arms"),
+    "legs push off against": ("push-off", "pushes off with the legs"),
+}
+# Words of a KIT-ML sentence and the action they name, for a trial without
+# an index text.
+_SENTENCE_WORDS: tuple[tuple[re.Pattern[str], str], ...] = tuple(
+    (re.compile(rf"\b(?:{pattern})\b"), action) for pattern, action in (
+        (r"walk(?:s|ing)?", "walk"),
+        (r"run(?:s|ning)?|jog(?:s|ging)?", "run"),
+        (r"hop(?:s|ping)?|jump(?:s|ing)?", "jump"),
+        (r"turn(?:s|ing)? around", "turn-around"),
+        (r"climb(?:s|ing)?", "climb"),
+        (r"hang(?:s|ing)?", "hang"),
+        (r"pick(?:s|ing)? \w+ up|pick(?:s|ing)? up", "pick-up"),
+        (r"punch(?:es|ing)?", "punch"),
+        (r"kick(?:s|ing)?", "kick"),
+        (r"sit(?:s|ting)?", "sit"),
+        (r"shower|wash(?:es|ing)?", "wash"),
+    )
+)
+
+
+def _cmu_description(name: str, description: str) -> tuple[tuple[str, ...], str]:
+    """The actions of a CMU index text and its caption ("a person on a playground climbs, then sits")."""
+    text = " ".join(description.lower().split())
+    place = ""
+    if " - " in text:
+        where, _, text = text.partition(" - ")
+        if where not in _CMU_PLACES:
+            raise CaptionError(f"CMU trial {name}: no setting is known for {where!r} in {description!r}")
+        place = " " + _CMU_PLACES[where]
+    clauses = [c.strip() for c in text.split(",") if c.strip()]
+    if not clauses:
+        raise CaptionError(f"CMU trial {name}: its description {description!r} names no action")
+    unknown = [c for c in clauses if c not in _CMU_CLAUSES]
+    if unknown:
+        raise CaptionError(f"CMU trial {name}: no action is known for {unknown[0]!r} in {description!r}")
+    actions = _dedupe([_CMU_CLAUSES[c][0] for c in clauses])
+    caption = f"a person{place} " + ", then ".join(_CMU_CLAUSES[c][1] for c in clauses)
+    return actions, caption
+
+
+def _clean_sentence(text: str) -> str:
+    """A KIT-ML sentence in the caption convention: lower case, single spaced, no final stop."""
+    text = _clean(text)
+    if text.startswith("person "):
+        text = "a " + text
+    return text
+
+
+def _sentence_actions(sentences: tuple[str, ...]) -> tuple[str, ...]:
+    found = []
+    for sentence in sentences:
+        text = sentence.lower()
+        found += sorted((m.start(), action) for pattern, action in _SENTENCE_WORDS
+                        for m in pattern.finditer(text))
+    return _dedupe([action for _, action in found])
+
+
+# --- phrasing -----------------------------------------------------------------
+
+_NEUTRAL_SUBJECTS = ("a person", "someone", "somebody", "the person", "a human")
+_PERFORMER_SUBJECTS = {
+    "female": ("a woman", "a person", "someone", "the woman", "a lady"),
+    "male": ("a man", "a person", "someone", "the man", "a guy"),
+}
+
+
+def _action_captions(actions: tuple[str, ...], subjects: tuple[str, ...],
+                     rng: random.Random, n: int, seen: set[str]) -> list[str]:
+    """Up to *n* new captions "SUBJECT VP1, then VP2, then ..." not in *seen*.
+
+    The first rounds cycle through every table's phrasings, so early captions
+    use different ones; after that the phrasings are drawn at random.  In a
+    sequence the progressive phrasings ("is walking forward") are left out,
+    since "runs, then is walking" does not read.
+    """
+    many = len(actions) > 1
+    tables = []
+    for action in actions:
+        phrases = [p for p in _CONTENT_PHRASES[action] if not (many and p.startswith("is "))]
+        rng.shuffle(phrases)
+        tables.append(phrases)
+    subjects = list(subjects)
+    rng.shuffle(subjects)
+    joiners = (", then ", " and then ") if len(actions) == 2 else (", then ",)
+    rounds = max(len(t) for t in tables)
+    out: list[str] = []
+    for k in range(50 * n + 100):
+        if len(out) == n:
+            break
+        if k < rounds:
+            vps = [t[k % len(t)] for t in tables]
+            subject, joiner = subjects[k % len(subjects)], joiners[k % len(joiners)]
+        else:
+            vps = [rng.choice(t) for t in tables]
+            subject, joiner = rng.choice(subjects), rng.choice(joiners)
+        caption = _clean(f"{subject} " + joiner.join(vps))
+        if caption not in seen:
+            seen.add(caption)
+            out.append(caption)
+    return out
+
+
+_SOURCES = ("accad", "cmu", "deepmimic")
+
+
+def extra_captions(source: str, name: str, description: str | None = None,
+                   sentences: tuple[str, ...] = (), n: int = 8, seed: int = 0) -> ExtraCaption:
+    """Actions and *n* distinct captions of one clip of an extra source.
+
+    *source* is ``"accad"`` (*name*: the file stem, ``"Male1_C04_RunToHopToWalk"``),
+    ``"cmu"`` (*name*: the trial, ``"02_01"``; *description*: its CMU index
+    text; *sentences*: its KIT-ML sentences, if any) or ``"deepmimic"``
+    (*name*: the clip stem, ``"humanoid3d_cartwheel"``).  See the module
+    docstring for what each source's captions are made of.  Deterministic:
+    seeded from ``zlib.crc32`` of ``"{source}|{name}|{seed}"``, and a smaller
+    *n* gives a prefix of a larger one's captions.
+
+    Raises :class:`~core.errors.CaptionError` for an unknown source, a name
+    that is not one of the source's clip names, or a name or description
+    with a word no action is known for (the message names it), and
+    :class:`ValueError` when *n* is negative or more than the distinct
+    captions the tables can form.
+    """
+    if not isinstance(source, str) or source.strip().lower() not in _SOURCES:
+        raise CaptionError(f"unknown motion source {source!r}; known sources are: " + ", ".join(_SOURCES))
+    source = source.strip().lower()
+    if not isinstance(name, str) or not name.strip():
+        raise CaptionError(f"{source} clip name {name!r} is empty")
+    name = name.strip()
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+
+    fixed: list[str] = []        # captions taken from the source's own text, first
+    subjects = _NEUTRAL_SUBJECTS
+    if source == "accad":
+        actions = _accad_actions(name)
+        subjects = _PERFORMER_SUBJECTS[_ACCAD_NAME.match(name).group(1).lower()]
+    elif source == "deepmimic":
+        actions = _deepmimic_actions(name)
+    else:
+        if not _CMU_TRIAL.match(name):
+            raise CaptionError(f"{name!r} is not a CMU trial name (subject_trial, e.g. 02_01)")
+        fixed += [_clean_sentence(s) for s in sentences if isinstance(s, str) and _clean(s)]
+        if description is not None and description.strip():
+            actions, caption = _cmu_description(name, description)
+            fixed.append(caption)
+        else:
+            actions = _sentence_actions(tuple(sentences))
+            if not actions:
+                raise CaptionError(f"CMU trial {name}: it has no description, and no action is "
+                                   "known in its sentences")
+
+    captions: list[str] = []
+    seen: set[str] = set()
+    for caption in fixed:
+        if caption not in seen:
+            seen.add(caption)
+            captions.append(caption)
+    captions = captions[:n]
+    rng = random.Random(zlib.crc32(f"{source}|{name}|{seed}".encode("utf-8")))
+    captions += _action_captions(actions, subjects, rng, n - len(captions), seen)
+    if len(captions) < n:
+        raise ValueError(f"asked for {n} captions of {source} clip {name!r} but only "
+                         f"{len(captions)} distinct ones can be formed")
+    return ExtraCaption(actions, tuple(captions))
+
+
+def mirror_extra(caption: ExtraCaption) -> ExtraCaption:
+    """The :class:`ExtraCaption` of the left/right mirror image of a clip.
+
+    Actions through :func:`mirror_label` (``walk-turn-left`` ->
+    ``walk-turn-right``), captions through :func:`mirror_caption`.
+    """
+    return ExtraCaption(tuple(mirror_label(a) for a in caption.actions),
+                        tuple(mirror_caption(c) for c in caption.captions))
