@@ -1,4 +1,4 @@
-"""Synthetic English captions for the Bandai Namco motion corpus.
+"""Synthetic English captions for the Bandai Namco corpus and the extra sources.
 
 The two Bandai-Namco-Research-Motiondataset corpora carry no free text, only
 two labels per clip: a *content* (what the body does: ``walk``, ``bow``,
@@ -47,6 +47,38 @@ clip's label (:func:`mirror_label`).  No other phrase in the tables contains
 the words "left" or "right", so mirroring leaves the captions of the other
 contents unchanged.
 
+Extra sources (ACCAD, CMU, DeepMimic)
+-------------------------------------
+The clips of ``extra-motion.tar.xz`` have no style label, only what the body
+does, and :func:`extra_captions` reads that from each source's own text:
+
+* **ACCAD** file names (``Male1_C04_RunToHopToWalk``): the action part is
+  split at its capitals, numbers and take marks dropped (``Walk1``,
+  ``TurnLeft90``, ``SwayT2``, ``S2_``, ``_Take_001``), ``To`` (or ``2``
+  between words: ``Run2Hop2Walk``) separates actions, and word groups map
+  to actions (``WalkTurnLeft`` -> ``walk-turn-left``, ``SideStepLeft`` ->
+  ``walk-left``, ``WalkWithBox`` -> ``carry``, ``Stop`` -> ``stand``).  The
+  subject names the performer: "a man", "a guy" for Male1, "a woman", "a
+  lady" for Female1, or "a person", "someone".
+* **DeepMimic** clip stems (``humanoid3d_cartwheel``) map one to one.
+* **CMU** trials: each KIT-ML sentence is a caption (cleaned to the
+  convention above), then the index text made a sentence ("playground -
+  climb, sit" -> "a person on a playground climbs, then sits"), then
+  phrasings of the actions its clauses name.  A trial without an index text
+  takes its actions from the verbs of its sentences.
+
+The actions are contents of the table above (:data:`EXTRA_ACTIONS`, 5-6
+phrasings each; Bandai labels are reused where the motion is the same), and
+the subjects carry no style words: these sources have no style.
+
+A take that holds several actions (``RunToHopToWalk``) is captioned as the
+sequence, "a person runs, then hops, then walks", and not cut into one clip
+per action: the name says which actions follow each other but not where one
+ends and the next begins, and a cut at a guessed frame would label part of
+a run as a hop.  The motion itself is whole and real, so a caption that reads
+it in order is true of every frame range the data build takes from it.
+Side words work as for the Bandai contents (:func:`mirror_extra`).
+
 Everything here is deterministic and pure Python: the same ``(content,
 style, n, seed)`` gives the same captions on every machine and Python
 version (the random generator is seeded from a CRC-32 of the arguments, not
@@ -58,15 +90,21 @@ from __future__ import annotations
 import random
 import re
 import zlib
+from dataclasses import dataclass
 
 from core.errors import CaptionError
 
 __all__ = [
+    "BANDAI_CONTENTS",
+    "EXTRA_ACTIONS",
+    "ExtraCaption",
     "KNOWN_CONTENTS",
     "KNOWN_STYLES",
     "captions_for",
     "content_phrases",
+    "extra_captions",
     "mirror_caption",
+    "mirror_extra",
     "mirror_label",
     "style_adverbs",
     "style_phrases",
@@ -314,6 +352,480 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
     "raise-up-left-hand": _RAISE_UP_LEFT_HAND,
     "raise-up-right-hand": _mirrored(_RAISE_UP_LEFT_HAND),
 }
+
+
+# ---------------------------------------------------------------------------
+# Actions of the extra sources (ACCAD, CMU, DeepMimic)
+# ---------------------------------------------------------------------------
+# The extra clips carry no style, only what the body does; each action their
+# names and descriptions hold is a content of its own here (see
+# extra_captions below).  Where an action is one the Bandai corpora already
+# have (walk, run, walk-back, the sidesteps walk-left/-right, the walking
+# turns, punch, kick) the Bandai label is reused, so both sources share it.
+
+_RUN_TURN_LEFT = (
+    "runs and turns left",
+    "runs forward and turns to the left",
+    "makes a left turn while running",
+    "turns left while running",
+    "runs ahead and then turns left",
+    "takes a left turn at a run",
+)
+
+_TURN_LEFT = (
+    "turns left",
+    "turns to the left",
+    "makes a left turn",
+    "turns around to the left",
+    "swivels to the left",
+    "turns the body to the left",
+)
+
+_ACTION_PHRASES: dict[str, tuple[str, ...]] = {
+    # --- standing, idling ------------------------------------------------
+    "stand": (
+        "stands still",
+        "stands in place",
+        "stands upright",
+        "is standing still",
+        "stands without moving much",
+        "comes to a standstill",
+    ),
+    "idle": (
+        "waits in place",
+        "stands and waits",
+        "idles on the spot",
+        "is waiting around",
+        "shifts weight while waiting",
+        "stands around idly",
+    ),
+    "sway": (
+        "sways from side to side",
+        "sways gently in place",
+        "rocks the body from side to side",
+        "is swaying on the spot",
+        "sways back and forth",
+        "shifts the weight from foot to foot",
+    ),
+    "swing-arms": (
+        "swings the arms",
+        "swings both arms back and forth",
+        "lets the arms swing",
+        "is swinging the arms",
+        "swings the arms loosely",
+        "swings the arms around",
+    ),
+    "look-around": (
+        "looks around",
+        "looks around in every direction",
+        "turns the head to look around",
+        "is looking around",
+        "glances around",
+        "looks about curiously",
+    ),
+    "gesture": (
+        "gestures while talking",
+        "talks with the hands",
+        "makes conversational hand gestures",
+        "gestures as if in a conversation",
+        "is gesturing while speaking",
+        "moves the hands while chatting",
+    ),
+    "random-moves": (
+        "moves around",
+        "does a mix of movements",
+        "moves about in various ways",
+        "performs a variety of movements",
+        "is moving around",
+        "does a few different movements",
+    ),
+    # --- locomotion --------------------------------------------------------
+    "jog": (
+        "jogs forward",
+        "jogs along",
+        "is jogging forward",
+        "jogs at an easy pace",
+        "goes for a jog",
+        "jogs straight ahead",
+    ),
+    "run-back": (
+        "runs backward",
+        "runs backwards",
+        "is running backward",
+        "jogs backward",
+        "runs in reverse",
+        "backpedals quickly",
+    ),
+    "run-turn-left": _RUN_TURN_LEFT,
+    "run-turn-right": _mirrored(_RUN_TURN_LEFT),
+    "turn-left": _TURN_LEFT,
+    "turn-right": _mirrored(_TURN_LEFT),
+    "turn-around": (
+        "turns around",
+        "turns all the way around",
+        "turns to face the other way",
+        "spins around to face back",
+        "is turning around",
+        "does an about-face",
+    ),
+    "change-direction": (
+        "changes direction",
+        "turns to change direction",
+        "switches direction",
+        "heads off in a new direction",
+        "is changing direction",
+        "turns and goes another way",
+    ),
+    "skip": (
+        "skips forward",
+        "skips along",
+        "is skipping forward",
+        "moves along with a skip",
+        "skips ahead",
+        "moves forward with skipping steps",
+    ),
+    "hop": (
+        "hops",
+        "hops forward",
+        "hops on one foot",
+        "takes a hop",
+        "is hopping",
+        "makes a little hop",
+    ),
+    "leap": (
+        "leaps",
+        "leaps forward",
+        "takes a big leap",
+        "leaps over something",
+        "is leaping forward",
+        "makes a long leap",
+    ),
+    "jump": (
+        "jumps",
+        "jumps forward",
+        "jumps up",
+        "takes a jump",
+        "is jumping",
+        "jumps with both feet",
+    ),
+    "sneak": (
+        "sneaks forward",
+        "walks stealthily",
+        "creeps forward quietly",
+        "tiptoes ahead",
+        "is sneaking forward",
+        "sneaks along",
+    ),
+    "zombie-walk": (
+        "walks like a zombie",
+        "shambles forward like a zombie",
+        "lurches forward like a zombie",
+        "staggers ahead like the undead",
+        "is walking like a zombie",
+        "shuffles along like a zombie",
+    ),
+    # --- ground --------------------------------------------------------------
+    "crouch": (
+        "crouches",
+        "crouches down",
+        "squats down",
+        "is crouching",
+        "bends the knees into a crouch",
+        "ducks down into a crouch",
+    ),
+    "lie-down": (
+        "lies down",
+        "lies down on the ground",
+        "lies flat on the floor",
+        "gets down and lies on the floor",
+        "is lying on the ground",
+        "stretches out on the floor",
+    ),
+    "get-up-face-down": (
+        "gets up from lying face down",
+        "gets up off the floor from lying on the stomach",
+        "pushes up from the floor and stands",
+        "rises from a face-down position",
+        "stands up after lying face down",
+        "is getting up from lying face down",
+    ),
+    "get-up-face-up": (
+        "gets up from lying on the back",
+        "gets up off the floor from lying face up",
+        "sits up from the floor and stands",
+        "rises from a face-up position",
+        "stands up after lying on the back",
+        "is getting up from lying on the back",
+    ),
+    "stand-up": (
+        "stands up",
+        "rises",
+        "gets to the feet",
+        "straightens up",
+        "rises to a standing position",
+        "is standing up",
+    ),
+    "crawl": (
+        "crawls forward",
+        "crawls on hands and knees",
+        "crawls along the floor",
+        "is crawling forward",
+        "crawls ahead on all fours",
+        "moves forward on all fours",
+    ),
+    "crawl-back": (
+        "crawls backward",
+        "crawls backwards",
+        "crawls backward on hands and knees",
+        "is crawling backward",
+        "backs up on all fours",
+        "moves backward on all fours",
+    ),
+    "roll": (
+        "rolls",
+        "rolls on the ground",
+        "does a forward roll",
+        "tucks and rolls",
+        "rolls over the floor",
+        "is rolling on the ground",
+    ),
+    # --- acrobatics --------------------------------------------------------
+    "cartwheel": (
+        "does a cartwheel",
+        "turns a cartwheel",
+        "performs a cartwheel",
+        "cartwheels",
+        "is doing a cartwheel",
+        "does a cartwheel across the floor",
+    ),
+    "backflip": (
+        "does a backflip",
+        "does a back flip",
+        "flips backward",
+        "performs a backflip",
+        "is doing a backflip",
+        "jumps into a backflip",
+    ),
+    "sideflip": (
+        "does a side flip",
+        "does a sideflip",
+        "flips sideways",
+        "performs a side flip",
+        "is doing a side flip",
+        "jumps into a sideways flip",
+    ),
+    "spin": (
+        "spins",
+        "spins around",
+        "spins on the spot",
+        "does a spin",
+        "is spinning around",
+        "twirls around",
+    ),
+    "spinkick": (
+        "does a spinning kick",
+        "does a spin kick",
+        "spins and kicks",
+        "performs a spinning kick",
+        "is doing a spin kick",
+        "kicks with a full spin",
+    ),
+    # --- objects -------------------------------------------------------------
+    "pick-up": (
+        "picks up a box",
+        "picks something up",
+        "bends down and picks up a box",
+        "lifts a box off the floor",
+        "is picking something up",
+        "picks an object up from the floor",
+    ),
+    "put-down": (
+        "puts down a box",
+        "sets a box down",
+        "puts something down",
+        "bends down and puts a box on the floor",
+        "is putting down a box",
+        "places a box on the floor",
+    ),
+    "lift": (
+        "lifts a box",
+        "lifts a heavy box",
+        "picks up a box and lifts it",
+        "heaves a box up",
+        "is lifting a box",
+        "raises a box up",
+    ),
+    "carry": (
+        "walks carrying a box",
+        "carries a box",
+        "walks with a box",
+        "carries a box while walking",
+        "is carrying a box",
+        "walks along holding a box",
+    ),
+    "carry-run": (
+        "runs carrying a box",
+        "runs with a box",
+        "carries a box while running",
+        "is running with a box",
+        "runs along holding a box",
+        "hurries along with a box",
+    ),
+    # --- dance ---------------------------------------------------------------
+    "dance": (
+        "dances",
+        "is dancing",
+        "does a dance",
+        "dances a few steps",
+        "moves to a beat",
+        "performs a dance",
+    ),
+    "dance-spin": (
+        "dances and spins",
+        "spins while dancing",
+        "does a spinning dance move",
+        "twirls in a dance",
+        "is dancing and spinning",
+        "dances with a pirouette",
+    ),
+    # --- fighting, tools -----------------------------------------------------
+    "swordplay": (
+        "swings a sword",
+        "fights with a sword",
+        "does swordplay",
+        "fences with a sword",
+        "is sword fighting",
+        "practises sword moves",
+    ),
+    # --- playground, climbing (CMU subject 01) -------------------------------
+    "climb": (
+        "climbs",
+        "climbs up",
+        "climbs a ladder",
+        "is climbing",
+        "clambers up",
+        "climbs up the bars",
+    ),
+    "climb-down": (
+        "climbs down",
+        "descends",
+        "climbs back down",
+        "is climbing down",
+        "clambers down",
+        "makes the way down",
+    ),
+    "hang": (
+        "hangs from a bar",
+        "hangs by the hands",
+        "hangs from the bars",
+        "is hanging from a bar",
+        "dangles from a bar",
+        "holds on and hangs",
+    ),
+    "swing": (
+        "swings from a bar",
+        "swings while hanging",
+        "swings back and forth on a bar",
+        "is swinging from a bar",
+        "hangs and swings",
+        "swings the body while hanging",
+    ),
+    "crawl-under": (
+        "goes under something",
+        "crawls underneath",
+        "ducks under a bar",
+        "squeezes underneath",
+        "is going under a bar",
+        "passes under a bar",
+    ),
+    "sit": (
+        "sits",
+        "sits down",
+        "sits and dangles the legs",
+        "takes a seat",
+        "is sitting",
+        "sits with the legs dangling",
+    ),
+    "lean": (
+        "leans",
+        "leans back",
+        "leans over",
+        "is leaning",
+        "tilts the body back",
+        "rocks back",
+    ),
+    "drop-down": (
+        "drops down",
+        "drops to the ground",
+        "lets go and drops",
+        "lowers down to the ground",
+        "is dropping down",
+        "comes down to the ground",
+    ),
+    "jump-down": (
+        "jumps down",
+        "jumps down to the ground",
+        "hops down",
+        "jumps off",
+        "is jumping down",
+        "leaps down to the ground",
+    ),
+    "pull-up": (
+        "pulls up",
+        "does a pull-up",
+        "pulls the body up",
+        "pulls up on a bar",
+        "is pulling up",
+        "hauls the body up",
+    ),
+    "push-off": (
+        "pushes off with the legs",
+        "pushes off with the feet",
+        "kicks off with the legs",
+        "is pushing off",
+        "pushes away with the legs",
+        "shoves off with both feet",
+    ),
+    # --- everyday (CMU subject 02) -------------------------------------------
+    "balance": (
+        "balances",
+        "keeps the balance",
+        "balances on one foot",
+        "is balancing",
+        "holds a balance",
+        "steadies the body",
+    ),
+    "bend-over": (
+        "bends over",
+        "bends forward",
+        "bends down",
+        "is bending over",
+        "leans over at the waist",
+        "stoops down",
+    ),
+    "raise-arm": (
+        "raises an arm",
+        "lifts an arm",
+        "lifts one arm up",
+        "puts an arm up",
+        "is raising an arm",
+        "holds an arm up high",
+    ),
+    "wash": (
+        "washes",
+        "washes the body",
+        "washes as if in the shower",
+        "is washing",
+        "scrubs the body",
+        "takes a shower",
+    ),
+}
+
+#: The Bandai-Namco content labels (both corpora).
+BANDAI_CONTENTS: frozenset[str] = frozenset(_CONTENT_PHRASES)
+#: The actions of the extra sources that are not Bandai content labels.
+EXTRA_ACTIONS: frozenset[str] = frozenset(_ACTION_PHRASES)
+_CONTENT_PHRASES.update(_ACTION_PHRASES)
 
 
 # ---------------------------------------------------------------------------
@@ -642,7 +1154,83 @@ _STYLE_TABLE: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     ),
 }
 
-#: Every content label of both corpora.
+
+# Everyday synonyms of each style, added after the first six phrasings of each
+# (issue 22: the phrasings must hold the words people use, not only the label).
+_STYLE_SYNONYMS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "normal": (("an ordinary person", "an average person", "a typical person"), ()),
+    "happy": (
+        ("a glad person", "a merry man", "a delighted woman"),
+        ("gladly", "merrily", "with delight"),
+    ),
+    "sad": (
+        ("a miserable person", "a melancholy man", "a downcast woman"),
+        ("miserably", "mournfully", "with a downcast look"),
+    ),
+    "angry": (
+        ("an enraged person", "a fuming man", "a cross woman"),
+        ("crossly", "in a rage", "with clenched fists"),
+    ),
+    "proud": (
+        ("a confident person", "an arrogant man", "a dignified woman"),
+        ("arrogantly", "boastfully", "with dignity"),
+    ),
+    "not-confident": (
+        ("an anxious person", "a bashful man", "a meek woman"),
+        ("anxiously", "meekly", "bashfully"),
+    ),
+    "masculine": (
+        ("a brawny man", "a rugged man", "a muscular man"),
+        ("ruggedly", "in a brawny way", "with a broad-shouldered bearing"),
+    ),
+    "feminine": (
+        ("a dainty woman", "a poised lady", "a graceful lady"),
+        ("with grace", "softly and gracefully", "in a girlish way"),
+    ),
+    "childish": (
+        ("a small child", "a kid", "a young boy"),
+        ("childishly", "like a small kid", "with a child's excitement"),
+    ),
+    "youthful": (
+        ("a youngster", "a young adult", "a teen"),
+        ("nimbly", "with a spring in the step", "in a fresh young way"),
+    ),
+    "elderly": (
+        ("a senior", "an old lady", "an older man", "a pensioner"),
+        ("stiffly", "with a stoop", "shakily"),
+    ),
+    "tired": (
+        ("a sleepy person", "a drowsy man", "a fatigued person"),
+        ("drowsily", "lethargically", "with a sleepy droop"),
+    ),
+    "exhausted": (
+        ("a wiped-out man", "an overworked woman", "a depleted person"),
+        ("limply", "with no energy to spare", "in total exhaustion"),
+    ),
+    "active": (
+        ("a dynamic person", "a spirited man", "an athletic woman"),
+        ("dynamically", "spiritedly", "with vigor"),
+    ),
+    "musical": (
+        ("a showman", "a broadway performer", "an actor on stage"),
+        ("flamboyantly", "with a flourish", "like on a broadway stage"),
+    ),
+    "giant": (
+        ("a huge man", "a massive person", "a hulking figure"),
+        ("like a colossus", "like a hulking brute", "with massive heavy movements"),
+    ),
+    "chimpira": (
+        ("a gangster", "a ruffian", "a yakuza underling"),
+        ("like a gangster", "with a menacing strut", "roughly"),
+    ),
+}
+# The label pairs of the two corpora share their phrasings.
+_STYLE_SYNONYMS["masculinity"] = _STYLE_SYNONYMS["masculine"]
+_STYLE_SYNONYMS["old"] = _STYLE_SYNONYMS["elderly"]
+for _style, (_subjects, _adverbs) in _STYLE_SYNONYMS.items():
+    _STYLE_TABLE[_style] = (_STYLE_TABLE[_style][0] + _subjects, _STYLE_TABLE[_style][1] + _adverbs)
+
+#: Every content label of both corpora and every action of the extra sources.
 KNOWN_CONTENTS: frozenset[str] = frozenset(_CONTENT_PHRASES)
 #: Every style label of both corpora.
 KNOWN_STYLES: frozenset[str] = frozenset(_STYLE_TABLE)
@@ -814,3 +1402,401 @@ def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[st
             seen.add(caption)
             captions.append(caption)
     return captions
+
+
+# ---------------------------------------------------------------------------
+# Captions of the extra sources (ACCAD, CMU, DeepMimic)
+# ---------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ExtraCaption:
+    """The actions and captions of one clip of an extra source.
+
+    ``actions``: content labels (:data:`KNOWN_CONTENTS`) in the order the
+    clip performs them, e.g. ``("run", "hop", "walk")``.  ``captions``: that
+    many distinct phrasings as :func:`extra_captions` was asked for.
+    """
+
+    actions: tuple[str, ...]
+    captions: tuple[str, ...]
+
+
+# --- ACCAD: performer, take code, CamelCase action --------------------------
+
+_ACCAD_NAME = re.compile(r"^(Female|Male)\d+_[A-Z]\d+_(?:S\d+_)?([A-Za-z0-9]+?)(?:_Take_\d+|_Working)?$")
+
+# Word sequences of an ACCAD name (lower case, after the fixes below) and the
+# actions they stand for.  Longest match first; "forward" on its own repeats
+# the last way of moving the name named ("WalkBackwardsStopForwards": walks
+# backward, stops, walks forward).
+_ACCAD_WORDS: dict[tuple[str, ...], tuple[str, ...]] = {
+    ("stand",): ("stand",),
+    ("stop",): ("stand",),
+    ("wait",): ("idle",),
+    ("sway",): ("sway",),
+    ("swing",): ("swing-arms",),
+    ("swing", "arms"): ("swing-arms",),
+    ("look",): ("look-around",),
+    ("look", "around"): ("look-around",),
+    ("conversation", "gestures"): ("gesture",),
+    ("random", "stuff"): ("random-moves",),
+    # ACCAD's "Urban" take: the name says nothing more than general movement.
+    ("urban",): ("random-moves",),
+    ("pick", "up", "box"): ("pick-up",),
+    ("pick", "up"): ("pick-up",),
+    ("put", "down", "box"): ("put-down",),
+    ("lift", "box"): ("lift",),
+    ("crouch",): ("crouch",),
+    ("lie",): ("lie-down",),
+    ("lie", "down"): ("lie-down",),
+    ("crawl",): ("crawl",),
+    ("crawl", "forward"): ("crawl",),
+    ("crawl", "backward"): ("crawl-back",),
+    ("crawl", "backwards"): ("crawl-back",),
+    ("skip",): ("skip",),
+    ("skipping",): ("skip",),
+    ("hop",): ("hop",),
+    ("leap",): ("leap",),
+    ("jump",): ("jump",),
+    ("cartwheel",): ("cartwheel",),
+    ("walk",): ("walk",),
+    ("walk", "back"): ("walk-back",),
+    ("walk", "backwards"): ("walk-back",),
+    ("walk", "turn", "left"): ("walk-turn-left",),
+    ("walk", "turn", "right"): ("walk-turn-right",),
+    ("walk", "turn", "around"): ("walk", "turn-around"),
+    ("walk", "turn", "change"): ("walk", "change-direction"),
+    ("walk", "turn", "change", "direction"): ("walk", "change-direction"),
+    ("walk", "with", "box"): ("carry",),
+    ("run",): ("run",),
+    ("run", "forward"): ("run",),
+    ("run", "back"): ("run-back",),
+    ("run", "backwards"): ("run-back",),
+    ("run", "turn", "left"): ("run-turn-left",),
+    ("run", "turn", "right"): ("run-turn-right",),
+    ("run", "turn", "around"): ("run", "turn-around"),
+    ("run", "change", "direction"): ("run", "change-direction"),
+    ("run", "turn", "change", "direction"): ("run", "change-direction"),
+    ("run", "with", "box"): ("carry-run",),
+    ("turn",): ("turn-around",),
+    ("turn", "forward"): ("turn-around",),
+    ("turn", "forwards"): ("turn-around",),
+    ("turn", "left"): ("turn-left",),
+    ("turn", "right"): ("turn-right",),
+    ("side", "step", "left"): ("walk-left",),
+    ("side", "step", "right"): ("walk-right",),
+    ("quick", "side", "step", "left"): ("walk-left",),
+    ("quick", "side", "step", "right"): ("walk-right",),
+}
+_ACCAD_LONGEST = max(len(k) for k in _ACCAD_WORDS)
+# Spelling in the names: "WalkTrunChange", "CartWheel", "RunToPickupBox".
+_ACCAD_FIXES = {("trun",): ("turn",), ("cart", "wheel"): ("cartwheel",), ("pickup",): ("pick", "up")}
+
+
+def _accad_words(action: str) -> list[str]:
+    """``"Run2Hop2WalkT2"`` -> ``["run", "to", "hop", "to", "walk"]`` (takes and numbers dropped)."""
+    text = re.sub(r"(?<=[a-z])2(?=[A-Z])", "To", action)  # "Run2Hop2Walk": 2 is "to"
+    text = re.sub(r"(?<=[a-z])T\d+$", "", text)            # "SwayT2": take 2
+    text = re.sub(r"\d+", "", text)                         # "Walk1", "TurnLeft90"
+    if not re.fullmatch(r"(?:[A-Z][a-z]*)+", text):
+        return []
+    words = [w.lower() for w in re.findall(r"[A-Z][a-z]*", text)]
+    out: list[str] = []
+    i = 0
+    while i < len(words):
+        for old, new in _ACCAD_FIXES.items():
+            if tuple(words[i:i + len(old)]) == old:
+                out += new
+                i += len(old)
+                break
+        else:
+            out.append(words[i])
+            i += 1
+    return out
+
+
+def _accad_actions(name: str) -> tuple[str, ...]:
+    match = _ACCAD_NAME.match(name)
+    words = _accad_words(match.group(2)) if match else []
+    if not words:
+        raise CaptionError(f"{name!r} is not an ACCAD clip name (Performer1_Code_ActionInCamelCase)")
+    actions: list[str] = []
+    last_gait = "walk"
+    i = 0
+    while i < len(words):
+        if words[i] == "to":
+            i += 1
+            continue
+        if words[i] in ("forward", "forwards"):
+            actions.append(last_gait)
+            i += 1
+            continue
+        for size in range(min(_ACCAD_LONGEST, len(words) - i), 0, -1):
+            key = tuple(words[i:i + size])
+            if key in _ACCAD_WORDS:
+                actions += _ACCAD_WORDS[key]
+                if key[0] in ("walk", "run"):
+                    last_gait = key[0]
+                i += size
+                break
+        else:
+            raise CaptionError(f"ACCAD clip {name!r}: no action is known for the word {words[i]!r}")
+    return _dedupe(actions)
+
+
+def _dedupe(actions: list[str]) -> tuple[str, ...]:
+    """Drop an action that repeats the one before it ("sit, dangle legs": sit)."""
+    return tuple(a for i, a in enumerate(actions) if i == 0 or a != actions[i - 1])
+
+
+# --- DeepMimic: humanoid3d_<clip> -------------------------------------------
+
+_DEEPMIMIC_CLIPS: dict[str, tuple[str, ...]] = {
+    "backflip": ("backflip",),
+    "cartwheel": ("cartwheel",),
+    "crawl": ("crawl",),
+    "dance_a": ("dance",),
+    "dance_b": ("dance",),
+    "dance_spin": ("dance-spin",),
+    "getup_facedown": ("get-up-face-down",),
+    "getup_faceup": ("get-up-face-up",),
+    "jog": ("jog",),
+    "jump": ("jump",),
+    "kick": ("kick",),
+    "punch": ("punch",),
+    "roll": ("roll",),
+    "run": ("run",),
+    "sideflip": ("sideflip",),
+    "spin": ("spin",),
+    "spinkick": ("spinkick",),
+    "stealthy_walk": ("sneak",),
+    "walk": ("walk",),
+    "zombie_walk": ("zombie-walk",),
+}
+
+
+def _deepmimic_actions(name: str) -> tuple[str, ...]:
+    clip = name[len("humanoid3d_"):] if name.startswith("humanoid3d_") else name
+    if clip == "character":
+        raise CaptionError(f"{name!r} is DeepMimic's character file (the skeleton), not a motion clip")
+    if clip not in _DEEPMIMIC_CLIPS:
+        raise CaptionError(
+            f"{name!r} is not a known DeepMimic clip; known clips are: "
+            + ", ".join("humanoid3d_" + c for c in sorted(_DEEPMIMIC_CLIPS))
+        )
+    return _DEEPMIMIC_CLIPS[clip]
+
+
+# --- CMU: the index text of the trial and its KIT-ML sentences ---------------
+
+_CMU_TRIAL = re.compile(r"^\d{2,3}_\d{2,3}$")
+# Where a description's "place - ..." prefix puts the subject.
+_CMU_PLACES = {"playground": "on a playground"}
+# Each comma-separated clause of the CMU index text: (action, verb phrase).
+_CMU_CLAUSES: dict[str, tuple[str, str]] = {
+    "walk": ("walk", "walks"),
+    "walk on uneven terrain": ("walk", "walks on uneven terrain"),
+    "run/jog": ("run", "runs"),
+    "jump": ("jump", "jumps"),
+    "forward jumps": ("jump", "jumps forward"),
+    "jump down": ("jump-down", "jumps down"),
+    "balance": ("balance", "balances"),
+    "turn around": ("turn-around", "turns around"),
+    "punch/strike": ("punch", "punches"),
+    "swordplay": ("swordplay", "does swordplay"),
+    "bend over": ("bend-over", "bends over"),
+    "scoop up": ("pick-up", "scoops something up"),
+    "rise": ("stand-up", "rises"),
+    "lift arm": ("raise-arm", "lifts an arm"),
+    "wash self": ("wash", "washes"),
+    "climb": ("climb", "climbs"),
+    "descend": ("climb-down", "climbs down"),
+    "hang": ("hang", "hangs"),
+    "dangle": ("hang", "dangles"),
+    "swing": ("swing", "swings"),
+    "go under": ("crawl-under", "goes under"),
+    "sit": ("sit", "sits"),
+    "dangle legs": ("sit", "dangles the legs"),
+    "rock back": ("lean", "rocks back"),
+    "lean back": ("lean", "leans back"),
+    "lean over": ("lean", "leans over"),
+    "drop": ("drop-down", "drops down"),
+    "lower self to ground": ("drop-down", "lowers down to the ground"),
+    "pull up": ("pull-up", "pulls up"),
+    "hold self up with arms straight": ("pull-up", "holds the body up on straight arms"),
+    "legs push off against": ("push-off", "pushes off with the legs"),
+}
+# Words of a KIT-ML sentence and the action they name, for a trial without
+# an index text.
+_SENTENCE_WORDS: tuple[tuple[re.Pattern[str], str], ...] = tuple(
+    (re.compile(rf"\b(?:{pattern})\b"), action) for pattern, action in (
+        (r"walk(?:s|ing)?", "walk"),
+        (r"run(?:s|ning)?|jog(?:s|ging)?", "run"),
+        (r"hop(?:s|ping)?|jump(?:s|ing)?", "jump"),
+        (r"turn(?:s|ing)? around", "turn-around"),
+        (r"climb(?:s|ing)?", "climb"),
+        (r"hang(?:s|ing)?", "hang"),
+        (r"pick(?:s|ing)? \w+ up|pick(?:s|ing)? up", "pick-up"),
+        (r"punch(?:es|ing)?", "punch"),
+        (r"kick(?:s|ing)?", "kick"),
+        (r"sit(?:s|ting)?", "sit"),
+        (r"shower|wash(?:es|ing)?", "wash"),
+    )
+)
+
+
+def _cmu_description(name: str, description: str) -> tuple[tuple[str, ...], str]:
+    """The actions of a CMU index text and its caption ("a person on a playground climbs, then sits")."""
+    text = " ".join(description.lower().split())
+    place = ""
+    if " - " in text:
+        where, _, text = text.partition(" - ")
+        if where not in _CMU_PLACES:
+            raise CaptionError(f"CMU trial {name}: no setting is known for {where!r} in {description!r}")
+        place = " " + _CMU_PLACES[where]
+    clauses = [c.strip() for c in text.split(",") if c.strip()]
+    if not clauses:
+        raise CaptionError(f"CMU trial {name}: its description {description!r} names no action")
+    unknown = [c for c in clauses if c not in _CMU_CLAUSES]
+    if unknown:
+        raise CaptionError(f"CMU trial {name}: no action is known for {unknown[0]!r} in {description!r}")
+    actions = _dedupe([_CMU_CLAUSES[c][0] for c in clauses])
+    caption = f"a person{place} " + ", then ".join(_CMU_CLAUSES[c][1] for c in clauses)
+    return actions, caption
+
+
+def _clean_sentence(text: str) -> str:
+    """A KIT-ML sentence in the caption convention: lower case, single spaced, no final stop."""
+    text = _clean(text)
+    if text.startswith("person "):
+        text = "a " + text
+    return text
+
+
+def _sentence_actions(sentences: tuple[str, ...]) -> tuple[str, ...]:
+    found = []
+    for sentence in sentences:
+        text = sentence.lower()
+        found += sorted((m.start(), action) for pattern, action in _SENTENCE_WORDS
+                        for m in pattern.finditer(text))
+    return _dedupe([action for _, action in found])
+
+
+# --- phrasing -----------------------------------------------------------------
+
+_NEUTRAL_SUBJECTS = ("a person", "someone", "somebody", "the person", "a human")
+_PERFORMER_SUBJECTS = {
+    "female": ("a woman", "a person", "someone", "the woman", "a lady"),
+    "male": ("a man", "a person", "someone", "the man", "a guy"),
+}
+
+
+def _action_captions(actions: tuple[str, ...], subjects: tuple[str, ...],
+                     rng: random.Random, n: int, seen: set[str]) -> list[str]:
+    """Up to *n* new captions "SUBJECT VP1, then VP2, then ..." not in *seen*.
+
+    The first rounds cycle through every table's phrasings, so early captions
+    use different ones; after that the phrasings are drawn at random.  In a
+    sequence the progressive phrasings ("is walking forward") are left out,
+    since "runs, then is walking" does not read.
+    """
+    many = len(actions) > 1
+    tables = []
+    for action in actions:
+        phrases = [p for p in _CONTENT_PHRASES[action] if not (many and p.startswith("is "))]
+        rng.shuffle(phrases)
+        tables.append(phrases)
+    subjects = list(subjects)
+    rng.shuffle(subjects)
+    joiners = (", then ", " and then ") if len(actions) == 2 else (", then ",)
+    rounds = max(len(t) for t in tables)
+    out: list[str] = []
+    for k in range(50 * n + 100):
+        if len(out) == n:
+            break
+        if k < rounds:
+            vps = [t[k % len(t)] for t in tables]
+            subject, joiner = subjects[k % len(subjects)], joiners[k % len(joiners)]
+        else:
+            vps = [rng.choice(t) for t in tables]
+            subject, joiner = rng.choice(subjects), rng.choice(joiners)
+        caption = _clean(f"{subject} " + joiner.join(vps))
+        if caption not in seen:
+            seen.add(caption)
+            out.append(caption)
+    return out
+
+
+_SOURCES = ("accad", "cmu", "deepmimic")
+
+
+def extra_captions(source: str, name: str, description: str | None = None,
+                   sentences: tuple[str, ...] = (), n: int = 8, seed: int = 0) -> ExtraCaption:
+    """Actions and *n* distinct captions of one clip of an extra source.
+
+    *source* is ``"accad"`` (*name*: the file stem, ``"Male1_C04_RunToHopToWalk"``),
+    ``"cmu"`` (*name*: the trial, ``"02_01"``; *description*: its CMU index
+    text; *sentences*: its KIT-ML sentences, if any) or ``"deepmimic"``
+    (*name*: the clip stem, ``"humanoid3d_cartwheel"``).  See the module
+    docstring for what each source's captions are made of.  Deterministic:
+    seeded from ``zlib.crc32`` of ``"{source}|{name}|{seed}"``, and a smaller
+    *n* gives a prefix of a larger one's captions.
+
+    Raises :class:`~core.errors.CaptionError` for an unknown source, a name
+    that is not one of the source's clip names, or a name or description
+    with a word no action is known for (the message names it), and
+    :class:`ValueError` when *n* is negative or more than the distinct
+    captions the tables can form.
+    """
+    if not isinstance(source, str) or source.strip().lower() not in _SOURCES:
+        raise CaptionError(f"unknown motion source {source!r}; known sources are: " + ", ".join(_SOURCES))
+    source = source.strip().lower()
+    if not isinstance(name, str) or not name.strip():
+        raise CaptionError(f"{source} clip name {name!r} is empty")
+    name = name.strip()
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+
+    fixed: list[str] = []        # captions taken from the source's own text, first
+    subjects = _NEUTRAL_SUBJECTS
+    if source == "accad":
+        actions = _accad_actions(name)
+        subjects = _PERFORMER_SUBJECTS[_ACCAD_NAME.match(name).group(1).lower()]
+    elif source == "deepmimic":
+        actions = _deepmimic_actions(name)
+    else:
+        if not _CMU_TRIAL.match(name):
+            raise CaptionError(f"{name!r} is not a CMU trial name (subject_trial, e.g. 02_01)")
+        fixed += [_clean_sentence(s) for s in sentences if isinstance(s, str) and _clean(s)]
+        if description is not None and description.strip():
+            actions, caption = _cmu_description(name, description)
+            fixed.append(caption)
+        else:
+            actions = _sentence_actions(tuple(sentences))
+            if not actions:
+                raise CaptionError(f"CMU trial {name}: it has no description, and no action is "
+                                   "known in its sentences")
+
+    captions: list[str] = []
+    seen: set[str] = set()
+    for caption in fixed:
+        if caption not in seen:
+            seen.add(caption)
+            captions.append(caption)
+    captions = captions[:n]
+    rng = random.Random(zlib.crc32(f"{source}|{name}|{seed}".encode("utf-8")))
+    captions += _action_captions(actions, subjects, rng, n - len(captions), seen)
+    if len(captions) < n:
+        raise ValueError(f"asked for {n} captions of {source} clip {name!r} but only "
+                         f"{len(captions)} distinct ones can be formed")
+    return ExtraCaption(actions, tuple(captions))
+
+
+def mirror_extra(caption: ExtraCaption) -> ExtraCaption:
+    """The :class:`ExtraCaption` of the left/right mirror image of a clip.
+
+    Actions through :func:`mirror_label` (``walk-turn-left`` ->
+    ``walk-turn-right``), captions through :func:`mirror_caption`.
+    """
+    return ExtraCaption(tuple(mirror_label(a) for a in caption.actions),
+                        tuple(mirror_caption(c) for c in caption.captions))
