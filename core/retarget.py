@@ -355,7 +355,36 @@ def parse_bone_name(name: str) -> tuple[int, str, int | None] | None:
     return side, key, num
 
 
+#: Rig families whose bone names the generic rules misread, as plain bone -> slot tables: a skeleton
+#: that has every bone of a table is mapped by it.  CMU's ASF names (lowercase ``l``/``r`` with
+#: anatomical words: ``lfemur``, ``rradius``; the root is ``root``) and DeepMimic's humanoid
+#: (``right_shoulder`` is its upper arm, ``right_wrist`` a fixed hand, no toes, head or spine).
+PRESETS = {
+    "cmu-asf": {
+        "root": "Hips", "lowerback": "Spine", "thorax": "Chest", "lowerneck": "Neck", "head": "Head",
+        **{f"{s.lower()}{bone}": f"{slot}_{s}" for s in "LR" for bone, slot in (
+            ("clavicle", "Shoulder"), ("humerus", "UpperArm"), ("radius", "LowerArm"), ("hand", "Hand"),
+            ("femur", "UpperLeg"), ("tibia", "LowerLeg"), ("foot", "Foot"), ("toes", "Toes"))},
+    },
+    "deepmimic": {
+        "root": "Hips", "chest": "Chest", "neck": "Neck",
+        **{f"{side}_{bone}": f"{slot}_{s}" for s, side in (("L", "left"), ("R", "right")) for bone, slot in (
+            ("shoulder", "UpperArm"), ("elbow", "LowerArm"), ("wrist", "Hand"),
+            ("hip", "UpperLeg"), ("knee", "LowerLeg"), ("ankle", "Foot"))},
+    },
+}
+
+
+def _preset(names: tuple[str, ...]) -> str | None:
+    """The :data:`PRESETS` family whose every bone ``names`` has, or None."""
+    have = set(names)
+    return next((family for family, table in PRESETS.items() if set(table) <= have), None)
+
+
 def _family(names: tuple[str, ...]) -> str:
+    preset = _preset(names)
+    if preset is not None:
+        return preset
     joined = " ".join(names)
     if "DEF-" in joined or re.search(r"\bspine\.00\d\b", joined) or re.search(r"\bthigh\.[LR]\b", joined):
         return "rigify"
@@ -376,6 +405,9 @@ def _family(names: tuple[str, ...]) -> str:
 
 def _by_names(names: tuple[str, ...], tree: _Tree) -> tuple[dict[str, int], list[str]]:
     """Slots found by name: ``(slot -> bone index, required slots not found)``."""
+    preset = _preset(names)
+    if preset is not None:
+        return _consistent({slot: names.index(bone) for bone, slot in PRESETS[preset].items()}, tree)
     deform = any(n.startswith("DEF-") for n in names)
     found: dict[str, list[int]] = {}
     spines: dict[int | None, int] = {}
@@ -591,7 +623,7 @@ def _centre(slots: dict[str, int], tree: _Tree, P: np.ndarray | None) -> dict[st
     head = slots.get("Head")
     if head is not None and not tree.is_below(head, chest):
         chest = tree.lca(chest, head)
-    if head is None and P is not None:
+    if head is None and P is not None and "Neck" not in slots:  # a named neck with no head: it carries the head
         skip = set()
         for t in tops:
             skip |= set(tree.subtree(t))
@@ -851,6 +883,10 @@ def _plan(canon: Skeleton, target: Skeleton, bone_map: BoneMap | None, rest_rota
                 parts = ("UpperLeg",) if slot == "Hips" else ("Shoulder", "UpperArm")
                 l_t = left_of(parts, P, lambda s: slot_of[s])
                 l_c = left_of(parts, Pc, lambda s: ck[s])
+                if slot == "Hips" and "Chest" in slot_of and rest_rotations is not None:
+                    # a rest pose given as rotations (a first frame, a Blender rest) may turn the short
+                    # bone above the hips anywhere; the hips' up is their line to the chest
+                    d_t, d_c = P[slot_of["Chest"]] - P[j], Pc[ck["Chest"]] - Pc[ck["Hips"]]
                 if d_t is None and slot == "Chest":
                     d_t, d_c = P[j] - P[slot_of["Hips"]], Pc[ck["Chest"]] - Pc[ck["Hips"]]
                 if d_t is None:
@@ -1148,8 +1184,61 @@ def bvh_to_canonical(bvh: BVH, canonical: Skeleton, bone_map: BoneMap | None = N
         RetargetError: the skeleton is not a humanoid (naming the slots not found) or the map does
             not fit it (the caller names the file).
     """
-    motion = bvh_motion(bvh)
+    return motion_to_canonical(bvh_motion(bvh), canonical, bone_map)
+
+
+def _stands(positions: np.ndarray, slot_of: dict[str, int]) -> bool:
+    """Whether a pose ``(J, 3)`` (Y up) stands a figure: the head (else the neck, the chest) within 30
+    degrees of straight above the hips, and both feet below the hips."""
+    hips = positions[slot_of["Hips"]]
+    top = slot_of.get("Head", slot_of.get("Neck", slot_of.get("Chest")))
+    if top is not None:
+        v = positions[top] - hips
+        n = float(np.linalg.norm(v))
+        if n < 1e-9 or v[1] < math.cos(math.radians(30.0)) * n:
+            return False
+    return all(positions[slot_of[f"Foot_{s}"], 1] < hips[1] for s in "LR" if f"Foot_{s}" in slot_of)
+
+
+def _kinked(positions: np.ndarray, slot_of: dict[str, int], parents) -> bool:
+    """Whether the bone above the hips points more than 45 degrees off the hips' line to the chest in
+    a pose ``(J, 3)`` (a mocap solver's hips frame, which its children undo every frame)."""
+    hips, chest = slot_of["Hips"], slot_of.get("Chest")
+    if chest is None:
+        return False
+    first = chest
+    while parents[first] not in (hips, -1):
+        first = parents[first]
+    if parents[first] != hips:
+        return False
+    a, b = positions[first] - positions[hips], positions[chest] - positions[hips]
+    na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+    return na > 1e-9 and nb > 1e-9 and float(a @ b) < math.cos(math.radians(45.0)) * na * nb
+
+
+def motion_to_canonical(motion: Motion, canonical: Skeleton,
+                        bone_map: BoneMap | None = None) -> tuple[Motion, BoneMap]:
+    """A motion on another skeleton whose joint frames are the world's at rest (a BVH's, an ASF's, a
+    DeepMimic character's) on the canonical rig, and the bone map it went by.
+
+    The rest pose is the zero pose where that stands a figure (:func:`_stands`).  Some mocap BVH
+    have a zero pose bent 90 degrees at the waist (ACCAD's Male1), or a hips frame that every frame
+    turns 90 degrees and the bone above undoes (ACCAD's Female1, :func:`_kinked`), so the hips' rest
+    frame says nothing of the pelvis: there the first frame, where it stands, is the rest pose (``rest_rotations`` = its local rotations; world-space transfer is exact for any
+    rest, only the bones' rest roll is read from it).
+    """
     sk = motion.skeleton
+    rest = None
     if bone_map is None:
-        bone_map = map_skeleton(sk.names, sk.parents, sk.rest_positions())
-    return to_canonical(motion, bone_map, canonical), bone_map
+        try:
+            bone_map = map_skeleton(sk.names, sk.parents, sk.rest_positions())
+        except RetargetError:
+            bone_map = None
+    first = forward_kinematics(sk, motion.rotations[:1], motion.root_positions[:1])[0][0]  # (J, 3)
+    if bone_map is None:
+        bone_map = map_skeleton(sk.names, sk.parents, first)
+    slot_of = {s: sk.names.index(b) for s, b in bone_map.filled.items() if b in sk.names}
+    if "Hips" in slot_of and _stands(first, slot_of) and (
+            not _stands(sk.rest_positions(), slot_of) or _kinked(first, slot_of, sk.parents)):
+        rest = motion.rotations[0]
+    return to_canonical(motion, bone_map, canonical, rest_rotations=rest), bone_map
