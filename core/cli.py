@@ -613,9 +613,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     data = sub.add_parser("data", help="motion datasets").add_subparsers(dest="data_command", required=True)
     b = data.add_parser("build", help="build the dataset cache from BVH clips")
-    b.add_argument("--source", help="Bandai archive (.tar.xz), Bandai folder, or BVH folder with "
-                   "captions.json/.csv; BVH of other humanoid skeletons are retargeted onto the canonical rig "
-                   "(default: ../shared/data/bandai-namco-motion.tar.xz)")
+    b.add_argument("--source", action="append", help="Bandai archive (.tar.xz), Bandai folder, the extra-motion "
+                   "archive or a folder in its layout (ACCAD BVH, CMU ASF/AMC, DeepMimic JSON), or BVH folder with "
+                   "captions.json/.csv; repeat it to build one cache of several sources ('bandai' and 'extra' name "
+                   "the two archives in ../shared/data); clips of other humanoid skeletons are retargeted onto "
+                   "the canonical rig (default: ../shared/data/bandai-namco-motion.tar.xz)")
     b.add_argument("--out", help="cache folder (default: $DIFFPHASE_CACHE/bandai-20fps or "
                    "~/.cache/diffusionphase/bandai-20fps)")
     b.add_argument("--fps", type=float, help="frame rate of the representation (default 20)")

@@ -49,11 +49,12 @@ from typing import Iterator
 import numpy as np
 
 from core.bvh import parse_bvh
-from core.data.sources import RawClip, SkippedFile, count_source, default_archive, iter_source
+from core.data.sources import (EXTRA_CORPORA, RawClip, SkippedFile, count_source, default_archive,
+                               default_extra_archive, iter_source)
 from core.errors import DatasetError, DiffusionPhaseError, RetargetError
 from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_features, round_trip
 from core.motion import Motion
-from core.retarget import CANONICAL_SLOTS, BoneMap, bvh_to_canonical, is_canonical
+from core.retarget import CANONICAL_SLOTS, BoneMap, bvh_to_canonical, is_canonical, motion_to_canonical
 from core.segments import SegmentConfig, pose_descriptors, primary_segments
 from core.skeleton import Skeleton, apply_twist, twist_corrections
 
@@ -113,6 +114,43 @@ def assign_splits(groups: dict[str, list[str]], config: BuildConfig) -> dict[str
     return out
 
 
+def assign_action_splits(actions: dict[str, list[str]], config: BuildConfig) -> dict[str, str]:
+    """``{clip: split}`` for clips labelled by actions (the extra sources: each clip is its own take and may
+    show several actions, ``RunToHopToWalk``).
+
+    Every action stays in train: a clip goes to test or val only while each of its actions keeps a train
+    clip.  Each action with at least two clips gets one in test, and each with at least
+    ``config.min_group_for_split`` (10) clips one more in val, more where the fractions ask for more
+    (``test_fraction``, ``val_fraction`` of its clips).  Actions are taken rarest first, and an action's
+    candidates in order of a CRC of their name (stable when clips are added), clips of fewer actions first.
+    """
+    out = {name: "train" for name in actions}
+    by_action: dict[str, list[str]] = {}
+    for name, acts in actions.items():
+        for a in dict.fromkeys(acts):
+            by_action.setdefault(a, []).append(name)
+
+    def train_left(a: str) -> int:
+        return sum(1 for n in by_action[a] if out[n] == "train")
+
+    for a in sorted(by_action, key=lambda a: (len(by_action[a]), a)):
+        names = by_action[a]
+        n = len(names)
+        want = {"test": max(1, int(n * config.test_fraction)) if n >= 2 else 0,
+                "val": max(1, int(n * config.val_fraction)) if n >= config.min_group_for_split else 0}
+        order = sorted(names, key=lambda c: (len(set(actions[c])), zlib.crc32(c.encode()), c))
+        for split in ("test", "val"):
+            have = sum(1 for c in names if out[c] == split)
+            for c in order:
+                if have >= want[split]:
+                    break
+                if out[c] != "train" or any(train_left(b) < 2 for b in set(actions[c])):
+                    continue
+                out[c] = split
+                have += 1
+    return out
+
+
 def _rig_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None) -> Motion:
     """A clip on the dataset's rig, in the rig's bone-twist convention (:func:`_clip_motion`)."""
     return _clip_motion(raw, config, rig, twist)[0]
@@ -130,6 +168,8 @@ def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
     of the rig's corrected rotations (the one :func:`core.retarget.retarget` reads), so ``twist`` is
     not applied to it.
     """
+    if raw.format != "bvh":
+        return _own_motion_to_rig(raw, rig)
     bvh = parse_bvh(raw.text, raw.path)
     if rig is not None and bvh.topology() != (rig.names, rig.parents) and is_canonical(rig.names, rig.parents):
         try:
@@ -152,6 +192,28 @@ def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
     return motion, None
 
 
+def _own_motion_to_rig(raw: RawClip, rig: Skeleton | None) -> tuple[Motion, BoneMap]:
+    """An ASF/AMC or DeepMimic clip: its motion on its own skeleton, retargeted onto the canonical rig."""
+    if raw.format == "asf-amc":
+        from core.asfamc import asf_amc_motion, parse_amc, parse_asf
+
+        asf = parse_asf(raw.skeleton_text, raw.skeleton_path)
+        motion = asf_amc_motion(asf, parse_amc(raw.text, asf, raw.path))
+    elif raw.format == "deepmimic":
+        from core.deepmimic import deepmimic_motion, parse_character
+
+        motion = deepmimic_motion(raw.text, parse_character(raw.skeleton_text, raw.skeleton_path), raw.path)
+    else:
+        raise DatasetError(f"{raw.path}: unknown clip format {raw.format!r}")
+    if rig is None or not is_canonical(rig.names, rig.parents):
+        raise DatasetError(f"{raw.path}: its skeleton is retargeted only onto the canonical rig "
+                           f"({', '.join(CANONICAL_SLOTS[:3])}, ...), and this dataset's rig is not it")
+    try:
+        return motion_to_canonical(motion, rig)
+    except RetargetError as err:
+        raise DatasetError(f"{raw.path}: the retargeter cannot map its skeleton: {err}") from None
+
+
 def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None = None) -> dict:
     """Worker: BVH text -> features and per-clip records (or an error record)."""
     try:
@@ -171,6 +233,7 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.
             "name": raw.name, "features": feats, "skeleton": motion.skeleton.to_dict(),
             "record": {
                 "name": raw.name, "corpus": raw.corpus, "content": raw.content, "style": raw.style,
+                **({"actions": list(raw.actions)} if raw.actions else {}),
                 "group": raw.group, "captions": raw.captions, "length": int(feats.shape[0]),
                 "source": raw.path, "source_frames": source_frames, "source_fps": source_fps,
                 "segments": [[a, b, round(c, 5)] for a, b, c in segs],
@@ -221,6 +284,31 @@ def _canonical_rig(head: list, config: BuildConfig) -> Skeleton | None:
     return None
 
 
+#: Licence lines, by corpus key (``bandai``: the Bandai-Namco corpus, corpora ``dataset-N``).
+LICENCES = (
+    ("bandai", "Bandai-Namco-Research-Motiondataset: CC BY-NC 4.0 (non-commercial use only)"),
+    ("accad", "ACCAD Motion Capture Lab, The Ohio State University: CC BY 3.0"),
+    ("cmu", "CMU Graphics Lab Motion Capture Database, mocap.cs.cmu.edu: free for all uses, not to be resold as data"),
+    ("deepmimic", "DeepMimic reference motions (Peng et al. 2018): MIT"),
+)
+
+
+def _source_path(source: str) -> str:
+    """``bandai`` and ``extra`` name the two shared archives; anything else is a path."""
+    return {"bandai": default_archive(), "extra": default_extra_archive()}.get(source, source)
+
+
+def _shipped_canonical_rig() -> Skeleton | None:
+    """The canonical rig of the shipped autoencoder (a build whose sources hold no clip on it), or None."""
+    try:
+        from core.checkpoint import read_config, shipped
+
+        meta = read_config(shipped("autoencoder"), "autoencoder")
+        return Skeleton.from_dict(meta["skeleton"])
+    except (DiffusionPhaseError, KeyError, TypeError, OSError):
+        return None
+
+
 def _sha256(path: str) -> str | None:
     if not os.path.isfile(path):
         return None
@@ -238,9 +326,14 @@ class DatasetBuild:
     file that gave no clip, and :attr:`out_dir` the cache.
     """
 
-    def __init__(self, source: str | None = None, out_dir: str | None = None,
+    def __init__(self, source: str | list[str] | tuple[str, ...] | None = None, out_dir: str | None = None,
                  config: BuildConfig = BuildConfig(), workers: int | None = None, strict: bool = False):
-        self.source = os.path.abspath(source or default_archive())
+        sources = [source] if isinstance(source, str) else list(source or [])
+        self.sources = [os.path.abspath(_source_path(s)) for s in sources] or [default_archive()]
+        if len(set(self.sources)) != len(self.sources):
+            raise DatasetError("a source is given twice: " + next(s for s in self.sources
+                                                                     if self.sources.count(s) > 1))
+        self.source = self.sources[0]
         self.out_dir = os.path.abspath(out_dir or default_dataset_dir())
         self.config = config
         self.workers = workers if workers is not None else min(2, os.cpu_count() or 1)
@@ -257,9 +350,11 @@ class DatasetBuild:
         if not (isinstance(fps, numbers.Real) and not isinstance(fps, bool) and 0 < fps < math.inf):  # nan fails
             shown = f"{fps:g}" if isinstance(fps, numbers.Real) else repr(fps)
             raise DatasetError(f"the dataset's frame rate must be a number above 0, got {shown}")
-        if not os.path.exists(self.source):
-            raise DatasetError(f"motion source {self.source} does not exist; pass --source PATH "
-                               "(a Bandai archive or a folder of BVH files with captions.json)")
+        for source in self.sources:
+            if not os.path.exists(source):
+                raise DatasetError(f"motion source {source} does not exist; pass --source PATH "
+                                   "(a Bandai archive, the extra-motion archive, or a folder of BVH files with "
+                                   "captions.json)")
         out = self.out_dir
         if os.path.exists(out) and not os.path.isdir(out):
             raise DatasetError(f"cache folder {out} is a file; give a folder to write the dataset to")
@@ -277,11 +372,15 @@ class DatasetBuild:
     def run(self) -> Iterator[tuple[int, int]]:
         t0 = time.time()
         self.check()
-        total = count_source(self.source)
-        if total == 0:
-            raise DatasetError(f"{self.source} holds no BVH files")
+        counts = [count_source(source) for source in self.sources]
+        for source, n in zip(self.sources, counts):
+            if n == 0:
+                raise DatasetError(f"{source} holds no motion clips")
+        total = sum(counts)
+        self._counts = counts
         yield 0, total
-        clips = iter(iter_source(self.source, self.config.captions_per_clip))
+        clips = iter(itertools.chain.from_iterable(iter_source(source, self.config.captions_per_clip)
+                                                   for source in self.sources))
         results: list[dict] = []
         skipped: list[str] = []
         rig: Skeleton | None = None
@@ -305,7 +404,10 @@ class DatasetBuild:
                         skipped.append(str(e))
                         continue
                     if not is_canonical(rig.names, rig.parents):  # the others are retargeted onto the canonical rig
-                        rig = _canonical_rig(head, self.config) or rig
+                        rig = _canonical_rig(head, self.config) or (
+                            _shipped_canonical_rig() if any(getattr(r, "format", "bvh") != "bvh" or
+                                                            getattr(r, "corpus", "") in EXTRA_CORPORA
+                                                            for r in head) else None) or rig
                     self.twist = self._twist(head, rig)
                 if executor is None:
                     results.append(_convert(raw, self.config, rig, self.twist))
@@ -360,9 +462,14 @@ class DatasetBuild:
     def _write(self, good: list[dict], skipped: list[str], rig: Skeleton, seconds: float) -> None:
         config = self.config
         groups: dict[str, list[str]] = {}
+        actions: dict[str, list[str]] = {}
         for r in good:
-            groups.setdefault(r["record"]["group"], []).append(r["name"])
+            if r["record"]["corpus"] in EXTRA_CORPORA:
+                actions[r["name"]] = r["record"].get("actions") or [r["record"]["content"]]
+            else:
+                groups.setdefault(r["record"]["group"], []).append(r["name"])
         splits = assign_splits(groups, config)
+        splits.update(assign_action_splits(actions, config))
         records, start = [], 0
         for r in good:
             rec = dict(r["record"], split=splits[r["name"]], start=start)
@@ -377,10 +484,16 @@ class DatasetBuild:
         layout = layout_for(rig)
         self.summary = summarize(records, config.fps)
         self.summary.update({"build_seconds": round(seconds, 1), "skipped": len(skipped)})
+        corpora = {r["corpus"] for r in records}
+        sources = [{"path": src, "sha256": _sha256(src), "files": n}
+                   for src, n in zip(self.sources, getattr(self, "_counts", [None] * len(self.sources)))]
+        licences = [text for key, text in LICENCES if key in corpora or
+                    (key == "bandai" and any(c.startswith("dataset-") for c in corpora))]
         meta = {
             "format_version": FORMAT_VERSION,
             "source": self.source,
-            "source_sha256": _sha256(self.source),
+            "source_sha256": sources[0]["sha256"],
+            "sources": sources,
             "fps": config.fps,
             "skeleton": rig.to_dict(),
             "rig_twist_deg": [round(float(np.degrees(t)), 4) for t in
@@ -389,9 +502,10 @@ class DatasetBuild:
             "config": asdict(config),
             "summary": self.summary,
             "skipped": skipped,
-            "licence": "Bandai-Namco-Research-Motiondataset: CC BY-NC 4.0 (non-commercial use only)"
+            "licence": LICENCES[0][1]
             if "bandai" in self.source.lower() or any(r["corpus"].startswith("dataset-") for r in records)
             else None,
+            "licences": licences,
         }
         parent = os.path.dirname(self.out_dir)
         os.makedirs(parent, exist_ok=True)
@@ -420,16 +534,24 @@ class DatasetBuild:
 
 
 def summarize(records: list[dict], fps: float) -> dict:
-    """Counts and minutes overall, per split, per content and per style."""
+    """Counts and minutes overall, per split, per content, per style, per corpus and per action (a
+    clip of several actions counts once for each; a clip without ``actions`` counts for its content)."""
     def minutes(recs):
         return round(sum(r["length"] for r in recs) / fps / 60.0, 2)
 
-    out = {"clips": len(records), "minutes": minutes(records), "splits": {}, "content": {}, "style": {}}
-    for key in ("split", "content", "style"):
+    out = {"clips": len(records), "minutes": minutes(records), "splits": {}, "content": {}, "style": {},
+           "corpus": {}, "action": {}}
+    for key in ("split", "content", "style", "corpus"):
         bucket = "splits" if key == "split" else key
-        for value in sorted({r[key] for r in records}):
-            recs = [r for r in records if r[key] == value]
+        for value in sorted({r.get(key, "") for r in records}):
+            recs = [r for r in records if r.get(key, "") == value]
             out[bucket][value or "(none)"] = {"clips": len(recs), "minutes": minutes(recs)}
+    acts = lambda r: set(r.get("actions") or [r["content"]])  # noqa: E731
+    for value in sorted(set().union(*[acts(r) for r in records]) if records else ()):
+        recs = [r for r in records if value in acts(r)]
+        corpora = sorted({r.get("corpus", "") for r in recs})
+        out["action"][value or "(none)"] = {"clips": len(recs), "minutes": minutes(recs), "corpora": corpora,
+                                            "test": sum(r.get("split") == "test" for r in recs)}
     return out
 
 
@@ -437,7 +559,10 @@ def format_summary(summary: dict, skipped: list[str] = ()) -> str:
     """A plain-text table of :func:`summarize`'s figures, then each skipped file and why."""
     lines = [f"{'':<24}{'clips':>8}{'minutes':>10}",
              f"{'all':<24}{summary['clips']:>8}{summary['minutes']:>10.1f}"]
-    for title, key in (("split", "splits"), ("content", "content"), ("style", "style")):
+    for title, key in (("split", "splits"), ("corpus", "corpus"), ("content", "content"), ("style", "style"),
+                       ("action (all corpora; a clip counts for each of its actions)", "action")):
+        if key not in summary:
+            continue
         lines.append(f"-- {title}")
         for name, v in summary[key].items():
             lines.append(f"{name:<24}{v['clips']:>8}{v['minutes']:>10.1f}")

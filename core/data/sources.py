@@ -13,6 +13,23 @@ at the folder's root; paths relative to it, ``/`` separated)::
                     walks/w01.bvh,a person walks forward
                     walks/w01.bvh,someone strolls
 
+**The extra-motion layout** (``extra-motion.tar.xz``, or a folder holding ``accad/``, ``cmu/`` and/or
+``deepmimic/``, directly or under ``extra-motion/``): other skeletons, retargeted onto the canonical
+rig by the builder, with their actions and captions from :func:`core.data.captions.extra_captions`::
+
+    accad/<Performer>_<Take>_<Action>.bvh        BVH; the action in the file name (corpus "accad")
+    cmu/<subject>/<subject>.asf + <trial>.amc     ASF/AMC at 120 fps (corpus "cmu"); descriptions.csv
+                                                  (trial,description) and kitml-sentences-*.json
+                                                  ({trial: [{"text": [...]}, ...]}) feed the captions
+    deepmimic/humanoid3d_character.txt + humanoid3d_<name>.txt   DeepMimic JSON (corpus "deepmimic")
+
+Each clip is its own take (its own split group, :func:`core.data.build.assign_action_splits`); the
+style is "" (these sources have none).  An AMC with no ASF beside it, or a DeepMimic clip with no
+character file, is a :class:`SkippedFile`.
+
+There is no HumanML3D reader: its released motion is joint positions (``new_joints/*.npy``) of the
+SMPL skeleton without rotations, which this builder cannot turn into a :class:`core.motion.Motion`.
+
 A file listed with no caption, or a listed file that does not exist, is an
 error naming the captions file; BVH files that are not listed (and, in the
 Bandai layout, BVH files with no label file) are yielded as
@@ -47,7 +64,12 @@ class RawClip:
         content, style: labels ("" when unknown).
         group: clips of one group share content and style; splits are made per group.
         captions: captions (made from the labels when the source has none).
-        corpus: source corpus tag (``dataset-1``, ``dataset-2``, ``folder``).
+        corpus: source corpus tag (``dataset-1``, ``dataset-2``, ``folder``, ``accad``, ``cmu``,
+            ``deepmimic``).
+        format: ``bvh`` (``text`` is BVH), ``asf-amc`` (``text`` is the AMC, ``skeleton_text`` the ASF)
+            or ``deepmimic`` (``text`` the motion JSON, ``skeleton_text`` the character file).
+        skeleton_text, skeleton_path: the skeleton file of the non-BVH formats.
+        actions: the clip's canonical action words in order (the extra sources), else empty.
     """
 
     name: str
@@ -58,6 +80,10 @@ class RawClip:
     group: str = ""
     captions: list[str] = field(default_factory=list)
     corpus: str = ""
+    format: str = "bvh"
+    skeleton_text: str = ""
+    skeleton_path: str = ""
+    actions: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -71,16 +97,33 @@ class SkippedFile:
         return f"{self.path}: {self.reason}"
 
 
+#: The corpora of the extra-motion layout.
+EXTRA_CORPORA = ("accad", "cmu", "deepmimic")
+DEEPMIMIC_CHARACTER = "humanoid3d_character.txt"
+
+
 def default_archive() -> str:
     return os.path.normpath(DEFAULT_ARCHIVE)
 
 
+def default_extra_archive() -> str:
+    """``../shared/data/extra-motion.tar.xz`` beside the corpus archive."""
+    return os.path.join(os.path.dirname(default_archive()), "extra-motion.tar.xz")
+
+
 def count_source(source: str) -> int:
-    """Number of BVH clips a source holds (cheap for folders; lists an archive)."""
+    """Number of clips a source holds (cheap for folders; lists an archive)."""
     if os.path.isdir(source):
+        root = _extra_root(source)
+        if root is not None:
+            return sum(1 for rel in _extra_files_in_folder(root) if _extra_clip_kind(rel))
         return sum(1 for _ in _walk_bvh(source))
     with _open_tar(source) as tar:
-        return sum(1 for m in tar if m.name.endswith(".bvh"))
+        names = [m.name for m in tar if m.isfile()]
+    extra = _extra_prefix(names)
+    if extra is not None:
+        return sum(1 for n in names if n.startswith(extra) and _extra_clip_kind(n[len(extra):]))
+    return sum(1 for n in names if n.endswith(".bvh"))
 
 
 def iter_source(source: str, captions_per_clip: int = 8) -> Iterator[RawClip | SkippedFile]:
@@ -93,10 +136,16 @@ def iter_source(source: str, captions_per_clip: int = 8) -> Iterator[RawClip | S
     if not os.path.exists(source):
         raise DatasetError(f"motion source {source} does not exist")
     if os.path.isdir(source):
-        if _find_captions_file(source) is not None:
+        root = _extra_root(source)
+        if root is not None:
+            files = {rel: (lambda p=os.path.join(root, rel): _read_bytes(p)) for rel in _extra_files_in_folder(root)}
+            yield from _iter_extra(files, root + os.sep, captions_per_clip)
+        elif _find_captions_file(source) is not None:
             yield from _iter_captioned_folder(source)
         else:
             yield from _iter_bandai_folder(source, captions_per_clip)
+    elif _is_extra_archive(source):
+        yield from _iter_extra_archive(source, captions_per_clip)
     else:
         yield from _iter_bandai_archive(source, captions_per_clip)
 
@@ -334,3 +383,168 @@ def _iter_captioned_folder(root: str) -> Iterator[RawClip | SkippedFile]:
         group = f"{e['content']}/{e['style']}" if e["content"] else "all"
         yield RawClip(stem, path, _read_text(path), e["content"], e["style"], group,
                       list(e["captions"]), "folder")
+
+
+# --- the extra-motion layout (ACCAD BVH, CMU ASF/AMC, DeepMimic JSON) ------------------------------
+
+
+def _extra_clip_kind(rel: str) -> str | None:
+    """The corpus of a clip file of the layout (``rel`` below the layout root), or None (not a clip)."""
+    parts = rel.split("/")
+    if parts[0] == "accad" and rel.lower().endswith(".bvh"):
+        return "accad"
+    if parts[0] == "cmu" and rel.lower().endswith(".amc"):
+        return "cmu"
+    if parts[0] == "deepmimic" and rel.endswith(".txt") and parts[-1] != DEEPMIMIC_CHARACTER:
+        return "deepmimic"
+    return None
+
+
+def _extra_prefix(names: list[str]) -> str | None:
+    """The member-name prefix of the layout root in an archive (``"extra-motion/"``, ``""``), or None."""
+    for n in names:
+        parts = n.split("/")
+        for i, part in enumerate(parts[:-1]):
+            if part in EXTRA_CORPORA and i <= 1:
+                return "/".join(parts[:i]) + ("/" if i else "")
+    return None
+
+
+def _is_extra_archive(path: str) -> bool:
+    with _open_tar(path) as tar:
+        for k, member in enumerate(tar):  # the layout's folders come first; a Bandai archive's never do
+            if _extra_prefix([member.name + ("/x" if member.isdir() else "")]) is not None:
+                return True
+            if k >= 20:
+                return False
+    return False
+
+
+def _extra_root(folder: str) -> str | None:
+    for root in (folder, os.path.join(folder, "extra-motion")):
+        if any(os.path.isdir(os.path.join(root, c)) for c in EXTRA_CORPORA):
+            return root
+    return None
+
+
+def _extra_files_in_folder(root: str) -> list[str]:
+    out = []
+    for corpus in EXTRA_CORPORA:
+        base = os.path.join(root, corpus)
+        for dirpath, dirnames, files in os.walk(base):
+            dirnames.sort()
+            for f in sorted(files):
+                out.append(os.path.relpath(os.path.join(dirpath, f), root).replace(os.sep, "/"))
+    return out
+
+
+def _read_bytes(path: str) -> bytes:
+    try:
+        with open(path, "rb") as fh:
+            return fh.read()
+    except OSError as err:
+        raise DatasetError(f"cannot read {path}: {err.strerror}") from None
+
+
+def _iter_extra_archive(path: str, n_captions: int) -> Iterator[RawClip | SkippedFile]:
+    data: dict[str, bytes] = {}
+    with _open_tar(path) as tar:
+        try:
+            members = [m for m in tar if m.isfile()]
+            extra = _extra_prefix([m.name for m in members]) or ""
+            for m in members:
+                if m.name.startswith(extra):
+                    data[m.name[len(extra):]] = tar.extractfile(m).read()
+        except (tarfile.TarError, EOFError, OSError) as err:
+            raise DatasetError(f"motion archive {path} is damaged: {err}") from None
+    yield from _iter_extra({k: (lambda v=v: v) for k, v in data.items()}, f"{path}:{extra}", n_captions)
+
+
+def _extra_captions():
+    """:func:`core.data.captions.extra_captions`, imported when first needed (it lives in the captions
+    module, which another branch brings)."""
+    try:
+        from core.data.captions import extra_captions
+    except ImportError:
+        raise DatasetError("core.data.captions has no extra_captions yet: the captions of the ACCAD, CMU "
+                           "and DeepMimic clips come from it") from None
+    return extra_captions
+
+
+def _text(blob: bytes) -> str:
+    return blob.decode("utf-8", errors="replace")
+
+
+def _cmu_texts(files: dict, where: str) -> tuple[dict[str, str], dict[str, tuple[str, ...]]]:
+    """CMU's ``descriptions.csv`` (trial -> description) and KIT-ML sentences (trial -> sentences)."""
+    descriptions: dict[str, str] = {}
+    sentences: dict[str, tuple[str, ...]] = {}
+    if "cmu/descriptions.csv" in files:
+        label = f"{where}cmu/descriptions.csv"
+        reader = csv.DictReader(_text(files["cmu/descriptions.csv"]()).splitlines())
+        if reader.fieldnames is None or not {"trial", "description"} <= set(reader.fieldnames):
+            raise CaptionError(f"{label}: the first row must name the columns trial,description")
+        for row_no, row in enumerate(reader, start=2):
+            if not row.get("trial"):
+                raise CaptionError(f"{label}, line {row_no}: empty trial column")
+            descriptions[row["trial"].strip()] = " ".join((row.get("description") or "").split())
+    for rel in sorted(files):
+        if rel.startswith("cmu/") and "sentences" in rel and rel.endswith(".json"):
+            label = f"{where}{rel}"
+            try:
+                data = json.loads(files[rel]())
+            except json.JSONDecodeError as err:
+                raise CaptionError(f"{label}, line {err.lineno}: not valid JSON ({err.msg})") from None
+            if not isinstance(data, dict):
+                raise CaptionError(f"{label}: expected an object trial -> [{{'text': [...]}}, ...]")
+            for trial, entries in data.items():
+                texts = []
+                for e in entries if isinstance(entries, list) else []:
+                    t = e.get("text", []) if isinstance(e, dict) else []
+                    texts += [t] if isinstance(t, str) else [str(x) for x in t]
+                sentences[trial] = tuple(" ".join(t.split()) for t in texts if t.strip())
+    return descriptions, sentences
+
+
+def _extra_clip(corpus: str, name: str, path: str, text: str, caption, n: int, **kw) -> RawClip:
+    actions = [str(a) for a in caption.actions]
+    content = "+".join(actions)
+    return RawClip(f"{corpus}_{name}", path, text, content, "", f"{corpus}/{name}",
+                   list(caption.captions)[:n] if n else list(caption.captions), corpus, actions=actions, **kw)
+
+
+def _iter_extra(files: dict, where: str, n_captions: int) -> Iterator[RawClip | SkippedFile]:
+    """Clips of the extra-motion layout: ``files`` maps paths below its root (``cmu/02/02_01.amc``) to
+    functions that read them; ``where`` is put before those paths in messages."""
+    captions = None
+    descriptions, sentences = _cmu_texts(files, where)
+    character = files.get(f"deepmimic/{DEEPMIMIC_CHARACTER}")
+    for rel in sorted(files):
+        corpus = _extra_clip_kind(rel)
+        if corpus is None:
+            continue
+        if captions is None:
+            captions = _extra_captions()
+        path = f"{where}{rel}"
+        stem = os.path.splitext(os.path.basename(rel))[0]
+        if corpus == "accad":
+            yield _extra_clip("accad", stem, path, _text(files[rel]()), captions("accad", stem, n=n_captions),
+                              n_captions)
+        elif corpus == "cmu":
+            folder = rel.rsplit("/", 1)[0]
+            asfs = sorted(k for k in files if k.rsplit("/", 1)[0] == folder and k.lower().endswith(".asf"))
+            if len(asfs) != 1:
+                why = "no ASF skeleton beside it" if not asfs else f"{len(asfs)} ASF files beside it"
+                yield SkippedFile(path, why)
+                continue
+            cap = captions("cmu", stem, descriptions.get(stem), sentences.get(stem, ()), n=n_captions)
+            yield _extra_clip("cmu", stem, path, _text(files[rel]()), cap, n_captions, format="asf-amc",
+                              skeleton_text=_text(files[asfs[0]]()), skeleton_path=f"{where}{asfs[0]}")
+        else:
+            if character is None:
+                yield SkippedFile(path, f"no {DEEPMIMIC_CHARACTER} beside it")
+                continue
+            name = stem[len("humanoid3d_"):] if stem.startswith("humanoid3d_") else stem
+            yield _extra_clip("deepmimic", name, path, _text(files[rel]()), captions("deepmimic", name, n=n_captions),
+                              n_captions, format="deepmimic", skeleton_text=_text(character()),
+                              skeleton_path=f"{where}deepmimic/{DEEPMIMIC_CHARACTER}")
