@@ -11,6 +11,10 @@
 * The dataset summary and build time, read from the cache.
 * Primary segments (Eq. 1) of a walk, a wave and a bow drawn on their frame
   distance matrices.
+* Clips and minutes per source (corpus) and per action, per split, with each
+  source's file and sha256 -> benchmarks/results/data_report.json (``--summary-only``: this alone,
+  a second; any cache, e.g. one of several sources:
+  ``python benchmarks/data_report.py --cache ~/.cache/diffusionphase/bandai-extra-20fps --summary-only``).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 from core.bvh import format_bvh, parse_bvh  # noqa: E402
-from core.data.build import default_dataset_dir, format_summary  # noqa: E402
+from core.data.build import default_dataset_dir, format_summary, summarize  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
 from core.data.sources import default_archive, iter_archive_bvh  # noqa: E402
 from core.features import round_trip  # noqa: E402
@@ -80,15 +84,53 @@ def segment_figure(ds: MotionDataset, path: str) -> dict:
     return chosen
 
 
+def source_report(ds: MotionDataset, cache: str) -> dict:
+    """Clips and minutes per source (corpus) and per action, overall and per split."""
+    records = ds.records
+    summary = summarize(records, ds.fps)
+    per_split = {split: summarize([r for r in records if r["split"] == split], ds.fps)
+                 for split in sorted({r["split"] for r in records})}
+    return {
+        "cache": cache,
+        "sources": ds.meta.get("sources") or [{"path": ds.meta["source"], "sha256": ds.meta["source_sha256"]}],
+        "licences": ds.meta.get("licences") or [ds.meta.get("licence")],
+        "fps": ds.fps,
+        "build_seconds": ds.meta["summary"].get("build_seconds"),
+        "skipped": ds.meta["skipped"],
+        "clips": summary["clips"], "minutes": summary["minutes"],
+        "per_source": summary["corpus"],
+        "per_action": summary["action"],
+        "per_split": {split: {"clips": v["clips"], "minutes": v["minutes"], "per_source": v["corpus"]}
+                      for split, v in per_split.items()},
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--cache", default=default_dataset_dir())
     parser.add_argument("--archive", default=default_archive())
     parser.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "data.json"))
+    parser.add_argument("--sources-out", default=os.path.join(ROOT, "benchmarks", "results", "data_report.json"))
+    parser.add_argument("--summary-only", action="store_true",
+                        help="only the figures per source and action (data_report.json)")
     args = parser.parse_args()
 
     ds = MotionDataset(args.cache)
-    test = {r["name"]: r for r in ds.records if r["split"] == "test"}
+    report = source_report(ds, args.cache)
+    os.makedirs(os.path.dirname(args.sources_out), exist_ok=True)
+    with open(args.sources_out, "w") as fh:
+        json.dump(report, fh, indent=1)
+    print(f"{'source':<16}{'clips':>8}{'minutes':>10}")
+    for name, v in report["per_source"].items():
+        print(f"{name:<16}{v['clips']:>8}{v['minutes']:>10.1f}")
+    print(f"{'action':<24}{'clips':>8}{'minutes':>10}  corpora")
+    for name, v in report["per_action"].items():
+        print(f"{name:<24}{v['clips']:>8}{v['minutes']:>10.1f}  {','.join(v['corpora'])}")
+    print(f"wrote {args.sources_out}")
+    if args.summary_only:
+        return 0
+    # The round trips below read the Bandai clips of the test split back from the corpus archive.
+    test = {r["name"]: r for r in ds.records if r["split"] == "test" and r["corpus"].startswith("dataset-")}
     fk_mean, fk_max, rig_err, bvh_val, bvh_pos = [], [], [], [], []
     t0 = time.time()
     for name, member, text in iter_archive_bvh(args.archive, set(test)):

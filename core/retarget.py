@@ -815,7 +815,8 @@ def _centre_chain(slot_of: dict, tree: _Tree, P: np.ndarray) -> list[tuple[float
     return out
 
 
-def _plan(canon: Skeleton, target: Skeleton, bone_map: BoneMap | None, rest_rotations, scale) -> _Plan:
+def _plan(canon: Skeleton, target: Skeleton, bone_map: BoneMap | None, rest_rotations, scale,
+          hips_to_chest: bool = False) -> _Plan:
     if not isinstance(target, Skeleton):
         raise RetargetError(f"the target must be a Skeleton, not {type(target).__name__}")
     ck = _canonical_index(canon)
@@ -883,9 +884,9 @@ def _plan(canon: Skeleton, target: Skeleton, bone_map: BoneMap | None, rest_rota
                 parts = ("UpperLeg",) if slot == "Hips" else ("Shoulder", "UpperArm")
                 l_t = left_of(parts, P, lambda s: slot_of[s])
                 l_c = left_of(parts, Pc, lambda s: ck[s])
-                if slot == "Hips" and "Chest" in slot_of and rest_rotations is not None:
-                    # a rest pose given as rotations (a first frame, a Blender rest) may turn the short
-                    # bone above the hips anywhere; the hips' up is their line to the chest
+                if slot == "Hips" and "Chest" in slot_of and hips_to_chest:
+                    # a first frame as the rest pose may turn the short bone above the hips anywhere
+                    # (motion_to_canonical); the hips' up is then their line to the chest
                     d_t, d_c = P[slot_of["Chest"]] - P[j], Pc[ck["Chest"]] - Pc[ck["Hips"]]
                 if d_t is None and slot == "Chest":
                     d_t, d_c = P[j] - P[slot_of["Hips"]], Pc[ck["Chest"]] - Pc[ck["Hips"]]
@@ -1083,7 +1084,8 @@ def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, 
 
 
 def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, *,
-                 rest_rotations: np.ndarray | None = None, scale: float | None = None) -> Motion:
+                 rest_rotations: np.ndarray | None = None, scale: float | None = None,
+                 hips_to_chest: bool = False) -> Motion:
     """A motion of another skeleton on the canonical rig: the inverse of :func:`retarget`.
 
     Args:
@@ -1092,6 +1094,8 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
         canonical: the canonical rig to put the motion on.
         rest_rotations: ``(J, 3, 3)`` the other skeleton's rest local rotations (None: identity).
         scale: the other skeleton's size over the canonical one's; None: the ratio of leg lengths.
+        hips_to_chest: the hips' rest up is their line to the chest, not to the next spine joint
+            (a rest pose read from a first frame, :func:`motion_to_canonical`).
     Returns:
         a :class:`Motion` on ``canonical`` whose mapped bones point where the other's do; slots
         the map leaves empty get a share of the rotation around them (spine) or follow their
@@ -1099,7 +1103,7 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
     """
     if not isinstance(motion, Motion):
         raise RetargetError(f"to_canonical takes a Motion, not {type(motion).__name__}")
-    plan = _plan(canonical, motion.skeleton, bone_map, rest_rotations, scale)
+    plan = _plan(canonical, motion.skeleton, bone_map, rest_rotations, scale, hips_to_chest)
     ck = plan.ck
     Pt, Gt = forward_kinematics(motion.skeleton, motion.rotations, motion.root_positions)
     T = motion.num_frames
@@ -1241,4 +1245,4 @@ def motion_to_canonical(motion: Motion, canonical: Skeleton,
     if "Hips" in slot_of and _stands(first, slot_of) and (
             not _stands(sk.rest_positions(), slot_of) or _kinked(first, slot_of, sk.parents)):
         rest = motion.rotations[0]
-    return to_canonical(motion, bone_map, canonical, rest_rotations=rest), bone_map
+    return to_canonical(motion, bone_map, canonical, rest_rotations=rest, hips_to_chest=rest is not None), bone_map

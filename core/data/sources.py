@@ -527,9 +527,16 @@ def _iter_extra(files: dict, where: str, n_captions: int) -> Iterator[RawClip | 
             captions = _extra_captions()
         path = f"{where}{rel}"
         stem = os.path.splitext(os.path.basename(rel))[0]
+
+        def caption(*args, **kw):
+            try:
+                return captions(*args, n=n_captions, **kw), None
+            except (CaptionError, ValueError) as err:  # one clip's name or text: it is reported, not fatal
+                return None, SkippedFile(path, f"no captions: {err}")
+
         if corpus == "accad":
-            yield _extra_clip("accad", stem, path, _text(files[rel]()), captions("accad", stem, n=n_captions),
-                              n_captions)
+            cap, skip = caption("accad", stem)
+            yield skip or _extra_clip("accad", stem, path, _text(files[rel]()), cap, n_captions)
         elif corpus == "cmu":
             folder = rel.rsplit("/", 1)[0]
             asfs = sorted(k for k in files if k.rsplit("/", 1)[0] == folder and k.lower().endswith(".asf"))
@@ -537,7 +544,10 @@ def _iter_extra(files: dict, where: str, n_captions: int) -> Iterator[RawClip | 
                 why = "no ASF skeleton beside it" if not asfs else f"{len(asfs)} ASF files beside it"
                 yield SkippedFile(path, why)
                 continue
-            cap = captions("cmu", stem, descriptions.get(stem), sentences.get(stem, ()), n=n_captions)
+            cap, skip = caption("cmu", stem, descriptions.get(stem), sentences.get(stem, ()))
+            if skip is not None:
+                yield skip
+                continue
             yield _extra_clip("cmu", stem, path, _text(files[rel]()), cap, n_captions, format="asf-amc",
                               skeleton_text=_text(files[asfs[0]]()), skeleton_path=f"{where}{asfs[0]}")
         else:
@@ -545,6 +555,9 @@ def _iter_extra(files: dict, where: str, n_captions: int) -> Iterator[RawClip | 
                 yield SkippedFile(path, f"no {DEEPMIMIC_CHARACTER} beside it")
                 continue
             name = stem[len("humanoid3d_"):] if stem.startswith("humanoid3d_") else stem
-            yield _extra_clip("deepmimic", name, path, _text(files[rel]()), captions("deepmimic", name, n=n_captions),
-                              n_captions, format="deepmimic", skeleton_text=_text(character()),
+            cap, skip = caption("deepmimic", stem)
+            if skip is not None:
+                yield skip
+                continue
+            yield _extra_clip("deepmimic", name, path, _text(files[rel]()), cap, n_captions, format="deepmimic", skeleton_text=_text(character()),
                               skeleton_path=f"{where}deepmimic/{DEEPMIMIC_CHARACTER}")

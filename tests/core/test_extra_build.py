@@ -38,7 +38,7 @@ def _stand_in(source, name, description=None, sentences=(), n=8, seed=0):
     elif source == "cmu":
         actions = ((description or "move").split()[0].strip(",").lower(),)
     else:
-        actions = (name.split("_")[0],)
+        actions = (name[len("humanoid3d_"):].split("_")[0],)
     return _StandIn(actions, tuple(sentences) + (f"a person does {' then '.join(actions)}",))
 
 

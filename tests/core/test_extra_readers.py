@@ -242,3 +242,31 @@ def test_deepmimic_maps_by_preset_onto_the_canonical_rig(tmp_path, canonical_rig
     N = c.skeleton.names
     assert P[0, N.index("UpperLeg_L"), 0] > P[0, N.index("UpperLeg_R"), 0]
     assert P[0, N.index("Neck"), 1] > P[0, N.index("Hips"), 1] > P[0, N.index("Foot_L"), 1]
+
+
+def test_a_hips_frame_that_every_frame_undoes_is_read_from_the_first_frame(canonical_rig):
+    """ACCAD's BVH hips carry a 90-degree turn in every frame that the bones below undo, their offsets
+    as in a standing zero pose (so the short bone above the hips lies forward, 10 cm): the canonical
+    motion keeps the hips upright and the heading, as the plain file gives them."""
+    from core.retarget import retarget
+
+    walk = Motion.from_bvh(synth.bandai_like_bvh(frames=30))
+    rig = synth.mixamo_rig_bvh(prefix="")
+    plain = retarget(walk, rig.skeleton())
+    sk = plain.skeleton
+    K = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # 90 degrees about x
+    hips = sk.index("Hips")
+    kids = [j for j, p in enumerate(sk.parents) if p == hips]
+    rot = plain.rotations.copy()
+    rot[:, hips] = rot[:, hips] @ K
+    rot[:, kids] = K.T @ rot[:, kids]
+    bent = Motion(sk, rot, plain.root_positions, plain.fps)
+    moved = np.linalg.norm(bent.positions() - plain.positions(), axis=-1).max(0)
+    assert moved[sk.index("Head")] < 20 and moved[sk.index("LeftFoot")] < 10  # cm: the same figure, near enough
+    a, _ = motion_to_canonical(plain, canonical_rig)
+    b, _ = motion_to_canonical(bent, canonical_rig)
+    up = lambda m: m.rotations[:, 0] @ np.array([0.0, 1.0, 0.0])  # noqa: E731
+    # read as the hips bone says: 90 degrees; from the first frame: the 26.6 degrees the 10 cm shift of the
+    # spine joint truly tilts the hips' line to the chest (20 cm above it) by
+    assert np.degrees(np.arccos(np.clip((up(a) * up(b)).sum(-1), -1, 1))).max() < 30.0
+    assert np.degrees(np.abs(np.angle(np.exp(1j * (a.heading() - b.heading()))))).max() < 10.0
