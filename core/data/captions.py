@@ -1290,9 +1290,12 @@ def mirror_label(content: str) -> str:
 
     ``"wave-left-hand"`` -> ``"wave-right-hand"``, ``"walk-turn-left"`` ->
     ``"walk-turn-right"``, ``"walk-left"`` -> ``"walk-right"`` and back; every
-    other known label is returned unchanged.  Raises
-    :class:`~core.errors.CaptionError` for an unknown label.
+    other known label is returned unchanged.  A sequence of actions (an extra
+    clip's ``"crouch+lie-down"``, :class:`ExtraCaption`) is mirrored action by
+    action.  Raises :class:`~core.errors.CaptionError` for an unknown label.
     """
+    if "+" in content:
+        return "+".join(mirror_label(a) for a in content.split("+"))
     label = _check_content(content)
     return "-".join(_OPPOSITE.get(part, part) for part in label.split("-"))
 

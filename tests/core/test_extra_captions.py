@@ -331,3 +331,12 @@ def test_bad_n():
         extra_captions("accad", "Male1_B3_Walk", n=-1)
     with pytest.raises(ValueError):
         extra_captions("deepmimic", "humanoid3d_kick", n=10_000)
+
+
+def test_a_sequence_label_is_mirrored_action_by_action():
+    from core.data.captions import mirror_label
+
+    assert mirror_label("run-turn-left+walk") == "run-turn-right+walk"
+    assert mirror_label("crouch+lie-down") == "crouch+lie-down"
+    with pytest.raises(CaptionError):
+        mirror_label("crouch+flies-away")
