@@ -50,6 +50,10 @@ class AutoencoderTrainConfig(TrainConfig):
         init_from: a checkpoint folder to start from ("": random initialisation).
         train_parts: ``"all"``, or ``"decoder"`` to keep the encoder fixed, so the phase
             space (and any diffusion trained on it) stays valid while the decoder is refined.
+        keep_base_stats: with ``init_from``, a checkpoint trained on other data (another cache,
+            e.g. a narrower corpus) is accepted and its feature statistics kept (the model
+            normalises inside, so its weights still see what they were trained on); off: such
+            a checkpoint is refused.
     """
 
     steps: int = 3500
@@ -60,6 +64,7 @@ class AutoencoderTrainConfig(TrainConfig):
     val_clips: int = 0
     init_from: str = ""
     train_parts: str = "all"
+    keep_base_stats: bool = False
     fk_weight: float = 50.0
     velocity_weight: float = 1000.0
     trajectory_weight: float = 0.0
@@ -122,7 +127,7 @@ class AutoencoderTraining(Trainer):
                                       dataset.skeleton)
         self.base: dict | None = None
         if train_config.init_from:
-            self.base = start_from(self.model, train_config.init_from)
+            self.base = start_from(self.model, train_config.init_from, keep_stats=train_config.keep_base_stats)
         if train_config.train_parts == "decoder":
             self.model.encoder.requires_grad_(False)
 
@@ -179,19 +184,22 @@ def contact_calibration(dataset: MotionDataset) -> dict:
             "clips": len(clips)}
 
 
-def start_from(model: PhaseAutoencoder, folder: str) -> dict:
-    """Load the weights of the checkpoint in ``folder`` into ``model`` (same sizes, same data statistics).
+def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False) -> dict:
+    """Load the weights of the checkpoint in ``folder`` into ``model`` (same sizes; same data
+    statistics, or with ``keep_stats`` the checkpoint's own, which then replace the model's).
 
     Returns what the new checkpoint records of it: folder, weights sha256, the command and
-    minutes that trained it.
+    minutes that trained it, and whether its statistics were kept.
     """
     base = PhaseAutoencoder.load(folder)
     if base.feature_dim != model.feature_dim:
         raise CheckpointError(f"{folder} works on {base.feature_dim}-D features, this dataset on "
                               f"{model.feature_dim}-D")
-    if not torch.allclose(base.mean, model.mean) or not torch.allclose(base.std, model.std):
+    other = not torch.allclose(base.mean, model.mean) or not torch.allclose(base.std, model.std)
+    if other and not keep_stats:
         raise CheckpointError(f"{folder} was trained on other data (its feature statistics differ from this "
-                              "dataset's); start from a checkpoint of the same dataset cache")
+                              "dataset's); start from a checkpoint of the same dataset cache, or set "
+                              "keep_base_stats to fine-tune it on this one with its own statistics")
     try:
         missing, unexpected = model.load_state_dict(base.state_dict(), strict=False)
     except RuntimeError as err:
@@ -205,7 +213,8 @@ def start_from(model: PhaseAutoencoder, folder: str) -> dict:
         command = found.group(1) if found else None
     training = base.meta.get("training") or {}
     return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": command,
-            "seconds": training.get("seconds"), "init_from": training.get("init_from")}
+            "seconds": training.get("seconds"), "init_from": training.get("init_from"),
+            "base_stats_kept": bool(other)}
 
 
 def base_lines(summary: dict) -> list[str]:
@@ -216,7 +225,9 @@ def base_lines(summary: dict) -> list[str]:
         minutes = f", {base['seconds'] / 60:.1f} min" if base.get("seconds") is not None else ""
         lines.append(f"- Started from `{base['folder']}` (weights sha256 `{base['weights_sha256'][:12]}…`{minutes}"
                      f"), trained by `{base.get('command')}`" + (", its encoder kept fixed (only the decoder was "
-                                                                 "trained)" if parts == "decoder" else "") + ".")
+                                                                 "trained)" if parts == "decoder" else "")
+                     + ("; its feature statistics kept (it was trained on other data)"
+                        if base.get("base_stats_kept") else "") + ".")
         base, parts = base.get("init_from"), "all"
     return lines
 

@@ -332,6 +332,11 @@ def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
     with pytest.raises(CheckpointError, match="other data"):
         AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"],
                                                                    init_from=str(tmp_path / "stranger")))
+    # Fine-tuning it on this data on purpose: its weights and its own statistics come along.
+    run = AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(
+        TRAIN_CONFIGS["tiny"], init_from=str(tmp_path / "stranger"), keep_base_stats=True))
+    assert torch.equal(run.model.mean, stranger.mean) and run.base["base_stats_kept"]
+    assert all(torch.equal(a, b) for a, b in zip(run.model.state_dict().values(), stranger.state_dict().values()))
 
 
 def test_band_limit_leaves_out_only_the_phases_above_the_decoders_nyquist_rate():
