@@ -1,0 +1,107 @@
+"""The wider repertoire, action by action: what the models make of each action the extra corpora
+brought (ACCAD, CMU, DeepMimic), beside the real clips of it.
+
+Per action (the cache's clips whose captions name it, :func:`core.data.captions.extra_captions`):
+the clips and minutes in the cache; the evaluator's content probe on motions generated from a
+prompt of the action (``--seeds`` samples, ``--seconds`` each, at the models' 20 fps; the share
+the probe puts in the action's class, where the evaluator has one); the physical measures of
+:func:`core.metrics.physics` (contact ratio, skate, lowest foot, jerk, drift) of the generated
+motion against the median of the action's real clips; and a filmstrip preview per action
+(``--previews DIR``), to look at one by one.
+
+    .venv/bin/python benchmarks/new_actions.py --dataset DIR [--diffusion DIR --autoencoder DIR]
+        [--evaluator DIR] [--seeds 2] [--previews benchmarks/results/new_actions]
+
+writes ``benchmarks/results/new_actions.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from reporting import write_results  # noqa: E402
+
+#: (action, the prompt generated for it): the issue's list, in the words an animator would type.
+ACTIONS = [
+    ("jump", "a person jumps in place"), ("hop", "a person hops on one leg"),
+    ("crouch", "a person crouches down"), ("crawl", "a person crawls on hands and knees"),
+    ("lie-down", "a person lies down on the floor"), ("get-up-face-up", "a person gets up from the floor"),
+    ("walk-left", "a person sidesteps to the left"), ("pick-up", "a person picks up a box"),
+    ("carry", "a person carries a box"), ("punch", "a person punches"), ("kick", "a person kicks"),
+    ("cartwheel", "a person does a cartwheel"), ("dance", "a person dances"),
+    ("turn-around", "a person turns around on the spot"), ("skip", "a person skips forward"),
+    ("climb", "a person climbs"), ("sit", "a person sits down"), ("stand", "a person stands still"),
+]
+MEASURES = ("contact_ratio", "skate_m_s", "lowest_cm", "jerk", "drift_m_s")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dataset", required=True, help="the union cache (python -m core data build --source bandai --source extra)")
+    ap.add_argument("--diffusion", default=None)
+    ap.add_argument("--autoencoder", default=None)
+    ap.add_argument("--evaluator", default=None, help="an evaluator with the new actions' classes (default: none)")
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--previews", default=os.path.join(ROOT, "benchmarks", "results", "new_actions"))
+    ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "new_actions.json"))
+    args = ap.parse_args()
+
+    from core.data.dataset import MotionDataset
+    from core.features import contact_joints, encode
+    from core.generator import PhaseGenerator
+    from core.metrics import physics
+    from core.preview import filmstrip, prompt_title
+    from core.synthesis import Segment, SynthesisOptions, generate
+
+    t_start = time.perf_counter()
+    ds = MotionDataset(args.dataset)
+    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder)
+    rule = gen.autoencoder.contact_rule
+    joints = contact_joints(gen.autoencoder.skeleton)
+    ev = None
+    if args.evaluator:
+        from core.evaluator import Evaluator
+
+        ev = Evaluator.load(args.evaluator)
+    clips = ds.clips("train", mirror=False) + ds.clips("val", mirror=False) + ds.clips("test", mirror=False)
+    os.makedirs(args.previews, exist_ok=True)
+    rows = {}
+    for action, prompt in ACTIONS:
+        mine = [c for c in clips if action in c.content.split("+")]
+        real = [physics(ds.motion(c).positions(), ds.fps, joints, rule) for c in mine]
+        gens = [generate([Segment(prompt, args.seconds)], SynthesisOptions(fps=gen.fps, seed=s), gen).motion
+                for s in range(args.seeds)]
+        made = [physics(m.positions(), m.fps, joints, rule) for m in gens]
+        row = {"prompt": prompt, "clips": len(mine), "minutes": round(sum(len(c.features) for c in mine) / ds.fps / 60, 2),
+               "generated": {k: float(np.median([m[k] for m in made])) for k in MEASURES},
+               "real": {k: float(np.median([m[k] for m in real])) if real else None for k in MEASURES}}
+        if ev is not None and action in ev.contents:
+            predicted, _ = ev.classify(ev.embed_features([encode(m) for m in gens]))
+            row["probe_share"] = sum(p == action for p in predicted) / len(predicted)
+        path = os.path.join(args.previews, f"{action}.png")
+        filmstrip(gens[0], path, title=prompt_title([(prompt, args.seconds)], 0), rule=rule)
+        row["preview"] = os.path.relpath(path, ROOT)
+        rows[action] = row
+        g, r = row["generated"], row["real"]
+        print(f"{action:<16}{row['clips']:>4} clips {row['minutes']:5.1f} min  contact {g['contact_ratio']:.2f}"
+              f" (real {r['contact_ratio'] if r['contact_ratio'] is None else round(r['contact_ratio'], 2)})"
+              f"  skate {g['skate_m_s']:.3f}  drift {g['drift_m_s']:.2f} m/s"
+              + (f"  probe {row['probe_share']:.2f}" if "probe_share" in row else ""))
+    write_results({"dataset": args.dataset, "diffusion": args.diffusion or "shipped", "seeds": args.seeds,
+                   "seconds": args.seconds, "actions": rows, "run_seconds": round(time.perf_counter() - t_start, 1)},
+                  args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
