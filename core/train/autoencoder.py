@@ -24,7 +24,7 @@ from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config, sampling_weights
 from core.train.losses import reconstruction_loss
 
 
@@ -118,6 +118,7 @@ class AutoencoderTraining(Trainer):
             self.val_clips = self.val_clips[: train_config.val_clips]
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")
+        self.weights = sampling_weights(self.train_clips, train_config.balance)
         if train_config.train_parts not in ("all", "decoder"):
             raise ConfigError(f"train_parts must be 'all' or 'decoder', not {train_config.train_parts!r}")
         if train_config.train_parts == "decoder" and not train_config.init_from:
@@ -133,7 +134,7 @@ class AutoencoderTraining(Trainer):
 
     def _sample(self, rng: np.random.Generator):
         items = []
-        for i in rng.choice(len(self.train_clips), self.cfg.batch_size):
+        for i in rng.choice(len(self.train_clips), self.cfg.batch_size, p=self.weights):
             clip = self.train_clips[int(i)]
             seg = clip.segments[int(rng.integers(len(clip.segments)))]
             items.append(crop_around(clip, seg, self.cfg.context))

@@ -26,6 +26,8 @@ class TrainConfig:
         val_every: validation period in steps; the best validated weights are kept.
         mirror: add mirrored clips to the data.
         seed: everything random in the run.
+        balance: how much rare contents are drawn more often (:func:`sampling_weights`): 0 draws
+            every clip alike (a content as often as it has clips), 1 every content alike.
     """
 
     steps: int = 1000
@@ -36,6 +38,27 @@ class TrainConfig:
     val_every: int = 100
     mirror: bool = True
     seed: int = 0
+    balance: float = 0.0
+
+
+def sampling_weights(clips, balance: float) -> np.ndarray | None:
+    """``(N,)`` probabilities of drawing each clip, ``n_c ** -balance`` for a clip of a content with
+    ``n_c`` clips (a sequence of actions, ``run+hop+walk``, counts as the content of its first), or
+    None for uniform draws (``balance`` 0: the random stream is the one it always was).
+
+    A union of corpora holds 2,700 Bandai walks and waves beside 2 cartwheels: balance 0.5 draws a
+    content in proportion to the square root of its clips.
+    """
+    if not math.isfinite(balance) or balance < 0:
+        raise ConfigError(f"balance must be 0 or more, got {balance}")
+    if balance == 0 or not clips:
+        return None
+    keys = [(getattr(c, "content", "") or "").split("+")[0] for c in clips]
+    counts: dict[str, int] = {}
+    for k in keys:
+        counts[k] = counts.get(k, 0) + 1
+    w = np.array([counts[k] ** -float(balance) for k in keys])
+    return w / w.sum()
 
 
 def pick_config(kind: str, name: str, model_configs: dict, train_configs: dict):

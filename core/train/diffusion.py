@@ -29,7 +29,7 @@ from core.diffusion import DiffusionProcess
 from core.errors import ConfigError, DatasetError
 from core.phase import latent_from_phases
 from core.text import text_encoder
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config, sampling_weights
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 
 
@@ -80,6 +80,18 @@ TRAIN_CONFIGS = {
 def named_config(name: str) -> tuple[DiffusionConfig, DiffusionTrainConfig]:
     """Model and training configs called ``name`` (``tiny``, ``default``, ``paper``)."""
     return pick_config("diffusion", name, MODEL_CONFIGS, TRAIN_CONFIGS)
+
+
+def row_weights(table, balance: float) -> np.ndarray | None:
+    """Draw probabilities of a :class:`SegmentTable`'s rows: each clip's share of
+    :func:`core.train.common.sampling_weights`, split evenly over its segments (None: uniform)."""
+    per_clip = sampling_weights(table.clips, balance)
+    if per_clip is None:
+        return None
+    clip = np.asarray(table.clip)
+    rows_of = np.bincount(clip, minlength=len(table.clips))
+    w = per_clip[clip] / rows_of[clip]
+    return w / w.sum()
 
 
 @dataclass
@@ -177,6 +189,7 @@ class DiffusionTraining(Trainer):
             raise ConfigError(f"text_dim={model_config.text_dim} but the {self.text.name} encoder gives "
                               f"{self.text.dim}-D embeddings")
         self.train_table = segment_table(dataset.clips("train", mirror=train_config.mirror), autoencoder, dataset.fps)
+        self.row_weights = row_weights(self.train_table, train_config.balance)
         val_clips = dataset.clips("val", mirror=False)
         if not val_clips:
             raise DatasetError(f"{dataset.root} has no val clips")
@@ -265,7 +278,7 @@ class DiffusionTraining(Trainer):
 
     # --- Trainer hooks ------------------------------------------------------------
     def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
-        rows = rng.choice(len(self.train_table), self.cfg.batch_size)
+        rows = rng.choice(len(self.train_table), self.cfg.batch_size, p=self.row_weights)
         batch = self._batch(self.train_table, rows, rng)
         B, tc = len(rows), self.cfg
         batch["n"] = torch.randint(0, self.process.steps, (B,))

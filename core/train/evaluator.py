@@ -39,7 +39,7 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
 from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config
+from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config, sampling_weights
 
 
 @dataclass(frozen=True)
@@ -141,14 +141,22 @@ def corrupt(window: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np
 
 
 
-def fit_probe(layer: torch.nn.Linear, x: torch.Tensor, y: torch.Tensor, steps: int, l2: float = 1e-3) -> None:
-    """Multinomial logistic regression into ``layer`` (LBFGS, L2-regularised)."""
+def fit_probe(layer: torch.nn.Linear, x: torch.Tensor, y: torch.Tensor, steps: int, l2: float = 1e-3,
+              balance: float = 0.0) -> None:
+    """Multinomial logistic regression into ``layer`` (LBFGS, L2-regularised); with ``balance`` each
+    class's examples weigh ``n_class ** -balance`` (1: every class alike, so a class of 20 clips
+    beside one of 2,000 is still predicted)."""
     layer.reset_parameters()
     opt = torch.optim.LBFGS(layer.parameters(), lr=1.0, max_iter=steps, line_search_fn="strong_wolfe")
+    weight = None
+    if balance:
+        counts = torch.bincount(y, minlength=layer.out_features).clamp(min=1).double()
+        weight = (counts ** -float(balance)).float()
+        weight = weight * (len(y) / weight[y].sum())  # the mean example weight stays 1
 
     def closure():
         opt.zero_grad()
-        loss = F.cross_entropy(layer(x), y) + l2 * layer.weight.pow(2).sum()
+        loss = F.cross_entropy(layer(x), y, weight=weight) + l2 * layer.weight.pow(2).sum()
         loss.backward()
         return loss
 
@@ -170,6 +178,7 @@ class EvaluatorTraining(Trainer):
                  resume_path: str | None = None, text_encoder=None):
         super().__init__(dataset, model_config, train_config, resume_path)
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
+        self.weights = sampling_weights(self.train_clips, train_config.balance)
         self.val_clips = dataset.clips("val", mirror=train_config.mirror)
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")
@@ -224,7 +233,8 @@ class EvaluatorTraining(Trainer):
     # --- loop ----------------------------------------------------------------
     def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
         n = len(self.train_clips)
-        idx = rng.choice(n, self.cfg.batch_size, replace=n < self.cfg.batch_size)
+        idx = rng.choice(n, self.cfg.batch_size, replace=n < self.cfg.batch_size or self.weights is not None,
+                         p=self.weights)
         corrupted = int(round(self.cfg.corrupt_fraction * self.cfg.batch_size))
         x, lengths, s, labels = self._batch(self.train_clips, idx, rng, corrupted)
         z = self.model.embed_motion(x, lengths)  # (B + corrupted, E)
@@ -252,7 +262,7 @@ class EvaluatorTraining(Trainer):
                                    ("style", self.model.probe_style, self.model.styles)):
             ids = {n: i for i, n in enumerate(names)}
             y = torch.tensor([ids[getattr(c, name)] for c in clips])
-            fit_probe(layer, emb, y, self.cfg.probe_steps)
+            fit_probe(layer, emb, y, self.cfg.probe_steps, balance=self.cfg.balance)
             with torch.no_grad():
                 out[name] = float((layer(emb).argmax(-1) == y).float().mean())
         self.probe_train_accuracy = out

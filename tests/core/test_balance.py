@@ -1,0 +1,51 @@
+"""Balanced training draws: rare contents (a union's 2 cartwheels beside 2,700 walks) drawn more often."""
+
+from __future__ import annotations
+
+import types
+
+import numpy as np
+import pytest
+import torch
+
+from core.errors import ConfigError
+from core.train.common import sampling_weights
+from core.train.diffusion import row_weights
+from core.train.evaluator import fit_probe
+
+
+def clips(*contents):
+    return [types.SimpleNamespace(content=c) for c in contents]
+
+
+def test_balance_zero_is_the_uniform_draw_it_always_was():
+    assert sampling_weights(clips("walk", "walk", "jump"), 0.0) is None
+
+
+def test_balance_one_draws_every_content_alike():
+    cs = clips(*(["walk"] * 98 + ["cartwheel"] * 2 + ["run+hop+walk"]))
+    p = sampling_weights(cs, 1.0)
+    share = {k: p[[i for i, c in enumerate(cs) if c.content.split("+")[0] == k]].sum() for k in ("walk", "cartwheel", "run")}
+    np.testing.assert_allclose(list(share.values()), [1 / 3] * 3)
+    half = sampling_weights(cs, 0.5)  # a square-root middle: rare more often, common still most
+    assert half[-2] > 1 / len(cs) and half[:98].sum() > half[98:100].sum()
+    with pytest.raises(ConfigError):
+        sampling_weights(cs, -1.0)
+
+
+def test_row_weights_split_a_clips_share_over_its_segments():
+    table = types.SimpleNamespace(clips=clips("walk", "walk", "jump"), clip=np.array([0, 0, 0, 1, 2]))
+    w = row_weights(table, 1.0)
+    np.testing.assert_allclose([w[:3].sum() + w[3], w[4]], [0.5, 0.5])
+    np.testing.assert_allclose(w[:3], w[0])
+
+
+def test_a_balanced_probe_predicts_a_rare_class():
+    torch.manual_seed(0)
+    x = torch.cat([torch.randn(500, 4) + torch.tensor([1.0, 0, 0, 0]), torch.randn(5, 4) + torch.tensor([1.5, 0, 0, 0])])
+    y = torch.tensor([0] * 500 + [1] * 5)
+    plain, balanced = torch.nn.Linear(4, 2), torch.nn.Linear(4, 2)
+    fit_probe(plain, x, y, 50)
+    fit_probe(balanced, x, y, 50, balance=1.0)
+    rare = x[-5:]
+    assert (balanced(rare).argmax(-1) == 1).sum() > (plain(rare).argmax(-1) == 1).sum()
