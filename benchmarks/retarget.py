@@ -226,22 +226,8 @@ def bone_pairs(bone_map):
 
 
 def angles(target_motion, bone_map, source, pairs):
-    """``{pair: (T,) degrees}`` between target and source world bone directions."""
-    Pt, Pc = target_motion.positions(), source.positions()
-    ti = {n: i for i, n in enumerate(target_motion.skeleton.names)}
-    ci = {n: i for i, n in enumerate(source.skeleton.names)}
-    out = {}
-    for a, b in pairs:
-        if bone_map[a] is None or bone_map[b] is None:
-            continue
-        vt = Pt[:, ti[bone_map[b]]] - Pt[:, ti[bone_map[a]]]
-        vc = Pc[:, ci[b]] - Pc[:, ci[a]]
-        nt = np.linalg.norm(vt, axis=-1)
-        if nt.max() < 1e-9:
-            continue
-        cos = np.sum(vt * vc, -1) / nt / np.linalg.norm(vc, axis=-1)
-        out[f"{a}-{b}"] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-    return out
+    """``{"a-b": (T,) degrees}`` between target and source world bone directions (tests/rigs.py)."""
+    return {f"{a}-{b}": v for (a, b), v in rigs.direction_angles(target_motion, bone_map, source, pairs).items()}
 
 
 def planted_speed(P, fps, joints, mask, scale=1.0):

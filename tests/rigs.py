@@ -273,3 +273,25 @@ def minimal():
 
 def nameless(names, parents, pos):
     return tuple(f"b{i}" for i in range(len(names))), parents, pos
+
+
+def direction_angles(target_motion, bone_map, canonical_motion, pairs):
+    """Per pair, the angles ``(T,)`` (degrees) between the target's and the canonical's world bone
+    directions; pairs with an empty slot, or whose bone has no length in the target (CMU's LowerBack,
+    Neck), are left out."""
+    Pt = target_motion.positions()
+    Pc = canonical_motion.positions()
+    ti = {n: i for i, n in enumerate(target_motion.skeleton.names)}
+    ci = {n: i for i, n in enumerate(canonical_motion.skeleton.names)}
+    out = {}
+    for a, b in pairs:
+        if bone_map[a] is None or bone_map[b] is None:
+            continue
+        vt = Pt[:, ti[bone_map[b]]] - Pt[:, ti[bone_map[a]]]
+        vc = Pc[:, ci[b]] - Pc[:, ci[a]]
+        nt = np.linalg.norm(vt, axis=-1)
+        if nt.max() < 1e-9:
+            continue
+        cos = np.sum(vt * vc, -1) / nt / np.linalg.norm(vc, axis=-1)
+        out[(a, b)] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return out

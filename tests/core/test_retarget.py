@@ -13,7 +13,7 @@ import pytest
 
 import synth
 from rigs import (
-    human, build, skeleton, mixamo, MIXAMO_MAP, rigify, RIGIFY_MAP, unreal, UNREAL_MAP, accad,
+    direction_angles, human, build, skeleton, mixamo, MIXAMO_MAP, rigify, RIGIFY_MAP, unreal, UNREAL_MAP, accad,
     ACCAD_MAP, cmu, CMU_MAP, vroid, VROID_MAP, vrm_humanoid, canonical_rest, minimal, nameless)
 from core.errors import RetargetError
 from core.motion import Motion
@@ -63,25 +63,6 @@ def bone_pairs(bone_map):
     arm = "Shoulder" if bone_map["Shoulder_L"] is not None else "UpperArm"
     pairs += [("UpperLeg_R", "UpperLeg_L"), (f"{arm}_R", f"{arm}_L")]
     return pairs
-
-
-def direction_angles(target_motion, bone_map, canonical_motion, pairs):
-    """Per pair, the angles ``(T,)`` (degrees) between the target's and the canonical's world bone
-    directions; pairs whose bone has no length in the target (CMU's LowerBack, Neck) are left out."""
-    Pt = target_motion.positions()
-    Pc = canonical_motion.positions()
-    ti = {n: i for i, n in enumerate(target_motion.skeleton.names)}
-    ci = {n: i for i, n in enumerate(canonical_motion.skeleton.names)}
-    out = {}
-    for a, b in pairs:
-        vt = Pt[:, ti[bone_map[b]]] - Pt[:, ti[bone_map[a]]]
-        vc = Pc[:, ci[b]] - Pc[:, ci[a]]
-        nt = np.linalg.norm(vt, axis=-1)
-        if nt.max() < 1e-9:
-            continue
-        cos = np.sum(vt * vc, -1) / nt / np.linalg.norm(vc, axis=-1)
-        out[(a, b)] = np.degrees(np.arccos(np.clip(cos, -1, 1)))
-    return out
 
 
 def direction_errors(target_motion, bone_map, canonical_motion, pairs):
