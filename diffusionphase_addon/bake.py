@@ -474,11 +474,22 @@ class SceneRecord:
             layer.objects.active = self.active
 
 
-def count_keys(action: bpy.types.Action) -> int:
-    """Keyframes in all channelbags of all layers of ``action``."""
-    total = 0
+def channelbags(action: bpy.types.Action, slot=None):
+    """The channelbags of ``action``, every layer's and strip's (only ``slot``'s when one is given):
+    Blender 5.0 keeps an action's F-curves there (there is no ``Action.fcurves``)."""
     for layer in action.layers:
         for strip in layer.strips:
-            for channelbag in strip.channelbags:
-                total += sum(len(fc.keyframe_points) for fc in channelbag.fcurves)
-    return total
+            for bag in strip.channelbags:
+                if slot is None or bag.slot == slot:
+                    yield bag
+
+
+def action_fcurves(action: bpy.types.Action, slot=None):
+    """Every F-curve of ``action`` (``slot``'s only, when given)."""
+    for bag in channelbags(action, slot):
+        yield from bag.fcurves
+
+
+def count_keys(action: bpy.types.Action) -> int:
+    """Keyframes in all channelbags of all layers of ``action``."""
+    return sum(len(fc.keyframe_points) for fc in action_fcurves(action))

@@ -18,6 +18,8 @@ old keys first.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import os
 
 import bpy
 from bpy.props import BoolProperty
@@ -25,8 +27,17 @@ from bpy.props import BoolProperty
 from . import DIFFPHASE_OperatorBase, import_core
 from .props import scene_fps, segment_frames, sync_markers
 
-#: This add-on's version (blender_manifest.toml), stored with every take.
-ADDON_VERSION = "0.1.0"
+@functools.lru_cache(maxsize=1)
+def addon_version() -> str:
+    """This add-on's version as its ``blender_manifest.toml`` gives it (stored with every take)."""
+    import tomllib
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "blender_manifest.toml")
+    try:
+        with open(path, "rb") as fh:
+            return str(tomllib.load(fh).get("version", "unknown"))
+    except (OSError, tomllib.TOMLDecodeError):
+        return "unknown"
 
 #: How far (m) a bone's rest head may be from the model's rig for an armature to be baked as ours.
 OUR_REST_TOLERANCE = 1e-3
@@ -276,6 +287,7 @@ class Job:
         """Continue Action: a new action holding the continued action's keys, then the ``baked``
         motion's; it becomes the active one, and the continued action is left as it was (given a
         fake user, so that it is still saved with the file)."""
+        from .bake import action_fcurves
         from .start import extend_action
 
         old, old_slot = self.continued
@@ -286,8 +298,8 @@ class Job:
         anim.action = merged
         anim.action_slot = slot
         scene = record.scene
-        first = min(int(round(fc.keyframe_points[0].co[0])) for layer in merged.layers for strip in layer.strips
-                    for bag in strip.channelbags for fc in bag.fcurves if len(fc.keyframe_points))
+        first = min(int(round(fc.keyframe_points[0].co[0])) for fc in action_fcurves(merged)
+                    if len(fc.keyframe_points))
         scene.frame_start = min(first, self.frame_start)
         old.use_fake_user = True  # the user's own action has no user left: keep it in the file
         return merged
@@ -324,13 +336,11 @@ def add_cycles(action: bpy.types.Action, offset=()) -> None:
     """A Cycles F-modifier on every F-curve: the action plays on as the loop it is.  The curves of
     the data paths in ``offset`` repeat with offset (each cycle goes on from where the last ended:
     the root's location of a loop that travels)."""
-    for layer in action.layers:
-        for strip in layer.strips:
-            for channelbag in strip.channelbags:
-                for fc in channelbag.fcurves:
-                    mod = next((m for m in fc.modifiers if m.type == "CYCLES"), None) or fc.modifiers.new("CYCLES")
-                    mode = "REPEAT_OFFSET" if fc.data_path in offset else "REPEAT"
-                    mod.mode_before = mod.mode_after = mode
+    from .bake import action_fcurves
+
+    for fc in action_fcurves(action):
+        mod = next((m for m in fc.modifiers if m.type == "CYCLES"), None) or fc.modifiers.new("CYCLES")
+        mod.mode_before = mod.mode_after = "REPEAT_OFFSET" if fc.data_path in offset else "REPEAT"
 
 
 #: The custom property of a baked action that says how it was made (:func:`provenance`).
@@ -363,7 +373,7 @@ def provenance(request: dict, generator) -> dict:
             "guidance": float(guidance), "segments": json.dumps(request["segments"]),
             "autoencoder": model(generator.autoencoder), "diffusion": model(generator.denoiser),
             "text_encoder": getattr(generator.text, "name", "") or type(generator.text).__name__,
-            "addon_version": ADDON_VERSION}
+            "addon_version": addon_version()}
 
 
 def _preferences_clip_weights(context) -> str | None:

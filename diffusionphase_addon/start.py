@@ -23,15 +23,7 @@ import bpy
 import numpy as np
 
 from .armature import AXIS_CHANGE, _view_layer_for
-
-
-def _channelbags(action: bpy.types.Action, slot=None):
-    """The channelbags of ``action`` (only ``slot``'s when one is given)."""
-    for layer in action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                if slot is None or bag.slot == slot:
-                    yield bag
+from .bake import action_fcurves, channelbags
 
 
 def current_action(obj: bpy.types.Object):
@@ -44,8 +36,7 @@ def current_action(obj: bpy.types.Object):
 
 def last_key(action: bpy.types.Action, slot=None) -> int | None:
     """The frame of the last key on any F-curve of ``action`` (``slot``'s), rounded; None when none."""
-    frames = [fc.keyframe_points[-1].co[0] for bag in _channelbags(action, slot) for fc in bag.fcurves
-              if len(fc.keyframe_points)]
+    frames = [fc.keyframe_points[-1].co[0] for fc in action_fcurves(action, slot) if len(fc.keyframe_points)]
     return int(round(max(frames))) if frames else None
 
 
@@ -131,16 +122,15 @@ def extend_action(old: bpy.types.Action, old_slot, new: bpy.types.Action, name: 
         slot = merged.slots.get(old_slot.identifier) if old_slot is not None else None
         if slot is None:
             slot = merged.slots[0] if len(merged.slots) else merged.slots.new(id_type="OBJECT", name="Object")
-        target = next(_channelbags(merged, slot), None)
+        target = next(channelbags(merged, slot), None)
         if target is None:
             if not len(merged.layers):
                 merged.layers.new("Layer")
             layer = merged.layers[0]
             strip = layer.strips[0] if len(layer.strips) else layer.strips.new(type="KEYFRAME")
             target = strip.channelbag(slot, ensure=True)
-        for bag in _channelbags(new):
-            for fc in bag.fcurves:
-                _append_keys(target, fc)
+        for fc in action_fcurves(new):
+            _append_keys(target, fc)
     except BaseException:
         bpy.data.actions.remove(merged)
         raise

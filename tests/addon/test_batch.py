@@ -11,6 +11,7 @@ import bpy
 import pytest
 
 from diffusionphase_addon import batch
+from diffusionphase_addon.bake import action_fcurves
 
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -291,7 +292,7 @@ def tiny_batch(monkeypatch, tiny_generator):
 
 
 def _fcurves(action):
-    return [fc for layer in action.layers for strip in layer.strips for bag in strip.channelbags for fc in bag.fcurves]
+    return list(action_fcurves(action))
 
 
 def test_batch_saves_the_scene_the_panel_makes(tmp_path, tiny_batch, capsys):

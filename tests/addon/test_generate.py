@@ -16,6 +16,7 @@ import pytest
 import diffusionphase_addon as addon
 from diffusionphase_addon import generate as gen_mod
 from core.synthesis import SynthesisOptions, generate
+from diffusionphase_addon.bake import action_fcurves
 
 
 @pytest.fixture
@@ -82,14 +83,9 @@ def test_generate_and_bake_at_the_scene_rate(ready, fps, frames, tiny_generator,
 
 def keyframes(action):
     """Every F-curve's keys of ``action``: {(data path, index): (K, 2) array of (frame, value)}."""
-    out = {}
-    for layer in action.layers:
-        for strip in layer.strips:
-            for channelbag in strip.channelbags:
-                for fc in channelbag.fcurves:
-                    co = np.zeros(2 * len(fc.keyframe_points))
-                    fc.keyframe_points.foreach_get("co", co)
-                    out[fc.data_path, fc.array_index] = co.reshape(-1, 2)
+    from test_retarget_bake import all_keys
+
+    out = {k: co.reshape(-1, 2) for k, co in all_keys(action).items()}
     return out
 
 
@@ -153,8 +149,7 @@ def test_a_looped_segment_bakes_with_cycles(ready):
     s.segments[0].loop = True
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
     action = s.target.animation_data.action
-    fcurves = [fc for layer in action.layers for strip in layer.strips for cb in strip.channelbags
-               for fc in cb.fcurves]
+    fcurves = list(action_fcurves(action))
     assert fcurves and all(any(m.type == "CYCLES" for m in fc.modifiers) for fc in fcurves)
 
 

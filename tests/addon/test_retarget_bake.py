@@ -26,6 +26,7 @@ from diffusionphase_addon import ui
 from core.retarget import LIMBS, BoneMap
 from synth import mixamo_rig_bvh
 from mock_layout import MockLayout
+from diffusionphase_addon.bake import action_fcurves
 
 TO_BLENDER = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 FEET = {("Foot_L", "Toes_L"), ("Foot_R", "Toes_R")}
@@ -119,24 +120,16 @@ def worst_angle(obj, bone_map, source, frame_start=1, frames=None, slots=None):
 
 
 def keyed_bone_names(action):
-    out = set()
-    for layer in action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                for fc in bag.fcurves:
-                    out.add(fc.data_path.split('"')[1])
-    return out
+    return {fc.data_path.split('"')[1] for fc in action_fcurves(action)}
 
 
 def all_keys(action):
+    """Every F-curve's keys: ``{(data path, index): flat (frame, value, frame, value, ...)}``."""
     out = {}
-    for layer in action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                for fc in bag.fcurves:
-                    co = np.zeros(2 * len(fc.keyframe_points))
-                    fc.keyframe_points.foreach_get("co", co)
-                    out[fc.data_path, fc.array_index] = co
+    for fc in action_fcurves(action):
+        co = np.zeros(2 * len(fc.keyframe_points))
+        fc.keyframe_points.foreach_get("co", co)
+        out[fc.data_path, fc.array_index] = co
     return out
 
 

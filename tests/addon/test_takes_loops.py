@@ -12,6 +12,7 @@ import pytest
 
 from diffusionphase_addon import generate as gen_mod
 from test_retarget_bake import mixamo_armature, ready, registered  # noqa: F401
+from diffusionphase_addon.bake import action_fcurves
 
 
 def loop_scene(scene, root="IN_PLACE", seconds=2.0):
@@ -28,18 +29,14 @@ def heads_at(obj, frame):
 
 def cycles_modes(action):
     out = {}
-    for layer in action.layers:
-        for strip in layer.strips:
-            for bag in strip.channelbags:
-                for fc in bag.fcurves:
-                    mods = [m for m in fc.modifiers if m.type == "CYCLES"]
-                    out[fc.data_path, fc.array_index] = mods[0].mode_after if mods else None
+    for fc in action_fcurves(action):
+        mods = [m for m in fc.modifiers if m.type == "CYCLES"]
+        out[fc.data_path, fc.array_index] = mods[0].mode_after if mods else None
     return out
 
 
 def key_count(action):
-    return max(len(fc.keyframe_points) for layer in action.layers for strip in layer.strips
-               for bag in strip.channelbags for fc in bag.fcurves)
+    return max(len(fc.keyframe_points) for fc in action_fcurves(action))
 
 
 # --- loops ---------------------------------------------------------------------------------------
@@ -116,6 +113,7 @@ def test_every_take_stays_and_says_how_it_was_made(ready, tmp_path):
                                                  "loop": False}]
         assert info["guidance"] > 0 and info["diffusion"] and info["autoencoder"] and info["text_encoder"]
         assert info["follow_pose"] == pytest.approx(0.25) and info["cleanup"] in (0, 1, True, False)
+        assert info["addon_version"] == gen_mod.addon_version() != "unknown"
 
 
 def test_regenerate_makes_a_new_take_with_the_next_seed(ready):
