@@ -67,7 +67,7 @@ does, and :func:`extra_captions` reads that from each source's own text:
   phrasings of the actions its clauses name.  A trial without an index text
   takes its actions from the verbs of its sentences.
 
-The actions are contents of the table above (:data:`EXTRA_ACTIONS`, 5-6
+The actions are contents of the table above (:data:`EXTRA_ACTIONS`, 10-12
 phrasings each; Bandai labels are reused where the motion is the same), and
 the subjects carry no style words: these sources have no style.
 
@@ -166,6 +166,11 @@ _WALK_LEFT = (
     "moves to the left with side steps",
     "shuffles sideways to the left",
     "takes a few side steps to the left",
+    "steps out to the left side",
+    "moves sideways toward the left",
+    "is stepping sideways to the left",
+    "shifts over to the left with sideways steps",
+    "steps the left foot out to the side and brings the other foot after it",
 )
 
 _WALK_TURN_LEFT = (
@@ -175,6 +180,12 @@ _WALK_TURN_LEFT = (
     "makes a left turn while walking",
     "turns left while walking",
     "walks forward and takes a left turn",
+    "strides forward and turns left",
+    "walks along and turns toward the left",
+    "turns to the left partway through a walk",
+    "is walking and turning to the left",
+    "heads forward and then turns left",
+    "changes course with a left turn while walking",
 )
 
 _WAVE_LEFT_HAND = (
@@ -184,6 +195,11 @@ _WAVE_LEFT_HAND = (
     "raises the left hand and waves it",
     "gives a wave with the left hand",
     "waves the left arm in greeting",
+    "waves hi with the left hand",
+    "is waving the left hand",
+    "greets someone with a wave of the left hand",
+    "moves the raised left hand from side to side",
+    "waves the left hand back and forth",
 )
 
 _RAISE_UP_LEFT_HAND = (
@@ -193,6 +209,11 @@ _RAISE_UP_LEFT_HAND = (
     "puts the left hand up",
     "raises the left arm overhead",
     "holds the left hand up high",
+    "lifts the left arm up",
+    "puts the left hand in the air",
+    "is raising the left hand",
+    "stretches the left arm up above the head",
+    "holds up the left hand",
 )
 
 _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
@@ -204,6 +225,12 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "takes a few steps forward",
         "strolls forward",
         "walks ahead",
+        "strides forward",
+        "paces forward",
+        "heads forward on foot",
+        "puts one foot in front of the other",
+        "is walking straight ahead",
+        "walks along",
     ),
     "run": (
         "runs forward",
@@ -212,6 +239,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "jogs forward",
         "runs ahead",
         "breaks into a run",
+        "runs along",
+        "is running straight ahead",
+        "takes off running",
+        "goes for a run",
+        "moves forward at a run",
     ),
     "dash": (
         "dashes forward",
@@ -220,6 +252,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "sprints straight ahead",
         "breaks into a sprint",
         "is dashing forward",
+        "races forward",
+        "bolts ahead",
+        "is sprinting forward",
+        "makes a dash forward",
+        "charges forward at a sprint",
     ),
     "walk-back": (
         "walks backward",
@@ -228,6 +265,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "takes a few steps back",
         "backs away",
         "moves backward step by step",
+        "backs up",
+        "retreats a few steps",
+        "is walking backward",
+        "steps back one foot at a time",
+        "walks in reverse",
     ),
     "walk-left": _WALK_LEFT,
     "walk-right": _mirrored(_WALK_LEFT),
@@ -241,6 +283,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "bows deeply",
         "bends forward in a bow",
         "gives a polite bow",
+        "makes a bow",
+        "is bowing",
+        "bends at the waist in a bow",
+        "lowers the head and upper body in a bow",
+        "bows to someone",
     ),
     # One raised hand waving goodbye.
     "bye": (
@@ -250,6 +297,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "says goodbye with a wave of the hand",
         "waves farewell",
         "raises a hand and waves goodbye",
+        "waves bye",
+        "is waving goodbye",
+        "waves goodbye to someone",
+        "lifts one hand and waves it to say bye",
+        "gives a goodbye wave",
     ),
     # Both hands raised by the head, waving: a big "bye-bye".
     "byebye": (
@@ -259,6 +311,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "waves farewell with both hands",
         "raises both hands and waves goodbye",
         "gives a big two-handed goodbye wave",
+        "waves bye-bye with both hands",
+        "is waving goodbye with both hands",
+        "waves both arms overhead to say goodbye",
+        "lifts both hands by the head and waves bye",
+        "waves both hands from side to side in farewell",
     ),
     # An arm held out to one side, showing someone the way.
     "guide": (
@@ -268,6 +325,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "holds out a hand to direct a visitor",
         "guides a guest with a hand gesture",
         "motions with a hand to lead the way",
+        "shows someone the way",
+        "is showing someone the way",
+        "directs someone with an outstretched arm",
+        "holds an arm out to one side to show the way",
+        "ushers a guest along with an open hand",
     ),
     # One hand raised high overhead, as when answering a roll call.
     "respond": (
@@ -277,6 +339,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "responds by raising a hand",
         "raises one hand high to answer",
         "lifts a hand up high in response",
+        "shoots a hand up to answer",
+        "is raising a hand to answer",
+        "answers a roll call by raising a hand",
+        "lifts one arm straight up to answer",
+        "sticks a hand up in response",
     ),
     # Both hands beckoning someone to come over.
     "call": (
@@ -286,6 +353,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "gestures for another person to come closer",
         "beckons with both hands",
         "motions a friend to come here",
+        "beckons someone over",
+        "waves someone over with both hands",
+        "is beckoning another person over",
+        "signals for someone to come closer",
+        "pulls both hands in toward the body to call someone over",
     ),
     # --- fighting (dataset 1, normal style only) ------------------------
     "punch": (
@@ -295,6 +367,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "throws a series of punches",
         "strikes with the fists",
         "punches from a fighting stance",
+        "hurls a punch",
+        "throws a jab",
+        "is throwing punches",
+        "jabs with the fists",
+        "shoots a fist forward",
     ),
     "kick": (
         "kicks",
@@ -303,6 +380,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "delivers a kick",
         "performs a few kicks",
         "kicks from a fighting stance",
+        "kicks out with one leg",
+        "is kicking",
+        "lashes out with a foot",
+        "swings a leg up in a kick",
+        "thrusts a foot forward",
     ),
     # Both hands together on an imaginary sword swung from overhead.
     "slash": (
@@ -312,6 +394,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "swings a blade down from overhead",
         "cuts with a sword",
         "performs sword slashes",
+        "is slashing with a sword",
+        "chops down with a sword",
+        "brings a sword down with both hands",
+        "swings both hands down as if holding a sword",
+        "strikes down with a blade",
     ),
     # --- dance (dataset 1, normal style only) ---------------------------
     "dance-long": (
@@ -321,6 +408,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "dances for a long time",
         "performs an extended dance routine",
         "dances through a full routine",
+        "dances a long routine",
+        "is dancing through a long routine",
+        "keeps dancing for a long while",
+        "performs a lengthy dance",
+        "goes through a long series of dance moves",
     ),
     "dance-short": (
         "dances briefly",
@@ -329,6 +421,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "dances for a moment",
         "performs a quick dance",
         "breaks into a short dance",
+        "does a brief dance",
+        "is doing a short dance",
+        "does a little dance",
+        "busts out a short dance move",
+        "performs a brief dance routine",
     ),
     # --- hand gestures (dataset 2) --------------------------------------
     "wave-both-hands": (
@@ -338,6 +435,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "waves hello with both hands",
         "raises both hands and waves them",
         "gives a big wave with both hands",
+        "is waving both hands",
+        "waves hi with both hands",
+        "waves both arms in the air",
+        "lifts both hands and moves them from side to side",
+        "greets someone with a two-handed wave",
     ),
     "wave-left-hand": _WAVE_LEFT_HAND,
     "wave-right-hand": _mirrored(_WAVE_LEFT_HAND),
@@ -348,6 +450,11 @@ _CONTENT_PHRASES: dict[str, tuple[str, ...]] = {
         "puts both hands up",
         "raises both arms overhead",
         "throws both hands up in the air",
+        "lifts both arms up",
+        "puts both hands in the air",
+        "is raising both hands",
+        "stretches both arms up above the head",
+        "holds both hands up high",
     ),
     "raise-up-left-hand": _RAISE_UP_LEFT_HAND,
     "raise-up-right-hand": _mirrored(_RAISE_UP_LEFT_HAND),
@@ -370,6 +477,11 @@ _RUN_TURN_LEFT = (
     "turns left while running",
     "runs ahead and then turns left",
     "takes a left turn at a run",
+    "is running and turning left",
+    "turns to the left mid-run",
+    "runs along and turns toward the left",
+    "curves off to the left while running",
+    "heads forward at a run and turns left",
 )
 
 _TURN_LEFT = (
@@ -379,6 +491,11 @@ _TURN_LEFT = (
     "turns around to the left",
     "swivels to the left",
     "turns the body to the left",
+    "turns toward the left",
+    "is turning to the left",
+    "pivots to the left",
+    "rotates to face the left",
+    "turns on the spot to the left",
 )
 
 _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
@@ -390,6 +507,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is standing still",
         "stands without moving much",
         "comes to a standstill",
+        "stays still",
+        "holds still",
+        "remains standing",
+        "is standing in place",
+        "stands with the arms at the sides",
     ),
     "idle": (
         "waits in place",
@@ -398,6 +520,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is waiting around",
         "shifts weight while waiting",
         "stands around idly",
+        "waits around",
+        "is waiting in place",
+        "stands by and waits",
+        "loiters on the spot",
+        "passes the time standing around",
     ),
     "sway": (
         "sways from side to side",
@@ -406,6 +533,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is swaying on the spot",
         "sways back and forth",
         "shifts the weight from foot to foot",
+        "rocks from side to side",
+        "sways the body to and fro",
+        "is swaying from side to side",
+        "leans from one side to the other",
+        "sways in place",
     ),
     "swing-arms": (
         "swings the arms",
@@ -414,6 +546,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is swinging the arms",
         "swings the arms loosely",
         "swings the arms around",
+        "swings both arms",
+        "is swinging both arms back and forth",
+        "moves the arms back and forth",
+        "swings the arms at the sides",
+        "lets the arms hang and swing",
     ),
     "look-around": (
         "looks around",
@@ -422,6 +559,12 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is looking around",
         "glances around",
         "looks about curiously",
+        "looks about",
+        "gazes around",
+        "surveys the surroundings",
+        "turns the head from side to side",
+        "scans the area",
+        "is glancing around",
     ),
     "gesture": (
         "gestures while talking",
@@ -430,6 +573,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "gestures as if in a conversation",
         "is gesturing while speaking",
         "moves the hands while chatting",
+        "uses the hands while talking",
+        "gestures during a conversation",
+        "is talking with the hands",
+        "makes hand gestures while explaining something",
+        "chats and gestures",
     ),
     "random-moves": (
         "moves around",
@@ -438,6 +586,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "performs a variety of movements",
         "is moving around",
         "does a few different movements",
+        "moves about",
+        "does random movements",
+        "makes all sorts of movements",
+        "is doing various movements",
+        "goes through an assortment of movements",
     ),
     # --- locomotion --------------------------------------------------------
     "jog": (
@@ -447,6 +600,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "jogs at an easy pace",
         "goes for a jog",
         "jogs straight ahead",
+        "jogs",
+        "trots forward",
+        "is jogging along",
+        "jogs ahead",
+        "moves forward at a jog",
     ),
     "run-back": (
         "runs backward",
@@ -455,6 +613,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "jogs backward",
         "runs in reverse",
         "backpedals quickly",
+        "is running backwards",
+        "backpedals",
+        "runs back without turning around",
+        "retreats at a run",
+        "moves backward at a run",
     ),
     "run-turn-left": _RUN_TURN_LEFT,
     "run-turn-right": _mirrored(_RUN_TURN_LEFT),
@@ -467,6 +630,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "spins around to face back",
         "is turning around",
         "does an about-face",
+        "turns to face the opposite direction",
+        "pivots around",
+        "turns around on the spot",
+        "does a u-turn",
+        "turns and faces backward",
     ),
     "change-direction": (
         "changes direction",
@@ -475,6 +643,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "heads off in a new direction",
         "is changing direction",
         "turns and goes another way",
+        "changes course",
+        "veers off in another direction",
+        "switches to a new direction",
+        "is changing course",
+        "shifts to a different direction",
     ),
     "skip": (
         "skips forward",
@@ -483,6 +656,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "moves along with a skip",
         "skips ahead",
         "moves forward with skipping steps",
+        "is skipping along",
+        "goes skipping ahead",
+        "hops from foot to foot while moving forward",
+        "does a few skips",
     ),
     "hop": (
         "hops",
@@ -491,6 +668,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "takes a hop",
         "is hopping",
         "makes a little hop",
+        "hops in place",
+        "is hopping forward",
+        "bounces on one foot",
+        "does a small hop",
+        "springs off one foot",
     ),
     "leap": (
         "leaps",
@@ -499,6 +681,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "leaps over something",
         "is leaping forward",
         "makes a long leap",
+        "bounds forward",
+        "springs forward",
+        "is leaping",
+        "takes a running leap",
+        "makes a long jump forward",
     ),
     "jump": (
         "jumps",
@@ -507,6 +694,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "takes a jump",
         "is jumping",
         "jumps with both feet",
+        "jumps in place",
+        "is jumping up",
+        "does a jump",
+        "springs up off both feet",
     ),
     "sneak": (
         "sneaks forward",
@@ -515,6 +706,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "tiptoes ahead",
         "is sneaking forward",
         "sneaks along",
+        "creeps along",
+        "tiptoes forward",
+        "is creeping forward",
+        "prowls forward",
+        "walks on tiptoe",
     ),
     "zombie-walk": (
         "walks like a zombie",
@@ -523,6 +719,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "staggers ahead like the undead",
         "is walking like a zombie",
         "shuffles along like a zombie",
+        "shambles along like a zombie",
+        "is shambling forward like a zombie",
+        "stumbles forward like a zombie",
+        "drags the feet along like a zombie",
+        "walks with both arms held out like a zombie",
     ),
     # --- ground --------------------------------------------------------------
     "crouch": (
@@ -532,6 +733,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is crouching",
         "bends the knees into a crouch",
         "ducks down into a crouch",
+        "squats",
+        "is squatting down",
+        "gets down into a crouch",
+        "lowers the body by bending the knees",
     ),
     "lie-down": (
         "lies down",
@@ -540,6 +745,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "gets down and lies on the floor",
         "is lying on the ground",
         "stretches out on the floor",
+        "lies down flat",
+        "is lying down",
+        "reclines on the floor",
+        "lays down on the floor",
+        "lowers the body down to lie on the ground",
     ),
     "get-up-face-down": (
         "gets up from lying face down",
@@ -548,6 +758,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "rises from a face-down position",
         "stands up after lying face down",
         "is getting up from lying face down",
+        "gets back up from lying face down",
+        "gets to the feet from lying prone",
+        "rises from lying on the stomach",
+        "pushes the body up off the floor and gets up",
+        "is rising from a face-down position",
     ),
     "get-up-face-up": (
         "gets up from lying on the back",
@@ -556,6 +771,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "rises from a face-up position",
         "stands up after lying on the back",
         "is getting up from lying on the back",
+        "gets back up from lying face up",
+        "gets to the feet from lying supine",
+        "rises from lying on the back",
+        "sits up and gets to the feet",
+        "is rising from a face-up position",
     ),
     "stand-up": (
         "stands up",
@@ -564,6 +784,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "straightens up",
         "rises to a standing position",
         "is standing up",
+        "gets up",
+        "rises to the feet",
+        "is getting up",
+        "pushes up to a standing position",
     ),
     "crawl": (
         "crawls forward",
@@ -572,6 +796,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is crawling forward",
         "crawls ahead on all fours",
         "moves forward on all fours",
+        "crawls across the floor",
+        "is crawling on hands and knees",
+        "creeps forward on all fours",
+        "goes forward on hands and knees",
     ),
     "crawl-back": (
         "crawls backward",
@@ -580,6 +808,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is crawling backward",
         "backs up on all fours",
         "moves backward on all fours",
+        "crawls back",
+        "is crawling backwards",
+        "creeps backward on all fours",
+        "moves back on hands and knees",
     ),
     "roll": (
         "rolls",
@@ -588,6 +820,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "tucks and rolls",
         "rolls over the floor",
         "is rolling on the ground",
+        "rolls over",
+        "does a roll",
+        "somersaults",
+        "curls up and rolls along the ground",
+        "is rolling over",
     ),
     # --- acrobatics --------------------------------------------------------
     "cartwheel": (
@@ -597,6 +834,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "cartwheels",
         "is doing a cartwheel",
         "does a cartwheel across the floor",
+        "is turning a cartwheel",
+        "cartwheels across the floor",
+        "does a sideways cartwheel",
+        "goes over sideways on both hands",
+        "puts both hands down and swings the legs over sideways",
     ),
     "backflip": (
         "does a backflip",
@@ -605,6 +847,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "performs a backflip",
         "is doing a backflip",
         "jumps into a backflip",
+        "does a backward somersault",
+        "is flipping backward",
+        "somersaults backward",
+        "jumps up and flips over backward",
     ),
     "sideflip": (
         "does a side flip",
@@ -613,6 +859,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "performs a side flip",
         "is doing a side flip",
         "jumps into a sideways flip",
+        "does a sideways somersault",
+        "is flipping sideways",
+        "somersaults sideways",
+        "jumps up and flips over sideways",
     ),
     "spin": (
         "spins",
@@ -621,6 +871,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "does a spin",
         "is spinning around",
         "twirls around",
+        "twirls",
+        "whirls around",
+        "spins in place",
+        "turns a full circle on the spot",
+        "is twirling around",
     ),
     "spinkick": (
         "does a spinning kick",
@@ -629,6 +884,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "performs a spinning kick",
         "is doing a spin kick",
         "kicks with a full spin",
+        "spins around and kicks",
+        "kicks while spinning around",
+        "whirls around into a kick",
+        "is spinning and kicking",
+        "does a turning kick",
     ),
     # --- objects -------------------------------------------------------------
     "pick-up": (
@@ -638,6 +898,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "lifts a box off the floor",
         "is picking something up",
         "picks an object up from the floor",
+        "picks up an object",
+        "is picking up a box",
+        "reaches down and picks up a box",
+        "grabs a box off the floor",
+        "scoops something up from the ground",
     ),
     "put-down": (
         "puts down a box",
@@ -646,6 +911,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "bends down and puts a box on the floor",
         "is putting down a box",
         "places a box on the floor",
+        "sets something down",
+        "is setting a box down",
+        "lowers a box to the floor",
+        "bends over and sets a box on the ground",
+        "places an object on the floor",
     ),
     "lift": (
         "lifts a box",
@@ -654,6 +924,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "heaves a box up",
         "is lifting a box",
         "raises a box up",
+        "hoists a box",
+        "lifts a box up",
+        "lifts a box with both hands",
+        "is raising a box",
+        "picks a box up and raises it",
     ),
     "carry": (
         "walks carrying a box",
@@ -662,6 +937,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "carries a box while walking",
         "is carrying a box",
         "walks along holding a box",
+        "walks holding a box",
+        "carries a box along",
+        "is walking with a box",
+        "walks with a box in both hands",
+        "carries a box in the arms",
     ),
     "carry-run": (
         "runs carrying a box",
@@ -670,6 +950,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is running with a box",
         "runs along holding a box",
         "hurries along with a box",
+        "runs holding a box",
+        "is running while carrying a box",
+        "runs with a box in both hands",
+        "carries a box at a run",
+        "runs along with a box",
     ),
     # --- dance ---------------------------------------------------------------
     "dance": (
@@ -679,6 +964,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "dances a few steps",
         "moves to a beat",
         "performs a dance",
+        "dances around",
+        "busts a move",
+        "grooves to the music",
+        "is dancing around",
+        "does some dance moves",
     ),
     "dance-spin": (
         "dances and spins",
@@ -687,6 +977,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "twirls in a dance",
         "is dancing and spinning",
         "dances with a pirouette",
+        "twirls while dancing",
+        "does a dance spin",
+        "dances and twirls around",
+        "spins around in a dance",
+        "dances with a full spin",
     ),
     # --- fighting, tools -----------------------------------------------------
     "swordplay": (
@@ -696,6 +991,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "fences with a sword",
         "is sword fighting",
         "practises sword moves",
+        "wields a sword",
+        "duels with a sword",
+        "thrusts and parries with a sword",
+        "is swinging a sword",
+        "practices sword fighting",
     ),
     # --- playground, climbing (CMU subject 01) -------------------------------
     "climb": (
@@ -705,6 +1005,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is climbing",
         "clambers up",
         "climbs up the bars",
+        "climbs upward",
+        "is climbing up",
+        "climbs hand over hand",
+        "makes the way up",
     ),
     "climb-down": (
         "climbs down",
@@ -713,6 +1017,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is climbing down",
         "clambers down",
         "makes the way down",
+        "climbs downward",
+        "climbs down a ladder",
+        "is climbing back down",
+        "clambers back down",
+        "lowers the body down hand over hand",
     ),
     "hang": (
         "hangs from a bar",
@@ -721,6 +1030,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is hanging from a bar",
         "dangles from a bar",
         "holds on and hangs",
+        "hangs",
+        "hangs on a bar",
+        "is hanging by the hands",
+        "dangles by the arms",
+        "hangs from a bar with both hands",
     ),
     "swing": (
         "swings from a bar",
@@ -729,6 +1043,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is swinging from a bar",
         "hangs and swings",
         "swings the body while hanging",
+        "swings",
+        "is swinging back and forth",
+        "sways back and forth while hanging",
+        "swings the legs while hanging from a bar",
     ),
     "crawl-under": (
         "goes under something",
@@ -737,6 +1055,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "squeezes underneath",
         "is going under a bar",
         "passes under a bar",
+        "crawls under a bar",
+        "ducks underneath",
+        "goes underneath a bar",
+        "is crawling underneath",
+        "slips under a bar",
     ),
     "sit": (
         "sits",
@@ -745,6 +1068,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "takes a seat",
         "is sitting",
         "sits with the legs dangling",
+        "has a seat",
+        "is sitting down",
+        "sits on a ledge",
+        "lowers the body into a seated position",
+        "sits with the legs hanging down",
     ),
     "lean": (
         "leans",
@@ -753,6 +1081,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is leaning",
         "tilts the body back",
         "rocks back",
+        "leans backward",
+        "is leaning back",
+        "leans the upper body back",
+        "tips the body over",
+        "leans forward over something",
     ),
     "drop-down": (
         "drops down",
@@ -761,6 +1094,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "lowers down to the ground",
         "is dropping down",
         "comes down to the ground",
+        "drops",
+        "drops to the floor",
+        "drops down from a bar",
+        "lets go and lands on the ground",
+        "is dropping to the ground",
     ),
     "jump-down": (
         "jumps down",
@@ -769,6 +1107,10 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "jumps off",
         "is jumping down",
         "leaps down to the ground",
+        "jumps down from up high",
+        "hops down to the floor",
+        "leaps off",
+        "jumps off and lands on both feet",
     ),
     "pull-up": (
         "pulls up",
@@ -777,6 +1119,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "pulls up on a bar",
         "is pulling up",
         "hauls the body up",
+        "does pull-ups",
+        "is doing a pull-up",
+        "hoists the body up",
+        "pulls the chin up over a bar",
+        "lifts the body up with the arms",
     ),
     "push-off": (
         "pushes off with the legs",
@@ -785,6 +1132,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is pushing off",
         "pushes away with the legs",
         "shoves off with both feet",
+        "pushes off",
+        "pushes off against something",
+        "is pushing off with the feet",
+        "kicks off with both feet",
+        "propels the body away with a push of the legs",
     ),
     # --- everyday (CMU subject 02) -------------------------------------------
     "balance": (
@@ -794,6 +1146,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is balancing",
         "holds a balance",
         "steadies the body",
+        "stays balanced",
+        "is balancing on one foot",
+        "stands on one leg",
+        "keeps from tipping over",
+        "tries to keep the balance",
     ),
     "bend-over": (
         "bends over",
@@ -802,6 +1159,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is bending over",
         "leans over at the waist",
         "stoops down",
+        "stoops over",
+        "bends at the waist",
+        "is bending down",
+        "bends the upper body down",
+        "folds forward at the hips",
     ),
     "raise-arm": (
         "raises an arm",
@@ -810,6 +1172,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "puts an arm up",
         "is raising an arm",
         "holds an arm up high",
+        "raises one arm",
+        "lifts an arm up",
+        "is lifting an arm",
+        "reaches one arm up",
+        "puts one arm in the air",
     ),
     "wash": (
         "washes",
@@ -818,6 +1185,11 @@ _ACTION_PHRASES: dict[str, tuple[str, ...]] = {
         "is washing",
         "scrubs the body",
         "takes a shower",
+        "showers",
+        "is showering",
+        "washes up",
+        "scrubs the arms and body",
+        "rubs soap over the body",
     ),
 }
 

@@ -289,4 +289,10 @@ def test_mirrored_wave_left_captions_match_the_right_hand():
     for caption in captions_for("wave-left-hand", "active", n=16):
         mirrored = mirror_caption(caption)
         assert _WORD["right"].search(mirrored) and not _WORD["left"].search(mirrored)
-        assert any(vp in mirrored for vp in right_vps), mirrored
+        # A progressive phrasing may hold a one-word adverb after "is" ("the
+        # person is actively waving the right hand"), as the grammar allows.
+        assert any(
+            vp in mirrored
+            or (vp.startswith("is ") and re.search(rf"\bis \w+ {re.escape(vp[3:])}", mirrored))
+            for vp in right_vps
+        ), mirrored
