@@ -86,6 +86,7 @@ def main() -> int:
     args = ap.parse_args()
 
     from core.checkpoint import shipped
+    from core.data.captions import canonical_style
     from core.evaluator import Evaluator
     from core.features import encode
     from core.generator import PhaseGenerator
@@ -95,14 +96,20 @@ def main() -> int:
     items = load_prompts(args.prompts)
     ev = Evaluator.load(args.evaluator or shipped("evaluator"))
     gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder)
-    contents, styles = set(ev.contents), set(ev.styles)
+    # A style two corpora name differently ("old" / "elderly", "masculinity" / "masculine") shares
+    # its phrasings, so no text can tell the two apart: they are scored as one style.
+    for item in items:
+        item["style"] = canonical_style(item["style"]) if item["style"] else ""
+    contents, styles = set(ev.contents), {canonical_style(s) for s in ev.styles}
     text_c, text_s = ev.classify(ev.embed_prompts([i["prompt"] for i in items]))
+    text_s = [canonical_style(s) for s in text_s]
     rows = []
     for k, item in enumerate(items):
         feats = [encode(generate([Segment(item["prompt"], args.seconds)],
                                  SynthesisOptions(fps=gen.fps, seed=seed, cleanup=False), gen).motion)
                  for seed in range(args.seeds)]
         mc, ms = ev.classify(ev.embed_features(feats))
+        ms = [canonical_style(s) for s in ms]
         row = {**item, "content_scorable": item["content"] in contents,
                "style_scorable": bool(item["style"]) and item["style"] in styles,
                "text": {"content": text_c[k], "style": text_s[k], "votes": 1,

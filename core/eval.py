@@ -47,6 +47,7 @@ from typing import Callable
 import numpy as np
 
 from core import metrics
+from core.data.captions import canonical_style
 from core.data.dataset import Clip, MotionDataset
 from core.errors import GeneratorError, MetricError
 from core.evaluator import Evaluator
@@ -287,9 +288,12 @@ class Evaluation:
         if ev.contents and ev.styles:
             contents, styles = ev.classify(emb_m)
             known_c = [i for i, s in enumerate(samples) if s.content in ev.contents]
-            known_s = [i for i, s in enumerate(samples) if s.style in ev.styles]
+            # A style two corpora name differently ("old", "elderly") is one style here.
+            ev_styles = {canonical_style(x) for x in ev.styles}
+            known_s = [i for i, s in enumerate(samples) if canonical_style(s.style) in ev_styles]
             row["probe_content_accuracy"] = float(np.mean([contents[i] == samples[i].content for i in known_c]))
-            row["probe_style_accuracy"] = float(np.mean([styles[i] == samples[i].style for i in known_s]))
+            row["probe_style_accuracy"] = float(np.mean([canonical_style(styles[i]) == canonical_style(samples[i].style)
+                                                         for i in known_s]))
         return row
 
     def _summarise(self, rounds: list[dict], seconds: float) -> dict:

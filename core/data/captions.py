@@ -8,13 +8,17 @@ turns a ``(content, style)`` pair into a handful of short, varied captions.
 
 Caption grammar
 ---------------
-Every caption is one clause, lower case, single spaced, without a final
-period::
+Every caption is lower case, single spaced, without a final period, and
+mostly one clause::
 
     caption  := SUBJECT VP
               | SUBJECT VP ADVERBIAL
               | SUBJECT ADVERB VP          (single-word adverb before the verb)
               | SUBJECT "is" ADVERB VERB-ing ...   (same, for progressive VPs)
+              | ADVERB "," SUBJECT VP      (single-word adverb in front)
+              | SUBJECT VP ", looking" STATE
+              | SUBJECT "who is" STATE VP
+              | SUBJECT VP ". they look" STATE | SUBJECT VP ". the person seems" STATE
 
 * ``VP`` is a third-person singular verb phrase taken from the content
   table (:func:`content_phrases`): ``"walks forward"``, ``"is walking
@@ -30,10 +34,17 @@ period::
   ``"is"`` in a progressive), and always before it when the verb phrase
   already ends in an ``-ly`` adverb (``"someone sadly bows deeply"``).
 
-:func:`captions_for` mixes three forms: styled subject alone (``"a proud
+:func:`captions_for` mixes four forms: styled subject alone (``"a proud
 man bows"``), plain subject plus adverbial (``"someone waves both hands
-energetically"``) and, less often, both (``"an old man slowly walks
-forward"``).  The ``normal`` style has plain subjects only (``"a person"``,
+energetically"``), less often both (``"an old man slowly walks
+forward"``), and a plain subject with a *state*, what the person is or looks
+(``"a person walks forward, looking worn out"``, ``"someone who is frail
+bows"``).  Each style's subjects name kinds of people who move that way
+(``"a grandmother"``, ``"a toddler"``, ``"a soldier"``), its adverbials the
+manner (``"with heavy dragging steps"``, ``"swinging her hips"``) as well as
+the adverbs, and its states the everyday adjectives (``"drained"``,
+``"peppy"``), so that a prompt in other words than the label's lands near a
+caption of its style.  The ``normal`` style has plain subjects only (``"a person"``,
 ``"a man"``, ``"a woman"``...) and no adverbials.
 
 Sides
@@ -100,6 +111,8 @@ __all__ = [
     "ExtraCaption",
     "KNOWN_CONTENTS",
     "KNOWN_STYLES",
+    "STYLE_ALIASES",
+    "canonical_style",
     "captions_for",
     "content_phrases",
     "extra_captions",
@@ -108,6 +121,7 @@ __all__ = [
     "mirror_label",
     "style_adverbs",
     "style_phrases",
+    "style_states",
     "style_subjects",
 ]
 
@@ -1602,6 +1616,186 @@ _STYLE_SYNONYMS["old"] = _STYLE_SYNONYMS["elderly"]
 for _style, (_subjects, _adverbs) in _STYLE_SYNONYMS.items():
     _STYLE_TABLE[_style] = (_STYLE_TABLE[_style][0] + _subjects, _STYLE_TABLE[_style][1] + _adverbs)
 
+
+# More of the words people use for each style (issue 22): who does it (a role
+# or a kind of person that moves that way), the manner (what the body does),
+# and everyday synonyms, so that a prompt in other words than the label's
+# still lands near a caption of the style.  Added after the phrasings above.
+_STYLE_MORE: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "normal": (
+        ("a regular person", "an ordinary man", "an ordinary woman", "a guy", "a lady",
+         "a man in everyday clothes", "a plain ordinary person", "an average man"),
+        (),
+    ),
+    "happy": (
+        ("a beaming person", "an overjoyed man", "a gleeful woman", "a jolly man",
+         "someone who just got good news", "a carefree person",
+         "a thrilled woman", "a bubbly person", "an upbeat man"),
+        ("gleefully", "with joy", "in a carefree way", "with a bounce of joy", "jauntily",
+         "beaming with happiness", "as if delighted", "with a happy skip in the step",
+         "in a jolly mood", "light-heartedly"),
+    ),
+    "sad": (
+        ("a heartbroken person", "a grieving man", "a tearful woman", "a depressed person",
+         "a forlorn man", "a mournful woman", "someone who just heard bad news", "a lonely person",
+         "a despondent man"),
+        ("dejectedly", "forlornly", "with the head hung low", "with slumped shoulders",
+         "with a heavy sigh", "despondently", "as if grieving", "with a long face",
+         "glumly", "with eyes cast down"),
+    ),
+    "angry": (
+        ("a raging man", "an irate woman", "a livid person", "a seething man", "a hot-headed person",
+         "an outraged woman", "someone boiling with rage",  "an aggressive person",
+         "a frustrated man"),
+        ("irately", "in fury", "with stomping steps", "in a huff", "with a scowl", "hotly",
+         "with barely contained rage", "with sharp jerky movements", "explosively",
+         "as if ready to pick a fight"),
+    ),
+    "proud": (
+        ("a smug person", "a conceited man", "a vain woman", "a king", "a queen", "a victorious athlete",
+         "a self-satisfied man", "a boastful person", "a champion", "a pompous man"),
+        ("smugly", "triumphantly", "with the nose in the air", "with the chin up", "majestically",
+         "with a swagger of pride", "in a stately way", "pompously", "with a straight proud back",
+         "like a king"),
+    ),
+    "not-confident": (
+        ("a nervous wreck", "an embarrassed man", "a self-conscious woman", "a frightened person",
+         "an uneasy man", "a hesitant woman", "a diffident person",
+         "an awkward teenager", "a worried person"),
+        ("awkwardly", "uncertainly", "self-consciously", "with a hunched timid posture",
+         "sheepishly", "warily", "with small unsure movements", "uneasily",
+         "as if afraid to be seen", "with the eyes on the floor"),
+    ),
+    "masculine": (
+        ("a soldier", "a bodybuilder", "a lumberjack", "a cowboy", "a strong man", "a tough man",
+         "a big strong guy", "a man's man", "a bouncer", "a stocky man"),
+        ("with a wide stance", "with broad shoulders squared", "forcefully", "powerfully",
+         "with a strong stride", "with heavy confident steps", "with the shoulders thrown back",
+         "like a soldier", "in a tough guy manner", "like a real man"),
+    ),
+    "feminine": (
+        ("a ballerina", "a fashion model", "an elegant lady", "a graceful dancer", "a princess",
+         "a woman in high heels", "a refined lady", "a delicate woman", "a lady", "a girly woman"),
+        ("swinging her hips", "with swaying hips", "delicately", "with light graceful steps",
+         "like a model on a catwalk", "with dainty steps", "in an elegant ladylike way",
+         "lightly and gracefully", "with a graceful sway", "like a lady"),
+    ),
+    "childish": (
+        ("a five-year-old", "a little boy", "a schoolkid", "a small girl",
+         "a boy", "a girl", "a preschooler", "an excited kid", "a child at play"),
+        ("like a toddler", "with a bouncy skip", "like a kid at play", "excitedly like a child",
+         "with clumsy childlike steps", "immaturely", "in a kiddish way", "bouncily",
+         "like a small child would", "with a child's enthusiasm"),
+    ),
+    "youthful": (
+        ("a student", "a college student", "a teenage girl", "a teenage boy", "a young athlete",
+         "a young adult", "a fit young man", "a sprightly young woman", "a twenty-year-old",
+         "an adolescent"),
+        ("youthfully", "with a youthful spring", "with a light quick step", "spryly", "sprightly",
+         "with young energy", "with the ease of youth", "in a fresh lively way",
+         "like a teenager", "with a young bounce"),
+    ),
+    "elderly": (
+        ("a grandfather", "a grandpa", "a granny", "an old person",
+         "a frail old man", "a ninety-year-old", "a hunched old woman", "an old-timer",
+         "an aged man"),
+        ("frailly", "with a hunched back", "bent over with age", "with small shuffling steps",
+         "carefully like an old person", "with aching joints", "unsteadily", "doddering",
+         "hunched and frail", "with old stiff legs"),
+    ),
+    "tired": (
+        ("a sleepy man", "a yawning person", "a weary woman", "a drowsy person",
+         "someone after a long day", "a worker at the end of a shift", "a fatigued man",
+         "a listless person", "a run-down woman", "a tired worker"),
+        ("listlessly", "with drooping eyelids", "half asleep", "languidly", "with a lazy droop",
+         "heavily after a long day", "without much energy", "sleepily", "in a tired way",
+         "with a tired sag"),
+    ),
+    "exhausted": (
+        ("a drained person", "a spent man", "a weary runner", "a marathon runner at the finish",
+         "a worn-out woman", "an exhausted jogger", "a dead-tired man", "someone on the verge of collapse",
+         "a burnt-out person", "a fatigued athlete"),
+        ("with heavy dragging steps", "dragging the feet", "completely drained", "as if about to collapse",
+         "with the last of the strength", "utterly spent", "panting and drained", "with heavy legs",
+         "with total fatigue", "staggering with exhaustion"),
+    ),
+    "active": (
+        ("a peppy person", "a sprightly man", "an energetic woman", "a fitness trainer",
+         "an athlete", "a sporty man", "a bouncy person", "a hyperactive person",
+         "a go-getter", "a lively person"),
+        ("peppily", "briskly and energetically", "with a bounce", "zestfully", "with gusto",
+         "full of energy", "with pep", "with big energetic movements", "with bounding steps",
+         "enthusiastically"),
+    ),
+    "musical": (
+        ("a broadway star", "a stage performer", "an opera singer", "a theatre actor",
+         "a show dancer", "a musical actor", "an entertainer", "a performer on stage",
+         "a drama queen", "a song and dance man"),
+        ("with grand theatrical gestures", "showily", "with a big flourish", "expressively",
+         "with over-the-top gestures", "as if performing for an audience", "in a showbiz way",
+         "like a stage actor", "extravagantly", "with dramatic flair"),
+    ),
+    "giant": (
+        ("an ogre", "a troll", "a huge heavy man", "a hulk", "a towering figure", "a colossal man",
+         "a heavyweight", "a big lumbering person", "a monster of a man", "a titan"),
+        ("lumberingly", "with huge heavy steps", "with slow massive strides", "like an ogre",
+         "like a troll", "stomping heavily", "with ground-shaking steps", "hulkingly",
+         "with great heavy movements", "like a heavy brute"),
+    ),
+    "chimpira": (
+        ("a thug", "a hooligan", "a gang member", "a bully", "a yakuza",
+         "a low-level gangster", "a tough punk", "a troublemaker", "a delinquent teenager"),
+        ("with a thuggish strut", "swaggering", "with a cocky strut", "like a gang member",
+         "like a bully", "provocatively", "like a hooligan", "with a slouching swagger",
+         "with a menacing attitude", "threateningly"),
+    ),
+}
+_STYLE_MORE["masculinity"] = _STYLE_MORE["masculine"]
+_STYLE_MORE["old"] = _STYLE_MORE["elderly"]
+
+# What the person *is* or *looks*, for the state forms of captions_for: "a
+# person walks forward, looking worn out", "someone who is worn out walks
+# forward", "a person walks forward. the person looks worn out".
+_STYLE_STATES: dict[str, tuple[str, ...]] = {
+    "normal": (),
+    "happy": ("happy", "cheerful", "joyful", "delighted", "glad", "in a great mood", "overjoyed"),
+    "sad": ("sad", "unhappy", "sorrowful", "downcast", "gloomy", "heartbroken", "depressed"),
+    "angry": ("angry", "furious", "annoyed", "irritated", "mad", "livid", "enraged"),
+    "proud": ("proud", "confident", "self-assured", "smug", "arrogant", "full of pride", "triumphant"),
+    "not-confident": ("shy", "timid", "nervous", "insecure", "unsure", "anxious", "self-conscious"),
+    "masculine": ("manly", "masculine", "macho", "tough", "burly", "strong"),
+    "feminine": ("feminine", "graceful", "elegant", "ladylike", "dainty", "poised"),
+    "childish": ("childish", "like a little kid", "playful", "childlike", "like a toddler"),
+    "youthful": ("young", "youthful", "spry", "full of youth", "sprightly"),
+    "elderly": ("old", "elderly", "frail", "aged", "stiff with age", "hunched with age"),
+    "tired": ("tired", "sleepy", "drowsy", "fatigued", "weary", "lethargic", "run down"),
+    "exhausted": ("exhausted", "drained", "spent", "worn out", "wiped out", "completely exhausted",
+                  "dead tired"),
+    "active": ("energetic", "active", "lively", "peppy", "full of energy", "spirited", "vigorous"),
+    "musical": ("theatrical", "dramatic", "showy", "over the top", "flamboyant"),
+    "giant": ("huge", "enormous", "gigantic", "massive", "huge and heavy", "hulking"),
+    "chimpira": ("cocky", "menacing", "thuggish", "tough and cocky", "like a thug", "threatening"),
+}
+_STYLE_STATES["masculinity"] = _STYLE_STATES["masculine"]
+_STYLE_STATES["old"] = _STYLE_STATES["elderly"]
+
+for _style, (_subjects, _adverbs) in _STYLE_MORE.items():
+    _have_s, _have_a = _STYLE_TABLE[_style]
+    _STYLE_TABLE[_style] = (_have_s + tuple(s for s in _subjects if s not in _have_s),
+                            _have_a + tuple(a for a in _adverbs if a not in _have_a))
+
+#: Labels the two Bandai corpora give the same style under two names (dataset 1's
+#: "old" and "masculinity" are dataset 2's "elderly" and "masculine"); they share
+#: their phrasings, so no text can tell them apart, and the evaluator's probe and
+#: the benchmarks treat each pair as one style.
+STYLE_ALIASES: dict[str, str] = {"old": "elderly", "masculinity": "masculine"}
+
+
+def canonical_style(style: str) -> str:
+    """The one name of a style that two corpora label differently (``"old"`` -> ``"elderly"``)."""
+    return STYLE_ALIASES.get(style, style)
+
+
 #: Every content label of both corpora and every action of the extra sources.
 KNOWN_CONTENTS: frozenset[str] = frozenset(_CONTENT_PHRASES)
 #: Every style label of both corpora.
@@ -1648,13 +1842,19 @@ def style_adverbs(style: str) -> tuple[str, ...]:
     return _STYLE_TABLE[_check_style(style)][1]
 
 
+def style_states(style: str) -> tuple[str, ...]:
+    """What a person of *style* is or looks ("worn out", "peppy"); empty for ``normal``."""
+    return _STYLE_STATES[_check_style(style)]
+
+
 def style_phrases(style: str) -> tuple[str, ...]:
-    """All phrasings of *style*: its subjects followed by its adverbials.
+    """All phrasings of *style*: its subjects, its adverbials, then its states ("worn out").
 
     Raises :class:`~core.errors.CaptionError` for an unknown label.
     """
-    subjects, adverbs = _STYLE_TABLE[_check_style(style)]
-    return subjects + adverbs
+    style = _check_style(style)
+    subjects, adverbs = _STYLE_TABLE[style]
+    return subjects + adverbs + _STYLE_STATES[style]
 
 
 def mirror_label(content: str) -> str:
@@ -1676,8 +1876,16 @@ def mirror_label(content: str) -> str:
 # Caption generation
 # ---------------------------------------------------------------------------
 
-# Relative weights of the three forms in captions_for.
-_FORM_WEIGHTS = {"subject": 4, "adverb": 4, "both": 2}
+# Relative weights of the four forms in captions_for.
+_FORM_WEIGHTS = {"subject": 4, "adverb": 4, "both": 2, "state": 3}
+
+# The state forms: what the person is or looks, beside the verb phrase.
+_STATE_FORMS = (
+    "{subject} {vp}, looking {state}",
+    "{subject} who is {state} {vp}",
+    "{subject} {vp}. they look {state}",
+    "{subject} {vp}. the person seems {state}",
+)
 
 
 def _attach_adverb(vp: str, adverb: str, before: bool) -> str:
@@ -1725,6 +1933,13 @@ def _candidates(vp: str, style: str) -> dict[str, list[str]]:
             forms["both"] += [
                 _clean(f"{s} {phrase}") for s in subjects if not _repeats_style(s, adverb)
             ]
+        if " " not in adverb:  # "wearily, a person walks forward"
+            forms["adverb"] += [_clean(f"{adverb}, {s} {vp}") for s in _PLAIN_SUBJECTS]
+    states = _STYLE_STATES[style]
+    if states:
+        forms["state"] = [_clean(form.format(subject=s, vp=vp, state=state))
+                          for form in _STATE_FORMS for state in states for s in _PLAIN_SUBJECTS
+                          if not (state.startswith("like ") and " is " in form)]
     return forms
 
 

@@ -43,6 +43,7 @@ import json
 import os
 import posixpath
 import tarfile
+import zlib
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -163,14 +164,16 @@ def parse_bandai_name(stem: str) -> tuple[str, str, str, str]:
 
 def _bandai_clip(stem: str, path: str, text: str, labels: dict | None, cfg: dict[str, dict],
                  n_captions: int) -> RawClip:
-    corpus, content, style, _take = parse_bandai_name(stem)
+    corpus, content, style, take = parse_bandai_name(stem)
     if labels is not None and corpus in cfg:
         try:
             content = cfg[corpus]["content"][int(labels["content"])]
             style = cfg[corpus]["style"][int(labels["style"])]
         except (KeyError, IndexError, ValueError, TypeError):
             raise DatasetError(f"{path}: its label file has ids that {corpus}'s cfg/ does not list")
-    caps = captions_for(content, style, n=n_captions, seed=0)
+    # Each take its own draw (seeded by its number), so the takes of one label pair
+    # together carry many phrasings rather than the same n.
+    caps = captions_for(content, style, n=n_captions, seed=int(take) if take.isdigit() else zlib.crc32(take.encode()))
     return RawClip(stem, path, text, content, style, f"{corpus}/{content}/{style}", caps, corpus)
 
 

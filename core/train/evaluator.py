@@ -35,6 +35,7 @@ import torch
 import torch.nn.functional as F
 
 from core import metrics
+from core.data.captions import canonical_style
 from core.data.dataset import Clip, MotionDataset
 from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
@@ -77,8 +78,13 @@ def named_config(name: str) -> tuple[EvaluatorConfig, EvaluatorTrainConfig]:
 
 
 def label_of(clip: Clip) -> str:
-    """The equivalence class of captions: ``content|style``."""
-    return f"{clip.content}|{clip.style}"
+    """The equivalence class of captions: ``content|style`` (a style's two corpus names are one)."""
+    return f"{clip.content}|{canonical_style(clip.style)}"
+
+
+def probe_label(clip: Clip, name: str) -> str:
+    """The probe's class of ``clip`` for ``name`` ("content" or "style", a style by its one name)."""
+    return canonical_style(clip.style) if name == "style" else clip.content
 
 
 def crop(features: np.ndarray, rng: np.random.Generator, cfg: EvaluatorTrainConfig) -> np.ndarray:
@@ -185,7 +191,7 @@ class EvaluatorTraining(Trainer):
         labels = sorted({label_of(c) for c in self.train_clips})
         self.label_ids = {lab: i for i, lab in enumerate(labels)}
         contents = sorted({c.content for c in self.train_clips})
-        styles = sorted({c.style for c in self.train_clips})
+        styles = sorted({canonical_style(c.style) for c in self.train_clips})
         if text_encoder is None:
             from core.text import text_encoder as by_name
             text_encoder = by_name(model_config.text_encoder)
@@ -261,7 +267,7 @@ class EvaluatorTraining(Trainer):
         for name, layer, names in (("content", self.model.probe_content, self.model.contents),
                                    ("style", self.model.probe_style, self.model.styles)):
             ids = {n: i for i, n in enumerate(names)}
-            y = torch.tensor([ids[getattr(c, name)] for c in clips])
+            y = torch.tensor([ids[probe_label(c, name)] for c in clips])
             fit_probe(layer, emb, y, self.cfg.probe_steps, balance=self.cfg.balance)
             with torch.no_grad():
                 out[name] = float((layer(emb).argmax(-1) == y).float().mean())

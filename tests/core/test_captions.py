@@ -17,6 +17,7 @@ from core.data.captions import (
     mirror_label,
     style_adverbs,
     style_phrases,
+    style_states,
     style_subjects,
 )
 from core.errors import CaptionError, DatasetError
@@ -90,14 +91,31 @@ def test_every_style_has_five_distinct_phrasings(style):
     assert isinstance(phrases, tuple)
     assert len(set(phrases)) >= 5
     assert len(set(style_subjects(style))) >= 5
-    assert phrases == style_subjects(style) + style_adverbs(style)
+    assert phrases == style_subjects(style) + style_adverbs(style) + style_states(style)
     assert all(_well_formed(p) for p in phrases)
     if style != "normal":
         assert len(set(style_adverbs(style))) >= 5
 
 
+@pytest.mark.parametrize("style", sorted(KNOWN_STYLES - {"normal"}))
+def test_every_style_has_the_words_people_use(style):
+    # Issue 22: kinds of people, manners and everyday adjectives, many of each.
+    assert len(set(style_subjects(style))) >= 15
+    assert len(set(style_adverbs(style))) >= 15
+    assert len(set(style_states(style))) >= 5
+    captions = captions_for("walk", style, n=200, seed=1)
+    assert any(any(s in c for s in style_states(style)) and ("looking" in c or "who is" in c or ". " in c)
+               for c in captions)
+
+
+def test_takes_of_one_label_pair_get_different_captions():
+    first, second = captions_for("walk", "tired", seed=1), captions_for("walk", "tired", seed=2)
+    assert len(set(first) | set(second)) > 12
+
+
 def test_normal_style_is_plain_subjects_without_adverbs():
     assert style_adverbs("normal") == ()
+    assert style_states("normal") == ()
     assert {"a person", "someone", "a man", "a woman"} <= set(style_subjects("normal"))
 
 
