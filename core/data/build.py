@@ -291,6 +291,15 @@ LICENCES = (
     ("cmu", "CMU Graphics Lab Motion Capture Database, mocap.cs.cmu.edu: free for all uses, not to be resold as data"),
     ("deepmimic", "DeepMimic reference motions (Peng et al. 2018): MIT"),
 )
+#: The credit line each source's licence asks for, by the same keys (README and model cards print them).
+CREDITS = {
+    "bandai": "Bandai-Namco-Research-Motiondataset 1 and 2, Bandai Namco Research Inc. "
+              "(github.com/BandaiNamcoResearchInc/Bandai-Namco-Research-Motiondataset)",
+    "accad": "ACCAD Motion Capture Lab, The Ohio State University",
+    "cmu": "CMU Graphics Lab Motion Capture Database, mocap.cs.cmu.edu",
+    "deepmimic": "DeepMimic reference motions, Xue Bin Peng, Pieter Abbeel, Sergey Levine and Michiel van de Panne "
+                 "(2018), github.com/xbpeng/DeepMimic",
+}
 
 
 def _source_path(source: str) -> str:
@@ -487,8 +496,9 @@ class DatasetBuild:
         corpora = {r["corpus"] for r in records}
         sources = [{"path": src, "sha256": _sha256(src), "files": n}
                    for src, n in zip(self.sources, getattr(self, "_counts", [None] * len(self.sources)))]
-        licences = [text for key, text in LICENCES if key in corpora or
-                    (key == "bandai" and any(c.startswith("dataset-") for c in corpora))]
+        keys = [key for key, _ in LICENCES if key in corpora or
+                (key == "bandai" and any(c.startswith("dataset-") for c in corpora))]
+        licences = [text for key, text in LICENCES if key in keys]
         meta = {
             "format_version": FORMAT_VERSION,
             "source": self.source,
@@ -506,6 +516,7 @@ class DatasetBuild:
             if "bandai" in self.source.lower() or any(r["corpus"].startswith("dataset-") for r in records)
             else None,
             "licences": licences,
+            "credits": [CREDITS[key] for key in keys],
         }
         parent = os.path.dirname(self.out_dir)
         os.makedirs(parent, exist_ok=True)

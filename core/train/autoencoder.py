@@ -24,7 +24,7 @@ from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config, sampling_weights
+from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
 from core.train.losses import reconstruction_loss
 
 
@@ -246,7 +246,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         f"`{cfg['phase_model']}`), linear lead-in / lead-out signals, a {cfg['decoder_layers']}-layer "
         "1-D convolutional decoder. See `core/autoencoder.py` and `core/phase.py`.",
         "",
-        LICENCE_NOTE,
+        licence_note(dataset),
         "",
         *card_training_lines(summary, dataset, command, config_name),
         *base_lines(summary),

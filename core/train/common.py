@@ -232,6 +232,31 @@ LICENCE_NOTE = (
     "(Bandai Namco Research Inc., CC BY-NC 4.0); these weights are derived from it.")
 
 
+def licence_note(dataset) -> str:
+    """The card's licence paragraph: non-commercial where Bandai data is in the cache, and each
+    source the cache was built from with its licence and the credit line it asks for."""
+    licences = dataset.meta.get("licences") or []
+    credits = dataset.meta.get("credits") or []
+    if len(licences) <= 1:
+        return LICENCE_NOTE
+    bandai = any(text.startswith("Bandai") for text in licences)
+    head = ("**Licence: non-commercial use only.** These weights are derived from the Bandai-Namco-Research-"
+            "Motiondataset (CC BY-NC 4.0), so they are for non-commercial use, whatever the other sources "
+            "allow." if bandai else "**Licence:** the weights are derived from the sources below; keep their terms.")
+    lines = [head, "", "Trained on (licence; credit):", ""]
+    for k, text in enumerate(licences):
+        credit = f" Credit: {credits[k]}." if k < len(credits) else ""
+        lines.append(f"- {text}.{credit}")
+    return "\n".join(lines)
+
+
+def _data_line(dataset) -> str:
+    sources = dataset.meta.get("sources") or [{"path": dataset.meta.get("source"),
+                                               "sha256": dataset.meta.get("source_sha256")}]
+    what = "; ".join(f"`{os.path.basename(str(s.get('path')))}` sha256 `{s.get('sha256')}`" for s in sources)
+    return f"- Data: `python -m core data build` of {what}, "
+
+
 def card_training_lines(summary: dict, dataset, command: str, config_name: str) -> list[str]:
     """The "Training" section every model card shares: command, data version, time."""
     tc = summary["train_config"]
@@ -239,8 +264,7 @@ def card_training_lines(summary: dict, dataset, command: str, config_name: str) 
         "## Training",
         "",
         f"- Command: `{command}` (config `{config_name}`)",
-        f"- Data: `python -m core data build` of the archive with sha256 `{dataset.meta.get('source_sha256')}`, "
-        f"cache format {dataset.meta.get('format_version')}, {dataset.fps:g} fps; "
+        _data_line(dataset) + f"cache format {dataset.meta.get('format_version')}, {dataset.fps:g} fps; "
         f"{summary['train_clips']} train clips and {summary['val_clips']} val clips (mirrored copies included "
         "where the config mirrors).",
         f"- Training time: {summary['seconds'] / 60:.1f} min on this machine's 2 CPU cores "

@@ -29,7 +29,7 @@ from core.diffusion import DiffusionProcess
 from core.errors import ConfigError, DatasetError
 from core.phase import latent_from_phases
 from core.text import text_encoder
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config, sampling_weights
+from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 
 
@@ -340,7 +340,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "See `core/denoiser.py` and `core/diffusion.py`. It works with the autoencoder it was trained on "
         f"(weights sha256 `{summary.get('autoencoder_sha256')}`), shipped in `models/autoencoder`.",
         "",
-        LICENCE_NOTE,
+        licence_note(dataset),
         "",
         *card_training_lines(summary, dataset, command, config_name),
         f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",

@@ -40,7 +40,7 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
 from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
-from core.train.common import LICENCE_NOTE, TrainConfig, Trainer, card_training_lines, pick_config, sampling_weights
+from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
 
 
 @dataclass(frozen=True)
@@ -293,7 +293,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "encoder with a trained head for text), contrastive (multi-positive InfoNCE) training. "
         "See `core/evaluator.py` and `core/train/evaluator.py`.",
         "",
-        LICENCE_NOTE + " The text encoder's own weights (all-MiniLM-L6-v2, Apache-2.0) are not in this file.",
+        licence_note(dataset) + "\n\nThe text encoder's own weights (all-MiniLM-L6-v2, Apache-2.0) are not in this file.",
         "",
         *card_training_lines(summary, dataset, command, config_name),
         f"- Selected on the val split (lowest contrastive loss, {best.get('val_loss', float('nan')):.3f}) "

@@ -17,6 +17,7 @@ import pytest
 import synth
 from core.data.build import BuildConfig, DatasetBuild, assign_action_splits
 from core.data.dataset import MotionDataset
+from core.train.common import licence_note
 from core.data.sources import count_source
 from core.errors import DatasetError
 from core.motion import Motion
@@ -115,6 +116,12 @@ def test_one_cache_of_a_bandai_folder_and_the_extra_layout(tmp_path, captions_st
     assert [s["path"] for s in ds.meta["sources"]] == [str(bandai), extra]
     assert (ds.meta["sources"][1]["sha256"] is not None) == as_archive
     assert any("CC BY 3.0" in t for t in ds.meta["licences"]) and any("MIT" in t for t in ds.meta["licences"])
+    # a model card of this cache: non-commercial (Bandai is in it), every source with its credit line
+    note = licence_note(ds)
+    assert "non-commercial" in note
+    for credit in ("ACCAD Motion Capture Lab, The Ohio State University", "mocap.cs.cmu.edu",
+                   "github.com/xbpeng/DeepMimic", "Bandai Namco Research Inc."):
+        assert credit in note, credit
     # figures per corpus and per action
     s = build.summary
     assert s["corpus"]["accad"]["clips"] == 3 and s["corpus"]["cmu"]["clips"] == 1
