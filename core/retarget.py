@@ -6,7 +6,7 @@ Two steps, numpy and scipy only (no ``bpy``, no torch models):
 slots (:data:`CANONICAL_SLOTS`) the name of the bone of the other skeleton that fills it, or None.
 Found by name for the common rig families (Rigify meta-rig and generated ``DEF-`` bones, Mixamo with
 any ``prefix:``, the Unreal mannequin, VRM and VRoid, CMU / ACCAD / MotionBuilder BVH, 3ds Max Biped,
-our Bandai names), else by structure: two legs (chains going down from the hips, the knee where
+our Bandai names; CMU ASF, DeepMimic and SMPL / HumanML3D by their :data:`PRESETS`), else by structure: two legs (chains going down from the hips, the knee where
 thigh and shin are about as long), two arms (chains going sideways from the upper spine), the spine
 and the head (the chain going up).  The middle of the body is always read from the hierarchy:
 
@@ -118,7 +118,8 @@ class BoneMap:
     Attributes:
         bones: slot -> bone name or None, for every name in :data:`CANONICAL_SLOTS`.
         family: how it was found: a rig family (``rigify``, ``mixamo``, ``unreal``, ``vrm``,
-            ``biped``, ``mocap``, ``canonical``, ``names``), ``structure``, or ``custom``.
+            ``biped``, ``mocap``, ``canonical``, ``names``, a :data:`PRESETS` key: ``cmu-asf``,
+            ``deepmimic``, ``smpl``), ``structure``, or ``custom``.
     """
 
     bones: dict = field(default_factory=dict)
@@ -357,8 +358,11 @@ def parse_bone_name(name: str) -> tuple[int, str, int | None] | None:
 
 #: Rig families whose bone names the generic rules misread, as plain bone -> slot tables: a skeleton
 #: that has every bone of a table is mapped by it.  CMU's ASF names (lowercase ``l``/``r`` with
-#: anatomical words: ``lfemur``, ``rradius``; the root is ``root``) and DeepMimic's humanoid
-#: (``right_shoulder`` is its upper arm, ``right_wrist`` a fixed hand, no toes, head or spine).
+#: anatomical words: ``lfemur``, ``rradius``; the root is ``root``), DeepMimic's humanoid
+#: (``right_shoulder`` is its upper arm, ``right_wrist`` a fixed hand, no toes, head or spine) and
+#: SMPL's 22 joints as HumanML3D orders them (:mod:`core.humanml3d`: ``left_shoulder`` is its upper
+#: arm, ``left_collar`` the shoulder, ``left_foot`` the ball of the foot; ``spine2`` is left to the
+#: spine in-between rule).
 PRESETS = {
     "cmu-asf": {
         "root": "Hips", "lowerback": "Spine", "thorax": "Chest", "lowerneck": "Neck", "head": "Head",
@@ -371,6 +375,12 @@ PRESETS = {
         **{f"{side}_{bone}": f"{slot}_{s}" for s, side in (("L", "left"), ("R", "right")) for bone, slot in (
             ("shoulder", "UpperArm"), ("elbow", "LowerArm"), ("wrist", "Hand"),
             ("hip", "UpperLeg"), ("knee", "LowerLeg"), ("ankle", "Foot"))},
+    },
+    "smpl": {
+        "pelvis": "Hips", "spine1": "Spine", "spine3": "Chest", "neck": "Neck", "head": "Head",
+        **{f"{side}_{bone}": f"{slot}_{s}" for s, side in (("L", "left"), ("R", "right")) for bone, slot in (
+            ("collar", "Shoulder"), ("shoulder", "UpperArm"), ("elbow", "LowerArm"), ("wrist", "Hand"),
+            ("hip", "UpperLeg"), ("knee", "LowerLeg"), ("ankle", "Foot"), ("foot", "Toes"))},
     },
 }
 
