@@ -614,7 +614,8 @@ def build_parser() -> argparse.ArgumentParser:
     data = sub.add_parser("data", help="motion datasets").add_subparsers(dest="data_command", required=True)
     b = data.add_parser("build", help="build the dataset cache from BVH clips")
     b.add_argument("--source", action="append", help="Bandai archive (.tar.xz), Bandai folder, the extra-motion "
-                   "archive or a folder in its layout (ACCAD BVH, CMU ASF/AMC, DeepMimic JSON), or BVH folder with "
+                   "archive or a folder in its layout (ACCAD BVH, CMU ASF/AMC, DeepMimic JSON), a HumanML3D folder "
+                   "(new_joints/ + texts/), or BVH folder with "
                    "captions.json/.csv; repeat it to build one cache of several sources ('bandai' and 'extra' name "
                    "the two archives in ../shared/data); clips of other humanoid skeletons are retargeted onto "
                    "the canonical rig (default: ../shared/data/bandai-namco-motion.tar.xz)")

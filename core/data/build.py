@@ -21,7 +21,14 @@ canonical rig, ``core.retarget.CANONICAL_SLOTS``, among the first
 are put on it as they always were; where the rig is the canonical one, clips
 of any other humanoid skeleton (Mixamo, CMU, ...) go through the retargeter
 (``core.retarget.bvh_to_canonical``), and their records say so
-(``"retargeted": {"family", "unfilled"}``).
+(``"retargeted": {"family", "unfilled"}``).  Where the first clip is of a format with no rig of its
+own (ASF/AMC, DeepMimic, HumanML3D joint positions), the rig is the canonical one: of the first
+BVH clip on it, else the shipped autoencoder's.
+
+Splits are made per group and by take (:func:`assign_splits`; clips of one take, a HumanML3D clip
+and its sub-ranges, share one), by action for the extra-motion corpora
+(:func:`assign_action_splits`), or given by the source (HumanML3D's ``train.txt`` / ``val.txt`` /
+``test.txt``: records with ``split`` and ``take`` from the source keep them).
 
 It is written to a temporary sibling folder and moved into place at the
 end, so an interrupted or failed build never leaves a half-written cache.
@@ -193,7 +200,8 @@ def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
 
 
 def _own_motion_to_rig(raw: RawClip, rig: Skeleton | None) -> tuple[Motion, BoneMap]:
-    """An ASF/AMC or DeepMimic clip: its motion on its own skeleton, retargeted onto the canonical rig."""
+    """An ASF/AMC, DeepMimic or HumanML3D clip: its motion on its own skeleton, retargeted onto the
+    canonical rig."""
     if raw.format == "asf-amc":
         from core.asfamc import asf_amc_motion, parse_amc, parse_asf
 
@@ -203,6 +211,10 @@ def _own_motion_to_rig(raw: RawClip, rig: Skeleton | None) -> tuple[Motion, Bone
         from core.deepmimic import deepmimic_motion, parse_character
 
         motion = deepmimic_motion(raw.text, parse_character(raw.skeleton_text, raw.skeleton_path), raw.path)
+    elif raw.format == "humanml3d":
+        from core.humanml3d import positions_motion
+
+        motion = positions_motion(raw.positions, raw.path)
     else:
         raise DatasetError(f"{raw.path}: unknown clip format {raw.format!r}")
     if rig is None or not is_canonical(rig.names, rig.parents):
@@ -234,6 +246,7 @@ def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.
             "record": {
                 "name": raw.name, "corpus": raw.corpus, "content": raw.content, "style": raw.style,
                 **({"actions": list(raw.actions)} if raw.actions else {}),
+                **({"split": raw.split} if raw.split else {}), **({"take": raw.take} if raw.take else {}),
                 "group": raw.group, "captions": raw.captions, "length": int(feats.shape[0]),
                 "source": raw.path, "source_frames": source_frames, "source_fps": source_fps,
                 "segments": [[a, b, round(c, 5)] for a, b, c in segs],
@@ -290,6 +303,8 @@ LICENCES = (
     ("accad", "ACCAD Motion Capture Lab, The Ohio State University: CC BY 3.0"),
     ("cmu", "CMU Graphics Lab Motion Capture Database, mocap.cs.cmu.edu: free for all uses, not to be resold as data"),
     ("deepmimic", "DeepMimic reference motions (Peng et al. 2018): MIT"),
+    ("humanml3d", "HumanML3D (Guo et al. 2022): its motion is derived from AMASS and HumanAct12 and stays under "
+                  "their own licences (AMASS: non-commercial research only); obtain it under those terms"),
 )
 #: The credit line each source's licence asks for, by the same keys (README and model cards print them).
 CREDITS = {
@@ -299,6 +314,9 @@ CREDITS = {
     "cmu": "CMU Graphics Lab Motion Capture Database, mocap.cs.cmu.edu",
     "deepmimic": "DeepMimic reference motions, Xue Bin Peng, Pieter Abbeel, Sergey Levine and Michiel van de Panne "
                  "(2018), github.com/xbpeng/DeepMimic",
+    "humanml3d": "HumanML3D, Chuan Guo, Shihao Zou, Xinxin Zuo, Sen Wang, Wei Ji, Xingyu Li and Li Cheng, "
+                 "\"Generating Diverse and Natural 3D Human Motions from Text\" (CVPR 2022), "
+                 "github.com/EricGuo5513/HumanML3D; motion from AMASS and HumanAct12",
 }
 
 
@@ -362,8 +380,8 @@ class DatasetBuild:
         for source in self.sources:
             if not os.path.exists(source):
                 raise DatasetError(f"motion source {source} does not exist; pass --source PATH "
-                                   "(a Bandai archive, the extra-motion archive, or a folder of BVH files with "
-                                   "captions.json)")
+                                   "(a Bandai archive, the extra-motion archive, a HumanML3D folder, or a folder of "
+                                   "BVH files with captions.json)")
         out = self.out_dir
         if os.path.exists(out) and not os.path.isdir(out):
             raise DatasetError(f"cache folder {out} is a file; give a folder to write the dataset to")
@@ -404,6 +422,13 @@ class DatasetBuild:
                     skipped.append(str(raw))
                     yield len(results) + len(skipped), total
                     continue
+                if rig is None and raw.format != "bvh":  # no rig of its own: the canonical one
+                    rig = _canonical_rig(head, self.config) or _shipped_canonical_rig()
+                    if rig is None:
+                        raise DatasetError(f"{raw.path}: its clips are retargeted onto the canonical rig, and "
+                                           "neither a BVH clip of the sources nor the shipped autoencoder "
+                                           "(models/autoencoder) gives one; put a source on it first")
+                    self.twist = self._twist(head, rig)
                 if rig is None:
                     try:
                         rig = reference_rig(raw, self.config)
@@ -456,7 +481,7 @@ class DatasetBuild:
         """Bone-twist corrections ``(J,)`` of the rig, from the usable clips among ``head``."""
         rotations = []
         for raw in head:
-            if isinstance(raw, SkippedFile):
+            if isinstance(raw, SkippedFile) or raw.format != "bvh":  # the other formats are retargeted
                 continue
             try:
                 motion, bone_map = _clip_motion(raw, self.config, rig, None)
@@ -470,15 +495,20 @@ class DatasetBuild:
 
     def _write(self, good: list[dict], skipped: list[str], rig: Skeleton, seconds: float) -> None:
         config = self.config
-        groups: dict[str, list[str]] = {}
+        takes: dict[str, dict[str, list[str]]] = {}  # group -> take -> clips
         actions: dict[str, list[str]] = {}
         for r in good:
-            if r["record"]["corpus"] in EXTRA_CORPORA:
-                actions[r["name"]] = r["record"].get("actions") or [r["record"]["content"]]
-            else:
-                groups.setdefault(r["record"]["group"], []).append(r["name"])
-        splits = assign_splits(groups, config)
+            rec = r["record"]
+            if rec.get("split"):  # given by the source (HumanML3D's train/val/test lists)
+                continue
+            if rec["corpus"] in EXTRA_CORPORA:
+                actions[r["name"]] = rec.get("actions") or [rec["content"]]
+            else:  # a take's clips share its split (a HumanML3D clip and its sub-ranges)
+                takes.setdefault(rec["group"], {}).setdefault(rec.get("take") or r["name"], []).append(r["name"])
+        take_splits = assign_splits({g: list(t) for g, t in takes.items()}, config)
+        splits = {n: take_splits[take] for t in takes.values() for take, names in t.items() for n in names}
         splits.update(assign_action_splits(actions, config))
+        splits.update({r["name"]: r["record"]["split"] for r in good if r["record"].get("split")})
         records, start = [], 0
         for r in good:
             rec = dict(r["record"], split=splits[r["name"]], start=start)

@@ -1,7 +1,7 @@
-"""Where clips come from: the Bandai archive, a Bandai-layout folder, or any
-folder of BVH files with a captions file.
+"""Where clips come from: the Bandai archive, a Bandai-layout folder, the extra-motion layout, a
+HumanML3D folder, or any folder of BVH files with a captions file.
 
-Every source yields :class:`RawClip` records (BVH text plus labels and
+Every source yields :class:`RawClip` records (BVH text, or another format's motion, plus labels and
 captions); the builder (:mod:`core.data.build`) turns them into features.
 
 Captions file for a plain BVH folder (``captions.json`` or ``captions.csv``
@@ -27,8 +27,27 @@ Each clip is its own take (its own split group, :func:`core.data.build.assign_ac
 style is "" (these sources have none).  An AMC with no ASF beside it, or a DeepMimic clip with no
 character file, is a :class:`SkippedFile`.
 
-There is no HumanML3D reader: its released motion is joint positions (``new_joints/*.npy``) of the
-SMPL skeleton without rotations, which this builder cannot turn into a :class:`core.motion.Motion`.
+**A HumanML3D folder** (the released dataset, github.com/EricGuo5513/HumanML3D, with ``new_joints.zip``
+and ``texts.zip`` unpacked; the folder itself or one holding ``HumanML3D/``)::
+
+    new_joints/<id>.npy    (T, 22, 3) SMPL joint positions, metres, Y up, 20 fps
+    texts/<id>.txt         caption#tokens#start#end, one description a line (start, end in seconds)
+    train.txt, val.txt, test.txt   one id a line (optional)
+
+Each clip is read by :mod:`core.humanml3d` (inverse kinematics from the positions onto a 22-joint
+SMPL skeleton; twist about a bone cannot be seen in positions and is zero) and retargeted onto the
+canonical rig by the builder (bone-map preset ``smpl``).  Corpus "humanml3d", name
+``humanml3d_<id>``, captions the description lines cleaned as CMU's KIT-ML sentences are (lower case,
+no final stop, repeats dropped); the whole clip has the ``0.0#0.0`` lines, and each other time range is
+a clip of its own, ``humanml3d_<id>_<line>`` (the line of its first description; lines with the same
+range share it), with those captions.  No content and no style: like the clips of a captions file
+with no content, they are one split group (``humanml3d``); a clip and its ranges are one take and
+share a split, HumanML3D's own where its lists name the id (``test.txt`` over ``val.txt`` over
+``train.txt``), else the builder's.  Ids starting with ``M`` are HumanML3D's mirrored copies and are
+left out (not reported: the dataset mirrors every clip itself); ``new_joint_vecs/``, ``Mean.npy`` and
+``Std.npy`` are not read.  A motion file that cannot be read (not ``(T, 22, 3)`` float, a NaN, fewer
+than 2 frames), a missing or malformed captions file, or a range outside the clip is a
+:class:`SkippedFile` naming the file (and line).
 
 A file listed with no caption, or a listed file that does not exist, is an
 error naming the captions file; BVH files that are not listed (and, in the
@@ -47,7 +66,9 @@ import zlib
 from dataclasses import dataclass, field
 from typing import Iterator
 
-from core.data.captions import captions_for
+import numpy as np
+
+from core.data.captions import _clean_sentence, captions_for
 from core.errors import CaptionError, DatasetError
 
 DEFAULT_ARCHIVE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
@@ -66,11 +87,15 @@ class RawClip:
         group: clips of one group share content and style; splits are made per group.
         captions: captions (made from the labels when the source has none).
         corpus: source corpus tag (``dataset-1``, ``dataset-2``, ``folder``, ``accad``, ``cmu``,
-            ``deepmimic``).
-        format: ``bvh`` (``text`` is BVH), ``asf-amc`` (``text`` is the AMC, ``skeleton_text`` the ASF)
-            or ``deepmimic`` (``text`` the motion JSON, ``skeleton_text`` the character file).
+            ``deepmimic``, ``humanml3d``).
+        format: ``bvh`` (``text`` is BVH), ``asf-amc`` (``text`` is the AMC, ``skeleton_text`` the ASF),
+            ``deepmimic`` (``text`` the motion JSON, ``skeleton_text`` the character file) or
+            ``humanml3d`` (``positions`` the joint positions).
         skeleton_text, skeleton_path: the skeleton file of the non-BVH formats.
         actions: the clip's canonical action words in order (the extra sources), else empty.
+        positions: ``(T, 22, 3)`` joint positions of a ``humanml3d`` clip (``text`` is empty), else None.
+        split: the split the source gives the clip (HumanML3D's lists), else "" (the builder assigns one).
+        take: clips of one take share a split (a HumanML3D clip and its sub-ranges); "": the clip's name.
     """
 
     name: str
@@ -85,6 +110,9 @@ class RawClip:
     skeleton_text: str = ""
     skeleton_path: str = ""
     actions: list[str] = field(default_factory=list)
+    positions: np.ndarray | None = None
+    split: str = ""
+    take: str = ""
 
 
 @dataclass
@@ -113,8 +141,12 @@ def default_extra_archive() -> str:
 
 
 def count_source(source: str) -> int:
-    """Number of clips a source holds (cheap for folders; lists an archive)."""
+    """Number of clips a source holds (cheap for folders; lists an archive).  For a HumanML3D folder:
+    the clips its captions files give (a motion file that turns out unreadable is one skip for all)."""
     if os.path.isdir(source):
+        hml = humanml3d_root(source)
+        if hml is not None:
+            return sum(len(_humanml3d_plan(hml, i)) for i in _humanml3d_ids(hml))
         root = _extra_root(source)
         if root is not None:
             return sum(1 for rel in _extra_files_in_folder(root) if _extra_clip_kind(rel))
@@ -128,17 +160,20 @@ def count_source(source: str) -> int:
 
 
 def iter_source(source: str, captions_per_clip: int = 8) -> Iterator[RawClip | SkippedFile]:
-    """Clips of ``source``: a ``.tar``/``.tar.xz`` in Bandai layout, a folder in
-    Bandai layout (``*/data/*.json`` + ``cfg/``), or a BVH folder with captions.
+    """Clips of ``source``: a ``.tar``/``.tar.xz`` in Bandai layout or the extra-motion layout, a
+    folder in one of those layouts (Bandai: ``*/data/*.json`` + ``cfg/``), a HumanML3D folder
+    (``new_joints/`` + ``texts/``), or a BVH folder with captions.
 
-    Every BVH file :func:`count_source` counts is yielded once: as a :class:`RawClip`, or as a
+    Every clip file :func:`count_source` counts is yielded once: as a :class:`RawClip`, or as a
     :class:`SkippedFile` saying why it gives none.
     """
     if not os.path.exists(source):
         raise DatasetError(f"motion source {source} does not exist")
     if os.path.isdir(source):
         root = _extra_root(source)
-        if root is not None:
+        if humanml3d_root(source) is not None:
+            yield from _iter_humanml3d(humanml3d_root(source), captions_per_clip)
+        elif root is not None:
             files = {rel: (lambda p=os.path.join(root, rel): _read_bytes(p)) for rel in _extra_files_in_folder(root)}
             yield from _iter_extra(files, root + os.sep, captions_per_clip)
         elif _find_captions_file(source) is not None:
@@ -564,3 +599,101 @@ def _iter_extra(files: dict, where: str, n_captions: int) -> Iterator[RawClip | 
                 continue
             yield _extra_clip("deepmimic", name, path, _text(files[rel]()), cap, n_captions, format="deepmimic", skeleton_text=_text(character()),
                               skeleton_path=f"{where}deepmimic/{DEEPMIMIC_CHARACTER}")
+
+
+# --- HumanML3D (SMPL joint positions and free-text captions) -----------------------------------
+
+HUMANML3D_CORPUS = "humanml3d"
+
+
+def humanml3d_root(folder: str) -> str | None:
+    """The HumanML3D folder (``new_joints/`` and ``texts/`` in it) at ``folder`` or ``folder/HumanML3D``."""
+    for root in (folder, os.path.join(folder, "HumanML3D")):
+        if os.path.isdir(os.path.join(root, "new_joints")) and os.path.isdir(os.path.join(root, "texts")):
+            return root
+    return None
+
+
+def _humanml3d_ids(root: str) -> list[str]:
+    """The clip ids of ``new_joints/*.npy``, HumanML3D's own mirrored copies (``M...``) left out."""
+    folder = os.path.join(root, "new_joints")
+    return sorted(f[:-4] for f in os.listdir(folder)
+                  if f.endswith(".npy") and not f.startswith(("M", ".")) and os.path.isfile(os.path.join(folder, f)))
+
+
+def _humanml3d_splits(root: str) -> dict[str, str]:
+    """``{id: split}`` of ``train.txt`` / ``val.txt`` / ``test.txt`` (those that exist); an id listed
+    twice takes the later of train, val, test (a test clip never trains)."""
+    out: dict[str, str] = {}
+    for split in ("train", "val", "test"):
+        path = os.path.join(root, f"{split}.txt")
+        if os.path.isfile(path):
+            for line in _read_text(path).splitlines():
+                if line.strip():
+                    out[line.strip()] = split
+    return out
+
+
+def _humanml3d_plan(root: str, clip_id: str) -> list:
+    """The clips of one id by its captions file: ``[(first TextLine, [captions])]``, the whole clip
+    first (if a line gives it), then one per distinct time range; or ``[SkippedFile]``."""
+    from core.humanml3d import HumanML3DError, read_texts
+
+    npy = os.path.join(root, "new_joints", f"{clip_id}.npy")
+    txt = os.path.join(root, "texts", f"{clip_id}.txt")
+    if not os.path.isfile(txt):
+        return [SkippedFile(npy, f"no captions file texts/{clip_id}.txt beside it")]
+    try:
+        lines = read_texts(txt)
+    except HumanML3DError as err:
+        where = txt if err.line is None else f"{txt}, line {err.line}"
+        return [SkippedFile(where, err.detail)]
+    if not lines:
+        return [SkippedFile(txt, "has no caption")]
+    ranges: dict[tuple[float, float], tuple] = {}
+    for tl in sorted(lines, key=lambda tl: not tl.whole):  # the whole clip first; stable
+        ranges.setdefault((tl.start, tl.end), (tl, []))[1].append(tl.caption)
+    return list(ranges.values())
+
+
+def _humanml3d_captions(captions: list[str], n: int) -> list[str]:
+    """Free-text captions in the caption convention (as CMU's KIT-ML sentences), repeats dropped, at most ``n``."""
+    out = list(dict.fromkeys(c for c in (_clean_sentence(c) for c in captions) if c))
+    return out[:n] if n else out
+
+
+def _iter_humanml3d(root: str, n_captions: int) -> Iterator[RawClip | SkippedFile]:
+    """The clips of a HumanML3D folder: per id, the whole clip (its ``0#0`` captions) and one clip per
+    time range of its captions (``<name>_<line>``), all of one take."""
+    from core.humanml3d import FPS, HumanML3DError, read_positions
+
+    splits = _humanml3d_splits(root)
+    for clip_id in _humanml3d_ids(root):
+        plan = _humanml3d_plan(root, clip_id)
+        if isinstance(plan[0], SkippedFile):
+            yield plan[0]
+            continue
+        npy = os.path.join(root, "new_joints", f"{clip_id}.npy")
+        try:
+            positions = read_positions(npy)
+        except HumanML3DError as err:
+            yield SkippedFile(npy, err.detail)
+            continue
+        name = f"{HUMANML3D_CORPUS}_{clip_id}"
+        T = positions.shape[0]
+        labels = dict(group=HUMANML3D_CORPUS, corpus=HUMANML3D_CORPUS, format="humanml3d",
+                      split=splits.get(clip_id, ""), take=name)
+        for first, captions in plan:
+            caps = _humanml3d_captions(captions, n_captions)
+            if first.whole:
+                yield RawClip(name, npy, "", captions=caps, positions=positions, **labels)
+                continue
+            a, b = first.frames(FPS)
+            b = min(b, T)
+            where = f"{os.path.join(root, 'texts', clip_id)}.txt, line {first.line}"
+            if b - a < 2:
+                yield SkippedFile(where, f"its range {first.start:g}-{first.end:g} s holds fewer than 2 of the "
+                                         f"clip's frames ({T} frames, {T / FPS:g} s at {FPS:g} fps)")
+                continue
+            yield RawClip(f"{name}_{first.line}", f"{npy}, frames {a}-{b}", "", captions=caps,
+                          positions=positions[a:b], **labels)

@@ -237,7 +237,7 @@ def licence_note(dataset) -> str:
     source the cache was built from with its licence and the credit line it asks for."""
     licences = dataset.meta.get("licences") or []
     credits = dataset.meta.get("credits") or []
-    if len(licences) <= 1:
+    if not licences or (len(licences) == 1 and licences[0].startswith("Bandai")):
         return LICENCE_NOTE
     bandai = any(text.startswith("Bandai") for text in licences)
     head = ("**Licence: non-commercial use only.** These weights are derived from the Bandai-Namco-Research-"
