@@ -330,3 +330,20 @@ def test_corrupted_negatives():
     plain = contrastive_loss(z, z, torch.tensor([0, 1]), scale)
     harder = contrastive_loss(z, z, torch.tensor([0, 1]), scale, negatives=torch.eye(2))
     assert float(harder) > float(plain)
+
+
+def test_a_style_two_corpora_name_differently_is_one_class():
+    # Dataset 1's "old" is dataset 2's "elderly": the same captions, so one contrastive label and
+    # one probe class; other styles stay apart.
+    from core.data.captions import canonical_style
+    from core.data.dataset import Clip
+    from core.train.evaluator import label_of, probe_label
+
+    def clip(style):
+        return Clip("c", "train", "walk", style, ("an old man walks forward",), np.zeros((4, 257), np.float32), ())
+
+    assert label_of(clip("old")) == label_of(clip("elderly")) == "walk|elderly"
+    assert probe_label(clip("masculinity"), "style") == probe_label(clip("masculine"), "style") == "masculine"
+    assert label_of(clip("tired")) != label_of(clip("exhausted"))
+    assert probe_label(clip("old"), "content") == "walk"
+    assert canonical_style("happy") == "happy" and canonical_style("") == ""
