@@ -1645,7 +1645,7 @@ _STYLE_MORE: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     ),
     "angry": (
         ("a raging man", "an irate woman", "a livid person", "a seething man", "a hot-headed person",
-         "an outraged woman", "someone boiling with rage",  "an aggressive person",
+         "an outraged woman", "someone boiling with rage", "an aggressive person",
          "a frustrated man"),
         ("irately", "in fury", "with stomping steps", "in a huff", "with a scowl", "hotly",
          "with barely contained rage", "with sharp jerky movements", "explosively",
