@@ -250,7 +250,10 @@ def _command(args: argparse.Namespace, kind: str) -> str:
 
 
 def _dataset_meta(dataset) -> dict:
-    return {"source_sha256": dataset.meta.get("source_sha256"),
+    """The data version a checkpoint records: every source's file name and sha256, format, rate, twist."""
+    sources = [{"file": os.path.basename(str(s.get("path"))), "sha256": s.get("sha256")}
+               for s in dataset.meta.get("sources") or []]
+    return {"source_sha256": dataset.meta.get("source_sha256"), **({"sources": sources} if sources else {}),
             "format_version": dataset.meta.get("format_version"), "fps": dataset.fps,
             "rig_twist_deg": dataset.meta.get("rig_twist_deg")}
 
