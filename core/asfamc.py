@@ -34,7 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.errors import MotionError
+from core.bvh import read_text
+from core.errors import MotionError, MotionFileError
 from core.skeleton import Skeleton
 
 #: Metres per inch; an ASF length divided by its ``:units length`` is in inches.
@@ -46,13 +47,8 @@ _ROT = ("rx", "ry", "rz")
 _TRANS = ("tx", "ty", "tz")
 
 
-class AcclaimError(MotionError):
+class AcclaimError(MotionFileError):
     """An ASF or AMC file cannot be read (names the file and line)."""
-
-    def __init__(self, message: str, path: str | None = None, line: int | None = None):
-        self.path, self.line = path, line
-        where = "" if path is None else (f"{path}, line {line}: " if line is not None else f"{path}: ")
-        super().__init__(where + message)
 
 
 @dataclass(frozen=True)
@@ -255,11 +251,7 @@ def read_asf(path: str | os.PathLike) -> ASF:
 
 
 def _read(path) -> str:
-    try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            return fh.read()
-    except OSError as err:
-        raise AcclaimError(f"cannot read the file: {err.strerror}", os.fspath(path)) from None
+    return read_text(path, AcclaimError)
 
 
 def _axis_rotations(axis: str, angle: np.ndarray) -> np.ndarray:

@@ -418,15 +418,20 @@ def _column_owner(channels: Iterable[tuple[str, ...]], col: int) -> tuple[int, s
     raise IndexError(col)
 
 
+def read_text(path: str | os.PathLike, error: type[Exception] = BVHError) -> str:
+    """The text of a motion file (undecodable bytes replaced); ``error(message, path)`` when it
+    cannot be read.  Every reader opens its files through this."""
+    try:
+        with open(path, "r", encoding="utf-8", errors="replace") as fh:
+            return fh.read()
+    except OSError as err:
+        raise error(f"cannot read the file: {err.strerror or err}", os.fspath(path)) from None
+
+
 def read_bvh(path: str | os.PathLike) -> BVH:
     """Read a BVH file.  Raises :class:`BVHError` naming the file and line."""
     path = os.fspath(path)
-    try:
-        with open(path, "r", encoding="utf-8", errors="replace") as fh:
-            text = fh.read()
-    except OSError as err:
-        raise BVHError(f"cannot read the file: {err.strerror}", path) from None
-    return parse_bvh(text, path)
+    return parse_bvh(read_text(path), path)
 
 
 # --- writing --------------------------------------------------------------

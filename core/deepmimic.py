@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.bvh import axes_matrix
-from core.errors import MotionError
+from core.bvh import axes_matrix, read_text
+from core.errors import MotionError, MotionFileError
 from core.rotations import quat_to_matrix
 from core.skeleton import Skeleton
 
@@ -38,13 +38,8 @@ DOF = {"none": 0, "spherical": 4, "revolute": 1, "fixed": 0}
 AXES = axes_matrix("Y", "X")
 
 
-class DeepMimicError(MotionError):
+class DeepMimicError(MotionFileError):
     """A DeepMimic character or motion file cannot be read (names the file and line)."""
-
-    def __init__(self, message: str, path: str | None = None, line: int | None = None):
-        self.path, self.line = path, line
-        where = "" if path is None else (f"{path}, line {line}: " if line is not None else f"{path}: ")
-        super().__init__(where + message)
 
 
 @dataclass(frozen=True)
@@ -112,11 +107,7 @@ def read_character(path: str | os.PathLike) -> Character:
 
 
 def _read(path) -> str:
-    try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            return fh.read()
-    except OSError as err:
-        raise DeepMimicError(f"cannot read the file: {err.strerror}", os.fspath(path)) from None
+    return read_text(path, DeepMimicError)
 
 
 def _row_lines(text: str) -> list[int]:

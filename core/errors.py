@@ -13,19 +13,19 @@ class DiffusionPhaseError(Exception):
     """Base class of every error that ``core`` raises on purpose."""
 
 
+def _where(path: str | None, line: int | None) -> str:
+    """``"PATH, line N: "``, ``"PATH: "`` or nothing: where a file error points."""
+    if path is None:
+        return ""
+    return f"{path}, line {line}: " if line is not None else f"{path}: "
+
+
 class BVHError(DiffusionPhaseError):
     """A BVH file cannot be read or written (names file and line)."""
 
     def __init__(self, message: str, path: str | None = None, line: int | None = None):
-        self.path = path
-        self.line = line
-        where = ""
-        if path is not None:
-            where = f"{path}"
-            if line is not None:
-                where += f", line {line}"
-            where += ": "
-        super().__init__(where + message)
+        self.path, self.line, self.detail = path, line, message
+        super().__init__(_where(path, line) + message)
 
 
 class SkeletonError(DiffusionPhaseError):
@@ -34,6 +34,18 @@ class SkeletonError(DiffusionPhaseError):
 
 class MotionError(DiffusionPhaseError):
     """Motion data is malformed (wrong shape, NaN values, too short...)."""
+
+
+class MotionFileError(MotionError):
+    """A motion file of another format than BVH cannot be read (names the file and line).
+
+    Each reader has its own subclass (``AcclaimError``, ``DeepMimicError``, ``HumanML3DError``);
+    ``detail`` is the message without the file and line (for a "PATH: REASON" report).
+    """
+
+    def __init__(self, message: str, path: str | None = None, line: int | None = None):
+        self.path, self.line, self.detail = path, line, message
+        super().__init__(_where(path, line) + message)
 
 
 class DatasetError(DiffusionPhaseError):

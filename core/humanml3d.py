@@ -40,7 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from core.errors import MotionError
+from core.bvh import read_text
+from core.errors import MotionError, MotionFileError
 from core.rotations import rotation_between
 from core.skeleton import FOOT_DIRECTION, LEFT, UP, Skeleton
 
@@ -69,16 +70,8 @@ REST_DIRECTIONS = {
 }
 
 
-class HumanML3DError(MotionError):
-    """A HumanML3D motion or captions file cannot be read (names the file and, for captions, the line).
-
-    ``detail``: the message without the file and line (for a "PATH: REASON" report).
-    """
-
-    def __init__(self, message: str, path: str | None = None, line: int | None = None):
-        self.path, self.line, self.detail = path, line, message
-        where = "" if path is None else (f"{path}, line {line}: " if line is not None else f"{path}: ")
-        super().__init__(where + message)
+class HumanML3DError(MotionFileError):
+    """A HumanML3D motion or captions file cannot be read (names the file and, for captions, the line)."""
 
 
 def check_positions(positions, path: str = "<array>") -> np.ndarray:
@@ -238,9 +231,4 @@ def parse_texts(text: str, path: str = "<string>") -> list[TextLine]:
 
 def read_texts(path: str | os.PathLike) -> list[TextLine]:
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            text = fh.read()
-    except OSError as err:
-        raise HumanML3DError(f"cannot read the file: {err.strerror}", path) from None
-    return parse_texts(text, path)
+    return parse_texts(read_text(path, HumanML3DError), path)
