@@ -98,6 +98,7 @@ from :func:`hash`, which is salted per process).
 
 from __future__ import annotations
 
+import functools
 import random
 import re
 import zlib
@@ -1914,8 +1915,14 @@ def _clean(text: str) -> str:
     return " ".join(text.split()).lower().rstrip(".!?,;:")
 
 
-def _candidates(vp: str, style: str) -> dict[str, list[str]]:
-    """Every caption of each form for one verb phrase, in table order."""
+@functools.lru_cache(maxsize=None)
+def _candidates(vp: str, style: str) -> dict[str, tuple[str, ...]]:
+    """Every caption of each form for one verb phrase, in table order (made once per pair: a data
+    build asks for the same pairs thousands of times)."""
+    return {name: tuple(pool) for name, pool in _candidate_lists(vp, style).items()}
+
+
+def _candidate_lists(vp: str, style: str) -> dict[str, list[str]]:
     subjects, adverbs = _STYLE_TABLE[style]
     if not adverbs:
         return {"subject": [_clean(f"{s} {vp}") for s in subjects]}
@@ -1965,7 +1972,7 @@ def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[st
     rng = random.Random(zlib.crc32(f"{content}|{style}|{seed}".encode("utf-8")))
     pools: list[dict[str, list[str]]] = []
     for vp in _CONTENT_PHRASES[content]:
-        forms = _candidates(vp, style)
+        forms = {name: list(pool) for name, pool in _candidates(vp, style).items()}
         for pool in forms.values():
             rng.shuffle(pool)
         pools.append(forms)
