@@ -100,16 +100,14 @@ def main() -> int:
     # its phrasings, so no text can tell the two apart: they are scored as one style.
     for item in items:
         item["style"] = canonical_style(item["style"]) if item["style"] else ""
-    contents, styles = set(ev.contents), {canonical_style(s) for s in ev.styles}
+    contents, styles = set(ev.contents), ev.known_styles
     text_c, text_s = ev.classify(ev.embed_prompts([i["prompt"] for i in items]))
-    text_s = [canonical_style(s) for s in text_s]
     rows = []
     for k, item in enumerate(items):
         feats = [encode(generate([Segment(item["prompt"], args.seconds)],
                                  SynthesisOptions(fps=gen.fps, seed=seed, cleanup=False), gen).motion)
                  for seed in range(args.seeds)]
         mc, ms = ev.classify(ev.embed_features(feats))
-        ms = [canonical_style(s) for s in ms]
         row = {**item, "content_scorable": item["content"] in contents,
                "style_scorable": bool(item["style"]) and item["style"] in styles,
                "text": {"content": text_c[k], "style": text_s[k], "votes": 1,

@@ -289,10 +289,9 @@ class Evaluation:
             contents, styles = ev.classify(emb_m)
             known_c = [i for i, s in enumerate(samples) if s.content in ev.contents]
             # A style two corpora name differently ("old", "elderly") is one style here.
-            ev_styles = {canonical_style(x) for x in ev.styles}
-            known_s = [i for i, s in enumerate(samples) if canonical_style(s.style) in ev_styles]
+            known_s = [i for i, s in enumerate(samples) if canonical_style(s.style) in ev.known_styles]
             row["probe_content_accuracy"] = float(np.mean([contents[i] == samples[i].content for i in known_c]))
-            row["probe_style_accuracy"] = float(np.mean([canonical_style(styles[i]) == canonical_style(samples[i].style)
+            row["probe_style_accuracy"] = float(np.mean([styles[i] == canonical_style(samples[i].style)
                                                          for i in known_s]))
         return row
 

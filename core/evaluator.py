@@ -31,6 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
+from core.data.captions import canonical_style
 from core.errors import CheckpointError, ConfigError, MotionError
 
 KIND = "evaluator"
@@ -197,13 +198,23 @@ class Evaluator(nn.Module):
     # --- probe -------------------------------------------------------------
     @torch.no_grad()
     def classify(self, embeddings: np.ndarray) -> tuple[list[str], list[str]]:
-        """Content and style names the probe predicts for ``(N, E)`` embeddings."""
+        """Content and style names the probe predicts for ``(N, E)`` embeddings.
+
+        A style two corpora name differently comes back by its one name
+        (:func:`core.data.captions.canonical_style`: ``"old"`` as ``"elderly"``), also from an
+        evaluator whose probe was trained with both names as classes.
+        """
         if not self.contents or not self.styles:
             raise CheckpointError("this evaluator has no content/style probe")
         e = torch.as_tensor(np.asarray(embeddings, np.float32))
         c = self.probe_content(e).argmax(-1).tolist()
         s = self.probe_style(e).argmax(-1).tolist()
-        return [self.contents[i] for i in c], [self.styles[i] for i in s]
+        return [self.contents[i] for i in c], [canonical_style(self.styles[i]) for i in s]
+
+    @property
+    def known_styles(self) -> frozenset[str]:
+        """The styles :meth:`classify` can answer, each by its one name."""
+        return frozenset(canonical_style(s) for s in self.styles)
 
     # --- checkpoint --------------------------------------------------------
     def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:

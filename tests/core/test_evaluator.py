@@ -347,3 +347,16 @@ def test_a_style_two_corpora_name_differently_is_one_class():
     assert label_of(clip("tired")) != label_of(clip("exhausted"))
     assert probe_label(clip("old"), "content") == "walk"
     assert canonical_style("happy") == "happy" and canonical_style("") == ""
+
+
+def test_classify_names_a_style_by_its_one_name():
+    # an evaluator whose probe has dataset 1's "old" as a class (the shipped one does) answers "elderly"
+    m = tiny_model(styles=("old", "masculinity", "normal"))
+    assert m.known_styles == {"elderly", "masculine", "normal"}
+    emb = np.random.default_rng(0).normal(size=(64, TINY.embed_dim)).astype(np.float32)
+    with torch.no_grad():
+        raw = m.probe_style(torch.as_tensor(emb)).argmax(-1).tolist()
+    _, styles = m.classify(emb)
+    assert 0 in raw  # the probe picks its "old" class for some rows...
+    assert [s for s, r in zip(styles, raw) if r == 0] == ["elderly"] * raw.count(0)  # ...named "elderly"
+    assert set(styles) <= {"elderly", "masculine", "normal"}
