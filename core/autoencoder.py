@@ -38,7 +38,7 @@ from torch import nn
 
 from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
 from core.contacts import ContactRule
-from core.errors import CheckpointError, ConfigError, MotionError
+from core.errors import CheckpointError, ConfigError, MotionError, SkeletonError
 from core.features import contact_joints
 from core.phase import (band_limited, clip_signal, frame_times, frequency_set, latent_from_phases,
                         periodic_signal)
@@ -192,6 +192,9 @@ class PhaseAutoencoder(nn.Module):
         #: Where the rig's feet stand (:class:`core.contacts.ContactRule`, calibrated on its training
         #: data and stored with the checkpoint), or None (older checkpoints).
         self.contact_rule = None
+        #: ``(J, 3, 3)`` the leaf frames its data holds hands, toes and head in (None: the rig's rest);
+        #: the retargeter turns them back for another rig (:func:`core.skeleton.leaf_rest_of`).
+        self.leaf_rest = None
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std
@@ -285,7 +288,7 @@ class PhaseAutoencoder(nn.Module):
 
     @classmethod
     def load(cls, folder: str) -> "PhaseAutoencoder":
-        from core.skeleton import Skeleton
+        from core.skeleton import Skeleton, leaf_rest_of
 
         meta, tensors = load_checkpoint(folder, KIND)
         try:
@@ -304,10 +307,11 @@ class PhaseAutoencoder(nn.Module):
                 if len(model.contact_rule.rest) != wanted:
                     raise ConfigError(f"its contact rule has {len(model.contact_rule.rest)} resting heights, "
                                       f"the rig {wanted} contact joints")
+            model.leaf_rest = leaf_rest_of(meta.get("dataset"), skel)
         except KeyError as err:
             raise CheckpointError(f"{folder} does not hold a usable autoencoder: its config.json has no {err}") \
                 from None
-        except (TypeError, ValueError, ConfigError, MotionError) as err:
+        except (TypeError, ValueError, ConfigError, MotionError, SkeletonError) as err:
             raise CheckpointError(f"{folder} does not hold a usable autoencoder ({err})") from None
         load_weights(model, tensors, folder, "autoencoder", derived=("F",))
         model.meta = meta

@@ -255,7 +255,8 @@ def _dataset_meta(dataset) -> dict:
                for s in dataset.meta.get("sources") or []]
     return {"source_sha256": dataset.meta.get("source_sha256"), **({"sources": sources} if sources else {}),
             "format_version": dataset.meta.get("format_version"), "fps": dataset.fps,
-            "rig_twist_deg": dataset.meta.get("rig_twist_deg")}
+            "rig_twist_deg": dataset.meta.get("rig_twist_deg"),
+            **({"rig_leaf_rest": dataset.meta["rig_leaf_rest"]} if dataset.meta.get("rig_leaf_rest") else {})}
 
 
 def _run_training(args: argparse.Namespace, kind: str, module, training_cls, summary_keys: tuple[str, ...],
@@ -542,16 +543,21 @@ def segment_lines(result) -> list[str]:
 
 
 def _canonical_rig(folder: str | None):
-    """The canonical rig: the skeleton in the autoencoder checkpoint's ``config.json`` (read without torch)."""
+    """The canonical rig and its leaf frames ``(J, 3, 3)`` or None: the skeleton in the autoencoder
+    checkpoint's ``config.json`` and the frames its data holds hands and toes in (read without torch)."""
     from core.checkpoint import read_config, shipped
-    from core.errors import CheckpointError
-    from core.skeleton import Skeleton
+    from core.errors import CheckpointError, SkeletonError
+    from core.skeleton import Skeleton, leaf_rest_of
 
     folder = folder or shipped("autoencoder")
     meta = read_config(folder, "autoencoder")
     if not isinstance(meta.get("skeleton"), dict):
         raise CheckpointError(f"{folder}: its config.json holds no skeleton")
-    return Skeleton.from_dict(meta["skeleton"])
+    try:
+        skeleton = Skeleton.from_dict(meta["skeleton"])
+        return skeleton, leaf_rest_of(meta.get("dataset"), skeleton)
+    except SkeletonError as err:
+        raise CheckpointError(f"{folder}: {err}") from None
 
 
 def _retarget(args: argparse.Namespace) -> int:
@@ -566,6 +572,7 @@ def _retarget(args: argparse.Namespace) -> int:
         raise RetargetError(f"{args.out}: the output must be a .bvh file")
     check_writable(args.out, RetargetError)
     source, rig = read_bvh(args.input), read_bvh(args.to)
+    canonical, leaf_rest = _canonical_rig(args.autoencoder)
     target = rig.skeleton()  # every joint of RIG, its OFFSETs the rest pose (its zero pose)
     if args.map:
         bone_map = BoneMap.load(args.map)  # its errors name the map file
@@ -578,12 +585,13 @@ def _retarget(args: argparse.Namespace) -> int:
         motion, came = Motion.from_bvh(source), "the canonical rig"
     else:
         try:
-            motion, in_map = bvh_to_canonical(source, _canonical_rig(args.autoencoder))
+            motion, in_map = bvh_to_canonical(source, canonical, leaf_rest=leaf_rest)
         except RetargetError as err:
             raise RetargetError(f"{args.input}: {err}") from None
         came = f"mapped {in_map.describe()}"
     try:
-        out = retarget(motion, target, bone_map, cleanup=CleanupConfig() if args.cleanup else None)
+        out = retarget(motion, target, bone_map, cleanup=CleanupConfig() if args.cleanup else None,
+                       leaf_rest=leaf_rest)
     except RetargetError as err:
         raise RetargetError(f"{args.to}: {err}") from None
     outputs = Outputs(("file", args.out))

@@ -83,7 +83,7 @@ from core.cleanup import CleanupConfig, clean_up, detect_contacts
 from core.errors import RetargetError, SkeletonError
 from core.motion import Motion, snap_fps
 from core.rotations import rotation_between, rotation_y
-from core.skeleton import FORWARD, Skeleton, forward_kinematics
+from core.skeleton import FORWARD, Skeleton, apply_leaf_rest, forward_kinematics
 
 #: The canonical rig's joints, the slots of a bone map.
 CANONICAL_SLOTS = (
@@ -1046,7 +1046,7 @@ def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, 
              rest_rotations: np.ndarray | None = None, scale: float | None = None,
              root_motion: str = "translation", cleanup: CleanupConfig | None = None,
              contacts: np.ndarray | None = None,
-             loop: bool = False) -> Motion:
+             loop: bool = False, leaf_rest: np.ndarray | None = None) -> Motion:
     """The canonical ``motion`` on another skeleton, keeping every mapped bone's world rotation.
 
     Args:
@@ -1066,6 +1066,10 @@ def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, 
         contacts: ``(T, 4)`` contact weights for the clean-up (foot_L, toe_L, foot_R, toe_R);
             None: detected on the canonical motion.
         loop: the motion is one period of a loop (for the clean-up).
+        leaf_rest: ``(21, 3, 3)`` the leaf frames the model's clips hold its hands, toes and head
+            in (:func:`core.skeleton.leaf_rest_of`); they are turned back to the canonical rest first, so that a
+            rig's convention (the Bandai rig rolls the right toe 172 degrees) does not roll the
+            target's bones.  None: the motion's leaves are taken as they are.
     Returns:
         a :class:`Motion` on ``target``: local rotations ``(T, J, 3, 3)`` in the target's joint
         frames (unmapped bones keep their rest local rotation) and root positions ``(T, 3)`` in the
@@ -1089,13 +1093,15 @@ def retarget(motion: Motion, target: Skeleton, bone_map: BoneMap | None = None, 
         small = Motion(plan.proxy.scaled(1.0 / plan.ratio), rotations, hips / plan.ratio, motion.fps)
         cleaned = clean_up(small, contacts, _rest_heights(plan, cleanup), loop=loop)
         rotations, hips = cleaned.rotations, cleaned.root_positions * plan.ratio
+    if leaf_rest is not None:
+        rotations = apply_leaf_rest(canon, rotations, leaf_rest, inverse=True)
     local, root = _to_target(plan, rotations, hips, root_motion)
     return Motion(target, local, root, motion.fps)
 
 
 def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, *,
                  rest_rotations: np.ndarray | None = None, scale: float | None = None,
-                 hips_to_chest: bool = False) -> Motion:
+                 hips_to_chest: bool = False, leaf_rest: np.ndarray | None = None) -> Motion:
     """A motion of another skeleton on the canonical rig: the inverse of :func:`retarget`.
 
     Args:
@@ -1106,6 +1112,9 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
         scale: the other skeleton's size over the canonical one's; None: the ratio of leg lengths.
         hips_to_chest: the hips' rest up is their line to the chest, not to the next spine joint
             (a rest pose read from a first frame, :func:`motion_to_canonical`).
+        leaf_rest: ``(21, 3, 3)`` the model's leaf frames (:func:`core.skeleton.leaf_rest_frames`,
+            :func:`core.skeleton.leaf_rest_of`): hands, toes and head are turned into them, as the model's own
+            clips hold them; None: leaves at the canonical rest.
     Returns:
         a :class:`Motion` on ``canonical`` whose mapped bones point where the other's do; slots
         the map leaves empty get a share of the rotation around them (spine) or follow their
@@ -1140,6 +1149,8 @@ def to_canonical(motion: Motion, bone_map: BoneMap | None, canonical: Skeleton, 
     local[:, 1:] = np.swapaxes(Gp[:, par][:, 1:], -1, -2) @ Gp[:, 1:]
     mid = 0.5 * (Pt[:, plan.slot_of["UpperLeg_L"]] + Pt[:, plan.slot_of["UpperLeg_R"]])  # (T, 3) its hip joints
     root = mid / plan.ratio - (Gp[:, ck["Hips"]] @ _hip_mid(canonical, ck)[:, None])[..., 0]
+    if leaf_rest is not None:
+        local = apply_leaf_rest(canonical, local, leaf_rest)
     return Motion(canonical, local, root, motion.fps)
 
 
@@ -1182,7 +1193,8 @@ def bvh_motion(bvh: BVH) -> Motion:
     return Motion(skeleton, rotations, root, snap_fps(bvh.fps))
 
 
-def bvh_to_canonical(bvh: BVH, canonical: Skeleton, bone_map: BoneMap | None = None) -> tuple[Motion, BoneMap]:
+def bvh_to_canonical(bvh: BVH, canonical: Skeleton, bone_map: BoneMap | None = None,
+                     leaf_rest: np.ndarray | None = None) -> tuple[Motion, BoneMap]:
     """The motion of a BVH of any humanoid skeleton on the canonical rig, and the bone map it went by.
 
     Args:
@@ -1191,6 +1203,7 @@ def bvh_to_canonical(bvh: BVH, canonical: Skeleton, bone_map: BoneMap | None = N
         canonical: the canonical rig (the model's).
         bone_map: slot -> bone of the BVH's skeleton (after the dummy root is folded); None: found
             from its rest pose (:func:`map_skeleton`).
+        leaf_rest: the model's leaf frames (:func:`to_canonical`).
     Returns:
         ``(motion on canonical, bone map)``.  Its rotations are in the convention :func:`retarget`
         reads, so a motion retargeted onto a BVH skeleton and read back is the same motion.
@@ -1198,7 +1211,7 @@ def bvh_to_canonical(bvh: BVH, canonical: Skeleton, bone_map: BoneMap | None = N
         RetargetError: the skeleton is not a humanoid (naming the slots not found) or the map does
             not fit it (the caller names the file).
     """
-    return motion_to_canonical(bvh_motion(bvh), canonical, bone_map)
+    return motion_to_canonical(bvh_motion(bvh), canonical, bone_map, leaf_rest=leaf_rest)
 
 
 def _stands(positions: np.ndarray, slot_of: dict[str, int]) -> bool:
@@ -1230,8 +1243,8 @@ def _kinked(positions: np.ndarray, slot_of: dict[str, int], parents) -> bool:
     return na > 1e-9 and nb > 1e-9 and float(a @ b) < math.cos(math.radians(45.0)) * na * nb
 
 
-def motion_to_canonical(motion: Motion, canonical: Skeleton,
-                        bone_map: BoneMap | None = None) -> tuple[Motion, BoneMap]:
+def motion_to_canonical(motion: Motion, canonical: Skeleton, bone_map: BoneMap | None = None,
+                        leaf_rest: np.ndarray | None = None) -> tuple[Motion, BoneMap]:
     """A motion on another skeleton whose joint frames are the world's at rest (a BVH's, an ASF's, a
     DeepMimic character's) on the canonical rig, and the bone map it went by.
 
@@ -1255,4 +1268,6 @@ def motion_to_canonical(motion: Motion, canonical: Skeleton,
     if "Hips" in slot_of and _stands(first, slot_of) and (
             not _stands(sk.rest_positions(), slot_of) or _kinked(first, slot_of, sk.parents)):
         rest = motion.rotations[0]
-    return to_canonical(motion, bone_map, canonical, rest_rotations=rest, hips_to_chest=rest is not None), bone_map
+    return to_canonical(motion, bone_map, canonical, rest_rotations=rest, hips_to_chest=rest is not None,
+                        leaf_rest=leaf_rest), bone_map
+

@@ -440,3 +440,64 @@ def twist_corrections(skeleton: Skeleton, rotations: list[np.ndarray]) -> np.nda
         Tp = _axis_rotation(axes[p], theta[p]) if p in axes and theta[p] != 0 else np.eye(3)
         theta[j] = float(np.median(twist_angle(Tp @ R[:, j], axes[j])))
     return theta
+
+
+def leaf_joints(skeleton: Skeleton) -> tuple[int, ...]:
+    """Joints with no child: no bone below fixes their frame, so no position shows their rotation."""
+    return tuple(j for j in range(skeleton.num_joints) if not skeleton.children(j))
+
+
+def _project_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest ``M (3, 3)`` (Frobenius norm)."""
+    U, _, Vt = np.linalg.svd(M)
+    if np.linalg.det(U @ Vt) < 0:
+        U[:, -1] *= -1
+    return U @ Vt
+
+
+def leaf_rest_frames(skeleton: Skeleton, rotations: list[np.ndarray]) -> np.ndarray:
+    """Each leaf joint's usual local rotation ``(J, 3, 3)`` in a rig's own clips; identity elsewhere.
+
+    A leaf (hand, toe, head end) has no child bone, so the rig's convention for its frame is
+    whatever its authors chose: the Bandai rig's toes sit 172 degrees from rest in every frame.
+    A clip retargeted onto the rig has its leaves near rest instead.  The chordal mean of the
+    leaf's local rotation over ``rotations`` (a list of ``(T_i, J, 3, 3)``) is that convention;
+    :func:`apply_leaf_rest` puts retargeted clips in it, so that the two sources do not read as
+    two poses of the same joint.
+    """
+    R = np.concatenate([np.asarray(r) for r in rotations], axis=0)  # (N, J, 3, 3)
+    frames = np.tile(np.eye(3), (skeleton.num_joints, 1, 1))
+    for j in leaf_joints(skeleton):
+        frames[j] = _project_rotation(R[:, j].mean(axis=0))
+    return frames
+
+
+def apply_leaf_rest(skeleton: Skeleton, rotations: np.ndarray, frames: np.ndarray,
+                    inverse: bool = False) -> np.ndarray:
+    """Local rotations ``(..., J, 3, 3)`` with each leaf's rest frame turned to ``frames (J, 3, 3)``.
+
+    ``L'_k = L_k @ F_k`` for every leaf ``k`` (``L_k @ F_k^T`` with ``inverse``); positions are
+    unchanged, since no joint hangs below a leaf.
+    """
+    out = np.array(rotations, dtype=np.float64, copy=True)
+    frames = np.asarray(frames, dtype=np.float64)
+    for k in leaf_joints(skeleton):
+        F = frames[k].T if inverse else frames[k]
+        out[..., k, :, :] = out[..., k, :, :] @ F
+    return out
+
+
+def leaf_rest_of(dataset_meta: dict | None, canonical: Skeleton) -> np.ndarray | None:
+    """The leaf frames ``(J, 3, 3)`` a model's data holds its leaves in, from its checkpoint's
+    ``"dataset"`` record (``rig_leaf_rest``: leaf name -> 3x3), or None where it records none."""
+    frames = (dataset_meta or {}).get("rig_leaf_rest")
+    if not frames:
+        return None
+    out = np.tile(np.eye(3), (canonical.num_joints, 1, 1))
+    for name, m in frames.items():
+        m = np.asarray(m, dtype=np.float64)
+        if name not in canonical.names or m.shape != (3, 3) or not np.all(np.isfinite(m)):
+            raise SkeletonError(f"the model's leaf frame for {name!r} does not fit its rig "
+                                f"({canonical.num_joints} joints); its config.json is damaged")
+        out[canonical.names.index(name)] = m
+    return out

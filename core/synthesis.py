@@ -360,7 +360,8 @@ class Synthesis:
                                  f"({self.skeleton.num_joints} joints: {', '.join(self.skeleton.names[:4])}, ...), "
                                  "and the retargeter maps only onto the canonical rig")
         try:
-            return bvh_to_canonical(bvh, self.skeleton)[0]
+            return bvh_to_canonical(bvh, self.skeleton,
+                                    leaf_rest=getattr(self.generator.autoencoder, "leaf_rest", None))[0]
         except RetargetError as err:
             raise _unmappable(bvh, err) from None
 

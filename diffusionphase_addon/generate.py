@@ -112,6 +112,7 @@ class Job:
         generator = shared_generator(_preferences_clip_weights(context))
         self.generator = generator
         self.skeleton = generator.autoencoder.skeleton
+        self.leaf_rest = generator.autoencoder.leaf_rest  # the model's hand and toe frames (None: rest)
         self.cleanup = settings.cleanup
         self.rig = self.bone_map = None  # set for a rig that is not ours (retargeted onto)
         if self.target is not None:
@@ -171,7 +172,7 @@ class Job:
 
         frame = self.frame_start if self.continued is None else self.last_key
         return read_pose(self.target, scene, start_frames(frame), fps, self.skeleton,
-                         rig=self.rig, bone_map=self.bone_map)
+                         rig=self.rig, bone_map=self.bone_map, leaf_rest=self.leaf_rest)
 
     def bake(self, context: bpy.types.Context) -> tuple[bpy.types.Object, bpy.types.Action]:
         """Put the finished motion into the scene (all or nothing).
@@ -321,7 +322,7 @@ class Job:
             config = CleanupConfig()
             contacts = detect_contacts(motion, config, loop=loop, rule=self.contact_rule)
         out = retarget(motion, self.rig.skeleton, self.bone_map, rest_rotations=self.rig.rest_rotations,
-                       cleanup=config, contacts=contacts, loop=loop)
+                       cleanup=config, contacts=contacts, loop=loop, leaf_rest=self.leaf_rest)
         if closing:
             from core.loops import closed
             from core.retarget import root_scale

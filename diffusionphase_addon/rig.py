@@ -304,7 +304,7 @@ def bake_retargeted(obj: bpy.types.Object, motion, rig: Rig, bone_map, action_na
 
 def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_map=None,
                       cleanup=None, rule=None, loop: bool = False, frame_start: int = 1,
-                      scene: bpy.types.Scene | None = None) -> bpy.types.Action:
+                      scene: bpy.types.Scene | None = None, leaf_rest=None) -> bpy.types.Action:
     """Retarget a canonical ``motion`` onto the armature ``obj`` and bake it (:func:`bake_retargeted`).
 
     Args:
@@ -313,6 +313,7 @@ def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_m
         rule: the model's ``core.contacts.ContactRule`` the contacts are found by on ``motion``
             (None: the clean-up's fixed heights).
         loop: the motion is one period of a loop (for the clean-up).
+        leaf_rest: the model's leaf frames (``core.retarget.retarget``; None: taken as they are).
     """
     from core.cleanup import detect_contacts
     from core.retarget import retarget
@@ -321,7 +322,7 @@ def retarget_and_bake(obj: bpy.types.Object, motion, action_name: str, *, bone_m
     bone_map = bone_map or map_for(obj, rig)
     contacts = None if cleanup is None else detect_contacts(motion, cleanup, loop=loop, rule=rule)
     out = retarget(motion, rig.skeleton, bone_map, rest_rotations=rig.rest_rotations,
-                   cleanup=cleanup, contacts=contacts, loop=loop)
+                   cleanup=cleanup, contacts=contacts, loop=loop, leaf_rest=leaf_rest)
     return bake_retargeted(obj, out, rig, bone_map, action_name, frame_start=frame_start, scene=scene)
 
 

@@ -66,7 +66,7 @@ def _pose_matrices(obj, scene, frames) -> list[tuple[np.ndarray, np.ndarray]]:
     return out
 
 
-def read_pose(obj, scene, frames, fps: float, canonical, rig=None, bone_map=None):
+def read_pose(obj, scene, frames, fps: float, canonical, rig=None, bone_map=None, leaf_rest=None):
     """The pose of ``obj`` at ``frames`` as a :class:`core.motion.Motion` on the canonical rig.
 
     Args:
@@ -76,6 +76,8 @@ def read_pose(obj, scene, frames, fps: float, canonical, rig=None, bone_map=None
         canonical: the model's ``core.skeleton.Skeleton``.
         rig, bone_map: for a rig that is not ours, its :class:`.rig.Rig` and bone map
             (None: ``obj`` is a DiffusionPhase armature).
+        leaf_rest: the model's leaf frames ``(J, 3, 3)`` its hands and toes are put in (another
+            rig only; ``core.retarget.to_canonical``).
     Returns:
         ``T`` frames on ``canonical`` (module docstring).
     """
@@ -100,7 +102,7 @@ def read_pose(obj, scene, frames, fps: float, canonical, rig=None, bone_map=None
     motion = Motion(skeleton, L, heads @ C, fps)                               # rows: C^T h
     if rig is None:
         return motion
-    return to_canonical(motion, bone_map, canonical, rest_rotations=rig.rest_rotations)
+    return to_canonical(motion, bone_map, canonical, rest_rotations=rig.rest_rotations, leaf_rest=leaf_rest)
 
 
 def start_frames(frame: int) -> tuple[int, int]:

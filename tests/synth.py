@@ -87,11 +87,20 @@ def walk_pose_rotations(names: tuple[str, ...], frames: int, fps: float, turn_de
     return rot
 
 
-def bandai_like_bvh(frames: int = 40, fps: float = 30.0, turn_deg: float = 20.0) -> BVH:
-    """A Bandai-shaped BVH (22 joints, 6 channels each, ZXY, cm) of a synthetic walk."""
+def bandai_like_bvh(frames: int = 40, fps: float = 30.0, turn_deg: float = 20.0,
+                    leaf_roll_deg: float = 0.0) -> BVH:
+    """A Bandai-shaped BVH (22 joints, 6 channels each, ZXY, cm) of a synthetic walk.
+
+    ``leaf_roll_deg``: the right toe and the left hand turned by this much about their parent's
+    bone in every frame (a rig's convention for leaves, as the real Bandai rig has; no position moves).
+    """
     skel = bandai_skeleton()
     B = tpose_alignment(skel)  # (J, 3, 3)
     rig_rot = walk_pose_rotations(skel.names, frames, fps, turn_deg)
+    if leaf_roll_deg:
+        for leaf, axis in (("Toes_R", (0.0, -0.37, 0.93)), ("Hand_L", (1.0, 0.0, 0.0))):
+            a = np.deg2rad(leaf_roll_deg) * np.asarray(axis) / np.linalg.norm(axis)
+            rig_rot[:, skel.names.index(leaf)] = rig_rot[:, skel.names.index(leaf)] @ axis_angle_to_matrix(a)
     parent_B = np.stack([np.eye(3) if j == 0 else B[skel.parents[j]] for j in range(skel.num_joints)])
     # Back from the T-pose rig to the file's joint orients: L = B_p^T L' B_j.
     local = np.swapaxes(parent_B, -1, -2) @ rig_rot @ B
@@ -239,7 +248,8 @@ def write(bvh: BVH, path) -> str:
     return str(path)
 
 
-def bandai_folder(root, takes: int = 12, contents=("walk", "wave-left-hand"), styles=("normal",)):
+def bandai_folder(root, takes: int = 12, contents=("walk", "wave-left-hand"), styles=("normal",),
+                  leaf_roll_deg: float = 0.0):
     """A folder in the Bandai layout: ``cfg/`` labels and ``data/<clip>.bvh`` + ``.json``.
 
     Take ``k`` has content ``contents[k % C]`` and style ``styles[(k // C) % S]``;
@@ -253,7 +263,8 @@ def bandai_folder(root, takes: int = 12, contents=("walk", "wave-left-hand"), st
     for k in range(takes):
         cid, sid = k % len(contents), (k // len(contents)) % len(styles)
         name = f"dataset-2_{contents[cid]}_{styles[sid]}_{k:03d}"
-        bvh = bandai_like_bvh(frames=30 + k, turn_deg=10 * k if cid == 0 else -40.0 * (cid + 1) - k)
+        bvh = bandai_like_bvh(frames=30 + k, turn_deg=10 * k if cid == 0 else -40.0 * (cid + 1) - k,
+                              leaf_roll_deg=leaf_roll_deg)
         write(bvh, base / "data" / f"{name}.bvh")
         (base / "data" / f"{name}.json").write_text(json.dumps({"content": cid, "style": sid}))
     return root

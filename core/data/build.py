@@ -63,7 +63,7 @@ from core.features import FeatureConfig, Normalizer, encode, layout_for, mirror_
 from core.motion import Motion
 from core.retarget import CANONICAL_SLOTS, BoneMap, bvh_to_canonical, is_canonical, motion_to_canonical
 from core.segments import SegmentConfig, pose_descriptors, primary_segments
-from core.skeleton import Skeleton, apply_twist, twist_corrections
+from core.skeleton import Skeleton, apply_twist, leaf_joints, leaf_rest_frames, twist_corrections
 
 #: 2: local rotations carry the rig's bone-twist corrections (``meta["rig_twist_deg"]``).
 FORMAT_VERSION = 2
@@ -164,7 +164,7 @@ def _rig_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: 
 
 
 def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
-                 twist: np.ndarray | None) -> tuple[Motion, BoneMap | None]:
+                 twist: np.ndarray | None, leaf_rest: np.ndarray | None = None) -> tuple[Motion, BoneMap | None]:
     """A clip on the dataset's rig, and the bone map it was retargeted by (None: not retargeted).
 
     A clip of the rig's own skeleton is put on its T-pose rig (:meth:`Motion.from_bvh`), given the
@@ -173,14 +173,15 @@ def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
     (:func:`core.retarget.bvh_to_canonical`: world-space bone rotations, root motion scaled by the
     ratio of leg lengths, so ``config.unit`` plays no part); its motion is already in the convention
     of the rig's corrected rotations (the one :func:`core.retarget.retarget` reads), so ``twist`` is
-    not applied to it.
+    not applied to it, but its leaves are turned to the rig's own leaf frames ``leaf_rest``
+    (:func:`core.skeleton.leaf_rest_frames`; None: left at rest).
     """
     if raw.format != "bvh":
-        return _own_motion_to_rig(raw, rig)
+        return _own_motion_to_rig(raw, rig, leaf_rest)
     bvh = parse_bvh(raw.text, raw.path)
     if rig is not None and bvh.topology() != (rig.names, rig.parents) and is_canonical(rig.names, rig.parents):
         try:
-            return bvh_to_canonical(bvh, rig)
+            return bvh_to_canonical(bvh, rig, leaf_rest=leaf_rest)
         except RetargetError as err:
             names = bvh.topology()[0]
             raise DatasetError(f"{raw.path}: its skeleton ({len(names)} joints from {names[0]!r}) is not the "
@@ -199,7 +200,8 @@ def _clip_motion(raw: RawClip, config: BuildConfig, rig: Skeleton | None,
     return motion, None
 
 
-def _own_motion_to_rig(raw: RawClip, rig: Skeleton | None) -> tuple[Motion, BoneMap]:
+def _own_motion_to_rig(raw: RawClip, rig: Skeleton | None,
+                       leaf_rest: np.ndarray | None = None) -> tuple[Motion, BoneMap]:
     """An ASF/AMC, DeepMimic or HumanML3D clip: its motion on its own skeleton, retargeted onto the
     canonical rig."""
     if raw.format == "asf-amc":
@@ -221,15 +223,16 @@ def _own_motion_to_rig(raw: RawClip, rig: Skeleton | None) -> tuple[Motion, Bone
         raise DatasetError(f"{raw.path}: its skeleton is retargeted only onto the canonical rig "
                            f"({', '.join(CANONICAL_SLOTS[:3])}, ...), and this dataset's rig is not it")
     try:
-        return motion_to_canonical(motion, rig)
+        return motion_to_canonical(motion, rig, leaf_rest=leaf_rest)
     except RetargetError as err:
         raise DatasetError(f"{raw.path}: the retargeter cannot map its skeleton: {err}") from None
 
 
-def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None = None) -> dict:
+def _convert(raw: RawClip, config: BuildConfig, rig: Skeleton | None, twist: np.ndarray | None = None,
+             leaf_rest: np.ndarray | None = None) -> dict:
     """Worker: BVH text -> features and per-clip records (or an error record)."""
     try:
-        motion, bone_map = _clip_motion(raw, config, rig, twist)
+        motion, bone_map = _clip_motion(raw, config, rig, twist, leaf_rest)
         source_frames, source_fps = motion.num_frames, motion.fps
         motion = motion.resampled(config.fps).canonicalized()
         if motion.seconds < config.min_seconds:
@@ -368,6 +371,7 @@ class DatasetBuild:
         self.summary: dict = {}
         self.skipped: list[str] = []
         self.twist: np.ndarray | None = None
+        self.leaf_rest: np.ndarray | None = None  # (J, 3, 3) the rig's leaf frames, for retargeted clips
 
     def check(self) -> None:
         """Refuse, before any clip is read, a build that cannot succeed: a frame rate that is not a number
@@ -428,7 +432,7 @@ class DatasetBuild:
                         raise DatasetError(f"{raw.path}: its clips are retargeted onto the canonical rig, and "
                                            "neither a BVH clip of the sources nor the shipped autoencoder "
                                            "(models/autoencoder) gives one; put a source on it first")
-                    self.twist = self._twist(head, rig)
+                    self.twist, self.leaf_rest = self._convention(head, rig)
                 if rig is None:
                     try:
                         rig = reference_rig(raw, self.config)
@@ -442,12 +446,12 @@ class DatasetBuild:
                             _shipped_canonical_rig() if any(getattr(r, "format", "bvh") != "bvh" or
                                                             getattr(r, "corpus", "") in EXTRA_CORPORA
                                                             for r in head) else None) or rig
-                    self.twist = self._twist(head, rig)
+                    self.twist, self.leaf_rest = self._convention(head, rig)
                 if executor is None:
-                    results.append(_convert(raw, self.config, rig, self.twist))
+                    results.append(_convert(raw, self.config, rig, self.twist, self.leaf_rest))
                     yield len(results) + len(skipped), total
                 else:
-                    pending.append(executor.submit(_convert, raw, self.config, rig, self.twist))
+                    pending.append(executor.submit(_convert, raw, self.config, rig, self.twist, self.leaf_rest))
                     while len(pending) > 4 * self.workers:
                         results.append(pending.pop(0).result())
                         yield len(results) + len(skipped), total
@@ -477,8 +481,9 @@ class DatasetBuild:
         self._write(good, skipped, rig, time.time() - t0)
         yield total, total
 
-    def _twist(self, head: list[RawClip], rig: Skeleton) -> np.ndarray:
-        """Bone-twist corrections ``(J,)`` of the rig, from the usable clips among ``head``."""
+    def _convention(self, head: list[RawClip], rig: Skeleton) -> tuple[np.ndarray, np.ndarray | None]:
+        """The rig's bone-twist corrections ``(J,)`` and leaf frames ``(J, 3, 3)`` (None: no clip of
+        its own), from the usable clips of the rig's own skeleton among ``head``."""
         rotations = []
         for raw in head:
             if isinstance(raw, SkippedFile) or raw.format != "bvh":  # the other formats are retargeted
@@ -490,8 +495,9 @@ class DatasetBuild:
             if bone_map is None:  # a retargeted clip is in the corrected convention already
                 rotations.append(motion.rotations)
         if not rotations:
-            return np.zeros(rig.num_joints)
-        return twist_corrections(rig, rotations)
+            return np.zeros(rig.num_joints), None
+        twist = twist_corrections(rig, rotations)
+        return twist, leaf_rest_frames(rig, [apply_twist(rig, r, twist) for r in rotations])
 
     def _write(self, good: list[dict], skipped: list[str], rig: Skeleton, seconds: float) -> None:
         config = self.config
@@ -538,6 +544,8 @@ class DatasetBuild:
             "skeleton": rig.to_dict(),
             "rig_twist_deg": [round(float(np.degrees(t)), 4) for t in
                               (self.twist if self.twist is not None else np.zeros(rig.num_joints))],
+            "rig_leaf_rest": None if self.leaf_rest is None else
+            {rig.names[k]: np.round(self.leaf_rest[k], 6).tolist() for k in leaf_joints(rig)},
             "layout": layout.to_dict(),
             "config": asdict(config),
             "summary": self.summary,

@@ -54,6 +54,10 @@ class AutoencoderTrainConfig(TrainConfig):
             e.g. a narrower corpus) is accepted and its feature statistics kept (the model
             normalises inside, so its weights still see what they were trained on); off: such
             a checkpoint is refused.
+        new_stats: with ``init_from``, a checkpoint trained on other data is accepted and this
+            dataset's feature statistics replace its own, so that features the old corpus barely
+            varied (a rig's fixed toe roll) do not reach the loss tens of deviations out; the
+            weights adapt to the new scaling while fine-tuning (for a wider corpus).
     """
 
     steps: int = 3500
@@ -65,6 +69,7 @@ class AutoencoderTrainConfig(TrainConfig):
     init_from: str = ""
     train_parts: str = "all"
     keep_base_stats: bool = False
+    new_stats: bool = False
     fk_weight: float = 50.0
     velocity_weight: float = 1000.0
     trajectory_weight: float = 0.0
@@ -128,7 +133,11 @@ class AutoencoderTraining(Trainer):
                                       dataset.skeleton)
         self.base: dict | None = None
         if train_config.init_from:
-            self.base = start_from(self.model, train_config.init_from, keep_stats=train_config.keep_base_stats)
+            if train_config.keep_base_stats and train_config.new_stats:
+                raise ConfigError("keep_base_stats and new_stats exclude each other: keep the checkpoint's "
+                                  "feature statistics or take this dataset's, not both")
+            self.base = start_from(self.model, train_config.init_from, keep_stats=train_config.keep_base_stats,
+                                   new_stats=train_config.new_stats)
         if train_config.train_parts == "decoder":
             self.model.encoder.requires_grad_(False)
 
@@ -185,9 +194,10 @@ def contact_calibration(dataset: MotionDataset) -> dict:
             "clips": len(clips)}
 
 
-def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False) -> dict:
+def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False, new_stats: bool = False) -> dict:
     """Load the weights of the checkpoint in ``folder`` into ``model`` (same sizes; same data
-    statistics, or with ``keep_stats`` the checkpoint's own, which then replace the model's).
+    statistics, or with ``keep_stats`` the checkpoint's own, which then replace the model's, or
+    with ``new_stats`` the model's, which then replace the checkpoint's).
 
     Returns what the new checkpoint records of it: folder, weights sha256, the command and
     minutes that trained it, and whether its statistics were kept.
@@ -197,12 +207,16 @@ def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False) -
         raise CheckpointError(f"{folder} works on {base.feature_dim}-D features, this dataset on "
                               f"{model.feature_dim}-D")
     other = not torch.allclose(base.mean, model.mean) or not torch.allclose(base.std, model.std)
-    if other and not keep_stats:
+    if other and not (keep_stats or new_stats):
         raise CheckpointError(f"{folder} was trained on other data (its feature statistics differ from this "
                               "dataset's); start from a checkpoint of the same dataset cache, or set "
-                              "keep_base_stats to fine-tune it on this one with its own statistics")
+                              "keep_base_stats to fine-tune it on this one with its own statistics, or new_stats "
+                              "with this dataset's")
+    state = base.state_dict()
+    if new_stats:
+        state.update(mean=model.mean.clone(), std=model.std.clone())
     try:
-        missing, unexpected = model.load_state_dict(base.state_dict(), strict=False)
+        missing, unexpected = model.load_state_dict(state, strict=False)
     except RuntimeError as err:
         raise CheckpointError(f"{folder} has other sizes than this config ({str(err).splitlines()[0]})") from None
     if unexpected or missing:
@@ -215,7 +229,7 @@ def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False) -
     training = base.meta.get("training") or {}
     return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": command,
             "seconds": training.get("seconds"), "init_from": training.get("init_from"),
-            "base_stats_kept": bool(other)}
+            "base_stats_kept": bool(other) and not new_stats, "new_stats": bool(other) and new_stats}
 
 
 def base_lines(summary: dict) -> list[str]:
@@ -228,7 +242,9 @@ def base_lines(summary: dict) -> list[str]:
                      f"), trained by `{base.get('command')}`" + (", its encoder kept fixed (only the decoder was "
                                                                  "trained)" if parts == "decoder" else "")
                      + ("; its feature statistics kept (it was trained on other data)"
-                        if base.get("base_stats_kept") else "") + ".")
+                        if base.get("base_stats_kept") else "")
+                     + ("; this dataset's feature statistics put in place of its own (it was trained on other data)"
+                        if base.get("new_stats") else "") + ".")
         base, parts = base.get("init_from"), "all"
     return lines
 

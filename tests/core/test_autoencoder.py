@@ -337,6 +337,18 @@ def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
         TRAIN_CONFIGS["tiny"], init_from=str(tmp_path / "stranger"), keep_base_stats=True))
     assert torch.equal(run.model.mean, stranger.mean) and run.base["base_stats_kept"]
     assert all(torch.equal(a, b) for a, b in zip(run.model.state_dict().values(), stranger.state_dict().values()))
+    # ... or its weights with this data's statistics (a wider corpus the old ones would blow up).
+    run = AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(
+        TRAIN_CONFIGS["tiny"], init_from=str(tmp_path / "stranger"), new_stats=True))
+    assert torch.equal(run.model.mean, torch.tensor(np.asarray(tiny_dataset.normalizer.mean, np.float32)))
+    assert run.base["new_stats"] and not run.base["base_stats_kept"]
+    weights = {k: v for k, v in stranger.state_dict().items() if k not in ("mean", "std")}
+    assert all(torch.equal(run.model.state_dict()[k], v) for k, v in weights.items())
+    from core.train.autoencoder import base_lines
+    assert "this dataset's feature statistics" in " ".join(base_lines(run.summary()))
+    with pytest.raises(ConfigError, match="exclude each other"):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(
+            TRAIN_CONFIGS["tiny"], init_from=str(tmp_path / "stranger"), new_stats=True, keep_base_stats=True))
 
 
 def test_band_limit_leaves_out_only_the_phases_above_the_decoders_nyquist_rate():
@@ -452,3 +464,25 @@ def test_the_loss_is_the_weighted_sum_of_every_term_switched_on(tiny_dataset):
             + 7.0 * parts["foot_slide"] + 11.0 * parts["foot_height"])
     assert all(float(parts[k]) > 0 for k in ("fk", "velocity", "trajectory", "foot_slide", "foot_height"))
     torch.testing.assert_close(parts["loss"], want)
+
+
+def test_the_leaf_frames_of_its_data_come_with_the_checkpoint(tiny_dataset, tmp_path):
+    """The retargeter turns the model's hand and toe frames back for another rig: they are read
+    from the checkpoint's data record, and a damaged one is a checkpoint error, not a crash later."""
+    from scipy.spatial.transform import Rotation
+
+    from core.skeleton import leaf_joints
+
+    sk = tiny_dataset.skeleton
+    leaf = sk.names[leaf_joints(sk)[0]]
+    R = Rotation.from_rotvec([0.0, 0.0, 2.9]).as_matrix()
+    model = PhaseAutoencoder(TINY, tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std, sk)
+    model.save(str(tmp_path / "plain"))
+    assert PhaseAutoencoder.load(str(tmp_path / "plain")).leaf_rest is None
+    model.save(str(tmp_path / "rolled"), extra={"dataset": {"rig_leaf_rest": {leaf: R.tolist()}}})
+    frames = PhaseAutoencoder.load(str(tmp_path / "rolled")).leaf_rest
+    np.testing.assert_allclose(frames[sk.names.index(leaf)], R)
+    np.testing.assert_allclose(np.delete(frames, sk.names.index(leaf), axis=0), np.broadcast_to(np.eye(3), (sk.num_joints - 1, 3, 3)))
+    model.save(str(tmp_path / "damaged"), extra={"dataset": {"rig_leaf_rest": {"Tail": R.tolist()}}})
+    with pytest.raises(CheckpointError, match="leaf frame for 'Tail'"):
+        PhaseAutoencoder.load(str(tmp_path / "damaged"))

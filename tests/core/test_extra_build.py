@@ -139,6 +139,35 @@ def test_one_cache_of_a_bandai_folder_and_the_extra_layout(tmp_path, captions_st
         assert 0.6 < np.median(hips) < 1.2, (name, np.median(hips))
 
 
+def _leaf_angle(rotations: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Degrees ``(T,)`` between each of ``rotations (T, 3, 3)`` and ``frame (3, 3)``."""
+    c = (np.trace(np.swapaxes(rotations, -1, -2) @ frame, axis1=-2, axis2=-1) - 1) / 2
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def test_retargeted_clips_hold_their_leaves_in_the_rig_s_own_frames(tmp_path, captions_stand_in):
+    """The Bandai rig rolls its right toe 172 degrees in every frame; a clip retargeted onto it must
+    hold its toe (and hand) the same way, or the two sources read as two poses of one joint."""
+    from core.skeleton import leaf_joints, leaf_rest_of
+
+    bandai = tmp_path / "bandai"
+    synth.bandai_folder(bandai, takes=4, leaf_roll_deg=170.0)
+    _extra_folder(tmp_path / "extra")
+    list(DatasetBuild([str(bandai), str(tmp_path / "extra")], str(tmp_path / "cache"), workers=1).run())
+    ds = MotionDataset(str(tmp_path / "cache"))
+    rig = ds.skeleton
+    frames = leaf_rest_of(ds.meta, rig)
+    assert set(ds.meta["rig_leaf_rest"]) == {rig.names[k] for k in leaf_joints(rig)}
+    toe, hand = rig.names.index("Toes_R"), rig.names.index("Hand_L")
+    assert _leaf_angle(frames[[toe]], np.eye(3))[0] > 160.0  # the rig's convention was found
+    assert _leaf_angle(frames[[hand]], np.eye(3))[0] > 160.0
+    for clip in ds.clips():
+        R = ds.motion(clip).rotations
+        for k in (toe, hand):
+            worst = float(_leaf_angle(R[:, k], frames[k]).max())
+            assert worst < 25.0, (clip.name, rig.names[k], worst)  # retargeted or not, one convention
+
+
 def test_extra_layout_needs_the_captions_of_the_other_branch(tmp_path, monkeypatch):
     import core.data.captions as captions
 

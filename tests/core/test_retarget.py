@@ -278,6 +278,34 @@ def test_canonical_to_rig_to_canonical_gives_the_motion_back(key):
     assert max(errors.values()) < 1e-4
 
 
+def test_the_model_s_leaf_frames_are_turned_back_for_another_rig_and_in_again_on_the_way_back():
+    """The Bandai rig holds its right toe rolled 172 degrees and its hands 72-99 degrees about the
+    forearm in every frame: with the model's ``leaf_rest`` the target's toes and hands come out as
+    from a motion whose leaves are at rest, not rolled; the way back puts the roll back."""
+    from core.skeleton import apply_leaf_rest, leaf_joints
+
+    sk, rest, bone_map = target("mixamo, A-pose, rolled")
+    m = walk()
+    frames = np.tile(np.eye(3), (m.skeleton.num_joints, 1, 1))
+    for name, axis, deg in (("Toes_R", (0, -0.37, 0.93), 172.0), ("Hand_L", (1, 0, 0), 72.0),
+                            ("Hand_R", (-1, 0, 0), 99.0)):
+        frames[m.skeleton.names.index(name)] = _rot(np.asarray(axis) / np.linalg.norm(axis), np.deg2rad(deg))
+    rolled = Motion(m.skeleton, apply_leaf_rest(m.skeleton, m.rotations, frames), m.root_positions, m.fps)
+    np.testing.assert_allclose(rolled.positions(), m.positions(), atol=1e-9)  # no position shows a leaf's frame
+    plain = retarget(m, sk, bone_map, rest_rotations=rest)
+    out = retarget(rolled, sk, bone_map, rest_rotations=rest, leaf_rest=frames)
+    np.testing.assert_allclose(out.rotations, plain.rotations, atol=1e-9)
+    # Without it the target's hand is rolled with the convention (the measure can fail).
+    wrong = retarget(rolled, sk, bone_map, rest_rotations=rest)
+    hand = sk.names.index(bone_map["Hand_L"])
+    c = (np.trace(np.swapaxes(wrong.rotations[:, hand], -1, -2) @ plain.rotations[:, hand],
+                  axis1=-2, axis2=-1) - 1) / 2
+    assert np.degrees(np.arccos(np.clip(c, -1, 1))).min() > 60.0
+    back = to_canonical(out, bone_map, m.skeleton, rest_rotations=rest, leaf_rest=frames)
+    leaves = list(leaf_joints(m.skeleton))
+    np.testing.assert_allclose(back.rotations[:, leaves], rolled.rotations[:, leaves], atol=1e-9)
+
+
 def test_bones_outside_the_map_keep_their_rest_local_rotation():
     sk, rest, bone_map = target("rigify generated, A-pose, rolled")
     out = retarget(walk(), sk, bone_map, rest_rotations=rest)
