@@ -4,6 +4,7 @@
 ``python -m core train evaluator``     train the evaluator (suppl. C)
 ``python -m core train autoencoder``   train the phase autoencoder (§3.2)
 ``python -m core train diffusion``     train the phase diffusion (§3.3)
+``python -m core train travel``        fit the travel head onto a diffusion checkpoint
 ``python -m core eval real``           the "Real" row of Table 1 on the test split
 ``python -m core generate PROMPT``     make a motion (BVH / npz, preview PNG / GIF)
 ``python -m core retarget IN.bvh``     put a motion on another BVH skeleton (``--to RIG.bvh --out OUT.bvh``)
@@ -337,6 +338,48 @@ def _train_diffusion(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_travel(args: argparse.Namespace) -> int:
+    """Fit the travel head (the turn and travel a prompt means) onto a diffusion checkpoint."""
+    import re
+
+    from core.checkpoint import shipped
+    from core.denoiser import PhaseDenoiser
+    from core.errors import ConfigError
+    from core.text import text_encoder
+    from core.train import travel as module
+
+    base = args.diffusion or shipped("diffusion")
+    diffusion = PhaseDenoiser.load(base)
+    train_cfg = module.named_config(args.config)
+    model_cfg, train_cfg = split_overrides(diffusion.config, train_cfg, args.set)
+    if model_cfg != diffusion.config:
+        raise ConfigError("train travel fits only the head: set training fields (steps, lr, batch_size, ...), "
+                          "not the diffusion model's")
+    dataset = _dataset(args.dataset)
+    out = args.out or base
+    text = text_encoder(diffusion.config.text_encoder, args.clip_weights)
+    training = module.TravelHeadTraining(dataset, diffusion, text, train_cfg, resume_path=_resume_file(args, "travel"))
+    try:
+        _progress(training.run(), f"fitting the travel head ({args.config})", unit="step")
+    except KeyboardInterrupt as err:
+        err.outcome = f"the checkpoint {out} was not written"
+        raise
+    summary = training.summary()
+    card_path = os.path.join(base, "README.md")
+    card = open(card_path, encoding="utf-8").read() if os.path.exists(card_path) else ""
+    card = re.split(r"\n## Travel head \(fitted afterwards\)\n", card)[0].rstrip("\n")
+    card += "\n\n" + module.card_section(summary, dataset, _command(args, "travel"), args.config)
+    extra = {k: v for k, v in diffusion.meta.items() if k not in ("kind", "format_version", "config", "weights_sha256")}
+    extra["travel_head_training"] = {k: summary[k] for k in ("best", "seconds", "train_clips", "val_clips",
+                                                             "train_segments", "train_config")}
+    extra["travel_head_training"]["dataset"] = _dataset_meta(dataset)
+    training.model.save(out, card=card, extra=extra)
+    best = summary["best"] or {}
+    print(f"travel head: {out} (best at step {best.get('step')}, {summary['seconds'] / 60:.1f} min; val turn error "
+          f"{best.get('val_turn_deg_s', float('nan')):.2f} deg/s, speed {best.get('val_speed_m_s', float('nan')):.3f} m/s)")
+    return 0
+
+
 def _eval_real(args: argparse.Namespace) -> int:
     import json
     import os
@@ -452,6 +495,10 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
     p.add_argument("--no-cleanup", dest="cleanup", action="store_false",
                    help="keep the decoder's motion as it is: no planted feet, floor or drift removal "
                         "(core.cleanup; on by default)")
+    p.add_argument("--heading", choices=["prompt", "free"], default="prompt",
+                   help="how each period turns: 'prompt' (default), as the prompt means (the model's travel head: "
+                        "a straight walk stays straight at any length, a turning one keeps turning), or 'free', "
+                        "as decoded")
     p.add_argument("--diffusion", help="diffusion checkpoint folder (default: models/diffusion)")
     p.add_argument("--autoencoder", help="autoencoder checkpoint folder (default: models/autoencoder)")
     p.add_argument("--clip-weights", help="ViT-B/32 weights file, for a model trained with the clip encoder")
@@ -475,7 +522,7 @@ def request_from_args(args: argparse.Namespace):
     options = SynthesisOptions(
         fps=30.0 if args.fps is None else args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
         switch_pose_weight=SWITCH_POSE_WEIGHT if args.switch_pose_weight is None else args.switch_pose_weight,
-        start_pose=args.start_bvh, cleanup=args.cleanup)
+        start_pose=args.start_bvh, cleanup=args.cleanup, heading=getattr(args, "heading", "prompt"))
     check_request(segments, options.fps)
     if args.start_bvh is not None:
         check_start_bvh(args.start_bvh)
@@ -607,14 +654,14 @@ def _retarget(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_arguments(p: argparse.ArgumentParser, kind: str) -> None:
+def _train_arguments(p: argparse.ArgumentParser, kind: str, out_help: str | None = None) -> None:
     p.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
     p.add_argument("--set", action="append", default=[], metavar="[model.|train.]KEY=VALUE",
                    help="override a field of the model config (model.KEY) or the training config (train.KEY), "
                         "repeatable, e.g. --set train.steps=2000 --set model.width=128; a bare KEY goes to the "
                         "one config that has it")
     p.add_argument("--dataset", help="dataset cache folder (default: the one `data build` writes)")
-    p.add_argument("--out", help=f"checkpoint folder to write (default: models/{kind}, the shipped one)")
+    p.add_argument("--out", help=out_help or f"checkpoint folder to write (default: models/{kind}, the shipped one)")
     p.add_argument("--work", help=f"folder of the resume file (default: $DIFFPHASE_CACHE/runs/{kind}-NAME)")
     p.add_argument("--fresh", action="store_true", help="ignore an existing resume file")
 
@@ -650,6 +697,13 @@ def build_parser() -> argparse.ArgumentParser:
     td.add_argument("--autoencoder", help="frozen autoencoder checkpoint (default: models/autoencoder)")
     td.add_argument("--clip-weights", help="ViT-B/32 weights file, for --set text_encoder=clip (config paper)")
     td.set_defaults(func=_train_diffusion)
+    tt = train.add_parser("travel", help="fit the travel head (the turn and travel a prompt means) onto a "
+                          "diffusion checkpoint, the rest of it unchanged")
+    _train_arguments(tt, "travel", out_help="checkpoint folder to write (default: the --diffusion folder, rewritten "
+                     "with the head)")
+    tt.add_argument("--diffusion", help="the diffusion checkpoint to fit the head onto (default: models/diffusion)")
+    tt.add_argument("--clip-weights", help="ViT-B/32 weights file, for a diffusion that reads CLIP embeddings")
+    tt.set_defaults(func=_train_travel)
 
     g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
     add_request_arguments(g)

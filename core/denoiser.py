@@ -59,6 +59,8 @@ class DiffusionConfig:
         diffusion_steps: ``N``.
         guidance: default guidance scale ``s`` (chosen on the val split).
         sample_steps: default number of DDIM steps.
+        travel_head: the model carries a :class:`TravelHead` (the turn and travel a prompt means);
+            older checkpoints have none.
     """
 
     num_phases: int = 128
@@ -75,6 +77,7 @@ class DiffusionConfig:
     diffusion_steps: int = 1000
     guidance: float = 2.5
     sample_steps: int = 50
+    travel_head: bool = False
 
     #: Fields of older checkpoints' configs that are training settings now (ignored on load).
     TRAINING_FIELDS: ClassVar[tuple[str, ...]] = ("text_drop", "pose_drop", "motion_weight", "travel_weight")
@@ -99,9 +102,10 @@ class DiffusionConfig:
 #: Named model configs (``tiny``: tests; ``default``: ships, trains on 2 CPU cores; ``paper``: §4).
 CONFIGS = {
     "tiny": DiffusionConfig(num_phases=8, width=32, layers=2, heads=2, ff_mult=2, phases_per_token=4,
-                            diffusion_steps=50, sample_steps=5),
-    "default": DiffusionConfig(),
-    "paper": DiffusionConfig(width=512, layers=8, heads=8, phases_per_token=1, text_encoder="clip", text_dim=512),
+                            diffusion_steps=50, sample_steps=5, travel_head=True),
+    "default": DiffusionConfig(travel_head=True),
+    "paper": DiffusionConfig(width=512, layers=8, heads=8, phases_per_token=1, text_encoder="clip", text_dim=512,
+                             travel_head=True),
 }
 
 
@@ -169,6 +173,45 @@ class CycleHead(nn.Module):
         return self.net(text)[:, 0]
 
 
+class TravelHead(nn.Module):
+    """The turn and travel a prompt means, from its text embedding and that of its mirror image
+    (left and right swapped, :func:`core.data.captions.mirror_caption`): ``(B, 4)`` rates of one
+    period of the motion over its length, the signed net turn (rad/s, + to the left), the root's
+    sideways and forward travel (m/s, in the heading frame at the period's start) and the size of
+    the turn whatever its side (rad/s).
+
+    The signed turn and the sideways travel are odd under mirroring, ``(f(t) - f(m(t))) / 2``; the
+    forward travel and the size are even, ``(f(t) + f(m(t))) / 2``.  So a prompt that names no side
+    ("a person walks forward", "a person turns around") has exactly no signed turn, and one that
+    does turns as far left as its mirror turns right.  Phase repetition adds up whatever turn one
+    sampled period carries (a straight walk's few degrees become a circle in minutes); the
+    synthesizer corrects each period's decoded turn to the head's (``SynthesisOptions.heading``).
+    """
+
+    #: Which outputs are odd under mirroring (signed turn, sideways travel).
+    ODD = (0, 1)
+
+    def __init__(self, text_dim: int, width: int = 128):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(text_dim, width), nn.SiLU(), nn.Linear(width, width), nn.SiLU(),
+                                 nn.Linear(width, 4))
+        self.register_buffer("mean", torch.zeros(4))  # 0 for the odd outputs
+        self.register_buffer("std", torch.ones(4))
+        odd = torch.zeros(4)
+        odd[list(self.ODD)] = 1.0
+        self.register_buffer("odd", odd, persistent=False)
+
+    def forward(self, text: torch.Tensor, mirrored: torch.Tensor) -> torch.Tensor:
+        """Standardised rates ``(B, 4)`` (the training target: ``(rate - mean) / std``) of text
+        embeddings ``(B, text_dim)`` and those of their mirror images."""
+        a, b = self.net(text), self.net(mirrored)
+        return torch.where(self.odd.bool(), 0.5 * (a - b), 0.5 * (a + b))
+
+    def rates(self, text: torch.Tensor, mirrored: torch.Tensor) -> torch.Tensor:
+        """``(B, 4)`` signed turn (rad/s), sideways and forward travel (m/s), size of the turn (rad/s)."""
+        return self.forward(text, mirrored) * self.std + self.mean
+
+
 class PhaseDenoiser(nn.Module):
     """The networks of the phase diffusion and what they work in: the denoiser (with its EMA
     copy), the cycle head and the latent statistics.  The diffusion process that trains and
@@ -190,6 +233,7 @@ class PhaseDenoiser(nn.Module):
         self.register_buffer("latent_std", std.clone())
         self.denoiser = Denoiser(config)
         self.cycle_head = CycleHead(config.text_dim)
+        self.travel_head = TravelHead(config.text_dim) if config.travel_head else None
         self.ema_decay = ema_decay
         self.ema = None
         if ema_decay > 0:
@@ -219,12 +263,20 @@ class PhaseDenoiser(nn.Module):
         """Typical cycle length in seconds ``(B,)`` for text embeddings ``(B, text_dim)``."""
         return torch.exp(self.cycle_head(text))
 
+    @torch.no_grad()
+    def predict_travel(self, text: torch.Tensor, mirrored: torch.Tensor) -> torch.Tensor | None:
+        """Turn and travel rates ``(B, 4)`` (:meth:`TravelHead.rates`) for text embeddings
+        ``(B, text_dim)`` and those of their mirror images; None for a model without the head."""
+        return None if self.travel_head is None else self.travel_head.rates(text, mirrored)
+
     # --- checkpoint ----------------------------------------------------------------
     def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:
         """Write the sampling weights (the EMA copy when there is one) as the denoiser."""
         net = self.sampling_net
         state = {f"denoiser.{k}": v for k, v in net.state_dict().items()}
         state.update({f"cycle_head.{k}": v for k, v in self.cycle_head.state_dict().items()})
+        if self.travel_head is not None:
+            state.update({f"travel_head.{k}": v for k, v in self.travel_head.state_dict().items()})
         state["latent_mean"], state["latent_std"] = self.latent_mean, self.latent_std
         save_checkpoint(folder, KIND, {"config": dataclasses.asdict(self.config), **(extra or {})}, state, card)
 

@@ -86,6 +86,18 @@ class PhaseGenerator:
         """The typical cycle length in seconds ``(B,)`` the model predicts for each prompt."""
         return self.denoiser.predict_cycle(self.embed(prompts)).numpy().astype(np.float64)
 
+    def predicted_travel(self, prompts: Sequence[str]) -> np.ndarray | None:
+        """Turn and travel rates ``(B, 4)`` the model's travel head reads in each prompt (signed turn
+        rad/s, sideways and forward m/s, size of the turn rad/s: :class:`core.denoiser.TravelHead`);
+        None for a model without one."""
+        if self.denoiser.travel_head is None:
+            return None
+        from core.data.captions import mirror_caption
+
+        text = self.embed(prompts)
+        rates = self.denoiser.predict_travel(text, self.embed([mirror_caption(p) for p in prompts]))
+        return rates.numpy().astype(np.float64)
+
     @torch.no_grad()
     def latents(self, prompts: Sequence[str], seeds: Sequence[int], cycle: Sequence[float] | None = None,
                 pose: torch.Tensor | None = None, guidance: float | None = None,

@@ -107,6 +107,12 @@ class SynthesisOptions:
             planted feet held still on a floor by a two-bone IK on the decoder's contact labels,
             and the slow drift of a figure standing in place taken out.  A single looping segment
             stays an exact loop.  False gives the decoder's motion as it is.
+        heading: how each period turns.  ``"prompt"`` (default): as the prompt means, by the
+            model's travel head (:class:`core.denoiser.TravelHead`): each sampled period's decoded
+            net turn is corrected to the head's rate for its prompt, so a straight walk keeps its
+            heading over any length and "walks in a circle" keeps circling; a model without the
+            head plays periods as decoded.  ``"free"``: as decoded (phase repetition adds up
+            whatever turn one period carries).
     """
 
     fps: float = 30.0
@@ -117,6 +123,7 @@ class SynthesisOptions:
     start_pose: object = None
     join_pose: object = "last"
     cleanup: bool = True
+    heading: str = "prompt"
 
     def __post_init__(self):
         fps = self.fps
@@ -139,17 +146,33 @@ class SynthesisOptions:
             raise SynthesisError(f"join_pose must be 'last', 'none' or an array of poses, not {self.join_pose!r}")
         if not isinstance(self.cleanup, (bool, np.bool_)):
             raise SynthesisError(f"cleanup must be True or False, not {self.cleanup!r}")
+        if self.heading not in HEADINGS:
+            raise SynthesisError(f"heading must be one of {', '.join(HEADINGS)}, not {self.heading!r}")
+
+
+#: How periods turn (:attr:`SynthesisOptions.heading`).
+HEADINGS = ("prompt", "free")
+#: A prompt means a turn of no given side ("turns around", "spins") where the travel head's size of
+#: the turn exceeds its signed turn by this much (rad/s); the sample's own side is kept then.  A straight
+#: walk's period-to-period wobble (3-6 deg/s for walks and runs) stays under it.
+SIDELESS_TURN = math.radians(10.0)
+#: A signed turn under this (rad/s) is the head's noise, not a turn the prompt asks for: the period is
+#: held straight.  Real waves and straight walks turn 0.1-1.7 deg/s net (per content, median); the
+#: corpus's turning walks 20-23 deg/s.
+STRAIGHT_TURN = math.radians(3.0)
 
 
 @dataclass
 class Piece:
-    """Latent ``z (3, M)`` playing from base frame ``start`` for ``frames`` base frames at ``cycle`` base frames a period."""
+    """Latent ``z (3, M)`` playing from base frame ``start`` for ``frames`` base frames at ``cycle``
+    base frames a period; ``turn_fix`` radians per base frame are added to its decoded turn."""
 
     segment: int
     z: torch.Tensor
     start: float
     frames: float
     cycle: float
+    turn_fix: float = 0.0
 
 
 @dataclass
@@ -424,6 +447,8 @@ class Synthesis:
                 pose = self.join_pose[int(pick.integers(len(self.join_pose)))]
             self.timings["diffusion_s"] += time.perf_counter() - t0
             yield j + 1, total
+        if self.options.heading == "prompt":
+            self._fix_turns(pieces)
         t0 = time.perf_counter()
         features = self._decode(pieces)
         raw = self._to_motion(features)
@@ -442,6 +467,39 @@ class Synthesis:
                          "pieces": sum(1 for p in pieces if p.segment == i)})
         self.result = SynthesisResult(motion, features, self.fps, segs, pieces, raw, next_root)
         yield total, total
+
+    # --- heading ------------------------------------------------------------------------
+    @torch.no_grad()
+    def _period_turn(self, piece: Piece) -> float:
+        """The net turn (radians) of one period of ``piece`` played alone: its decoded yaw rate
+        averaged over the whole base frames of ``n`` periods (4 to 32, the ``n`` whose periods end
+        nearest a whole frame), times the cycle."""
+        ae = self.generator.autoencoder
+        yaw = layout_for(self.skeleton).slices["yaw_velocity"]
+        c = piece.cycle
+        n = min(range(4, 33), key=lambda k: (abs(k * c - round(k * c)) / (k * c), k))
+        t = piece.start + torch.arange(max(2, int(round(n * c))), dtype=torch.float64)
+        rate = ae.play(self._source(piece), t, "continue")[0, :, yaw]  # (K, 1) radians per base frame
+        return float(rate.mean()) * c
+
+    def _fix_turns(self, pieces: list[Piece]) -> None:
+        """Set each piece's ``turn_fix``: the turn its prompt means less the turn its decoded period
+        carries, per base frame.  The prompt's turn is the travel head's signed rate ("turns left
+        while walking"; 0 for a prompt naming no side, and under :data:`STRAIGHT_TURN`), or, where
+        the head reads a turn of no given side (:data:`SIDELESS_TURN`), its size with the sample's
+        own side.  Nothing where the model has no head."""
+        rates = self.generator.predicted_travel([s.prompt for s in self.segments])
+        if rates is None:
+            return
+        t0 = time.perf_counter()
+        for piece in pieces:
+            signed, size = float(rates[piece.segment, 0]), float(rates[piece.segment, 3])
+            have = self._period_turn(piece) / piece.cycle  # radians per base frame
+            want = 0.0 if abs(signed) < STRAIGHT_TURN else signed / self.base
+            if size - abs(signed) > SIDELESS_TURN:
+                want = math.copysign(size, have) / self.base
+            piece.turn_fix = want - have
+        self.timings["heading_s"] = time.perf_counter() - t0
 
     # --- decoding -----------------------------------------------------------------------
     def _weights(self, pieces: list[Piece], t: torch.Tensor) -> torch.Tensor:
@@ -479,7 +537,12 @@ class Synthesis:
                 signal = part if signal is None else signal + part
             return signal
 
-        return ae.play(blended, t, "continue")[0]
+        out = ae.play(blended, t, "continue")[0]
+        fixes = torch.tensor([p.turn_fix for p in pieces], dtype=torch.float64)
+        if bool(torch.any(fixes != 0)):  # each piece's turn corrected where it plays (cross-faded)
+            yaw = layout_for(self.skeleton).slices["yaw_velocity"]
+            out[:, yaw] += (self._weights(pieces, t) * fixes[:, None]).sum(0).float()[:, None]
+        return out
 
     def _decode(self, pieces: list[Piece]) -> np.ndarray:
         """Features ``(T, D)`` at the output rate, velocities per output frame."""

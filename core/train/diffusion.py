@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from core.autoencoder import PhaseAutoencoder
+from core.data.captions import mirror_caption
 from core.data.dataset import MotionDataset
 from core.denoiser import CONFIGS as MODEL_CONFIGS
 from core.denoiser import DiffusionConfig, PhaseDenoiser
@@ -31,6 +32,7 @@ from core.phase import latent_from_phases
 from core.text import text_encoder
 from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
+from core.train.travel import fit_rate_statistics, travel_head_loss, travel_rates
 
 
 @dataclass(frozen=True)
@@ -48,6 +50,8 @@ class DiffusionTrainConfig(TrainConfig):
         motion_items: samples per batch that also get the decoded-motion term (it is the costly part).
         motion_frames: most frames of a period the motion term decodes.
         cycle_weight: weight of the cycle head's loss.
+        travel_head_weight: weight of the travel head's loss (the squared error of its standardised
+            turn and travel rates against each real period's; models with a head only).
         val_items: val segments scored at each validation.
     """
 
@@ -61,6 +65,7 @@ class DiffusionTrainConfig(TrainConfig):
     motion_items: int = 32
     motion_frames: int = 48
     cycle_weight: float = 1.0
+    travel_head_weight: float = 1.0
     val_items: int = 512
     text_drop: float = 0.1
     pose_drop: float = 0.25
@@ -195,12 +200,14 @@ class DiffusionTraining(Trainer):
             raise DatasetError(f"{dataset.root} has no val clips")
         self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
         self.layout = dataset.layout
-        if train_config.travel_weight > 0:
+        if train_config.travel_weight > 0 or model_config.travel_head:
             for table in (self.train_table, self.val_table):
                 table.travel = real_travel(table.clips, list(zip(table.clip, table.t_s, table.t_e)), dataset.layout)
         mean, std = latent_statistics(self.train_table.latent)
         torch.manual_seed(train_config.seed)
         self.model = PhaseDenoiser(model_config, mean, std, ema_decay=train_config.ema_decay)
+        if self.model.travel_head is not None:
+            fit_rate_statistics(self.model.travel_head, travel_rates(self.train_table.travel, self.train_table.cycle))
         self.process = DiffusionProcess.from_config(model_config)
         self._captions = {}
         self._embed_captions(self.train_table.clips + self.val_table.clips)
@@ -208,15 +215,22 @@ class DiffusionTraining(Trainer):
 
     # --- data ---------------------------------------------------------------------
     def _embed_captions(self, clips) -> None:
-        captions = sorted({c for clip in clips for c in clip.captions})
+        captions = {c for clip in clips for c in clip.captions}
+        if self.model.travel_head is not None:  # the head reads each caption's mirror image too
+            captions |= {mirror_caption(c) for c in captions}
+        captions = sorted(captions)
         emb = self.text.encode(captions)
         self._captions = dict(zip(captions, emb))
 
     def _batch(self, table: SegmentTable, rows: np.ndarray, rng: np.random.Generator) -> dict:
-        text = torch.stack([self._captions[table.clips[table.clip[r]].captions[
-            int(rng.integers(len(table.clips[table.clip[r]].captions)))]] for r in rows])
-        return {"rows": rows, "z0": self.model.standardize(table.latent[rows]), "text": text,
-                "pose": table.pose[rows], "cycle": table.cycle[rows]}
+        picked = [table.clips[table.clip[r]].captions[int(rng.integers(len(table.clips[table.clip[r]].captions)))]
+                  for r in rows]
+        batch = {"rows": rows, "z0": self.model.standardize(table.latent[rows]),
+                 "text": torch.stack([self._captions[c] for c in picked]),
+                 "pose": table.pose[rows], "cycle": table.cycle[rows]}
+        if self.model.travel_head is not None:
+            batch["mirrored_text"] = torch.stack([self._captions[mirror_caption(c)] for c in picked])
+        return batch
 
     def _fixed_val_batch(self) -> dict:
         rng = np.random.default_rng(12345)
@@ -251,6 +265,10 @@ class DiffusionTraining(Trainer):
                                            lambda pred: self._decoded_terms(pred, batch, table, motion_rows))
         out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
         out["loss"] = out["loss"] + tc.cycle_weight * out["cycle"]
+        if model.travel_head is not None:
+            out["travel_head"] = travel_head_loss(model.travel_head, batch["text"], batch["mirrored_text"],
+                                                  travel_rates(table.travel[batch["rows"]], batch["cycle"]))
+            out["loss"] = out["loss"] + tc.travel_head_weight * out["travel_head"]
         return out
 
     def _decoded_terms(self, pred: torch.Tensor, batch: dict, table: SegmentTable,

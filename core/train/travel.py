@@ -1,0 +1,179 @@
+"""The travel head: which turn and travel a prompt means (:class:`core.denoiser.TravelHead`).
+
+The diffusion training fits the head beside the denoiser.  A diffusion checkpoint made before the
+head existed gets one with ``python -m core train travel --diffusion FOLDER``: only the head is
+trained (the denoiser, the cycle head and the latent statistics are copied as they are), on the
+real periods of the cache's training clips and their mirror images, and the checkpoint is written
+again with the head in it.  It takes a minute or two on two CPU cores.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from core.data.captions import mirror_caption
+from core.data.dataset import MotionDataset
+from core.denoiser import PhaseDenoiser, TravelHead
+from core.errors import ConfigError, DatasetError
+from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config
+from core.train.losses import real_travel
+
+
+def travel_rates(travel: torch.Tensor, cycle: torch.Tensor) -> torch.Tensor:
+    """The head's targets ``(N, 4)`` (:meth:`TravelHead.rates`) of real periods' net turn and travel
+    ``(N, 3)`` (yaw, x, z: :func:`core.train.losses.real_travel`) over their ``cycle (N,)`` seconds."""
+    rate = travel / cycle.clamp(min=1e-3)[:, None]
+    return torch.cat([rate, rate[:, :1].abs()], 1)
+
+
+def fit_rate_statistics(head: TravelHead, rates: torch.Tensor) -> None:
+    """Set the head's target statistics from training rates ``(N, 4)``: the odd outputs about 0."""
+    mean, std = rates.mean(0), rates.std(0)
+    for k in TravelHead.ODD:
+        mean[k], std[k] = 0.0, rates[:, k].pow(2).mean().sqrt()
+    head.mean.copy_(mean)
+    head.std.copy_(std.clamp(min=1e-3))
+
+
+def travel_head_loss(head: TravelHead, text: torch.Tensor, mirrored: torch.Tensor, rates: torch.Tensor) -> torch.Tensor:
+    """Mean squared error of the head's standardised rates against real ``rates (B, 4)``."""
+    return ((head(text, mirrored) - (rates - head.mean) / head.std) ** 2).mean()
+
+
+@dataclass
+class TravelTable:
+    """Every (clip, primary segment) of a split with its real turn and travel rates.
+
+    Attributes:
+        clips: the clips.
+        clip: ``(N,)`` index into ``clips``.
+        rates: ``(N, 4)`` turn and travel rates of each segment's period (:func:`travel_rates`).
+    """
+
+    clips: list
+    clip: np.ndarray
+    rates: torch.Tensor
+
+
+def travel_table(clips, layout, fps: float, top: int | None = None) -> TravelTable:
+    """The real periods (top-``top`` primary segments, all when None) of ``clips`` and their rates."""
+    rows = [(i, a, b) for i, c in enumerate(clips) for a, b in (c.segments if top is None else c.segments[:top])
+            if b > a]
+    if not rows:
+        raise DatasetError("no clip has a primary segment to learn travel from")
+    travel = real_travel(clips, rows, layout)
+    cycle = torch.tensor([(b - a) / fps for _, a, b in rows], dtype=torch.float32)
+    return TravelTable(clips, np.array([r[0] for r in rows]), travel_rates(travel, cycle))
+
+
+@dataclass(frozen=True)
+class TravelTrainConfig(TrainConfig):
+    """:class:`TrainConfig` for the head alone."""
+
+    steps: int = 3000
+    batch_size: int = 256
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup: int = 100
+    val_every: int = 500
+
+
+TRAIN_CONFIGS = {
+    "tiny": TravelTrainConfig(steps=40, batch_size=16, warmup=5, val_every=20),
+    "default": TravelTrainConfig(),
+    "paper": TravelTrainConfig(),
+}
+
+
+def named_config(name: str) -> TravelTrainConfig:
+    """The head's training config called ``name`` (``tiny``, ``default``, ``paper``)."""
+    return pick_config("travel head", name, TRAIN_CONFIGS, TRAIN_CONFIGS)[1]
+
+
+def rate_errors(predicted: torch.Tensor, real: torch.Tensor) -> dict:
+    """Mean absolute errors of the signed turn (degrees per second) and the speed (m/s) of
+    ``(N, 4)`` rate rows (the mean, not the median: most periods barely turn, the turning ones count)."""
+    turn = torch.rad2deg((predicted[:, 0] - real[:, 0]).abs())
+    speed = (predicted[:, 1:3].norm(dim=1) - real[:, 1:3].norm(dim=1)).abs()
+    return {"turn_deg_s": float(turn.mean()), "speed_m_s": float(speed.mean())}
+
+
+class TravelHeadTraining(Trainer):
+    """Fit a travel head onto a trained diffusion model; :meth:`run` yields ``(step, steps)``.
+
+    Args:
+        dataset: the cache (its train clips and their mirror images; its val clips to choose by).
+        diffusion: the trained model; a copy of it with a fresh head ends in ``self.model``.
+        text: its text encoder (``diffusion.config.text_encoder``).
+    """
+
+    def __init__(self, dataset: MotionDataset, diffusion: PhaseDenoiser, text, train_config: TravelTrainConfig,
+                 resume_path: str | None = None):
+        if text.name != diffusion.config.text_encoder or text.dim != diffusion.config.text_dim:
+            raise ConfigError(f"the diffusion model reads {diffusion.config.text_encoder} embeddings "
+                              f"({diffusion.config.text_dim}-D), not {text.name} ({text.dim}-D)")
+        config = dataclasses.replace(diffusion.config, travel_head=True)
+        super().__init__(dataset, config, train_config, resume_path)
+        self.model = PhaseDenoiser(config, diffusion.latent_mean, diffusion.latent_std)
+        self.model.denoiser.load_state_dict(diffusion.sampling_net.state_dict())
+        self.model.cycle_head.load_state_dict(diffusion.cycle_head.state_dict())
+        self.model.denoiser.requires_grad_(False)
+        self.model.cycle_head.requires_grad_(False)
+        self.base_meta = getattr(diffusion, "meta", None) or {}
+        self.train_table = travel_table(dataset.clips("train", mirror=train_config.mirror), dataset.layout, dataset.fps)
+        val_clips = dataset.clips("val", mirror=False)
+        if not val_clips:
+            raise DatasetError(f"{dataset.root} has no val clips")
+        self.val_table = travel_table(val_clips, dataset.layout, dataset.fps, top=1)
+        captions = {c for t in (self.train_table, self.val_table) for clip in t.clips for c in clip.captions}
+        captions = sorted(captions | {mirror_caption(c) for c in captions})
+        self._captions = dict(zip(captions, text.encode(captions)))
+        fit_rate_statistics(self.model.travel_head, self.train_table.rates)
+        torch.manual_seed(train_config.seed)
+        self._val_text = self._text(self.val_table, np.arange(len(self.val_table.clip)), np.random.default_rng(1))
+
+    def _text(self, table: TravelTable, rows: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Embeddings ``(B, text_dim)`` of one caption of each row's clip, and of its mirror image."""
+        picked = [table.clips[table.clip[r]].captions[int(rng.integers(len(table.clips[table.clip[r]].captions)))]
+                  for r in rows]
+        return (torch.stack([self._captions[c] for c in picked]),
+                torch.stack([self._captions[mirror_caption(c)] for c in picked]))
+
+    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+        rows = rng.integers(len(self.train_table.clip), size=self.cfg.batch_size)
+        return travel_head_loss(self.model.travel_head, *self._text(self.train_table, rows, rng),
+                                self.train_table.rates[rows])
+
+    def validate(self) -> dict:
+        head = self.model.travel_head
+        pred = head.rates(*self._val_text)
+        real = self.val_table.rates
+        errors = rate_errors(pred, real)
+        mean = rate_errors(head.mean.expand_as(real), real)  # what the data's mean rate alone gives
+        return {"val_loss": float(travel_head_loss(head, *self._val_text, real)),
+                "val_turn_deg_s": errors["turn_deg_s"], "val_speed_m_s": errors["speed_m_s"],
+                "val_turn_deg_s_mean_only": mean["turn_deg_s"], "val_speed_m_s_mean_only": mean["speed_m_s"]}
+
+    def summary(self) -> dict:
+        return {**super().summary(), "train_clips": len(self.train_table.clips), "val_clips": len(self.val_table.clips),
+                "train_segments": len(self.train_table.clip)}
+
+
+def card_section(summary: dict, dataset: MotionDataset, command: str, config_name: str) -> str:
+    """The model card's section on a head fitted afterwards (:class:`TravelHeadTraining`)."""
+    best = summary["best"] or {}
+    lines = ["## Travel head (fitted afterwards)", "",
+             "The turn and travel a prompt means (`core.denoiser.TravelHead`), fitted onto the model above with "
+             "its denoiser, cycle head and latent statistics unchanged:", ""]
+    lines += card_training_lines(summary, dataset, command, config_name)[2:]
+    if best:
+        lines += [f"- Selected on the val split at step {best['step']}: mean error of the signed turn rate "
+                  f"{best['val_turn_deg_s']:.2f} deg/s (the data's mean rate alone: {best['val_turn_deg_s_mean_only']:.2f}), "
+                  f"of the speed {best['val_speed_m_s']:.3f} m/s (mean alone: {best['val_speed_m_s_mean_only']:.3f})."]
+    lines += ["", licence_note(dataset)]
+    return "\n".join(lines) + "\n"
