@@ -13,7 +13,17 @@ in 7 minutes.  Per content of the test split this reports
   captions, ``--seeds`` samples each at the predicted cycle; the net turn of
   one period (median absolute, mean signed) and the root speed.
 
-    .venv/bin/python benchmarks/heading_drift.py [--seeds 4]
+And over long motions (``long``), as ``python -m core generate`` makes them (repeat mode, one
+prompt, 60 minutes at 20 fps, the decoder's motion before the clean-up), with the periods' turn as
+the prompt means (``heading="prompt"``, the default) and as decoded (``"free"``):
+
+* **straight walks, runs and in-place contents** at three cycle settings (the predicted cycle,
+  0.8 and 1.25 times it): the net heading change after 1, 10 and 60 minutes and how far the
+  motion ends from where it began;
+* **turning prompts**: the turn rate over the first minute against the real clips of the
+  content they name (median over their periods, from the test split).
+
+    .venv/bin/python benchmarks/heading_drift.py [--seeds 4] [--long-seeds 2]
 
 writes ``benchmarks/results/heading_drift.json``.
 """
@@ -55,6 +65,8 @@ def main() -> int:
     ap.add_argument("--dataset", default=None)
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--captions", type=int, default=8)
+    ap.add_argument("--long-seeds", type=int, default=2, help="samples per prompt and setting of the long runs")
+    ap.add_argument("--long-minutes", type=float, default=60.0)
     ap.add_argument("--out", default="benchmarks/results/heading_drift.json")
     args = ap.parse_args()
     ds = MotionDataset(args.dataset or default_dataset_dir())
@@ -113,8 +125,79 @@ def main() -> int:
               f"{row['real_speed_m_s']:>9.2f}")
     report["reconstruction_turn_error_deg_all"] = float(np.median(np.abs(all_rec)))
     print(f"all contents: reconstruction turn error {report['reconstruction_turn_error_deg_all']:.1f}° per period")
+    report["long"] = long_runs(gen, ds, args.long_seeds, args.long_minutes)
     write_results(report, args.out)
     return 0
+
+
+#: Long-run prompts: (group, prompt); per group a caption of the corpus and a phrasing it never saw.
+STRAIGHT = [("walk", "a person walks forward"), ("walk", "someone strolls straight ahead"),
+            ("run", "a person runs forward"), ("run", "a man jogs ahead at a steady pace"),
+            ("in place", "a person waves with the right hand"),
+            ("in place", "someone stands and waves both arms over the head")]
+#: Turning prompts and the content of the corpus whose real clips they are compared with.
+TURNING = [("a person turns left while walking", "walk-turn-left"),
+           ("a person walks, curving to the right", "walk-turn-right"),
+           ("someone walks in a wide circle to the left", "walk-turn-left")]
+
+
+def _run(gen, prompt: str, seconds: float, cycle: float | None, seed: int, heading: str):
+    from core.synthesis import Segment, Synthesis, SynthesisOptions
+
+    s = Synthesis(gen, [Segment(prompt, seconds, cycle=cycle)],
+                  SynthesisOptions(fps=20.0, seed=seed, cleanup=False, heading=heading))
+    list(s.run())
+    return s.result.motion
+
+
+def long_runs(gen, ds, seeds: int, minutes: float) -> dict:
+    """The ``long`` section of the report (module docstring)."""
+    from core.train.travel import travel_table
+
+    marks = [m for m in (1.0, 10.0, 60.0) if m <= minutes]
+    out = {"minutes": minutes, "seeds": seeds, "fps": 20.0, "travel_head": gen.denoiser.travel_head is not None,
+           "straight": [], "turning": []}
+    print(f"\nlong runs ({minutes:g} min, {seeds} seeds): net heading change after {marks} min")
+    for group, prompt in STRAIGHT:
+        c0 = float(gen.predicted_cycle([prompt])[0])
+        for label, cycle in (("predicted", None), ("x0.8", 0.8 * c0), ("x1.25", 1.25 * c0)):
+            row = {"group": group, "prompt": prompt, "cycle": label, "cycle_s": c0 if cycle is None else cycle}
+            for heading in ("prompt", "free"):
+                turns, ends = [], []
+                for seed in range(seeds):
+                    m = _run(gen, prompt, minutes * 60.0, cycle, seed, heading)
+                    yaw = np.degrees(np.unwrap(m.heading()))
+                    turns.append([float(yaw[min(len(yaw), int(k * 60 * m.fps)) - 1] - yaw[0]) for k in marks])
+                    ends.append(float(np.hypot(*(m.root_positions[-1] - m.root_positions[0])[[0, 2]])))
+                turns = np.array(turns)
+                row[heading] = {f"turn_deg_{k:g}min": {"mean_abs": float(np.abs(turns[:, i]).mean()),
+                                                       "worst": float(turns[np.abs(turns[:, i]).argmax(), i])}
+                                for i, k in enumerate(marks)}
+                row[heading]["end_from_start_m"] = float(np.mean(ends))
+            out["straight"].append(row)
+            last = f"turn_deg_{marks[-1]:g}min"
+            print(f"  {group:<9}{prompt:<36}{label:>10}: {row['prompt'][last]['mean_abs']:8.1f}° "
+                  f"(free {row['free'][last]['mean_abs']:9.1f}°)")
+    real = {}
+    table = travel_table(ds.clips("test"), ds.layout, ds.fps, top=1)
+    for i, c in enumerate(table.clip):
+        real.setdefault(table.clips[c].content, []).append(float(np.degrees(table.rates[i, 0])))
+    for prompt, content in TURNING:
+        rates = {}
+        for heading in ("prompt", "free"):
+            r = []
+            for seed in range(seeds):
+                m = _run(gen, prompt, 60.0, None, seed, heading)
+                yaw = np.degrees(np.unwrap(m.heading()))
+                r.append(float(yaw[-1] - yaw[0]) / 60.0)
+            rates[heading] = {"mean_deg_s": float(np.mean(r)), "per_seed": r}
+        row = {"prompt": prompt, "content": content, **rates,
+               "real_deg_s": {"median": float(np.median(real.get(content, [np.nan]))),
+                              "clips": len(real.get(content, []))}}
+        out["turning"].append(row)
+        print(f"  {prompt:<46}{rates['prompt']['mean_deg_s']:+7.1f} deg/s (free {rates['free']['mean_deg_s']:+7.1f}; "
+              f"real {content} {row['real_deg_s']['median']:+.1f})")
+    return out
 
 
 if __name__ == "__main__":

@@ -93,3 +93,8 @@ class RetargetError(DiffusionPhaseError):
     def __init__(self, message: str, slots: tuple[str, ...] = ()):
         super().__init__(message)
         self.slots = tuple(slots)
+
+
+class PathError(DiffusionPhaseError):
+    """A root path cannot be followed: too few or repeated points, too short, times that do not
+    increase, a file that cannot be read, or a prompt that does not travel."""

@@ -1,0 +1,386 @@
+"""Follow a path: the root goes along a polyline in the ground plane, facing along it.
+
+The animator gives points ``(x, z)`` in metres (Y up; in Blender, a curve object), optionally with
+the time each is reached.  :func:`follow_path` then
+
+1. rounds the corners into arcs the figure can walk: the radius is the speed over the turn rate
+   a person makes at a corner (``turn_rate_deg_s``, 45 by default: a walk at 1.3 m/s turns on a
+   1.7 m radius; a tight corner between short legs gets what room there is);
+2. picks the cycle length so that the locomotion's own speed matches the path's (the stride stays
+   the model's: speed is matched by cadence, not by sliding the feet).  Without times the path is
+   walked at the prompt's own speed; with times each stretch of legs of about one speed is its own
+   segment with its own cycle, chained as prompts are;
+3. makes the motion (repeat mode), and steers it: the root is put on the rounded path at the arc
+   length the decoded root has travelled (so the feet's travel is the model's), facing along the
+   path's tangent plus the body's own sway about its line of travel;
+4. runs the planted-feet clean-up on the steered motion (its contacts are the decoder's; no drift
+   is taken out, since the path says where the root goes).
+
+Deviation from the path, the speed the decoder reached against the path's, and the rounded path
+come back in :class:`PathResult`; ``benchmarks/paths.py`` measures them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from core.errors import PathError
+from core.features import layout_for
+from core.motion import Motion
+from core.rotations import rotation_y
+
+#: Points closer than this (metres) are one point.
+SAME_POINT = 1e-3
+#: The shortest path followed (metres): under it there is no stride to take.
+MIN_LENGTH = 0.5
+#: Slowest locomotion a path can be walked at (m/s at the prompt's cycle).
+MIN_SPEED = 0.15
+#: How far the cycle may be stretched or shortened from the prompt's own to match a path's speed.
+CYCLE_RANGE = (0.4, 2.5)
+#: Legs whose speeds differ by less than this share one segment (and one cycle).
+SPEED_TOLERANCE = 0.15
+
+
+@dataclass(frozen=True)
+class RootPath:
+    """A polyline in the ground plane: ``points (N, 2)`` as ``(x, z)`` metres, Y up; ``times (N,)``
+    seconds at which each is reached (increasing), or None (walked at the prompt's own speed).
+
+    Consecutive repeated points are merged; fewer than two distinct points, a path shorter than
+    :data:`MIN_LENGTH`, non-finite values or times that do not increase are a :class:`PathError`.
+    """
+
+    points: np.ndarray
+    times: np.ndarray | None = None
+
+    def __post_init__(self):
+        try:
+            pts = np.asarray(self.points, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise PathError("a path's points must be numbers: (x, z) pairs in metres") from None
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise PathError(f"a path's points must be (x, z) pairs, got an array of shape {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise PathError("a path's points must be finite numbers (no inf or nan)")
+        times = None
+        if self.times is not None:
+            times = np.asarray(self.times, dtype=np.float64)
+            if times.shape != (len(pts),):
+                raise PathError(f"a path with times needs one per point: {len(pts)} points, {times.size} times")
+            if not np.all(np.isfinite(times)):
+                raise PathError("a path's times must be finite numbers of seconds")
+        keep = [0]
+        for i in range(1, len(pts)):
+            if np.linalg.norm(pts[i] - pts[keep[-1]]) > SAME_POINT:
+                keep.append(i)
+            elif times is not None and times[i] != times[keep[-1]]:
+                raise PathError(f"point {i + 1} repeats point {keep[-1] + 1} at another time: a path cannot stand "
+                                "still (end one segment there and start another)")
+        if len(keep) < 2:
+            raise PathError(f"a path needs at least two distinct points; got {len(pts)} "
+                            f"point{'s' if len(pts) != 1 else ''} within {SAME_POINT * 1000:g} mm of each other")
+        pts = pts[keep]
+        if times is not None:
+            times = times[keep]
+            if np.any(np.diff(times) <= 0):
+                raise PathError("a path's times must increase from point to point")
+            times = times - times[0]
+        length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        if length < MIN_LENGTH:
+            raise PathError(f"the path is {length:.2f} m long; a path to follow needs at least {MIN_LENGTH:g} m")
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "times", times)
+
+    @property
+    def length(self) -> float:
+        """Metres along the polyline."""
+        return float(np.linalg.norm(np.diff(self.points, axis=0), axis=1).sum())
+
+
+def read_path(path: str | os.PathLike) -> RootPath:
+    """A path from a CSV (``x,z`` or ``x,z,t`` rows, a header line allowed) or a JSON file
+    (``{"points": [[x, z], ...], "times": [...]}``, or a list of ``[x, z]`` / ``[x, z, t]``)."""
+    name = os.fspath(path)
+    try:
+        with open(name, encoding="utf-8") as fh:
+            text = fh.read()
+    except OSError as err:
+        raise PathError(f"{name}: cannot read the path file ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise PathError(f"{name}: not a text file (a path is a CSV or JSON of points)") from None
+    if name.lower().endswith(".json") or text.lstrip().startswith(("{", "[")):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise PathError(f"{name}, line {err.lineno}: not valid JSON ({err.msg})") from None
+        times = None
+        if isinstance(data, dict):
+            rows, times = data.get("points"), data.get("times")
+            if rows is None:
+                raise PathError(f'{name}: a JSON path needs "points": [[x, z], ...]')
+        else:
+            rows = data
+        try:
+            rows = [[float(v) for v in r] for r in rows]
+        except (TypeError, ValueError):
+            raise PathError(f"{name}: every point must be a list of numbers [x, z] or [x, z, t]") from None
+    else:
+        rows, times = [], None
+        for k, row in enumerate(csv.reader(io.StringIO(text)), start=1):
+            if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
+                continue
+            try:
+                rows.append([float(c) for c in row if c.strip()])
+            except ValueError:
+                if not rows and k == 1:  # a header
+                    continue
+                raise PathError(f"{name}, line {k}: not numbers: {','.join(row)!r}") from None
+    widths = {len(r) for r in rows}
+    if not rows:
+        raise PathError(f"{name}: no points")
+    if widths not in ({2}, {3}):
+        raise PathError(f"{name}: every point needs x, z (and optionally t): found rows of {sorted(widths)} values")
+    arr = np.array(rows)
+    if arr.shape[1] == 3:
+        times = arr[:, 2]
+    try:
+        return RootPath(arr[:, :2], times)
+    except PathError as err:
+        raise PathError(f"{name}: {err}") from None
+
+
+def rounded(points: np.ndarray, radius: float, step: float = 0.05) -> np.ndarray:
+    """The polyline ``points (N, 2)`` with each corner replaced by a circular arc of ``radius``
+    (less where the legs beside it are short: the arc takes at most half of each), sampled about
+    every ``step`` metres: ``(M, 2)``."""
+    pts = np.asarray(points, dtype=np.float64)
+    out = [pts[0]]
+    for i in range(1, len(pts) - 1):
+        a, b, c = pts[i - 1], pts[i], pts[i + 1]
+        u, v = b - a, c - b
+        lu, lv = np.linalg.norm(u), np.linalg.norm(v)
+        u, v = u / lu, v / lv
+        turn = math.atan2(u[0] * v[1] - u[1] * v[0], float(u @ v))  # signed turn at the corner
+        if abs(turn) < 1e-4:
+            out.append(b)
+            continue
+        tangent = min(radius * math.tan(abs(turn) / 2), 0.5 * lu, 0.5 * lv)
+        r = tangent / math.tan(abs(turn) / 2)
+        p0 = b - u * tangent  # where the arc leaves the incoming leg
+        normal = np.array([-u[1], u[0]]) * math.copysign(1.0, turn)  # towards the centre
+        centre = p0 + normal * r
+        n = max(2, int(math.ceil(r * abs(turn) / step)) + 1)
+        start = math.atan2(*(p0 - centre)[::-1])
+        for k in range(n):
+            ang = start + math.copysign(1.0, turn) * abs(turn) * k / (n - 1)
+            out.append(centre + r * np.array([math.cos(ang), math.sin(ang)]))
+    out.append(pts[-1])
+    dense = [out[0]]
+    for p in out[1:]:  # sample the straight legs too
+        gap = np.linalg.norm(p - dense[-1])
+        if gap < SAME_POINT:
+            continue
+        k = max(1, int(math.ceil(gap / step)))
+        dense += [dense[-1] + (p - dense[-1]) * j / k for j in range(1, k + 1)]
+    return np.array(dense)
+
+
+def distance_to_polyline(xy: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance ``(T,)`` of each of ``xy (T, 2)`` to the polyline ``points (N, 2)``."""
+    a, b = points[:-1], points[1:]  # (S, 2)
+    ab = b - a
+    t = np.clip(np.einsum("tsk,sk->ts", xy[:, None] - a[None], ab) / np.maximum((ab ** 2).sum(1), 1e-12), 0, 1)
+    nearest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(xy[:, None] - nearest, axis=-1).min(1)
+
+
+class _Along:
+    """Position and tangent heading along a dense polyline, by arc length."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = points
+        seg = np.diff(points, axis=0)
+        self.s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(seg, axis=1))])
+        heading = np.arctan2(seg[:, 0], seg[:, 1])  # yaw of +Z turned onto the tangent (x, z)
+        self.heading = np.unwrap(heading)
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(positions (T, 2), tangent headings (T,))`` at arc lengths ``s (T,)``."""
+        s = np.clip(s, 0.0, self.length)
+        xy = np.stack([np.interp(s, self.s, self.points[:, k]) for k in range(2)], 1)
+        mid = 0.5 * (self.s[1:] + self.s[:-1])
+        return xy, np.interp(s, mid, self.heading)
+
+
+@dataclass
+class PathResult:
+    """What :func:`follow_path` made.
+
+    Attributes:
+        motion: the steered motion, feet planted (at ``fps``).
+        raw_motion: the decoder's motion before steering; ``steered``: after it, before the clean-up.
+        path: the path as given; ``followed (M, 2)``: its corners rounded.
+        segments: per stretch of the path: ``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``
+            (the path's speed), ``decoded_m_s`` (the locomotion's at that cycle).
+        deviation_m: ``mean`` and ``worst`` distance of the root from the path as given.
+    """
+
+    motion: Motion
+    raw_motion: Motion
+    steered: Motion
+    path: RootPath
+    followed: np.ndarray
+    segments: list[dict] = field(default_factory=list)
+    deviation_m: dict = field(default_factory=dict)
+    synthesis: object = field(default=None, repr=False)
+
+
+@torch.no_grad()
+def decoded_speed(generator, prompt: str, cycle: float, seed: int, guidance: float | None = None) -> float:
+    """Root speed (m/s) of the prompt's first sampled period at ``cycle`` seconds, as the synthesizer
+    samples it (same seed, no start pose): its travel over one middle period of three."""
+    from core.train.losses import period_travel
+
+    z, cyc = generator.latents([prompt], [seed], cycle=[cycle], guidance=guidance)
+    n = max(2, int(round(cycle * generator.fps)))
+    f = generator.decode(z, cyc, 3 * n)[0, n:2 * n].double()
+    lay = layout_for(generator.autoencoder.skeleton)
+    travel = period_travel(f[None], torch.tensor([n]), lay)[0]
+    return float(torch.hypot(travel[1], travel[2])) / (n / generator.fps)
+
+
+def _stretches(path: RootPath) -> list[tuple[int, int, float]]:
+    """``(first point, last point, speed m/s)`` of runs of legs at about one speed (times given)."""
+    legs = np.linalg.norm(np.diff(path.points, axis=0), axis=1) / np.diff(path.times)
+    out, start = [], 0
+    for i in range(1, len(legs) + 1):
+        if i == len(legs) or abs(legs[i] - legs[start:i].mean()) > SPEED_TOLERANCE * legs[start:i].mean():
+            out.append((start, i, float(np.linalg.norm(np.diff(path.points[start:i + 1], axis=0), axis=1).sum()
+                                          / (path.times[i] - path.times[start]))))
+            start = i
+    return out
+
+
+def follow_path(generator, prompt: str, path: RootPath, options=None, cycle: float | None = None,
+                turn_rate_deg_s: float = 45.0) -> PathResult:
+    """Make ``prompt``'s locomotion follow ``path`` (module docstring).
+
+    Args:
+        generator: the models (:class:`core.generator.PhaseGenerator`).
+        prompt: a locomotion ("a person walks", "an old man shuffles along", "someone runs").
+        path: the :class:`RootPath` (or anything :class:`RootPath` takes as points).
+        options: :class:`core.synthesis.SynthesisOptions` (frame rate, seed, guidance, clean-up).
+        cycle: seconds per period for a path without times (None: the prompt's predicted cycle).
+        turn_rate_deg_s: how fast the figure turns at a corner (sets the corners' radius).
+    Raises:
+        PathError: a bad path, or a prompt that does not travel.
+    """
+    from core.cleanup import CleanupConfig, clean_up
+    from core.synthesis import Segment, Synthesis, SynthesisOptions
+
+    if not isinstance(path, RootPath):
+        path = RootPath(path)
+    if not (isinstance(turn_rate_deg_s, (int, float)) and math.isfinite(turn_rate_deg_s) and turn_rate_deg_s > 0):
+        raise PathError(f"turn_rate_deg_s must be a number above 0, got {turn_rate_deg_s!r}")
+    options = SynthesisOptions() if options is None else options
+    seed = int(options.seed)
+    c0 = float(generator.predicted_cycle([prompt])[0]) if cycle is None else float(cycle)
+    v0 = decoded_speed(generator, prompt, c0, seed, options.guidance)
+    if v0 < MIN_SPEED:
+        raise PathError(f"{prompt!r} does not travel ({v0:.2f} m/s at its {c0:.2f} s cycle): a path needs "
+                        "locomotion, e.g. 'a person walks', 'someone jogs', 'an old man shuffles along'")
+    if path.times is None:
+        stretches = [(0, len(path.points) - 1, v0)]
+    else:
+        stretches = _stretches(path)
+    plan = []
+    for first, last, speed in stretches:
+        length = float(np.linalg.norm(np.diff(path.points[first:last + 1], axis=0), axis=1).sum())
+        c, v = c0, v0
+        if path.times is not None:
+            lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
+            for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
+                c = float(np.clip(c * v / speed, lo, hi))
+                v = decoded_speed(generator, prompt, c, seed, options.guidance)
+            seconds = float(path.times[last] - path.times[first])
+        else:
+            seconds = length / v
+        plan.append({"seconds": seconds, "cycle_s": c, "path_m": length, "target_m_s": length / seconds,
+                     "decoded_m_s": v})
+    radius = max(v0, 0.3) / math.radians(turn_rate_deg_s)
+    followed = rounded(path.points, radius)
+    # each stretch's share of the rounded path, by where its last point is nearest
+    along = _Along(followed)
+    ends = [0.0]
+    for first, last, _ in stretches:
+        k = int(np.argmin(np.linalg.norm(followed - path.points[last], axis=1)))
+        ends.append(along.s[k])
+    ends[-1] = along.length
+    steady = SynthesisOptions(fps=options.fps, seed=seed, guidance=options.guidance, blend=options.blend,
+                              switch_pose_weight=options.switch_pose_weight, start_pose=options.start_pose,
+                              cleanup=False, heading="prompt")
+    synthesis = Synthesis(generator, [Segment(prompt, p["seconds"], cycle=p["cycle_s"]) for p in plan], steady)
+    list(synthesis.run())
+    result = synthesis.result
+    raw = result.motion
+    steered = _steer(raw, along, ends, [s["start_frame"] for s in result.segments] + [raw.num_frames],
+                     [p["cycle_s"] for p in plan])
+    motion = steered
+    if options.cleanup:
+        lay = layout_for(raw.skeleton)
+        contacts = result.features[:, lay.slices["contacts"]].astype(np.float64)
+        # the feet planted; no drift taken out (the path says where the root goes, slow walks included)
+        motion = clean_up(steered, contacts, CleanupConfig(remove_drift=False),
+                          rule=getattr(generator.autoencoder, "contact_rule", None))
+    d = distance_to_polyline(motion.root_positions[:, [0, 2]], path.points)
+    return PathResult(motion, raw, steered, path, followed, plan, {"mean": float(d.mean()), "worst": float(d.max())},
+                      synthesis)
+
+
+def _smooth(x: np.ndarray, window: int) -> np.ndarray:
+    """Moving average of ``x (T,)`` over ``window`` frames, edges held."""
+    if window <= 1 or len(x) < 2:
+        return x.copy()
+    pad = np.concatenate([np.full(window, x[0]), x, np.full(window, x[-1])])
+    c = np.cumsum(np.concatenate([[0.0], pad]))
+    half = window // 2
+    idx = np.arange(len(x)) + window
+    return (c[idx + window - half] - c[idx - half]) / window
+
+
+def _steer(motion: Motion, along: _Along, ends: list[float], starts: list[int], cycles: list[float]) -> Motion:
+    """``motion`` put on the path: each segment's root travel mapped onto its stretch of arc length
+    ``ends[j]..ends[j + 1]``, facing along the tangent plus the body's sway about its own line."""
+    T, fps = motion.num_frames, motion.fps
+    xz = motion.root_positions[:, [0, 2]]
+    step = np.concatenate([[0.0], np.linalg.norm(np.diff(xz, axis=0), axis=1)])
+    travelled = np.cumsum(step)  # (T,) metres the decoded root has gone
+    s = np.zeros(T)
+    for j in range(len(cycles)):
+        a, b = starts[j], starts[j + 1]
+        d0 = travelled[a - 1] if a > 0 else 0.0
+        d1 = travelled[b - 1]
+        scale = (ends[j + 1] - ends[j]) / max(d1 - d0, 1e-9)
+        s[a:b] = ends[j] + (travelled[a:b] - d0) * scale
+    yaw = np.unwrap(motion.heading())
+    window = max(1, int(round(np.median(cycles) * fps)))
+    sway = yaw - _smooth(yaw, window)  # the body's turn about its line of travel, in each period
+    pos, tangent = along.at(s)
+    turn = rotation_y(tangent + sway - yaw)  # (T, 3, 3)
+    rotations = motion.rotations.copy()
+    rotations[:, 0] = turn @ rotations[:, 0]
+    root = motion.root_positions.copy()
+    root[:, 0], root[:, 2] = pos[:, 0], pos[:, 1]
+    return Motion(motion.skeleton, rotations, root, fps)
