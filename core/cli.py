@@ -541,6 +541,7 @@ def _generate(args: argparse.Namespace) -> int:
     from core.errors import SynthesisError
 
     segments, options = request_from_args(args)
+    root_path = _path_request(args, segments)
     for path, kinds in [(args.out, OUTPUT_TYPES)] + [(p, PREVIEW_TYPES) for p in args.preview]:
         if os.path.splitext(path)[1].lower() not in kinds:
             raise SynthesisError(f"{path}: the file type must be one of {', '.join(kinds)}")
@@ -548,19 +549,46 @@ def _generate(args: argparse.Namespace) -> int:
         check_writable(path, SynthesisError)
     outputs = Outputs(("file", args.out), *(("preview", p) for p in args.preview))
     try:
-        return _generate_files(args, segments, options)
+        return _generate_files(args, segments, options, root_path)
     except KeyboardInterrupt as err:
         raise Interrupted(getattr(err, "signum", signal.SIGINT), outputs.outcome()) from None
 
 
-def _generate_files(args: argparse.Namespace, segments, options) -> int:
+def _path_request(args: argparse.Namespace, segments):
+    """The ``--path`` file's :class:`core.paths.RootPath` (None without one), checked against the request."""
+    if getattr(args, "path", None) is None:
+        return None
+    from core.errors import PathError
+    from core.paths import read_path
+
+    if len(segments) != 1:
+        raise PathError("--path follows one prompt along the path; give one prompt, not a chain of segments")
+    if args.seconds is not None or args.loop or args.mode != "repeat":
+        raise PathError("--path sets the length (the path's length at the prompt's speed, or its times) and plays "
+                        "repeat mode: leave out --seconds, --loop and --mode")
+    return read_path(args.path)
+
+
+def _generate_files(args: argparse.Namespace, segments, options, root_path=None) -> int:
     """Generate, then write ``--out`` and the previews (each as ``<name>.part``, renamed when complete)."""
     from core.synthesis import Synthesis
 
-    run = Synthesis(generator_from_args(args), segments, options)
-    _progress(run.run(), "generating", unit="sample")
-    result = run.result
-    motion = result.motion
+    generator = generator_from_args(args)
+    if root_path is not None:
+        from core.paths import follow_path
+
+        followed = follow_path(generator, segments[0].prompt, root_path, options, cycle=segments[0].cycle)
+        run, result, motion = followed.synthesis, followed.synthesis.result, followed.motion
+        for s in followed.segments:
+            print(f"path: {s['path_m']:.2f} m in {s['seconds']:.2f} s at a {s['cycle_s']:.2f} s cycle: "
+                  f"{s['decoded_m_s']:.2f} m/s against the path's {s['target_m_s']:.2f}")
+        print(f"path: the root keeps within {followed.deviation_m['mean']:.3f} m of it on average "
+              f"({followed.deviation_m['worst']:.3f} m at worst, at the rounded corners)")
+    else:
+        run = Synthesis(generator, segments, options)
+        _progress(run.run(), "generating", unit="sample")
+        result = run.result
+        motion = result.motion
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     if args.out.lower().endswith(".bvh"):
         motion.write_bvh(args.out, unit=args.unit)
@@ -708,6 +736,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
     add_request_arguments(g)
     g.add_argument("--out", required=True, help="output file: .bvh or .npz")
+    g.add_argument("--path", metavar="FILE", help="follow a root path: a CSV (x,z[,t] rows, metres, Y up) or JSON "
+                   "({\"points\": [[x, z], ...], \"times\": [...]}) of points; the prompt's locomotion walks "
+                   "it, facing along it, its speed matched by the cycle length (one prompt, no --seconds)")
     g.add_argument("--unit", choices=["m", "cm", "mm", "inch"], default="m",
                    help="BVH length unit (default m: Blender's BVH importer reads it at its defaults; "
                         "cm for MotionBuilder / Maya). Always Y up, the figure facing +Z")
