@@ -273,9 +273,128 @@ def _stretches(path: RootPath) -> list[tuple[int, int, float]]:
     return out
 
 
+def _plan_path(generator, prompt: str, path: RootPath, cycle: float | None, seed: int, guidance) -> list[dict]:
+    """The stretches of one path: ``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``, ``decoded_m_s``
+    and ``last`` (the point it ends at)."""
+    c0 = float(generator.predicted_cycle([prompt])[0]) if cycle is None else float(cycle)
+    v0 = decoded_speed(generator, prompt, c0, seed, guidance)
+    if v0 < MIN_SPEED:
+        raise PathError(f"{prompt!r} does not travel ({v0:.2f} m/s at its {c0:.2f} s cycle): a path needs "
+                        "locomotion, e.g. 'a person walks', 'someone jogs', 'an old man shuffles along'")
+    stretches = [(0, len(path.points) - 1, v0)] if path.times is None else _stretches(path)
+    plan = []
+    for first, last, speed in stretches:
+        length = float(np.linalg.norm(np.diff(path.points[first:last + 1], axis=0), axis=1).sum())
+        c, v = c0, v0
+        if path.times is not None:
+            lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
+            for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
+                c = float(np.clip(c * v / speed, lo, hi))
+                v = decoded_speed(generator, prompt, c, seed, guidance)
+            seconds = float(path.times[last] - path.times[first])
+        else:
+            seconds = length / v
+        plan.append({"seconds": seconds, "cycle_s": c, "path_m": length, "target_m_s": length / seconds,
+                     "decoded_m_s": v, "last": last})
+    return plan
+
+
+class PathSynthesis:
+    """A request whose segments may each follow a path, made like :class:`core.synthesis.Synthesis`:
+    :meth:`run` yields ``(done, total)``; :attr:`result` is a ``SynthesisResult`` whose ``motion`` is
+    steered onto the paths and cleaned up (``raw_motion``: the decoder's), and :attr:`report` a
+    :class:`PathResult` per segment with a path (None for the others).
+
+    A segment with a path lasts as long as its path takes (its own ``seconds`` are not used); the
+    segments without one are placed rigidly before and after it, so the chain stays continuous: those
+    before lead into the path's start, those after go on from its end.
+
+    Args:
+        generator: the models.
+        segments: :class:`core.synthesis.Segment` items (repeat mode; no loop where a path is).
+        paths: one :class:`RootPath` or None per segment (at least one path).
+        options: :class:`core.synthesis.SynthesisOptions`.
+        turn_rate_deg_s: how fast the figure turns at a corner (the corners' radius).
+    """
+
+    def __init__(self, generator, segments, paths, options=None, turn_rate_deg_s: float = 45.0):
+        from core.synthesis import Segment, SynthesisOptions
+
+        segments = [s if isinstance(s, Segment) else Segment(*s) for s in segments]
+        paths = [p if p is None or isinstance(p, RootPath) else RootPath(p) for p in paths]
+        if len(paths) != len(segments):
+            raise PathError(f"one path (or None) per segment: {len(segments)} segments, {len(paths)} paths")
+        if all(p is None for p in paths):
+            raise PathError("no segment has a path to follow")
+        for s, p in zip(segments, paths):
+            if p is not None and (s.loop or s.mode != "repeat"):
+                raise PathError(f"{s.prompt!r}: a segment that follows a path plays in repeat mode and does not "
+                                "loop (it ends where the path does)")
+        if not (isinstance(turn_rate_deg_s, (int, float)) and math.isfinite(turn_rate_deg_s) and turn_rate_deg_s > 0):
+            raise PathError(f"turn_rate_deg_s must be a number above 0, got {turn_rate_deg_s!r}")
+        self.generator, self.segments, self.paths = generator, segments, paths
+        self.options = SynthesisOptions() if options is None else options
+        self.turn_rate = float(turn_rate_deg_s)
+        self.result = None
+        self.report: list[PathResult | None] = []
+
+    def run(self):
+        from core.cleanup import CleanupConfig, clean_up
+        from core.synthesis import Segment, Synthesis, SynthesisOptions
+
+        gen, options = self.generator, self.options
+        seed = int(options.seed)
+        total = len(self.segments) + 2
+        yield 0, total
+        expanded, owner, plans = [], [], []  # Synthesis segments, the request segment each is of, plans
+        for i, (seg, path) in enumerate(zip(self.segments, self.paths)):
+            if path is None:
+                expanded.append(seg)
+                owner.append(i)
+                plans.append(None)
+            else:
+                plan = _plan_path(gen, seg.prompt, path, seg.cycle, seed, options.guidance)
+                expanded += [Segment(seg.prompt, p["seconds"], cycle=p["cycle_s"]) for p in plan]
+                owner += [i] * len(plan)
+                plans.append(plan)
+            yield i + 1, total
+        steady = SynthesisOptions(fps=options.fps, seed=seed, guidance=options.guidance, blend=options.blend,
+                                  switch_pose_weight=options.switch_pose_weight, start_pose=options.start_pose,
+                                  cleanup=False, heading=options.heading)
+        synthesis = Synthesis(gen, expanded, steady)
+        for _ in synthesis.run():
+            pass
+        result = synthesis.result
+        raw = result.motion
+        starts = [s["start_frame"] for s in result.segments] + [raw.num_frames]
+        ranges = {}  # request segment -> (first frame, stop frame, its expanded indices)
+        for k, i in enumerate(owner):
+            a, b, ks = ranges.get(i, (starts[k], starts[k + 1], []))
+            ranges[i] = (a, starts[k + 1], ks + [k])
+        steered, self.report = _steer_chain(raw, self.segments, self.paths, plans, ranges, starts, self.turn_rate)
+        motion = steered
+        if options.cleanup:
+            # the feet planted; no drift taken out (the path says where the root goes, slow walks included)
+            lay = layout_for(raw.skeleton)
+            contacts = result.features[:, lay.slices["contacts"]].astype(np.float64)
+            motion = clean_up(steered, contacts, CleanupConfig(remove_drift=False),
+                              rule=getattr(gen.autoencoder, "contact_rule", None))
+        for i, rep in enumerate(self.report):
+            if rep is not None:
+                a, b, _ = ranges[i]
+                d = distance_to_polyline(motion.root_positions[a:b][:, [0, 2]], rep.path.points)
+                rep.deviation_m = {"mean": float(d.mean()), "worst": float(d.max())}
+                rep.motion, rep.raw_motion, rep.steered = motion.slice(a, b), raw.slice(a, b), steered.slice(a, b)
+        from core.synthesis import SynthesisResult
+
+        self.synthesis = synthesis
+        self.result = SynthesisResult(motion, result.features, result.fps, result.segments, result.pieces, raw, None)
+        yield total, total
+
+
 def follow_path(generator, prompt: str, path: RootPath, options=None, cycle: float | None = None,
                 turn_rate_deg_s: float = 45.0) -> PathResult:
-    """Make ``prompt``'s locomotion follow ``path`` (module docstring).
+    """Make ``prompt``'s locomotion follow ``path`` (module docstring; one segment of :class:`PathSynthesis`).
 
     Args:
         generator: the models (:class:`core.generator.PhaseGenerator`).
@@ -287,66 +406,76 @@ def follow_path(generator, prompt: str, path: RootPath, options=None, cycle: flo
     Raises:
         PathError: a bad path, or a prompt that does not travel.
     """
-    from core.cleanup import CleanupConfig, clean_up
-    from core.synthesis import Segment, Synthesis, SynthesisOptions
+    from core.synthesis import Segment
 
-    if not isinstance(path, RootPath):
-        path = RootPath(path)
-    if not (isinstance(turn_rate_deg_s, (int, float)) and math.isfinite(turn_rate_deg_s) and turn_rate_deg_s > 0):
-        raise PathError(f"turn_rate_deg_s must be a number above 0, got {turn_rate_deg_s!r}")
-    options = SynthesisOptions() if options is None else options
-    seed = int(options.seed)
-    c0 = float(generator.predicted_cycle([prompt])[0]) if cycle is None else float(cycle)
-    v0 = decoded_speed(generator, prompt, c0, seed, options.guidance)
-    if v0 < MIN_SPEED:
-        raise PathError(f"{prompt!r} does not travel ({v0:.2f} m/s at its {c0:.2f} s cycle): a path needs "
-                        "locomotion, e.g. 'a person walks', 'someone jogs', 'an old man shuffles along'")
-    if path.times is None:
-        stretches = [(0, len(path.points) - 1, v0)]
-    else:
-        stretches = _stretches(path)
-    plan = []
-    for first, last, speed in stretches:
-        length = float(np.linalg.norm(np.diff(path.points[first:last + 1], axis=0), axis=1).sum())
-        c, v = c0, v0
-        if path.times is not None:
-            lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
-            for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
-                c = float(np.clip(c * v / speed, lo, hi))
-                v = decoded_speed(generator, prompt, c, seed, options.guidance)
-            seconds = float(path.times[last] - path.times[first])
-        else:
-            seconds = length / v
-        plan.append({"seconds": seconds, "cycle_s": c, "path_m": length, "target_m_s": length / seconds,
-                     "decoded_m_s": v})
-    radius = max(v0, 0.3) / math.radians(turn_rate_deg_s)
-    followed = rounded(path.points, radius)
-    # each stretch's share of the rounded path, by where its last point is nearest
-    along = _Along(followed)
-    ends = [0.0]
-    for first, last, _ in stretches:
-        k = int(np.argmin(np.linalg.norm(followed - path.points[last], axis=1)))
-        ends.append(along.s[k])
-    ends[-1] = along.length
-    steady = SynthesisOptions(fps=options.fps, seed=seed, guidance=options.guidance, blend=options.blend,
-                              switch_pose_weight=options.switch_pose_weight, start_pose=options.start_pose,
-                              cleanup=False, heading="prompt")
-    synthesis = Synthesis(generator, [Segment(prompt, p["seconds"], cycle=p["cycle_s"]) for p in plan], steady)
-    list(synthesis.run())
-    result = synthesis.result
-    raw = result.motion
-    steered = _steer(raw, along, ends, [s["start_frame"] for s in result.segments] + [raw.num_frames],
-                     [p["cycle_s"] for p in plan])
-    motion = steered
-    if options.cleanup:
-        lay = layout_for(raw.skeleton)
-        contacts = result.features[:, lay.slices["contacts"]].astype(np.float64)
-        # the feet planted; no drift taken out (the path says where the root goes, slow walks included)
-        motion = clean_up(steered, contacts, CleanupConfig(remove_drift=False),
-                          rule=getattr(generator.autoencoder, "contact_rule", None))
-    d = distance_to_polyline(motion.root_positions[:, [0, 2]], path.points)
-    return PathResult(motion, raw, steered, path, followed, plan, {"mean": float(d.mean()), "worst": float(d.max())},
-                      synthesis)
+    run = PathSynthesis(generator, [Segment(prompt, 1.0, cycle=cycle)], [path], options, turn_rate_deg_s)
+    for _ in run.run():
+        pass
+    report = run.report[0]
+    report.synthesis = run
+    return report
+
+
+def _rigid(raw: Motion, anchor: int, xz: np.ndarray, yaw: float, frames: slice, root: np.ndarray,
+           heading: np.ndarray) -> None:
+    """Put ``frames`` of ``raw`` rigidly so that its root at ``anchor`` lands at ``xz`` facing ``yaw``
+    (writes ``root (T, 3)`` and ``heading (T,)``)."""
+    raw_yaw = np.unwrap(raw.heading())
+    turn = yaw - raw_yaw[anchor]
+    c, s = math.cos(turn), math.sin(turn)
+    rel = raw.root_positions[frames][:, [0, 2]] - raw.root_positions[anchor, [0, 2]]
+    # rotation about +Y by ``turn`` in (x, z): x' = c x + s z, z' = -s x + c z (as rotation_y)
+    root[frames, 0] = xz[0] + c * rel[:, 0] + s * rel[:, 1]
+    root[frames, 2] = xz[1] - s * rel[:, 0] + c * rel[:, 1]
+    heading[frames] = raw_yaw[frames] + turn
+
+
+def _steer_chain(raw: Motion, segments, paths, plans, ranges, starts, turn_rate: float):
+    """The chain's motion with each path segment on its path and the others placed rigidly around
+    them; and a :class:`PathResult` (motion filled in later) per segment with a path."""
+    T = raw.num_frames
+    root = raw.root_positions.copy()
+    heading = np.unwrap(raw.heading())
+    placed = np.zeros(T, dtype=bool)
+    reports: list[PathResult | None] = [None] * len(segments)
+    for i, path in enumerate(paths):
+        if path is None:
+            continue
+        a, b, ks = ranges[i]
+        plan = plans[i]
+        radius = max(plan[0]["decoded_m_s"], 0.3) / math.radians(turn_rate)
+        followed = rounded(path.points, radius)
+        along = _Along(followed)
+        ends = [0.0]
+        for p in plan:
+            k = int(np.argmin(np.linalg.norm(followed - path.points[p["last"]], axis=1)))
+            ends.append(along.s[k])
+        ends[-1] = along.length
+        part = raw.slice(a, b)
+        local = [starts[k] - a for k in ks] + [b - a]
+        xz, yaw = _steer(part, along, ends, local, [p["cycle_s"] for p in plan])
+        root[a:b, 0], root[a:b, 2], heading[a:b] = xz[:, 0], xz[:, 1], yaw
+        placed[a:b] = True
+        reports[i] = PathResult(None, None, None, path, followed, [{k: v for k, v in p.items() if k != "last"}
+                                                                   for p in plan])
+    # the segments without a path: after a placed stretch they go on from its end, before the first
+    # one they lead into its start
+    f = 0
+    while f < T:
+        if placed[f]:
+            f += 1
+            continue
+        g = f
+        while g < T and not placed[g]:
+            g += 1
+        if f > 0:  # go on from the frame before
+            _rigid(raw, f - 1, root[f - 1, [0, 2]], heading[f - 1], slice(f - 1, g), root, heading)
+        elif g < T:  # lead into the frame after
+            _rigid(raw, g, root[g, [0, 2]], heading[g], slice(f, g + 1), root, heading)
+        f = g
+    rotations = raw.rotations.copy()
+    rotations[:, 0] = rotation_y(heading - np.unwrap(raw.heading())) @ rotations[:, 0]
+    return Motion(raw.skeleton, rotations, root, raw.fps), reports
 
 
 def _smooth(x: np.ndarray, window: int) -> np.ndarray:
@@ -360,8 +489,10 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
     return (c[idx + window - half] - c[idx - half]) / window
 
 
-def _steer(motion: Motion, along: _Along, ends: list[float], starts: list[int], cycles: list[float]) -> Motion:
-    """``motion`` put on the path: each segment's root travel mapped onto its stretch of arc length
+def _steer(motion: Motion, along: _Along, ends: list[float], starts: list[int],
+           cycles: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Root ground positions ``(T, 2)`` and headings ``(T,)`` of ``motion`` put on the path: each
+    stretch's decoded root travel (frames ``starts[j]..starts[j + 1]``) mapped onto arc lengths
     ``ends[j]..ends[j + 1]``, facing along the tangent plus the body's sway about its own line."""
     T, fps = motion.num_frames, motion.fps
     xz = motion.root_positions[:, [0, 2]]
@@ -378,9 +509,4 @@ def _steer(motion: Motion, along: _Along, ends: list[float], starts: list[int], 
     window = max(1, int(round(np.median(cycles) * fps)))
     sway = yaw - _smooth(yaw, window)  # the body's turn about its line of travel, in each period
     pos, tangent = along.at(s)
-    turn = rotation_y(tangent + sway - yaw)  # (T, 3, 3)
-    rotations = motion.rotations.copy()
-    rotations[:, 0] = turn @ rotations[:, 0]
-    root = motion.root_positions.copy()
-    root[:, 0], root[:, 2] = pos[:, 0], pos[:, 1]
-    return Motion(motion.skeleton, rotations, root, fps)
+    return pos, tangent + sway

@@ -123,3 +123,29 @@ def test_generate_follows_a_path_file_and_refuses_what_it_cannot(tmp_path, capsy
     assert main(["generate", "a person walks", "--seconds", "5", "--path", str(tmp_path / "p.csv"),
                  "--out", str(out)]) != 0
     assert "leave out --seconds" in capsys.readouterr().err and not out.exists()
+
+
+def test_in_a_chain_the_segments_around_a_path_lead_into_it_and_go_on_from_it(walking):
+    from core.paths import PathSynthesis
+    from core.synthesis import Segment
+
+    path = RootPath([[3, 2], [3, 7], [6, 7]])
+    run = PathSynthesis(walking, [Segment("a person waves", 3.0), Segment("a person walks", 1.0),
+                                  Segment("a person bows", 2.0)], [None, path, None], SynthesisOptions(fps=20.0))
+    list(run.run())
+    motion, segs = run.result.motion, run.result.segments
+    root = motion.root_positions
+    a, b = segs[1]["start_frame"], segs[2]["start_frame"]
+    assert run.report[0] is None and run.report[2] is None
+    assert run.report[1].deviation_m["mean"] < 0.15
+    np.testing.assert_allclose(root[a, [0, 2]], [3, 2], atol=0.05)  # the path's start
+    np.testing.assert_allclose(root[b - 1, [0, 2]], [6, 7], atol=0.06)  # and its end
+    steps = np.linalg.norm(np.diff(root[:, [0, 2]], axis=0), axis=1)
+    raw_steps = np.linalg.norm(np.diff(run.result.raw_motion.root_positions[:, [0, 2]], axis=0), axis=1)
+    for join in (a, b):  # no jump where the path begins and ends: a step like the decoder's own there
+        assert steps[join - 1] < 3 * max(raw_steps[join - 2: join + 1].max(), 1.0 / 20.0)
+    assert motion.num_frames == 20 * 5 + segs[1]["frames"]
+    with pytest.raises(PathError, match="repeat mode and does not loop"):
+        PathSynthesis(walking, [Segment("a person walks", 4.0, loop=True)], [path])
+    with pytest.raises(PathError, match="no segment has a path"):
+        PathSynthesis(walking, [Segment("a person walks", 4.0)], [None])
