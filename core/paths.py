@@ -388,6 +388,7 @@ class PathSynthesis:
         from core.synthesis import SynthesisResult
 
         self.synthesis = synthesis
+        self.segment_seconds = [(ranges[i][1] - ranges[i][0]) / raw.fps for i in range(len(self.segments))]
         self.result = SynthesisResult(motion, result.features, result.fps, result.segments, result.pieces, raw, None)
         yield total, total
 

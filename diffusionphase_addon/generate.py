@@ -133,8 +133,32 @@ class Job:
         if self.start_from != "NONE":
             self.start_motion = self._start_pose(scene, options.fps)
             options = dataclasses.replace(options, start_pose=self.start_motion)
-        self.synthesis = Synthesis(generator, segments, options)
+        self.paths = self._paths(settings)
+        if self.paths is None:
+            self.synthesis = Synthesis(generator, segments, options)
+        else:
+            from core.paths import PathSynthesis
+
+            self.synthesis = PathSynthesis(generator, segments, self.paths, options)
+            self.request["segments"] = [dict(r, path=s.path.name if s.path else "")
+                                        for r, s in zip(self.request["segments"], settings.segments)]
         self.steps = self.synthesis.run()
+
+    def _paths(self, settings):
+        """Each segment's Path curve as a ``core.paths.RootPath`` in the space the motion is baked in
+        (None for a segment without one); None when no segment has a path."""
+        if not any(s.path for s in settings.segments):
+            return None
+        from .armature import AXIS_CHANGE
+        from .paths import root_path
+
+        axes, scale = AXIS_CHANGE, 1.0
+        if self.rig is not None:
+            from core.retarget import root_scale
+
+            axes = self.rig.axes
+            scale = root_scale(self.skeleton, self.rig.skeleton, self.bone_map, self.rig.rest_rotations)
+        return [None if s.path is None else root_path(s.path, self.target, axes, scale) for s in settings.segments]
 
     def _start_frame(self, settings) -> int:
         """The scene frame the new motion starts on when it starts from the character (and, for
@@ -214,6 +238,10 @@ class Job:
             sync_markers(scene)
             if self.rig is not None:
                 self._keep_map(obj)
+            if self.paths is not None:  # a path segment lasts as long as its path took: the timeline says so
+                for seg, path, seconds in zip(settings.segments, self.paths, self.synthesis.segment_seconds):
+                    if path is not None:
+                        seg.seconds = seconds
             settings.seed = self.seed
         return obj, action
 
@@ -271,7 +299,8 @@ class Job:
             return self._loop_offset_of(motion)
         from core.continuation import blend_in, place
 
-        motion = place(motion, self.start_motion, one_step=self.continued is not None)
+        if self.paths is None:  # a path says where the character goes: it is not moved to where it stands
+            motion = place(motion, self.start_motion, one_step=self.continued is not None)
         if self.continued is not None:
             motion = blend_in(motion, self.start_motion, self.blend_frames)
         return self._loop_offset_of(motion)
@@ -319,7 +348,7 @@ class Job:
             motion = motion.slice(0, motion.num_frames - 1)
         loop = self.loop_whole and self.loop_root != "offset_turn" and self.continued is None
         if self.cleanup:  # found on the model's rig by its calibrated contact rule, planted on the user's
-            config = CleanupConfig()
+            config = CleanupConfig(remove_drift=self.paths is None)  # a path says where the root goes
             contacts = detect_contacts(motion, config, loop=loop, rule=self.contact_rule)
         out = retarget(motion, self.rig.skeleton, self.bone_map, rest_rotations=self.rig.rest_rotations,
                        cleanup=config, contacts=contacts, loop=loop, leaf_rest=self.leaf_rest)

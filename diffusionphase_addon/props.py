@@ -85,6 +85,10 @@ def _is_armature(self, obj) -> bool:
     return obj.type == "ARMATURE"
 
 
+def _is_curve(self, obj) -> bool:
+    return obj.type == "CURVE"
+
+
 class DIFFPHASE_PG_segment(bpy.types.PropertyGroup):
     """One prompt on the timeline."""
 
@@ -103,6 +107,10 @@ class DIFFPHASE_PG_segment(bpy.types.PropertyGroup):
         name="Loop", description="Fit whole cycles into the segment, so it ends where it starts "
                                  "(a seamless loop when it is the whole action); Repeat mode only",
         default=False)
+    path: PointerProperty(  # type: ignore[valid-type]
+        name="Path", description="A curve the character walks along, facing along it, at the prompt's own speed "
+                                 "(the path's length sets the segment's; the segments around it lead into it and "
+                                 "go on from its end); empty: no path", type=bpy.types.Object, poll=_is_curve)
 
 
 def _slot_edited(self, context) -> None:

@@ -123,6 +123,9 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             r = box.row()
             r.enabled = seg.mode == "repeat"
             r.prop(seg, "loop")
+            r = box.row()
+            r.enabled = seg.mode == "repeat" and not seg.loop
+            r.prop(seg, "path", icon="CURVE_DATA")
         fps = scene_fps(scene)
         frames = segment_frames(settings, fps)
         total = sum(n for _, n in frames)
