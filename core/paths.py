@@ -251,14 +251,13 @@ class PathResult:
 def decoded_speed(generator, prompt: str, cycle: float, seed: int, guidance: float | None = None) -> float:
     """Root speed (m/s) of the prompt's first sampled period at ``cycle`` seconds, as the synthesizer
     samples it (same seed, no start pose): its travel over one middle period of three."""
-    from core.train.losses import period_travel
+    from core.features import decode
 
     z, cyc = generator.latents([prompt], [seed], cycle=[cycle], guidance=guidance)
     n = max(2, int(round(cycle * generator.fps)))
-    f = generator.decode(z, cyc, 3 * n)[0, n:2 * n].double()
-    lay = layout_for(generator.autoencoder.skeleton)
-    travel = period_travel(f[None], torch.tensor([n]), lay)[0]
-    return float(torch.hypot(travel[1], travel[2])) / (n / generator.fps)
+    f = generator.decode(z, cyc, 3 * n + 1)[0].numpy()
+    root = decode(f, generator.autoencoder.skeleton, generator.fps).root_positions
+    return float(np.hypot(*(root[2 * n] - root[n])[[0, 2]])) / (n / generator.fps)
 
 
 def _stretches(path: RootPath) -> list[tuple[int, int, float]]:
