@@ -759,8 +759,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                       "the one found from its names and rest pose")
     r.add_argument("--no-cleanup", dest="cleanup", action="store_false",
                    help="do not plant the feet on RIG's legs (core.cleanup; on by default)")
-    r.add_argument("--autoencoder", help="checkpoint whose rig is the canonical one, for an IN of another "
-                                         "skeleton (default: models/autoencoder; only its config.json is read)")
+    r.add_argument("--autoencoder", help="checkpoint whose rig is the canonical one and whose leaf frames (hands, "
+                                         "toes) a canonical IN holds (default: models/autoencoder; only its "
+                                         "config.json is read)")
     r.set_defaults(func=_retarget)
 
     ev = sub.add_parser("eval", help="evaluate motion").add_subparsers(dest="eval_command", required=True)

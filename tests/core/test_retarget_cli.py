@@ -247,7 +247,10 @@ def test_start_bvh_of_a_mixamo_rig_starts_from_its_pose(tiny_dataset, tiny_gener
     motion.write_bvh(clip, unit="cm")
     synth.write(synth.mixamo_rig_bvh(), rig)
     on_rig = tmp_path / "clip_mixamo.bvh"
-    assert cli.main(["retarget", str(clip), "--to", str(rig), "--out", str(on_rig), "--no-cleanup"]) == 0
+    model = tmp_path / "tiny_ae"  # the clip is in the tiny model's leaf frames (none), not the shipped one's
+    tiny_generator.autoencoder.save(str(model))
+    assert cli.main(["retarget", str(clip), "--to", str(rig), "--out", str(on_rig), "--no-cleanup",
+                     "--autoencoder", str(model)]) == 0
     rc, start = tiny_generate("--start-bvh", str(on_rig), "--out", str(tmp_path / "a.bvh"))
     assert rc == 0, capsys.readouterr().err
     np.testing.assert_allclose(start, start_features(tiny_generator, motion), atol=1e-5)
