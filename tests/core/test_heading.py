@@ -55,7 +55,7 @@ def test_the_head_is_odd_in_side_and_even_in_size_and_speed():
 def test_a_straight_prompt_keeps_its_heading_where_free_periods_drift(tiny_generator, monkeypatch, signed):
     gen = tiny_generator
     _with_rates(gen, monkeypatch, {"a person walks forward": (signed, 2.0)})
-    seg = [Segment("a person walks forward", 120.0, cycle=1.3)]
+    seg = [Segment("a person walks forward", 600.0, cycle=1.3)]  # ten minutes
     free = _run(gen, seg, heading="free")
     held = _run(gen, seg)
     assert abs(_heading_change(free)) > 20.0  # the random model's period turns; repetition adds it up
