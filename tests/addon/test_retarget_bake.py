@@ -411,3 +411,35 @@ def test_the_feet_are_planted_once_on_the_users_rig_by_the_models_contact_rule(r
     ready.diffusionphase.cleanup = True
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
     assert len(calls) == 1 and rules == [rule]
+
+
+def test_a_path_is_followed_on_a_users_rig(ready, monkeypatch, tiny_generator):
+    """The segment's Path on a retargeted rig: the curve is read in the rig's axes, the retarget's
+    root scale undone, so the rig's hips go along the curve."""
+    import core.paths as core_paths
+    from core.paths import distance_to_polyline
+
+    monkeypatch.setattr(core_paths, "decoded_speed", lambda gen, prompt, cycle, seed, guidance=None: 1.3 / cycle)
+    scene = ready
+    obj = mixamo_armature()
+    data = bpy.data.curves.new("Route", "CURVE")
+    spline = data.splines.new("POLY")
+    spline.points.add(2)
+    pts = [(0.0, 0.0), (0.0, -4.0), (3.0, -4.0)]
+    for p, (x, y) in zip(spline.points, pts):
+        p.co = (x, y, 0.0, 1.0)
+    curve = bpy.data.objects.new("Route", data)
+    scene.collection.objects.link(curve)
+    seg = scene.diffusionphase.segments[0]
+    seg.path = curve
+    scene.diffusionphase.target = obj
+    assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
+    hips = obj.pose.bones[rig_mod.auto_map(obj)["Hips"]]
+    n = int(round(seg.seconds * scene.render.fps))
+    track = []
+    for f in range(scene.diffusionphase.frame_start, scene.diffusionphase.frame_start + n):
+        scene.frame_set(f)
+        track.append(np.array(obj.matrix_world @ hips.head)[:2])
+    d = distance_to_polyline(np.array(track), np.array(pts))
+    assert d.mean() < 0.2 and d.max() < 0.6, (d.mean(), d.max())
+    np.testing.assert_allclose(track[-1], pts[-1], atol=0.15)
