@@ -152,10 +152,9 @@ class SynthesisOptions:
 
 #: How periods turn (:attr:`SynthesisOptions.heading`).
 HEADINGS = ("prompt", "free")
-#: A prompt means a turn of no given side ("turns around": 58 deg/s, "spins in place") where the travel
-#: head's size of the turn exceeds its signed turn by this much (rad/s); the sample's own side is kept
-#: then.  The wobble of straight locomotion stays under it (the union head: walks 1-3 deg/s, runs 8, a
-#: cartwheel 12).
+#: A prompt means a turn of no given side ("turns around": 31-58 deg/s) where the travel head's size of
+#: the turn exceeds its signed turn by this much (rad/s); the sample's own side is kept then.  The wobble
+#: of straight locomotion stays under it (walks 1-6 deg/s, runs 5-8, a cartwheel 12).
 SIDELESS_TURN = math.radians(20.0)
 #: A signed turn under this (rad/s) is the head's noise, not a turn the prompt asks for: the period is
 #: held straight.  Real waves and straight walks turn 0.1-1.7 deg/s net (per content, median); the

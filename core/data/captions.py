@@ -201,6 +201,9 @@ _WALK_TURN_LEFT = (
     "is walking and turning to the left",
     "heads forward and then turns left",
     "changes course with a left turn while walking",
+    "walks in a circle, turning left",
+    "walks round in a circle, turning left",
+    "keeps turning left, walking in a curve",
 )
 
 _WAVE_LEFT_HAND = (
