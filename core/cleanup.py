@@ -49,7 +49,7 @@ from core.motion import Motion
 from core.loops import GroundTurn as _Turn
 from core.loops import ground_turn as _loop_turn
 from core.loops import seam_root as _seam_turn
-from core.rotations import axis_angle_to_matrix, heading_of, rotation_between, rotation_y, wrap_angle
+from core.rotations import axis_angle_to_matrix, heading_of, nearest_rotations, rotation_between, rotation_y, wrap_angle
 from core.skeleton import FORWARD, Skeleton, joint_side
 
 
@@ -167,15 +167,6 @@ def _log_at(idx: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Rotation vectors ``(N, 3)`` of ``A[idx] @ B[idx]^T``, computed once per distinct index."""
     uniq, inverse = np.unique(idx, return_inverse=True)
     return _log(A[uniq] @ np.swapaxes(B[uniq], -1, -2))[inverse]
-
-
-def _project(M: np.ndarray) -> np.ndarray:
-    """The nearest rotations ``(N, 3, 3)`` to matrices ``M (N, 3, 3)`` (a chordal mean when M is a sum)."""
-    U, _, Vt = np.linalg.svd(M)
-    d = np.sign(np.linalg.det(U @ Vt))
-    U = U.copy()
-    U[:, :, 2] *= d[:, None]
-    return U @ Vt
 
 
 def _gaussian(sigma: float) -> np.ndarray:
@@ -521,7 +512,7 @@ def _plant(a, R, f, g, o, c_a, c_t, floor, B, loop, turn):
         np.add.at(M, lab[flat], R[flat])
         has = np.bincount(lab[flat], minlength=S) > 0
         hold = np.tile(np.eye(3), (S, 1, 1))
-        hold[has] = _project(M[has])
+        hold[has] = nearest_rotations(M[has])
         Rt[flat] = hold[lab[flat]]
         # Turn away from the held rotation over B frames, leaving it at rest (a Hermite fade of
         # the offset that starts by undoing the foot's own turn).
@@ -590,7 +581,7 @@ def _full_circle_targets(a, R, f, g, o, c_a, c_t, floor, turn):
     alpha = np.arange(T) / T
     spin = turn.spin(alpha)  # (T, 3, 3)
     if (f & g).any() and o.any():
-        Rt = spin @ _project((np.swapaxes(spin, -1, -2) @ R).sum(0)[None])[0]
+        Rt = spin @ nearest_rotations((np.swapaxes(spin, -1, -2) @ R).sum(0)[None])[0]
         point = a
     elif f.any():
         Rt = R.copy()

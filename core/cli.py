@@ -366,7 +366,10 @@ def _train_travel(args: argparse.Namespace) -> int:
         raise
     summary = training.summary()
     card_path = os.path.join(base, "README.md")
-    card = open(card_path, encoding="utf-8").read() if os.path.exists(card_path) else ""
+    card = ""
+    if os.path.exists(card_path):
+        with open(card_path, encoding="utf-8") as fh:
+            card = fh.read()
     card = re.split(r"\n## Travel head \(fitted afterwards\)\n", card)[0].rstrip("\n")
     card += "\n\n" + module.card_section(summary, dataset, _command(args, "travel"), args.config)
     extra = {k: v for k, v in diffusion.meta.items() if k not in ("kind", "format_version", "config", "weights_sha256")}

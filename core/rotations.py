@@ -185,3 +185,13 @@ def heading_of(rotations: np.ndarray) -> np.ndarray:
     as :meth:`core.motion.Motion.heading` reads a root's."""
     fwd = np.asarray(rotations)[..., :, 2]
     return np.arctan2(fwd[..., 0], fwd[..., 2])
+
+
+def nearest_rotations(M: np.ndarray) -> np.ndarray:
+    """The nearest rotations ``(N, 3, 3)`` to matrices ``M (N, 3, 3)`` (Frobenius norm; the chordal
+    mean of rotations when ``M`` is their sum or mean)."""
+    U, _, Vt = np.linalg.svd(M)
+    d = np.sign(np.linalg.det(U @ Vt))
+    U = U.copy()
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt

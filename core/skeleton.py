@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from core.errors import SkeletonError
-from core.rotations import rotation_between
+from core.rotations import nearest_rotations, rotation_between
 
 UP = np.array([0.0, 1.0, 0.0])
 LEFT = np.array([1.0, 0.0, 0.0])  # facing +Z with Y up, the body's left is +X
@@ -447,14 +447,6 @@ def leaf_joints(skeleton: Skeleton) -> tuple[int, ...]:
     return tuple(j for j in range(skeleton.num_joints) if not skeleton.children(j))
 
 
-def _project_rotation(M: np.ndarray) -> np.ndarray:
-    """The rotation nearest ``M (3, 3)`` (Frobenius norm)."""
-    U, _, Vt = np.linalg.svd(M)
-    if np.linalg.det(U @ Vt) < 0:
-        U[:, -1] *= -1
-    return U @ Vt
-
-
 def leaf_rest_frames(skeleton: Skeleton, rotations: list[np.ndarray]) -> np.ndarray:
     """Each leaf joint's usual local rotation ``(J, 3, 3)`` in a rig's own clips; identity elsewhere.
 
@@ -468,7 +460,7 @@ def leaf_rest_frames(skeleton: Skeleton, rotations: list[np.ndarray]) -> np.ndar
     R = np.concatenate([np.asarray(r) for r in rotations], axis=0)  # (N, J, 3, 3)
     frames = np.tile(np.eye(3), (skeleton.num_joints, 1, 1))
     for j in leaf_joints(skeleton):
-        frames[j] = _project_rotation(R[:, j].mean(axis=0))
+        frames[j] = nearest_rotations(R[:, j].mean(axis=0)[None])[0]
     return frames
 
 
