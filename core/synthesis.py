@@ -152,10 +152,11 @@ class SynthesisOptions:
 
 #: How periods turn (:attr:`SynthesisOptions.heading`).
 HEADINGS = ("prompt", "free")
-#: A prompt means a turn of no given side ("turns around": 31-58 deg/s) where the travel head's size of
-#: the turn exceeds its signed turn by this much (rad/s); the sample's own side is kept then.  The wobble
-#: of straight locomotion stays under it (walks 1-6 deg/s, runs 5-8, a cartwheel 12).
-SIDELESS_TURN = math.radians(20.0)
+#: A prompt means a turn of no given side ("turns around": 31-58 deg/s; "walks in a circle": the
+#: turning walks' 20-23) where the travel head's size of the turn is over this (rad/s) and its signed
+#: turn under half of it; the sample's own side is kept then.  The wobble of straight locomotion
+#: stays under it (walks 1-6 deg/s, runs 5-8, a cartwheel 12).
+SIDELESS_TURN = math.radians(14.0)
 #: A signed turn under this (rad/s) is the head's noise, not a turn the prompt asks for: the period is
 #: held straight.  Real waves and straight walks turn 0.1-1.7 deg/s net (per content, median); the
 #: corpus's turning walks 20-23 deg/s.
@@ -496,7 +497,7 @@ class Synthesis:
             signed, size = float(rates[piece.segment, 0]), float(rates[piece.segment, 3])
             have = self._period_turn(piece) / piece.cycle  # radians per base frame
             want = 0.0 if abs(signed) < STRAIGHT_TURN else signed / self.base
-            if size - abs(signed) > SIDELESS_TURN:
+            if size > SIDELESS_TURN and abs(signed) < size / 2:
                 want = math.copysign(size, have) / self.base
             piece.turn_fix = want - have
         self.timings["heading_s"] = time.perf_counter() - t0

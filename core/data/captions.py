@@ -120,6 +120,7 @@ __all__ = [
     "mirror_caption",
     "mirror_extra",
     "mirror_label",
+    "sideless_turn_captions",
     "style_adverbs",
     "style_phrases",
     "style_states",
@@ -1969,12 +1970,18 @@ def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[st
     """
     content = _check_content(content)
     style = _check_style(style)
+    return _draw(_CONTENT_PHRASES[content], f"({content!r}, {style!r})", f"{content}|{style}|{seed}", style, n)
+
+
+def _draw(vps: tuple[str, ...], what: str, key: str, style: str, n: int) -> list[str]:
+    """*n* distinct captions of verb phrases *vps* in *style*, drawn by a generator seeded from *key*
+    (:func:`captions_for`); *what* names the pair in errors."""
     if n < 0:
         raise ValueError(f"n must be >= 0, got {n}")
 
-    rng = random.Random(zlib.crc32(f"{content}|{style}|{seed}".encode("utf-8")))
+    rng = random.Random(zlib.crc32(key.encode("utf-8")))
     pools: list[dict[str, list[str]]] = []
-    for vp in _CONTENT_PHRASES[content]:
+    for vp in vps:
         forms = {name: list(pool) for name, pool in _candidates(vp, style).items()}
         for pool in forms.values():
             rng.shuffle(pool)
@@ -1983,10 +1990,7 @@ def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[st
 
     available = len({c for forms in pools for pool in forms.values() for c in pool})
     if n > available:
-        raise ValueError(
-            f"asked for {n} captions of ({content!r}, {style!r}) but only "
-            f"{available} distinct ones can be formed"
-        )
+        raise ValueError(f"asked for {n} captions of {what} but only {available} distinct ones can be formed")
 
     captions: list[str] = []
     seen: set[str] = set()
@@ -2002,6 +2006,56 @@ def captions_for(content: str, style: str, n: int = 8, seed: int = 0) -> list[st
             seen.add(caption)
             captions.append(caption)
     return captions
+
+
+# Turns that name no side ("walks in a circle"): a turn either way, as big as the content's.  They
+# are no clip's caption (a side-labelled content names its side, and the diffusion learns which
+# way from that); the travel head learns from them how fast a turn of no given side turns
+# (core.train.travel), so that "a person walks in a circle" circles.
+_WALK_TURN_SIDELESS = (
+    "walks in a circle",
+    "walks round in a circle",
+    "walks in a curve",
+    "turns while walking",
+    "walks along a curved path",
+    "keeps turning while walking",
+    "walks around in circles",
+)
+_RUN_TURN_SIDELESS = (
+    "runs in a circle",
+    "runs round in a circle",
+    "runs in a curve",
+    "turns while running",
+    "runs along a curved path",
+)
+_TURN_SIDELESS = (
+    "turns on the spot",
+    "turns in place",
+    "turns around on the spot",
+    "turns to face another way",
+)
+_SIDELESS_TURNS: dict[str, tuple[str, ...]] = {
+    "walk-turn-left": _WALK_TURN_SIDELESS, "walk-turn-right": _WALK_TURN_SIDELESS,
+    "run-turn-left": _RUN_TURN_SIDELESS, "run-turn-right": _RUN_TURN_SIDELESS,
+    "turn-left": _TURN_SIDELESS, "turn-right": _TURN_SIDELESS,
+}
+
+
+def sideless_turn_captions(content: str, style: str, n: int = 4, seed: int = 0) -> list[str]:
+    """*n* captions of the turn of a (*content*, *style*) clip that name no side ("an old man walks
+    in a circle"), or ``[]`` for a content that does not turn one way (a sequence of actions
+    included).  Mirroring leaves them as they are (:func:`mirror_caption`), and the left and right
+    contents share them.  A style of ``""`` (a source with no style) gives plain subjects.
+
+    Raises :class:`~core.errors.CaptionError` for an unknown style, :class:`ValueError` as
+    :func:`captions_for` does.
+    """
+    style = _check_style(style or "normal")
+    vps = _SIDELESS_TURNS.get(content)
+    if vps is None:
+        return []
+    return _draw(vps, f"sideless ({content!r}, {style!r})", f"sideless|{content.rsplit('-', 1)[0]}|{style}|{seed}",
+                 style, n)
 
 
 # ---------------------------------------------------------------------------

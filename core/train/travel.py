@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from core.data.captions import mirror_caption
+from core.data.captions import mirror_caption, sideless_turn_captions
 from core.data.dataset import MotionDataset
 from core.denoiser import PhaseDenoiser, TravelHead
 from core.errors import ConfigError, DatasetError
@@ -29,6 +30,26 @@ def travel_rates(travel: torch.Tensor, cycle: torch.Tensor) -> torch.Tensor:
     ``(N, 3)`` (yaw, x, z: :func:`core.train.losses.real_travel`) over their ``cycle (N,)`` seconds."""
     rate = travel / cycle.clamp(min=1e-3)[:, None]
     return torch.cat([rate, rate[:, :1].abs()], 1)
+
+
+#: Captions of a turning clip's turn that name no side, per clip, beside its own (:func:`head_captions`).
+SIDELESS_PER_CLIP = 4
+
+
+def head_captions(clip) -> tuple[str, ...]:
+    """The captions the head learns a clip's rates from: the clip's own and, for a content that
+    turns one way, :data:`SIDELESS_PER_CLIP` that name no side ("walks in a circle").  The head's
+    signed outputs are 0 on those by construction (odd under mirroring); its turn size learns how
+    fast a turn of no given side turns.  A clip and its mirror image get the same ones."""
+    base = clip.name.split("#")[0]
+    extra = sideless_turn_captions(clip.content, clip.style, n=SIDELESS_PER_CLIP, seed=zlib.crc32(base.encode()))
+    return tuple(clip.captions) + tuple(extra)
+
+
+def head_caption_pool(clips) -> list[str]:
+    """Every caption :func:`head_captions` gives ``clips``, and their mirror images, sorted."""
+    captions = {c for clip in clips for c in head_captions(clip)}
+    return sorted(captions | {mirror_caption(c) for c in captions})
 
 
 def fit_rate_statistics(head: TravelHead, rates: torch.Tensor) -> None:
@@ -53,11 +74,13 @@ class TravelTable:
         clips: the clips.
         clip: ``(N,)`` index into ``clips``.
         rates: ``(N, 4)`` turn and travel rates of each segment's period (:func:`travel_rates`).
+        captions: each clip's :func:`head_captions`.
     """
 
     clips: list
     clip: np.ndarray
     rates: torch.Tensor
+    captions: list[tuple[str, ...]] = dataclasses.field(default_factory=list)
 
 
 def travel_table(clips, layout, fps: float, top: int | None = None) -> TravelTable:
@@ -68,7 +91,8 @@ def travel_table(clips, layout, fps: float, top: int | None = None) -> TravelTab
         raise DatasetError("no clip has a primary segment to learn travel from")
     travel = real_travel(clips, rows, layout)
     cycle = torch.tensor([(b - a) / fps for _, a, b in rows], dtype=torch.float32)
-    return TravelTable(clips, np.array([r[0] for r in rows]), travel_rates(travel, cycle))
+    return TravelTable(clips, np.array([r[0] for r in rows]), travel_rates(travel, cycle),
+                       [head_captions(c) for c in clips])
 
 
 @dataclass(frozen=True)
@@ -130,17 +154,25 @@ class TravelHeadTraining(Trainer):
         if not val_clips:
             raise DatasetError(f"{dataset.root} has no val clips")
         self.val_table = travel_table(val_clips, dataset.layout, dataset.fps, top=1)
-        captions = {c for t in (self.train_table, self.val_table) for clip in t.clips for c in clip.captions}
-        captions = sorted(captions | {mirror_caption(c) for c in captions})
+        captions = head_caption_pool(self.train_table.clips + self.val_table.clips)
         self._captions = dict(zip(captions, text.encode(captions)))
         fit_rate_statistics(self.model.travel_head, self.train_table.rates)
         torch.manual_seed(train_config.seed)
-        self._val_text = self._text(self.val_table, np.arange(len(self.val_table.clip)), np.random.default_rng(1))
+        # chosen by the clips' own captions (as before the sideless ones); the sideless ones apart
+        own = dataclasses.replace(self.val_table, captions=[tuple(c.captions) for c in self.val_table.clips])
+        self._val_text = self._text(own, np.arange(len(own.clip)), np.random.default_rng(1))
+        sideless = [r for r in range(len(own.clip)) if len(self.val_table.captions[own.clip[r]]) > len(own.captions[own.clip[r]])]
+        self._val_sideless = None
+        if sideless:
+            n_own = [len(own.captions[own.clip[r]]) for r in sideless]
+            picked = [self.val_table.captions[own.clip[r]][n] for r, n in zip(sideless, n_own)]
+            emb = torch.stack([self._captions[c] for c in picked])
+            self._val_sideless = (emb, torch.tensor(sideless))
 
     def _text(self, table: TravelTable, rows: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """Embeddings ``(B, text_dim)`` of one caption of each row's clip, and of its mirror image."""
-        picked = [table.clips[table.clip[r]].captions[int(rng.integers(len(table.clips[table.clip[r]].captions)))]
-                  for r in rows]
+        """Embeddings ``(B, text_dim)`` of one head caption of each row's clip, and of its mirror image."""
+        pools = [table.captions[table.clip[r]] for r in rows]
+        picked = [pool[int(rng.integers(len(pool)))] for pool in pools]
         return (torch.stack([self._captions[c] for c in picked]),
                 torch.stack([self._captions[mirror_caption(c)] for c in picked]))
 
@@ -155,9 +187,16 @@ class TravelHeadTraining(Trainer):
         real = self.val_table.rates
         errors = rate_errors(pred, real)
         mean = rate_errors(head.mean.expand_as(real), real)  # what the data's mean rate alone gives
-        return {"val_loss": float(travel_head_loss(head, *self._val_text, real)),
-                "val_turn_deg_s": errors["turn_deg_s"], "val_speed_m_s": errors["speed_m_s"],
-                "val_turn_deg_s_mean_only": mean["turn_deg_s"], "val_speed_m_s_mean_only": mean["speed_m_s"]}
+        out = {"val_loss": float(travel_head_loss(head, *self._val_text, real)),
+               "val_turn_deg_s": errors["turn_deg_s"], "val_speed_m_s": errors["speed_m_s"],
+               "val_turn_deg_s_mean_only": mean["turn_deg_s"], "val_speed_m_s_mean_only": mean["speed_m_s"]}
+        if self._val_sideless is not None:  # turning clips captioned with no side: the size of their turn
+            emb, rows = self._val_sideless
+            size = torch.rad2deg(head.rates(emb, emb)[:, 3])
+            want = torch.rad2deg(real[rows, 3])
+            out["val_sideless_size_deg_s"] = float(size.mean())
+            out["val_sideless_real_deg_s"] = float(want.mean())
+        return out
 
     def summary(self) -> dict:
         return {**super().summary(), "train_clips": len(self.train_table.clips), "val_clips": len(self.val_table.clips),
@@ -175,5 +214,8 @@ def card_section(summary: dict, dataset: MotionDataset, command: str, config_nam
         lines += [f"- Selected on the val split at step {best['step']}: mean error of the signed turn rate "
                   f"{best['val_turn_deg_s']:.2f} deg/s (the data's mean rate alone: {best['val_turn_deg_s_mean_only']:.2f}), "
                   f"of the speed {best['val_speed_m_s']:.3f} m/s (mean alone: {best['val_speed_m_s_mean_only']:.3f})."]
+        if "val_sideless_size_deg_s" in best:
+            lines += [f"- Turning val clips captioned with no side (\"walks in a circle\"): predicted turn size "
+                      f"{best['val_sideless_size_deg_s']:.1f} deg/s, real {best['val_sideless_real_deg_s']:.1f}."]
     lines += ["", licence_note(dataset)]
     return "\n".join(lines) + "\n"

@@ -89,14 +89,22 @@ def test_each_segment_turns_as_its_own_prompt_means(tiny_generator, monkeypatch)
     assert yaw[-1] - yaw[n + 20] == pytest.approx(-30.0 * (10.0 - 1.0 - 0.05), rel=0.03)
 
 
-def test_a_turn_of_no_given_side_keeps_the_sample_s_side(tiny_generator, monkeypatch):
+@pytest.mark.parametrize("size", [20.0, 45.0])  # the turning walks' rate ("walks in a circle"); "turns around"
+def test_a_turn_of_no_given_side_keeps_the_sample_s_side(tiny_generator, monkeypatch, size):
     gen = tiny_generator
-    size = math.degrees(SIDELESS_TURN) + 15.0
+    assert size > math.degrees(SIDELESS_TURN)
     _with_rates(gen, monkeypatch, {"a person turns around": (0.0, size)})
     seg = [Segment("a person turns around", 20.0, cycle=1.4)]
     free = _heading_change(_run(gen, seg, heading="free"))
     held = _heading_change(_run(gen, seg))
     assert np.sign(held) == np.sign(free) and abs(held) == pytest.approx(size * 20.0, rel=0.03)
+
+
+def test_a_gentle_turn_to_a_named_side_turns_that_way_at_its_own_rate(tiny_generator, monkeypatch):
+    gen = tiny_generator  # "walks in a wide circle to the left": the side named, a smaller signed rate
+    _with_rates(gen, monkeypatch, {"a person walks in a wide circle to the left": (11.0, 16.0)})
+    seg = [Segment("a person walks in a wide circle to the left", 20.0, cycle=1.3)]
+    assert _heading_change(_run(gen, seg)) == pytest.approx(11.0 * 20.0, rel=0.03)
 
 
 def test_a_model_without_the_head_plays_periods_as_decoded(tiny_generator):
