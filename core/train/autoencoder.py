@@ -13,8 +13,6 @@ adding jitter the position term hardly notices.
 
 from __future__ import annotations
 
-import os
-import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +22,8 @@ from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
-from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
+from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
+                               sampling_weights)
 from core.train.losses import reconstruction_loss
 
 
@@ -221,13 +220,8 @@ def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False, n
         raise CheckpointError(f"{folder} has other sizes than this config ({str(err).splitlines()[0]})") from None
     if unexpected or missing:
         raise CheckpointError(f"{folder} does not match this config (missing {missing}, unexpected {unexpected})")
-    card = os.path.join(folder, "README.md")
-    command = None
-    if os.path.exists(card):
-        found = re.search(r"- Command: `([^`]*)`", open(card, encoding="utf-8").read())
-        command = found.group(1) if found else None
     training = base.meta.get("training") or {}
-    return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": command,
+    return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": card_command(folder),
             "seconds": training.get("seconds"), "init_from": training.get("init_from"),
             "base_stats_kept": bool(other) and not new_stats, "new_stats": bool(other) and new_stats}
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import re
 import tempfile
 import time
 from dataclasses import dataclass
@@ -66,6 +67,16 @@ def pick_config(kind: str, name: str, model_configs: dict, train_configs: dict):
     if name not in model_configs:
         raise ConfigError(f"unknown {kind} config {name!r}; choose one of {', '.join(model_configs)}")
     return model_configs[name], train_configs[name]
+
+
+def card_command(folder: str) -> str | None:
+    """The training command a checkpoint's model card records (its ``- Command:`` line), or None."""
+    card = os.path.join(folder, "README.md")
+    if not os.path.exists(card):
+        return None
+    with open(card, encoding="utf-8") as fh:
+        found = re.search(r"- Command: `([^`]*)`", fh.read())
+    return found.group(1) if found else None
 
 
 def default_work_dir(name: str) -> str:

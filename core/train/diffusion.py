@@ -27,12 +27,13 @@ from core.data.dataset import MotionDataset
 from core.denoiser import CONFIGS as MODEL_CONFIGS
 from core.denoiser import DiffusionConfig, PhaseDenoiser
 from core.diffusion import DiffusionProcess
-from core.errors import ConfigError, DatasetError
+from core.errors import CheckpointError, ConfigError, DatasetError
 from core.phase import latent_from_phases
 from core.text import text_encoder
-from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
+from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
+                               sampling_weights)
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
-from core.train.travel import fit_rate_statistics, travel_head_loss, travel_rates
+from core.train.travel import fit_rate_statistics, head_captions, travel_head_loss, travel_rates
 
 
 @dataclass(frozen=True)
@@ -53,6 +54,10 @@ class DiffusionTrainConfig(TrainConfig):
         travel_head_weight: weight of the travel head's loss (the squared error of its standardised
             turn and travel rates against each real period's; models with a head only).
         val_items: val segments scored at each validation.
+        init_from: a diffusion checkpoint folder to start from ("": random initialisation): its
+            denoiser, cycle head and travel head (where it has one), of the same sizes; the latent
+            statistics are this run's (its autoencoder's latents of this dataset).  A model trained
+            on the Bandai corpus goes on learning a wider one this way, from where it stands.
     """
 
     steps: int = 6000
@@ -71,6 +76,7 @@ class DiffusionTrainConfig(TrainConfig):
     pose_drop: float = 0.25
     motion_weight: float = 1.0
     travel_weight: float = 1.0
+    init_from: str = ""
 
 
 TRAIN_CONFIGS = {
@@ -206,17 +212,21 @@ class DiffusionTraining(Trainer):
         mean, std = latent_statistics(self.train_table.latent)
         torch.manual_seed(train_config.seed)
         self.model = PhaseDenoiser(model_config, mean, std, ema_decay=train_config.ema_decay)
+        self.base = start_from(self.model, train_config.init_from) if train_config.init_from else None
         if self.model.travel_head is not None:
             fit_rate_statistics(self.model.travel_head, travel_rates(self.train_table.travel, self.train_table.cycle))
         self.process = DiffusionProcess.from_config(model_config)
         self._captions = {}
-        self._embed_captions(self.train_table.clips + self.val_table.clips)
+        clips = self.train_table.clips + self.val_table.clips
+        self._head_captions = {c.name: head_captions(c) for c in clips} if self.model.travel_head is not None else {}
+        self._embed_captions(clips)
         self._val_batch = self._fixed_val_batch()
 
     # --- data ---------------------------------------------------------------------
     def _embed_captions(self, clips) -> None:
         captions = {c for clip in clips for c in clip.captions}
-        if self.model.travel_head is not None:  # the head reads each caption's mirror image too
+        if self.model.travel_head is not None:  # the head's captions and each one's mirror image too
+            captions |= {c for pool in self._head_captions.values() for c in pool}
             captions |= {mirror_caption(c) for c in captions}
         captions = sorted(captions)
         emb = self.text.encode(captions)
@@ -228,8 +238,11 @@ class DiffusionTraining(Trainer):
         batch = {"rows": rows, "z0": self.model.standardize(table.latent[rows]),
                  "text": torch.stack([self._captions[c] for c in picked]),
                  "pose": table.pose[rows], "cycle": table.cycle[rows]}
-        if self.model.travel_head is not None:
-            batch["mirrored_text"] = torch.stack([self._captions[mirror_caption(c)] for c in picked])
+        if self.model.travel_head is not None:  # the head reads its own draw (sideless turns too)
+            pools = [self._head_captions[table.clips[table.clip[r]].name] for r in rows]
+            head = [pool[int(rng.integers(len(pool)))] for pool in pools]
+            batch["head_text"] = torch.stack([self._captions[c] for c in head])
+            batch["mirrored_text"] = torch.stack([self._captions[mirror_caption(c)] for c in head])
         return batch
 
     def _fixed_val_batch(self) -> dict:
@@ -266,7 +279,7 @@ class DiffusionTraining(Trainer):
         out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
         out["loss"] = out["loss"] + tc.cycle_weight * out["cycle"]
         if model.travel_head is not None:
-            out["travel_head"] = travel_head_loss(model.travel_head, batch["text"], batch["mirrored_text"],
+            out["travel_head"] = travel_head_loss(model.travel_head, batch["head_text"], batch["mirrored_text"],
                                                   travel_rates(table.travel[batch["rows"]], batch["cycle"]))
             out["loss"] = out["loss"] + tc.travel_head_weight * out["travel_head"]
         return out
@@ -331,10 +344,49 @@ class DiffusionTraining(Trainer):
             self.model.ema.load_state_dict(self.model.denoiser.state_dict())
 
     def summary(self) -> dict:
-        return {**super().summary(), "train_clips": len(self.train_table.clips),
+        return {**super().summary(), "init_from": self.base, "train_clips": len(self.train_table.clips),
                 "val_clips": len(self.val_table.clips), "train_segments": len(self.train_table),
                 "ema_used": getattr(self, "ema_used", None), "ema_comparison": getattr(self, "ema_comparison", None),
                 "autoencoder_sha256": getattr(self.autoencoder, "meta", {}).get("weights_sha256")}
+
+
+def start_from(model: PhaseDenoiser, folder: str) -> dict:
+    """Load the networks of the diffusion checkpoint in ``folder`` into ``model`` (its denoiser,
+    EMA copy, cycle head, and travel head where both have one); ``model``'s latent statistics stay.
+
+    Returns what the new checkpoint records of it: folder, weights sha256, the command and minutes
+    that trained it, and the run it started from in turn.  Raises :class:`CheckpointError` for a
+    folder without a diffusion model or one of other sizes.
+    """
+    base = PhaseDenoiser.load(folder)
+    sizes = ("num_phases", "feature_dim", "text_encoder", "text_dim", "width", "layers", "heads", "ff_mult",
+             "phases_per_token")
+    other = [f"{f} {getattr(base.config, f)} (this config: {getattr(model.config, f)})" for f in sizes
+             if getattr(base.config, f) != getattr(model.config, f)]
+    if other:
+        raise CheckpointError(f"{folder} has other sizes than this config: {', '.join(other)}")
+    model.denoiser.load_state_dict(base.denoiser.state_dict())
+    if model.ema is not None:
+        model.ema.load_state_dict(base.denoiser.state_dict())
+    model.cycle_head.load_state_dict(base.cycle_head.state_dict())
+    if model.travel_head is not None and base.travel_head is not None:
+        model.travel_head.load_state_dict(base.travel_head.state_dict())
+    training = base.meta.get("training") or {}
+    return {"folder": folder, "weights_sha256": base.meta.get("weights_sha256"), "command": card_command(folder),
+            "seconds": training.get("seconds"), "steps": (training.get("train_config") or {}).get("steps"),
+            "init_from": training.get("init_from")}
+
+
+def _base_lines(summary: dict) -> list[str]:
+    """Card lines on the checkpoint(s) a run started from, oldest last."""
+    lines, base = [], summary.get("init_from")
+    while base:
+        minutes = f", {base['seconds'] / 60:.1f} min" if base.get("seconds") else ""
+        steps = f" ({base['steps']} steps{minutes})" if base.get("steps") else ""
+        lines.append(f"- Started from `{base['folder']}` (weights sha256 `{base.get('weights_sha256')}`), trained by "
+                     f"`{base.get('command')}`{steps}; the time above is this run's alone.")
+        base = base.get("init_from")
+    return lines
 
 
 def _ema_note(comparison: dict | None) -> str:
@@ -361,6 +413,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         licence_note(dataset),
         "",
         *card_training_lines(summary, dataset, command, config_name),
+        *_base_lines(summary),
         f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",
         f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'}"
         + _ema_note(summary.get("ema_comparison")) + ".",

@@ -494,3 +494,28 @@ def test_thread_count_changes_results_only_within_the_documented_tolerance(tiny_
     finally:
         torch.set_num_threads(threads)
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-5, rtol=0)  # 0.01 mm; seen: under 0.006 mm
+
+
+def test_training_goes_on_from_a_checkpoint_and_its_card_says_so(tiny_dataset, tiny_ae, tmp_path):
+    from core.train.diffusion import model_card
+
+    base = random_denoiser(TINY, seed=3)
+    base.save(str(tmp_path / "base"), card="# base\n\n- Command: `python -m core train diffusion --config tiny`\n")
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=1, init_from=str(tmp_path / "base"))
+    training = DiffusionTraining(tiny_dataset, TINY, cfg, autoencoder=tiny_ae)
+    model, loaded = training.model, PhaseDenoiser.load(str(tmp_path / "base"))
+    for net in (model.denoiser, model.ema):  # both start where the checkpoint stands
+        assert all(torch.equal(v, loaded.denoiser.state_dict()[k]) for k, v in net.state_dict().items())
+    assert all(torch.equal(v, base.cycle_head.state_dict()[k]) for k, v in model.cycle_head.state_dict().items())
+    assert all(torch.equal(v, base.travel_head.net.state_dict()[k]) for k, v in model.travel_head.net.state_dict().items())
+    mean, _ = latent_statistics(training.train_table.latent)
+    torch.testing.assert_close(model.latent_mean, mean)  # this run's latents, not the checkpoint's
+    list(training.run())
+    summary = training.summary()
+    assert summary["init_from"]["folder"] == str(tmp_path / "base")
+    card = model_card(summary, tiny_dataset, "python -m core train diffusion --config tiny", "tiny")
+    assert "Started from" in card and "--config tiny`" in card
+
+    with pytest.raises(CheckpointError, match="width"):
+        DiffusionTraining(tiny_dataset, dataclasses.replace(TINY, width=TINY.width * 2),
+                          dataclasses.replace(cfg, steps=1), autoencoder=tiny_ae)
