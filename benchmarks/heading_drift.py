@@ -23,7 +23,10 @@ the prompt means (``heading="prompt"``, the default) and as decoded (``"free"``)
 * **turning prompts**: the turn rate over the first minute against the real clips of the
   content they name (median over their periods, from the test split).
 
-    .venv/bin/python benchmarks/heading_drift.py [--seeds 4] [--long-seeds 2]
+    .venv/bin/python benchmarks/heading_drift.py [--seeds 4] [--long-seeds 2] [--turning-only]
+
+(``--turning-only`` reruns the turning prompts alone, a minute each, into the file there is.)  In
+each long-run row ``corrected`` holds the figures with the correction and ``free`` those without.
 
 writes ``benchmarks/results/heading_drift.json``.
 """
@@ -32,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import json
 import os
 import sys
 
@@ -68,10 +72,20 @@ def main() -> int:
     ap.add_argument("--long-seeds", type=int, default=2, help="samples per prompt and setting of the long runs")
     ap.add_argument("--long-minutes", type=float, default=60.0)
     ap.add_argument("--out", default="benchmarks/results/heading_drift.json")
+    ap.add_argument("--turning-only", action="store_true",
+                    help="rerun only the turning prompts of the long runs (a minute each) and put them into the "
+                         "results file there is, the rest of it kept")
     args = ap.parse_args()
     ds = MotionDataset(args.dataset or default_dataset_dir())
     ae = PhaseAutoencoder.load(args.autoencoder)
     gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder)
+    if args.turning_only:
+        with open(args.out) as fh:
+            report = json.load(fh)
+        report["long"]["turning"] = turning_runs(gen, ds, args.long_seeds)
+        report["long"]["turning_diffusion"] = args.diffusion
+        write_results(report, args.out)
+        return 0
     lay = ds.layout
     by = collections.defaultdict(list)
     for c in ds.clips("test"):
@@ -135,10 +149,13 @@ STRAIGHT = [("walk", "a person walks forward"), ("walk", "someone strolls straig
             ("run", "a person runs forward"), ("run", "a man jogs ahead at a steady pace"),
             ("in place", "a person waves with the right hand"),
             ("in place", "someone stands and waves both arms over the head")]
-#: Turning prompts and the content of the corpus whose real clips they are compared with.
+#: Turning prompts and the content of the corpus whose real clips they are compared with; ``walk-turn``
+#: names no side (either turning walk, compared by the size of the turn).
 TURNING = [("a person turns left while walking", "walk-turn-left"),
            ("a person walks, curving to the right", "walk-turn-right"),
-           ("someone walks in a wide circle to the left", "walk-turn-left")]
+           ("someone walks in a wide circle to the left", "walk-turn-left"),
+           ("a person walks in a circle", "walk-turn"),
+           ("an old man keeps walking round and round in circles", "walk-turn")]
 
 
 def _run(gen, prompt: str, seconds: float, cycle: float | None, seed: int, heading: str):
@@ -152,8 +169,6 @@ def _run(gen, prompt: str, seconds: float, cycle: float | None, seed: int, headi
 
 def long_runs(gen, ds, seeds: int, minutes: float) -> dict:
     """The ``long`` section of the report (module docstring)."""
-    from core.train.travel import travel_table
-
     marks = [m for m in (1.0, 10.0, 60.0) if m <= minutes]
     out = {"minutes": minutes, "seeds": seeds, "fps": 20.0, "travel_head": gen.denoiser.travel_head is not None,
            "straight": [], "turning": []}
@@ -163,6 +178,7 @@ def long_runs(gen, ds, seeds: int, minutes: float) -> dict:
         for label, cycle in (("predicted", None), ("x0.8", 0.8 * c0), ("x1.25", 1.25 * c0)):
             row = {"group": group, "prompt": prompt, "cycle": label, "cycle_s": c0 if cycle is None else cycle}
             for heading in ("prompt", "free"):
+                key = HEADING_KEYS[heading]
                 turns, ends = [], []
                 for seed in range(seeds):
                     m = _run(gen, prompt, minutes * 60.0, cycle, seed, heading)
@@ -170,18 +186,35 @@ def long_runs(gen, ds, seeds: int, minutes: float) -> dict:
                     turns.append([float(yaw[min(len(yaw), int(k * 60 * m.fps)) - 1] - yaw[0]) for k in marks])
                     ends.append(float(np.hypot(*(m.root_positions[-1] - m.root_positions[0])[[0, 2]])))
                 turns = np.array(turns)
-                row[heading] = {f"turn_deg_{k:g}min": {"mean_abs": float(np.abs(turns[:, i]).mean()),
-                                                       "worst": float(turns[np.abs(turns[:, i]).argmax(), i])}
-                                for i, k in enumerate(marks)}
-                row[heading]["end_from_start_m"] = float(np.mean(ends))
+                row[key] = {f"turn_deg_{k:g}min": {"mean_abs": float(np.abs(turns[:, i]).mean()),
+                                                   "worst": float(turns[np.abs(turns[:, i]).argmax(), i])}
+                            for i, k in enumerate(marks)}
+                row[key]["end_from_start_m"] = float(np.mean(ends))
             out["straight"].append(row)
             last = f"turn_deg_{marks[-1]:g}min"
-            print(f"  {group:<9}{prompt:<36}{label:>10}: {row['prompt'][last]['mean_abs']:8.1f}° "
+            print(f"  {group:<9}{prompt:<36}{label:>10}: {row['corrected'][last]['mean_abs']:8.1f}° "
                   f"(free {row['free'][last]['mean_abs']:9.1f}°)")
+    out["turning"] = turning_runs(gen, ds, seeds)
+    return out
+
+
+#: Where each heading setting's figures go in a row (``prompt``: the periods' turn as the prompt means).
+HEADING_KEYS = {"prompt": "corrected", "free": "free"}
+
+
+def turning_runs(gen, ds, seeds: int) -> list[dict]:
+    """The turn rate (deg/s over a minute) of each :data:`TURNING` prompt, corrected and as decoded,
+    against the real clips' (median over the test split's best periods; by size for ``walk-turn``)."""
+    from core.train.travel import travel_table
+
+    out = []
     real = {}
     table = travel_table(ds.clips("test"), ds.layout, ds.fps, top=1)
     for i, c in enumerate(table.clip):
-        real.setdefault(table.clips[c].content, []).append(float(np.degrees(table.rates[i, 0])))
+        content, rate = table.clips[c].content, float(np.degrees(table.rates[i, 0]))
+        real.setdefault(content, []).append(rate)
+        if content.startswith("walk-turn-"):
+            real.setdefault("walk-turn", []).append(abs(rate))
     for prompt, content in TURNING:
         rates = {}
         for heading in ("prompt", "free"):
@@ -190,12 +223,14 @@ def long_runs(gen, ds, seeds: int, minutes: float) -> dict:
                 m = _run(gen, prompt, 60.0, None, seed, heading)
                 yaw = np.degrees(np.unwrap(m.heading()))
                 r.append(float(yaw[-1] - yaw[0]) / 60.0)
-            rates[heading] = {"mean_deg_s": float(np.mean(r)), "per_seed": r}
+            rates[HEADING_KEYS[heading]] = {"mean_deg_s": float(np.mean(r)), "mean_abs_deg_s": float(np.mean(np.abs(r))),
+                                            "per_seed": r}
         row = {"prompt": prompt, "content": content, **rates,
                "real_deg_s": {"median": float(np.median(real.get(content, [np.nan]))),
                               "clips": len(real.get(content, []))}}
-        out["turning"].append(row)
-        print(f"  {prompt:<46}{rates['prompt']['mean_deg_s']:+7.1f} deg/s (free {rates['free']['mean_deg_s']:+7.1f}; "
+        out.append(row)
+        key = "mean_abs_deg_s" if content == "walk-turn" else "mean_deg_s"
+        print(f"  {prompt:<52}{rates['corrected'][key]:+7.1f} deg/s (free {rates['free'][key]:+7.1f}; "
               f"real {content} {row['real_deg_s']['median']:+.1f})")
     return out
 
