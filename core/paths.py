@@ -9,7 +9,8 @@ the time each is reached.  :func:`follow_path` then
 2. picks the cycle length so that the locomotion's own speed matches the path's (the stride stays
    the model's: speed is matched by cadence, not by sliding the feet).  Without times the path is
    walked at the prompt's own speed; with times each stretch of legs of about one speed is its own
-   segment with its own cycle, chained as prompts are;
+   segment with its own cycle, chained as prompts are, and walks the one of a few samples of the
+   prompt whose own speed is nearest the stretch's (:data:`CANDIDATE_SAMPLES`);
 3. makes the motion (repeat mode), and steers it: the root is put on the rounded path at the arc
    length the decoded root has travelled (so the feet's travel is the model's), facing along the
    path's tangent plus the body's own sway about its line of travel;
@@ -47,6 +48,10 @@ MIN_SPEED = 0.15
 CYCLE_RANGE = (0.4, 2.5)
 #: Legs whose speeds differ by less than this share one segment (and one cycle).
 SPEED_TOLERANCE = 0.15
+#: Samples of the prompt tried for a path with times: each stretch walks the one whose own speed is
+#: nearest its own (a prompt's samples range over a gait's speeds: "a person walks" 0.5-1.3 m/s),
+#: whose cycle is then fitted.  Cadence alone cannot take a slow shuffle to a brisk walk.
+CANDIDATE_SAMPLES = 6
 
 
 @dataclass(frozen=True)
@@ -273,28 +278,33 @@ def _stretches(path: RootPath) -> list[tuple[int, int, float]]:
 
 
 def _plan_path(generator, prompt: str, path: RootPath, cycle: float | None, seed: int, guidance) -> list[dict]:
-    """The stretches of one path: ``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``, ``decoded_m_s``
-    and ``last`` (the point it ends at)."""
+    """The stretches of one path: ``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``, ``decoded_m_s``,
+    ``seed`` (the sample walked; None: the request's) and ``last`` (the point it ends at)."""
+    from core.synthesis import MAX_SEED
+
     c0 = float(generator.predicted_cycle([prompt])[0]) if cycle is None else float(cycle)
     v0 = decoded_speed(generator, prompt, c0, seed, guidance)
     if v0 < MIN_SPEED:
         raise PathError(f"{prompt!r} does not travel ({v0:.2f} m/s at its {c0:.2f} s cycle): a path needs "
                         "locomotion, e.g. 'a person walks', 'someone jogs', 'an old man shuffles along'")
-    stretches = [(0, len(path.points) - 1, v0)] if path.times is None else _stretches(path)
+    if path.times is None:  # walked at the sample's own speed
+        length = path.length
+        return [{"seconds": length / v0, "cycle_s": c0, "path_m": length, "target_m_s": v0, "decoded_m_s": v0,
+                 "seed": None, "last": len(path.points) - 1}]
+    seeds = [(seed + 7919 * k) % (MAX_SEED + 1) for k in range(CANDIDATE_SAMPLES)]
+    speeds = [v0] + [decoded_speed(generator, prompt, c0, s, guidance) for s in seeds[1:]]
+    lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
     plan = []
-    for first, last, speed in stretches:
+    for first, last, speed in _stretches(path):
         length = float(np.linalg.norm(np.diff(path.points[first:last + 1], axis=0), axis=1).sum())
-        c, v = c0, v0
-        if path.times is not None:
-            lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
-            for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
-                c = float(np.clip(c * v / speed, lo, hi))
-                v = decoded_speed(generator, prompt, c, seed, guidance)
-            seconds = float(path.times[last] - path.times[first])
-        else:
-            seconds = length / v
+        k = int(np.argmin([abs(math.log(max(v, 1e-3) / speed)) if v >= MIN_SPEED else math.inf for v in speeds]))
+        c, v = c0, speeds[k]
+        for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
+            c = float(np.clip(c * v / speed, lo, hi))
+            v = decoded_speed(generator, prompt, c, seeds[k], guidance)
+        seconds = float(path.times[last] - path.times[first])
         plan.append({"seconds": seconds, "cycle_s": c, "path_m": length, "target_m_s": length / seconds,
-                     "decoded_m_s": v, "last": last})
+                     "decoded_m_s": v, "seed": seeds[k], "last": last})
     return plan
 
 
@@ -353,7 +363,7 @@ class PathSynthesis:
                 plans.append(None)
             else:
                 plan = _plan_path(gen, seg.prompt, path, seg.cycle, seed, options.guidance)
-                expanded += [Segment(seg.prompt, p["seconds"], cycle=p["cycle_s"]) for p in plan]
+                expanded += [Segment(seg.prompt, p["seconds"], cycle=p["cycle_s"], seed=p["seed"]) for p in plan]
                 owner += [i] * len(plan)
                 plans.append(plan)
             yield i + 1, total

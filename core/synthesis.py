@@ -70,6 +70,9 @@ class Segment:
         loop: make the segment a whole number of periods (a seamless loop when it is the
             whole clip); repeat mode only.
         cycle: seconds per period (None: the model's prediction for the prompt).
+        seed: the seed of the segment's first sample, the next ones counting on from it (None:
+            the request's seed plus the sample's place in the request).  A path picks a sample
+            that walks at its speed this way.
     """
 
     prompt: str
@@ -77,6 +80,7 @@ class Segment:
     mode: str = "repeat"
     loop: bool = False
     cycle: float | None = None
+    seed: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -215,7 +219,7 @@ def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> lis
     try:
         segs = [_as_segment(s) for s in segments]
     except TypeError as err:
-        raise SynthesisError(f"a segment is (prompt, seconds[, mode, loop, cycle]): {err}") from None
+        raise SynthesisError(f"a segment is (prompt, seconds[, mode, loop, cycle, seed]): {err}") from None
     if not segs:
         raise SynthesisError("no segments: give at least one (prompt, seconds)")
     fps = SynthesisOptions(fps=fps).fps  # one frame-rate rule
@@ -234,9 +238,13 @@ def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> lis
         if s.cycle is not None and (isinstance(s.cycle, bool) or not isinstance(s.cycle, numbers.Real)
                                     or not math.isfinite(s.cycle) or s.cycle * base_fps < 2):
             raise SynthesisError(f"{where}: a cycle must last at least {2 / base_fps:.2f} s, got {s.cycle}")
+        if s.seed is not None and (isinstance(s.seed, bool) or not isinstance(s.seed, numbers.Integral)
+                                   or not 0 <= s.seed <= MAX_SEED):
+            raise SynthesisError(f"{where}: the seed must be a whole number from 0 to {MAX_SEED}, got {s.seed!r}")
         total += float(s.seconds)
         cycle = None if s.cycle is None else float(s.cycle)
-        out.append(Segment(prompt, float(s.seconds), s.mode, bool(s.loop), cycle))
+        out.append(Segment(prompt, float(s.seconds), s.mode, bool(s.loop), cycle,
+                           None if s.seed is None else int(s.seed)))
     if total > MAX_SECONDS:
         raise SynthesisError(f"{total:.0f} s of motion asked for; the most one request makes is "
                              f"{MAX_SECONDS:.0f} s (an hour)")
@@ -433,11 +441,15 @@ class Synthesis:
         pieces: list[Piece] = []
         pose = self.start_pose
         pick = np.random.default_rng(self.seed)
+        first = {}  # segment -> index of its first piece in the plan
+        for j, (i, *_rest) in enumerate(plan):
+            first.setdefault(i, j)
         for j, (i, start, frames, cyc) in enumerate(plan):
             seg = self.segments[i]
             t0 = time.perf_counter()
             switch = j > 0 and not _same_prompt(seg.prompt, self.segments[plan[j - 1][0]].prompt)
-            z, _ = gen.latents([seg.prompt], [self.seed + j], cycle=[cyc / base],
+            seed = self.seed + j if seg.seed is None else seg.seed + j - first[i]
+            z, _ = gen.latents([seg.prompt], [seed], cycle=[cyc / base],
                                pose=None if pose is None else pose[None], guidance=self.guidance,
                                pose_weight=self.switch_pose_weight if switch else 1.0)
             piece = Piece(i, z[0], start, frames, cyc)

@@ -149,3 +149,33 @@ def test_in_a_chain_the_segments_around_a_path_lead_into_it_and_go_on_from_it(wa
         PathSynthesis(walking, [Segment("a person walks", 4.0, loop=True)], [path])
     with pytest.raises(PathError, match="no segment has a path"):
         PathSynthesis(walking, [Segment("a person walks", 4.0)], [None])
+
+
+def test_with_times_a_sample_that_walks_at_the_path_s_speed_is_picked(tiny_generator, monkeypatch):
+    """The request's own sample shuffles at 0.55 m/s whatever its cadence (as a slow real walk
+    does); the others walk 1.3 m/s at the 1.3 s cycle, as 1 / cycle.  A 1.1 m/s path walks one of those."""
+    from core.synthesis import SynthesisOptions as Options
+
+    def speed(gen, prompt, cycle, seed, guidance=None):
+        return 0.55 if seed == 5 else 1.3 / cycle
+
+    monkeypatch.setattr(paths, "decoded_speed", speed)
+    monkeypatch.setattr(tiny_generator, "predicted_cycle", lambda prompts: np.full(len(prompts), 1.3))
+    used = []
+    latents = tiny_generator.latents
+
+    def recording(prompts, seeds, **kw):
+        used.extend(seeds)
+        return latents(prompts, seeds, **kw)
+
+    monkeypatch.setattr(tiny_generator, "latents", recording)
+    path = RootPath([[0, 0], [0, 5.5]], [0, 5])  # 1.1 m/s
+    res = follow_path(tiny_generator, "a person walks", path, Options(fps=20.0, seed=5))
+    (stretch,) = res.segments
+    assert stretch["seed"] != 5 and stretch["decoded_m_s"] == pytest.approx(1.1, rel=0.02)
+    assert stretch["cycle_s"] == pytest.approx(1.3 / 1.1, rel=0.02)
+    assert used == [stretch["seed"]]  # the sample the plan measured is the one played
+    # without times the request's own sample is walked at its own speed
+    used.clear()
+    res = follow_path(tiny_generator, "a person walks", RootPath([[0, 0], [0, 5.5]]), Options(fps=20.0, seed=5))
+    assert used == [5] and res.segments[0]["decoded_m_s"] == pytest.approx(0.55)

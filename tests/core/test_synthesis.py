@@ -503,3 +503,15 @@ def test_no_cleanup_flag(gen, tmp_path, monkeypatch):
     raw = generate(req, SynthesisOptions(fps=30, seed=2, cleanup=False), gen).motion
     np.testing.assert_allclose(off.rotations, raw.rotations, atol=1e-5)  # the file holds float32 quaternions
     assert np.abs(on.rotations - raw.rotations).max() > 1e-3
+
+
+def test_a_segment_s_own_seed_picks_its_samples_and_bad_ones_are_refused(gen):
+    opts = SynthesisOptions(fps=20, seed=3)
+    chain = generate([("a person walks forward", 2.0), ("a person waves", 2.0)], opts, gen)
+    own = generate([("a person walks forward", 2.0), Segment("a person waves", 2.0, seed=4)], opts, gen)
+    np.testing.assert_array_equal(chain.features, own.features)  # seed 4 is what the second sample had
+    other = generate([("a person walks forward", 2.0), Segment("a person waves", 2.0, seed=40)], opts, gen)
+    assert not np.allclose(chain.features[-20:], other.features[-20:])
+    for bad in (-1, 2.5, True, 2 ** 31):
+        with pytest.raises(SynthesisError, match="the seed must be a whole number"):
+            generate([Segment("a person walks forward", 2.0, seed=bad)], opts, gen)
