@@ -11,10 +11,13 @@ the time each is reached.  :func:`follow_path` then
    walked at the prompt's own speed; with times each stretch of legs of about one speed is its own
    segment with its own cycle, chained as prompts are, and walks the one of a few samples of the
    prompt whose own speed is nearest the stretch's (:data:`CANDIDATE_SAMPLES`);
-3. makes the motion (repeat mode), and steers it: the root is put on the rounded path at the arc
+3. walks each corner long enough (:data:`MIN_CORNER_SECONDS`) in the prompt's turning variant
+   ("a person walks, turning left": the turning motion the model makes, where its travel head
+   reads the variant as a turn to that side), cross-faded in and out as chained prompts are;
+4. makes the motion (repeat mode), and steers it: the root is put on the rounded path at the arc
    length the decoded root has travelled (so the feet's travel is the model's), facing along the
    path's tangent plus the body's own sway about its line of travel;
-4. runs the planted-feet clean-up on the steered motion (its contacts are the decoder's; no drift
+5. runs the planted-feet clean-up on the steered motion (its contacts are the decoder's; no drift
    is taken out, since the path says where the root goes).
 
 Deviation from the path, the speed the decoder reached against the path's, and the rounded path
@@ -52,6 +55,14 @@ SPEED_TOLERANCE = 0.15
 #: nearest its own (a prompt's samples range over a gait's speeds: "a person walks" 0.5-1.3 m/s),
 #: whose cycle is then fitted.  Cadence alone cannot take a slow shuffle to a brisk walk.
 CANDIDATE_SAMPLES = 6
+#: A corner shorter than this (seconds) is walked in the straight gait: the cross-fades into and out
+#: of it would leave nothing of a turning one.
+MIN_CORNER_SECONDS = 1.0
+#: A prompt's turning variant ("..., turning left") is walked at a corner where the travel head reads
+#: it as a turn to that side at least this fast (rad/s), and reads the prompt itself as straight.
+CORNER_TURN = math.radians(10.0)
+#: The turning variant's speed must come within this ratio of the path's at a cycle in range.
+CORNER_SPEED_TOLERANCE = 0.3
 
 
 @dataclass(frozen=True)
@@ -238,7 +249,10 @@ class PathResult:
         raw_motion: the decoder's motion before steering; ``steered``: after it, before the clean-up.
         path: the path as given; ``followed (M, 2)``: its corners rounded.
         segments: per stretch of the path: ``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``
-            (the path's speed), ``decoded_m_s`` (the locomotion's at that cycle).
+            (the path's speed), ``decoded_m_s`` (the locomotion's at that cycle), ``seed`` (the
+            sample walked; None: the request's).
+        pieces: what was walked, in order: ``prompt``, ``seconds``, ``path_m`` and ``corner``
+            (True for a corner walked in the prompt's turning variant).
         deviation_m: ``mean`` and ``worst`` distance of the root from the path as given.
     """
 
@@ -248,6 +262,7 @@ class PathResult:
     path: RootPath
     followed: np.ndarray
     segments: list[dict] = field(default_factory=list)
+    pieces: list[dict] = field(default_factory=list)
     deviation_m: dict = field(default_factory=dict)
     synthesis: object = field(default=None, repr=False)
 
@@ -308,6 +323,110 @@ def _plan_path(generator, prompt: str, path: RootPath, cycle: float | None, seed
     return plan
 
 
+def corners(along: "_Along") -> list[tuple[float, float, float]]:
+    """``(start, end, turn)`` of each arc of a rounded path: arc lengths (metres) and the signed turn
+    (radians, left positive, as :meth:`core.motion.Motion.heading`)."""
+    h = along.heading  # (S,) per polyline segment
+    bend = np.abs(np.diff(h)) > 1e-4  # vertex v + 1 joins segments v and v + 1
+    out, v = [], 0
+    while v < len(bend):
+        if not bend[v]:
+            v += 1
+            continue
+        w = v
+        while w + 1 < len(bend) and bend[w + 1]:
+            w += 1
+        out.append((float(along.s[v + 1]), float(along.s[w + 1]), float(h[w + 1] - h[v])))
+        v = w + 1
+    return out
+
+
+def turning_prompt(generator, prompt: str, side: str) -> str | None:
+    """``prompt``'s turning variant for ``side`` ("left"/"right"): ``"<prompt>, turning left"``, where
+    the travel head reads it as a turn to that side (:data:`CORNER_TURN`) and ``prompt`` itself as
+    straight; None otherwise (a model without the head, a prompt that turns already)."""
+    from core.synthesis import SIDELESS_TURN, STRAIGHT_TURN
+
+    variant = f"{prompt.rstrip(' .,;')}, turning {side}"
+    rates = generator.predicted_travel([prompt, variant])
+    if rates is None:
+        return None
+    base, turn = np.asarray(rates[0]), np.asarray(rates[1])
+    if abs(base[0]) >= STRAIGHT_TURN or base[3] > SIDELESS_TURN:
+        return None
+    if turn[0] * (1.0 if side == "left" else -1.0) < CORNER_TURN:
+        return None
+    return variant
+
+
+def _fit_cycle(generator, prompt: str, c0: float, speed: float, seed: int, guidance) -> tuple[float, float]:
+    """``(cycle, decoded speed)`` of ``prompt``'s sample ``seed`` nearest ``speed`` m/s, from its
+    cycle ``c0`` within :data:`CYCLE_RANGE` of it."""
+    lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
+    c, v = c0, decoded_speed(generator, prompt, c0, seed, guidance)
+    for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
+        if v < 1e-3:
+            break
+        c = float(np.clip(c * v / speed, lo, hi))
+        v = decoded_speed(generator, prompt, c, seed, guidance)
+    return c, v
+
+
+def _corner_pieces(generator, prompt: str, plan: list[dict], bounds: list[float], along: "_Along", seed: int,
+                   guidance) -> list[dict]:
+    """The pieces a path segment is played as: its stretches, each cut where a corner long enough
+    (:data:`MIN_CORNER_SECONDS`) is walked in the prompt's turning variant (:func:`turning_prompt`).
+    Each piece: ``prompt``, ``seconds``, ``cycle_s``, ``seed``, ``s0``/``s1`` (arc lengths) and
+    ``corner`` (the turning variant walked, or None)."""
+    pieces = []
+    variants: dict[str, str | None] = {}
+    fits: dict[tuple, tuple[float, float]] = {}
+    arcs = corners(along)
+    for j, p in enumerate(plan):
+        s0, s1 = bounds[j], bounds[j + 1]
+        speed = (s1 - s0) / p["seconds"]  # m/s along the rounded path
+        cut = [s0]
+        kinds: list[str | None] = []
+        for a, b, turn in arcs:
+            a, b = max(a, s0), min(b, s1)
+            if (b - a) / speed < MIN_CORNER_SECONDS:
+                continue
+            side = "left" if turn > 0 else "right"
+            if side not in variants:
+                variants[side] = turning_prompt(generator, prompt, side)
+            variant = variants[side]
+            if variant is None:
+                continue
+            sd = seed if p.get("seed") is None else p["seed"]
+            key = (variant, round(speed, 2), sd)
+            if key not in fits:
+                c_turn = float(generator.predicted_cycle([variant])[0]) * p["cycle_s"] / max(plan[0]["cycle_s"], 1e-6)
+                fits[key] = _fit_cycle(generator, variant, c_turn, speed, sd, guidance)
+            c, v = fits[key]
+            if abs(v / speed - 1.0) > CORNER_SPEED_TOLERANCE:
+                continue
+            cut += [a, b]
+            kinds += [None, (variant, c)]
+        cut.append(s1)
+        kinds.append(None)
+        for k, kind in enumerate(kinds):
+            a, b = cut[k], cut[k + 1]
+            if b - a <= 1e-6:
+                continue
+            seconds = p["seconds"] * (b - a) / (s1 - s0)
+            if kind is None:
+                piece = {"prompt": prompt, "cycle_s": p["cycle_s"], "corner": None}
+            else:
+                piece = {"prompt": kind[0], "cycle_s": kind[1], "corner": kind[0]}
+            piece.update(seconds=seconds, seed=p.get("seed"), s0=a, s1=b)
+            if pieces and piece["corner"] is None and pieces[-1]["corner"] is None \
+                    and pieces[-1]["prompt"] == prompt and pieces[-1]["cycle_s"] == piece["cycle_s"]:
+                pieces[-1]["s1"], pieces[-1]["seconds"] = b, pieces[-1]["seconds"] + seconds
+            else:
+                pieces.append(piece)
+    return pieces
+
+
 class PathSynthesis:
     """A request whose segments may each follow a path, made like :class:`core.synthesis.Synthesis`:
     :meth:`run` yields ``(done, total)``; :attr:`result` is a ``SynthesisResult`` whose ``motion`` is
@@ -324,9 +443,12 @@ class PathSynthesis:
         paths: one :class:`RootPath` or None per segment (at least one path).
         options: :class:`core.synthesis.SynthesisOptions`.
         turn_rate_deg_s: how fast the figure turns at a corner (the corners' radius).
+        corner_gait: walk each corner long enough in the prompt's turning variant (the turning
+            motion the model makes; :func:`turning_prompt`), else the straight gait steered round.
     """
 
-    def __init__(self, generator, segments, paths, options=None, turn_rate_deg_s: float = 45.0):
+    def __init__(self, generator, segments, paths, options=None, turn_rate_deg_s: float = 45.0,
+                 corner_gait: bool = True):
         from core.synthesis import Segment, SynthesisOptions
 
         segments = [s if isinstance(s, Segment) else Segment(*s) for s in segments]
@@ -344,6 +466,7 @@ class PathSynthesis:
         self.generator, self.segments, self.paths = generator, segments, paths
         self.options = SynthesisOptions() if options is None else options
         self.turn_rate = float(turn_rate_deg_s)
+        self.corner_gait = bool(corner_gait)
         self.result = None
         self.report: list[PathResult | None] = []
 
@@ -363,9 +486,23 @@ class PathSynthesis:
                 plans.append(None)
             else:
                 plan = _plan_path(gen, seg.prompt, path, seg.cycle, seed, options.guidance)
-                expanded += [Segment(seg.prompt, p["seconds"], cycle=p["cycle_s"], seed=p["seed"]) for p in plan]
-                owner += [i] * len(plan)
-                plans.append(plan)
+                radius = max(plan[0]["decoded_m_s"], 0.3) / math.radians(self.turn_rate)
+                along = _Along(rounded(path.points, radius))
+                bounds = [0.0]
+                for p in plan:  # each stretch ends at the rounded point nearest the path point it ends at
+                    k = int(np.argmin(np.linalg.norm(along.points - path.points[p["last"]], axis=1)))
+                    bounds.append(along.s[k])
+                bounds[-1] = along.length
+                if path.times is None:  # walked at the sample's own speed along the rounded path
+                    plan[0]["path_m"] = along.length
+                    plan[0]["seconds"] = along.length / plan[0]["decoded_m_s"]
+                pieces = (_corner_pieces(gen, seg.prompt, plan, bounds, along, seed, options.guidance)
+                          if self.corner_gait else
+                          [{"prompt": seg.prompt, "seconds": p["seconds"], "cycle_s": p["cycle_s"], "seed": p["seed"],
+                            "s0": bounds[j], "s1": bounds[j + 1], "corner": None} for j, p in enumerate(plan)])
+                expanded += [Segment(p["prompt"], p["seconds"], cycle=p["cycle_s"], seed=p["seed"]) for p in pieces]
+                owner += [i] * len(pieces)
+                plans.append((plan, along, pieces))
             yield i + 1, total
         steady = SynthesisOptions(fps=options.fps, seed=seed, guidance=options.guidance, blend=options.blend,
                                   switch_pose_weight=options.switch_pose_weight, start_pose=options.start_pose,
@@ -380,7 +517,7 @@ class PathSynthesis:
         for k, i in enumerate(owner):
             a, b, ks = ranges.get(i, (starts[k], starts[k + 1], []))
             ranges[i] = (a, starts[k + 1], ks + [k])
-        steered, self.report = _steer_chain(raw, self.segments, self.paths, plans, ranges, starts, self.turn_rate)
+        steered, self.report = _steer_chain(raw, self.segments, self.paths, plans, ranges, starts)
         motion = steered
         if options.cleanup:
             # the feet planted; no drift taken out (the path says where the root goes, slow walks included)
@@ -403,7 +540,7 @@ class PathSynthesis:
 
 
 def follow_path(generator, prompt: str, path: RootPath, options=None, cycle: float | None = None,
-                turn_rate_deg_s: float = 45.0) -> PathResult:
+                turn_rate_deg_s: float = 45.0, corner_gait: bool = True) -> PathResult:
     """Make ``prompt``'s locomotion follow ``path`` (module docstring; one segment of :class:`PathSynthesis`).
 
     Args:
@@ -413,12 +550,13 @@ def follow_path(generator, prompt: str, path: RootPath, options=None, cycle: flo
         options: :class:`core.synthesis.SynthesisOptions` (frame rate, seed, guidance, clean-up).
         cycle: seconds per period for a path without times (None: the prompt's predicted cycle).
         turn_rate_deg_s: how fast the figure turns at a corner (sets the corners' radius).
+        corner_gait: walk the corners in the prompt's turning variant (:class:`PathSynthesis`).
     Raises:
         PathError: a bad path, or a prompt that does not travel.
     """
     from core.synthesis import Segment
 
-    run = PathSynthesis(generator, [Segment(prompt, 1.0, cycle=cycle)], [path], options, turn_rate_deg_s)
+    run = PathSynthesis(generator, [Segment(prompt, 1.0, cycle=cycle)], [path], options, turn_rate_deg_s, corner_gait)
     for _ in run.run():
         pass
     report = run.report[0]
@@ -440,7 +578,7 @@ def _rigid(raw: Motion, anchor: int, xz: np.ndarray, yaw: float, frames: slice, 
     heading[frames] = raw_yaw[frames] + turn
 
 
-def _steer_chain(raw: Motion, segments, paths, plans, ranges, starts, turn_rate: float):
+def _steer_chain(raw: Motion, segments, paths, plans, ranges, starts):
     """The chain's motion with each path segment on its path and the others placed rigidly around
     them; and a :class:`PathResult` (motion filled in later) per segment with a path."""
     T = raw.num_frames
@@ -452,22 +590,17 @@ def _steer_chain(raw: Motion, segments, paths, plans, ranges, starts, turn_rate:
         if path is None:
             continue
         a, b, ks = ranges[i]
-        plan = plans[i]
-        radius = max(plan[0]["decoded_m_s"], 0.3) / math.radians(turn_rate)
-        followed = rounded(path.points, radius)
-        along = _Along(followed)
-        ends = [0.0]
-        for p in plan:
-            k = int(np.argmin(np.linalg.norm(followed - path.points[p["last"]], axis=1)))
-            ends.append(along.s[k])
-        ends[-1] = along.length
+        plan, along, pieces = plans[i]
+        ends = [pieces[0]["s0"]] + [p["s1"] for p in pieces]
         part = raw.slice(a, b)
         local = [starts[k] - a for k in ks] + [b - a]
-        xz, yaw = _steer(part, along, ends, local, [p["cycle_s"] for p in plan])
+        xz, yaw = _steer(part, along, ends, local, [p["cycle_s"] for p in pieces])
         root[a:b, 0], root[a:b, 2], heading[a:b] = xz[:, 0], xz[:, 1], yaw
         placed[a:b] = True
-        reports[i] = PathResult(None, None, None, path, followed, [{k: v for k, v in p.items() if k != "last"}
-                                                                   for p in plan])
+        walked = [{"prompt": p["prompt"], "seconds": p["seconds"], "path_m": p["s1"] - p["s0"], "corner": bool(p["corner"])}
+                  for p in pieces]
+        reports[i] = PathResult(None, None, None, path, along.points, [{k: v for k, v in p.items() if k != "last"}
+                                                                       for p in plan], pieces=walked)
     # the segments without a path: after a placed stretch they go on from its end, before the first
     # one they lead into its start
     f = 0

@@ -58,10 +58,14 @@ def test_a_segment_follows_its_curve_and_the_next_goes_on_from_its_end(ready, ti
     obj = settings.target
     walked = walk.seconds  # the path's time, written back for the timeline
     cycle = float(tiny_generator.predicted_cycle(["a person walks"])[0])
-    assert walked == pytest.approx(8.0 / (1.3 / cycle), rel=0.02)  # 8 m at the locomotion's own speed
+    from core.paths import distance_to_polyline, rounded
+
+    speed = 1.3 / cycle
+    corner = rounded(np.array([[0.0, 0.0], [0.0, 5.0], [3.0, 5.0]]), speed / np.radians(45.0))
+    length = float(np.linalg.norm(np.diff(corner, axis=0), axis=1).sum())  # 8 m, its corner rounded
+    assert walked == pytest.approx(length / speed, rel=0.02)  # at the locomotion's own speed
     n = int(round(walked * 30))
     track = _root_track(obj, ready, range(settings.frame_start, settings.frame_start + n))
-    from core.paths import distance_to_polyline
 
     d = distance_to_polyline(track[:, :2], np.array([[1.0, 0.0], [1.0, -5.0], [4.0, -5.0]]))
     assert d.mean() < 0.15 and d.max() < 0.45

@@ -87,7 +87,8 @@ def test_the_root_follows_a_90_degree_corner_facing_along_the_path(walking):
     root = res.motion.root_positions
     np.testing.assert_allclose(root[0, [0, 2]], [0, 0], atol=0.05)
     np.testing.assert_allclose(root[-1, [0, 2]], [5, 6], atol=0.05)
-    assert res.motion.seconds == pytest.approx(path.length / 1.0, rel=0.05)  # walked at the prompt's own speed
+    rounded_m = float(np.linalg.norm(np.diff(res.followed, axis=0), axis=1).sum())
+    assert rounded_m < path.length and res.motion.seconds == pytest.approx(rounded_m / 1.0, rel=0.02)  # at 1 m/s
     # facing along the path: +Z first, +X after the corner (the body's sway about its line aside)
     yaw = np.degrees(np.unwrap(res.steered.heading()))
     n = len(yaw)
@@ -179,3 +180,49 @@ def test_with_times_a_sample_that_walks_at_the_path_s_speed_is_picked(tiny_gener
     used.clear()
     res = follow_path(tiny_generator, "a person walks", RootPath([[0, 0], [0, 5.5]]), Options(fps=20.0, seed=5))
     assert used == [5] and res.segments[0]["decoded_m_s"] == pytest.approx(0.55)
+
+
+def _turn_reading(gen, monkeypatch, turning: dict[str, float]):
+    """The travel head reads ``turning[prompt]`` deg/s (signed, left positive) and straight otherwise."""
+    def predicted(prompts):
+        out = np.zeros((len(prompts), 4))
+        for k, p in enumerate(prompts):
+            out[k, 0] = out[k, 3] = math.radians(turning.get(p, 0.0))
+            out[k, 3] = abs(out[k, 3])
+        return out
+
+    monkeypatch.setattr(gen, "predicted_travel", predicted)
+
+
+def test_a_corner_is_walked_in_the_prompt_s_turning_gait_and_stays_on_the_path(walking, monkeypatch):
+    _turn_reading(walking, monkeypatch, {"a person walks, turning left": 25.0, "a person walks, turning right": -25.0})
+    path = RootPath([[0, 0], [0, 6], [-5, 6], [-5, 12]])  # a right turn, then a left one
+    res = follow_path(walking, "a person walks", path, SynthesisOptions(fps=20.0))
+    r = 1.0 / math.radians(45.0)
+    kinds = [(p["prompt"], p["corner"]) for p in res.pieces]
+    assert kinds == [("a person walks", False), ("a person walks, turning right", True), ("a person walks", False),
+                     ("a person walks, turning left", True), ("a person walks", False)]
+    corner = [p for p in res.pieces if p["corner"]]
+    assert all(p["path_m"] == pytest.approx(r * math.pi / 2, rel=0.05) for p in corner)
+    played = [s["prompt"] for s in res.synthesis.synthesis.result.segments]
+    assert played == [k[0] for k in kinds]  # the pieces are what the synthesizer played, in order
+    assert res.deviation_m["worst"] < r * (1 - 1 / math.sqrt(2)) + 0.05
+    np.testing.assert_allclose(res.motion.root_positions[-1, [0, 2]], [-5, 12], atol=0.05)
+    assert res.motion.seconds == pytest.approx(sum(p["path_m"] for p in res.pieces) / 1.0, rel=0.02)  # at 1 m/s
+
+    straight = follow_path(walking, "a person walks", path, SynthesisOptions(fps=20.0), corner_gait=False)
+    assert [p["corner"] for p in straight.pieces] == [False]
+
+
+def test_corners_keep_the_straight_gait_where_the_model_has_no_turn_for_them(walking, monkeypatch):
+    path = RootPath([[0, 0], [0, 6], [5, 6]])
+    _turn_reading(walking, monkeypatch, {})  # no variant reads as a turn
+    assert not any(p["corner"] for p in follow_path(walking, "a person walks", path).pieces)
+    # a prompt that turns already keeps its own gait
+    _turn_reading(walking, monkeypatch, {"a person turns left while walking": 25.0,
+                                         "a person turns left while walking, turning left": 30.0})
+    assert not any(p["corner"] for p in follow_path(walking, "a person turns left while walking", path).pieces)
+    # a corner too short to show a turning gait: a 90 degree corner between 1 m legs
+    _turn_reading(walking, monkeypatch, {"a person walks, turning left": 25.0})
+    short = follow_path(walking, "a person walks", RootPath([[0, 0], [0, 1], [-1, 1]]))
+    assert not any(p["corner"] for p in short.pieces)
