@@ -12,6 +12,8 @@ reports
   the same length;
 * the speed the locomotion reached against the path's (with times; 1 is a match, the rest would
   be sliding, so it is reported, not hidden);
+* the corners walked in the prompt's turning variant, and the same path with its corners in the
+  straight gait steered round (``straight_corners``: deviation and slide), to compare;
 
 and draws a top view of every path against the root trajectory.
 
@@ -80,7 +82,7 @@ def main() -> int:
               "travel_head": gen.denoiser.travel_head is not None, "fps": 30.0, "cases": []}
     drawn = []
     print(f"{'path':<44}{'seed':>5}{'mean m':>8}{'worst m':>9}{'slide raw':>10}{'straight':>9}{'slide':>7}"
-          f"{'straight':>9}{'speed':>7}")
+          f"{'straight':>9}{'speed':>7}{'corners':>8}{'plain raw':>10}")
     for name, prompt, path in CASES:
         for seed in range(args.seeds):
             options = SynthesisOptions(fps=30.0, seed=seed)
@@ -92,7 +94,14 @@ def main() -> int:
             raw = physics(res.steered.positions(), res.motion.fps, joints, rule)
             raw_straight = physics(straight.steered.positions(), straight.motion.fps, joints, rule)
             ratio = [s["decoded_m_s"] / s["target_m_s"] for s in res.segments]
+            # the same, its corners walked in the straight gait steered round (as before the corner gait)
+            plain = follow_path(gen, prompt, path, options, corner_gait=False)
+            raw_plain = physics(plain.steered.positions(), plain.motion.fps, joints, rule)
             row = {"path": name, "prompt": prompt, "seed": seed, "length_m": path.length,
+                   "corners_walked": [p["prompt"] for p in res.pieces if p["corner"]],
+                   "straight_corners": {"deviation_m": plain.deviation_m, "skate_m_s_before_cleanup": raw_plain["skate_m_s"],
+                                        "skate_m_s": physics(plain.motion.positions(), plain.motion.fps, joints,
+                                                             rule)["skate_m_s"]},
                    "times": path.times is not None, "seconds": res.motion.num_frames / res.motion.fps,
                    "segments": res.segments, "deviation_m": res.deviation_m,
                    "skate_m_s": phys["skate_m_s"], "skate_m_s_straight": phys_straight["skate_m_s"],
@@ -102,7 +111,8 @@ def main() -> int:
             report["cases"].append(row)
             print(f"{name:<44}{seed:>5}{res.deviation_m['mean']:>8.3f}{res.deviation_m['worst']:>9.3f}"
                   f"{raw['skate_m_s']:>10.3f}{raw_straight['skate_m_s']:>9.3f}"
-                  f"{phys['skate_m_s']:>7.3f}{phys_straight['skate_m_s']:>9.3f}{min(ratio):>7.2f}")
+                  f"{phys['skate_m_s']:>7.3f}{phys_straight['skate_m_s']:>9.3f}{min(ratio):>7.2f}"
+                  f"{len(row['corners_walked']):>8}{raw_plain['skate_m_s']:>10.3f}")
             if seed == 0:
                 drawn.append((name, prompt, res))
     write_results(report, args.out)
