@@ -3,7 +3,9 @@
 :class:`DiffusionProcess` is to the networks of :mod:`core.denoiser` what
 guided-diffusion's ``GaussianDiffusion`` is to its U-Net: it holds the noise
 schedule (:class:`core.schedule.NoiseSchedule`) and takes the network as an
-argument.  It works on standardised latents ``z (B, 3, M)``.
+argument.  It works on standardised latents ``z (B, 3, M)``, and as well on the
+``(B, T, D)`` normalised frames of the motion-space baseline (:mod:`core.baseline`):
+every step is entry-wise, with one step index per batch row.
 
 **Training loss.**  Eq. 9, the MSE of the x0 prediction on the standardised
 latent, plus any weighted terms the trainer computes from the prediction
@@ -74,21 +76,30 @@ class DiffusionProcess:
 
     # --- training -------------------------------------------------------------------
     def training_losses(self, net, z0: torch.Tensor, n: torch.Tensor, noise: torch.Tensor, cond: dict,
-                        terms: Callable[[torch.Tensor], dict] | None = None) -> dict[str, torch.Tensor]:
+                        terms: Callable[[torch.Tensor], dict] | None = None,
+                        mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Eq. 9 plus weighted extra terms on one batch.
 
         Args:
-            net: the denoiser, ``net(zn, n, **cond)`` → ``X̂^0 (B, 3, M)``.
-            z0: ``(B, 3, M)`` standardised clean latents; ``n (B,)`` step indices; ``noise`` like ``z0``.
+            net: the denoiser, ``net(zn, n, **cond)`` → ``X̂^0`` shaped like ``z0``.
+            z0: ``(B, 3, M)`` standardised clean latents (or any ``(B, ...)`` tensor: the
+                motion-space baseline's ``(B, T, D)`` frames); ``n (B,)`` step indices; ``noise`` like ``z0``.
             cond: the denoiser's condition inputs (``text, text_mask, pose, pose_mask, cycle``).
             terms: ``terms(pred)`` → ``{name: (weight, value)}`` added to the loss (e.g. the
                 decoded-motion term); the prediction is standardised.
+            mask: ``(B, ...)`` bool over the leading dimensions of ``z0`` (``(B, T)`` frames of a padded
+                batch): the MSE is the mean over the True entries alone; None: over every entry.
         Returns:
             ``{"latent": ..., <term names>..., "loss": weighted sum}``.
         """
         zn = self.q_sample(z0, n, noise)
         pred = net(zn, n, **cond)
-        out = {"latent": ((pred - z0) ** 2).mean()}
+        err = (pred - z0) ** 2
+        if mask is None:
+            out = {"latent": err.mean()}
+        else:
+            m = mask.to(err.dtype).reshape(*mask.shape, *([1] * (err.ndim - mask.ndim))).expand_as(err)
+            out = {"latent": (err * m).sum() / m.sum().clamp(min=1)}
         loss = out["latent"]
         for name, (weight, value) in (terms(pred) if terms is not None else {}).items():
             out[name] = value
@@ -114,8 +125,9 @@ class DiffusionProcess:
         poses = [pose_mask, torch.zeros_like(pose_mask)] if mixed else [pose_mask]
         combos = [(t, p) for t in texts for p in poses]
         k = len(combos)
-        out = net(zn.repeat(k, 1, 1), n.repeat(k), text.repeat(k, 1), torch.cat([t for t, _ in combos]),
-                  pose.repeat(k, 1), torch.cat([p for _, p in combos]), cycle.repeat(k))
+        out = net(zn.repeat(k, *([1] * (zn.ndim - 1))), n.repeat(k), text.repeat(k, 1),
+                  torch.cat([t for t, _ in combos]), pose.repeat(k, 1), torch.cat([p for _, p in combos]),
+                  cycle.repeat(k))
         parts = out.split(B)
         if mixed:
             w = float(pose_weight)
@@ -136,7 +148,8 @@ class DiffusionProcess:
 
         Args:
             net: the denoiser to sample with (e.g. :attr:`core.denoiser.PhaseDenoiser.sampling_net`).
-            noise: ``(B, 3, M)`` start noise ``X^N``.
+            noise: ``(B, 3, M)`` start noise ``X^N`` (``(B, T, D)`` frames for the motion-space baseline,
+                :mod:`core.baseline`: the closed forms work entry by entry).
             text: ``(B, text_dim)`` prompt embeddings; ``cycle``: ``(B,)`` cycle lengths in seconds.
             pose: ``(B, feature_dim)`` normalised start poses, or None (no pose condition).
             scale: classifier-free guidance scale.
