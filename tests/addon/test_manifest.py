@@ -60,7 +60,7 @@ def test_build_ships_core_and_addon_but_no_tests(built_zip):
         assert {f"models/{kind}/config.json", f"models/{kind}/model.safetensors", f"models/{kind}/README.md"} <= set(names)
     assert "requirements-runtime.txt" in names  # what Install Dependencies installs
     banned = ("tests/", "benchmarks/", ".venv/", ".venv-clip/", ".ci/", "scripts/", ".git", "dist/", "out/",
-              "cache/", "models/evaluator/", "core/train/", "core/eval.py", "core/evaluator.py",
+              "cache/", "models/evaluator/", "core/train/", "core/baseline.py", "core/eval.py", "core/evaluator.py",
               "core/metrics.py", "core/data/build.py", "core/data/dataset.py", "core/__main__.py",
               "requirements.txt", "requirements-clip.txt", "pytest.ini")
     assert not [n for n in names if n.startswith(banned)]
