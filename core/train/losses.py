@@ -131,6 +131,14 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return (((pred - target) ** 2) * m).sum() / (m.sum() * pred.shape[-1]).clamp(min=1)
 
 
+def masked_velocity_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """MDM's velocity term: the mean of ``((pred[t+1] - pred[t]) - (target[t+1] - target[t]))²`` over the
+    pairs of consecutive frames both in ``mask (B, T)``, for ``(B, T, D)`` tensors (MDM takes it of joint
+    positions; the motion-space baseline takes it of its normalised features)."""
+    both = mask[:, 1:] & mask[:, :-1]  # (B, T - 1)
+    return masked_mse(pred[:, 1:] - pred[:, :-1], target[:, 1:] - target[:, :-1], both)
+
+
 def decoded_motion(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, frames: int) -> torch.Tensor:
     """Normalised features ``(B, frames, D)`` of latents ``z (B, 3, M)`` repeated from ``k = 0`` at
     ``cycle_frames (B,)`` frames a period, as a clip that starts there (the motion term's prediction;
