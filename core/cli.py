@@ -5,6 +5,7 @@
 ``python -m core train autoencoder``   train the phase autoencoder (§3.2)
 ``python -m core train diffusion``     train the phase diffusion (§3.3)
 ``python -m core train travel``        fit the travel head onto a diffusion checkpoint
+``python -m core train baseline``      train the MDM-style motion-space baseline (issue 20; not shipped)
 ``python -m core eval real``           the "Real" row of Table 1 on the test split
 ``python -m core generate PROMPT``     make a motion (BVH / npz, preview PNG / GIF)
 ``python -m core retarget IN.bvh``     put a motion on another BVH skeleton (``--to RIG.bvh --out OUT.bvh``)
@@ -261,17 +262,19 @@ def _dataset_meta(dataset) -> dict:
 
 
 def _run_training(args: argparse.Namespace, kind: str, module, training_cls, summary_keys: tuple[str, ...],
-                  evaluate=None, training_kwargs: dict | None = None, extra: dict | None = None):
+                  evaluate=None, training_kwargs: dict | None = None, extra: dict | None = None,
+                  default_out: str | None = None):
     """Train model ``kind`` by its named config, then save the checkpoint with its model card.
 
     ``training_kwargs`` go to ``training_cls``; ``extra`` entries are added to ``config.json`` (or
-    a function of the dataset that makes them).
+    a function of the dataset that makes them).  Without ``--out`` the checkpoint goes to
+    ``default_out``, or to the shipped folder ``models/<kind>`` when that is None.
     """
     from core.checkpoint import shipped
 
     model_cfg, train_cfg = split_overrides(*module.named_config(args.config), args.set)
     dataset = _dataset(args.dataset)
-    out = args.out or shipped(kind)
+    out = args.out or default_out or shipped(kind)
     training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind),
                             **(training_kwargs or {}))
     try:
@@ -335,6 +338,24 @@ def _train_diffusion(args: argparse.Namespace) -> int:
                          training_kwargs={"autoencoder": autoencoder, "text_weights": args.clip_weights},
                          extra={"autoencoder_sha256": autoencoder.meta["weights_sha256"]})
     print(f"best val loss {best.get('val_loss')} (latent {best.get('val_latent')}, motion {best.get('val_motion')})")
+    return 0
+
+
+def _baseline_out(args: argparse.Namespace) -> str:
+    """Where ``train baseline`` writes without ``--out``: ``model`` in the run's work folder
+    (``$DIFFPHASE_CACHE/runs/baseline-NAME/model``), outside the repository: the weights do not ship."""
+    from core.train.common import default_work_dir
+
+    return os.path.join(args.work or default_work_dir(f"baseline-{args.config}"), "model")
+
+
+def _train_baseline(args: argparse.Namespace) -> int:
+    from core.train import baseline as module
+
+    best = _run_training(args, "baseline", module, module.BaselineTraining,
+                         ("best", "seconds", "train_clips", "val_clips", "ema_used", "ema_comparison", "train_config"),
+                         training_kwargs={"text_weights": args.clip_weights}, default_out=_baseline_out(args))
+    print(f"best val loss {best.get('val_loss')} (x0 {best.get('val_x0')})")
     return 0
 
 
@@ -685,8 +706,9 @@ def _retarget(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_arguments(p: argparse.ArgumentParser, kind: str, out_help: str | None = None) -> None:
-    p.add_argument("--config", default="default", help="named config: tiny, default (ships), paper")
+def _train_arguments(p: argparse.ArgumentParser, kind: str, out_help: str | None = None,
+                     config_help: str = "named config: tiny, default (ships), paper") -> None:
+    p.add_argument("--config", default="default", help=config_help)
     p.add_argument("--set", action="append", default=[], metavar="[model.|train.]KEY=VALUE",
                    help="override a field of the model config (model.KEY) or the training config (train.KEY), "
                         "repeatable, e.g. --set train.steps=2000 --set model.width=128; a bare KEY goes to the "
@@ -735,6 +757,15 @@ def build_parser() -> argparse.ArgumentParser:
     tt.add_argument("--diffusion", help="the diffusion checkpoint to fit the head onto (default: models/diffusion)")
     tt.add_argument("--clip-weights", help="ViT-B/32 weights file, for a diffusion that reads CLIP embeddings")
     tt.set_defaults(func=_train_travel)
+    tb = train.add_parser("baseline", help="the MDM-style motion-space diffusion baseline (issue 20), to compare "
+                          "with; its weights do not ship")
+    _train_arguments(tb, "baseline", out_help="checkpoint folder to write (default: WORK/model, i.e. "
+                     "$DIFFPHASE_CACHE/runs/baseline-NAME/model, outside the repository: the baseline's weights do "
+                     "not ship with the extension)",
+                     config_help="named config: tiny (tests), default (the CPU comparison, about the training time "
+                     "of the default diffusion), paper")
+    tb.add_argument("--clip-weights", help="ViT-B/32 weights file, for the clip text encoder (config paper)")
+    tb.set_defaults(func=_train_baseline)
 
     g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
     add_request_arguments(g)
