@@ -38,7 +38,7 @@ import torch
 import torch.nn as nn
 
 from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
-from core.denoiser import step_embedding
+from core.denoiser import EmaCopy, step_embedding
 from core.diffusion import SAMPLERS, DiffusionProcess
 from core.errors import CheckpointError, ConfigError
 from core.schedule import SCHEDULES
@@ -158,7 +158,7 @@ class FrameDenoiser(nn.Module):
         return self.frame_out(h[:, 2:])  # (B, T, D)
 
 
-class MotionDiffusion(nn.Module):
+class MotionDiffusion(EmaCopy, nn.Module):
     """The baseline's networks and what they work in: the denoiser (with its EMA copy) and the
     feature statistics.  :class:`core.diffusion.DiffusionProcess` trains and samples it.
 
@@ -183,12 +183,7 @@ class MotionDiffusion(nn.Module):
         self.register_buffer("feature_mean", mean.clone())
         self.register_buffer("feature_std", std.clone())
         self.denoiser = FrameDenoiser(config)
-        self.ema_decay = ema_decay
-        self.ema = None
-        if ema_decay > 0:
-            self.ema = FrameDenoiser(config)
-            self.ema.load_state_dict(self.denoiser.state_dict())
-            self.ema.requires_grad_(False)
+        self._make_ema(lambda: FrameDenoiser(config), ema_decay)
 
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
         """``(..., D)`` features → the normalised space the denoiser works in."""
@@ -198,17 +193,8 @@ class MotionDiffusion(nn.Module):
         """``(..., D)`` normalised frames → features."""
         return x * self.feature_std + self.feature_mean
 
-    @torch.no_grad()
-    def update_ema(self) -> None:
-        if self.ema is None:
-            return
-        for e, p in zip(self.ema.parameters(), self.denoiser.parameters()):
-            e.mul_(self.ema_decay).add_(p.detach(), alpha=1 - self.ema_decay)
-
-    @property
-    def sampling_net(self) -> FrameDenoiser:
-        return self.ema if self.ema is not None else self.denoiser
-
+        self.denoiser = FrameDenoiser(config)
+        self._make_ema(lambda: FrameDenoiser(config), ema_decay)
     # --- checkpoint ----------------------------------------------------------------
     def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:
         """Write the sampling weights (the EMA copy when there is one) as the denoiser, and the statistics."""

@@ -212,7 +212,37 @@ class TravelHead(nn.Module):
         return self.forward(text, mirrored) * self.std + self.mean
 
 
-class PhaseDenoiser(nn.Module):
+class EmaCopy:
+    """An exponential moving average of a module's weights (the copy that is validated and shipped):
+    mixed into the models that hold one network ``denoiser`` and its optional ``ema`` copy."""
+
+    denoiser: nn.Module
+    ema: nn.Module | None
+
+    def _make_ema(self, factory, decay: float) -> None:
+        """Set ``ema_decay`` and ``ema``: a frozen ``factory()`` module holding the denoiser's weights,
+        or None for ``decay`` 0 (the weights are used as trained)."""
+        self.ema_decay = decay
+        self.ema = None
+        if decay > 0:
+            self.ema = factory()
+            self.ema.load_state_dict(self.denoiser.state_dict())
+            self.ema.requires_grad_(False)
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        if self.ema is None:
+            return
+        for e, p in zip(self.ema.parameters(), self.denoiser.parameters()):
+            e.mul_(self.ema_decay).add_(p.detach(), alpha=1 - self.ema_decay)
+
+    @property
+    def sampling_net(self) -> nn.Module:
+        """The network sampled with: the EMA copy where there is one."""
+        return self.ema if self.ema is not None else self.denoiser
+
+
+class PhaseDenoiser(EmaCopy, nn.Module):
     """The networks of the phase diffusion and what they work in: the denoiser (with its EMA
     copy), the cycle head and the latent statistics.  The diffusion process that trains and
     samples them is :class:`core.diffusion.DiffusionProcess`.
@@ -234,29 +264,13 @@ class PhaseDenoiser(nn.Module):
         self.denoiser = Denoiser(config)
         self.cycle_head = CycleHead(config.text_dim)
         self.travel_head = TravelHead(config.text_dim) if config.travel_head else None
-        self.ema_decay = ema_decay
-        self.ema = None
-        if ema_decay > 0:
-            self.ema = Denoiser(config)
-            self.ema.load_state_dict(self.denoiser.state_dict())
-            self.ema.requires_grad_(False)
+        self._make_ema(lambda: Denoiser(config), ema_decay)
 
     def standardize(self, z: torch.Tensor) -> torch.Tensor:
         return (z - self.latent_mean) / self.latent_std
 
     def unstandardize(self, z: torch.Tensor) -> torch.Tensor:
         return z * self.latent_std + self.latent_mean
-
-    @torch.no_grad()
-    def update_ema(self) -> None:
-        if self.ema is None:
-            return
-        for e, p in zip(self.ema.parameters(), self.denoiser.parameters()):
-            e.mul_(self.ema_decay).add_(p.detach(), alpha=1 - self.ema_decay)
-
-    @property
-    def sampling_net(self) -> Denoiser:
-        return self.ema if self.ema is not None else self.denoiser
 
     @torch.no_grad()
     def predict_cycle(self, text: torch.Tensor) -> torch.Tensor:
