@@ -118,6 +118,25 @@ def targets(report: dict) -> dict:
     return out
 
 
+def contact_rule(autoencoder, ds: MotionDataset) -> tuple[contacts.ContactRule, str]:
+    """The contact rule every row is measured by, and where it came from: the autoencoder's own
+    calibration, or (a checkpoint without one) a calibration on ``ds``'s train clips, the same way."""
+    if autoencoder.contact_rule is not None:
+        return autoencoder.contact_rule, "the shipped autoencoder's calibration"
+    train = ds.clips("train", mirror=False)
+    rule = contacts.calibrate([(ds.motion(c).positions(), ds.fps) for c in train], ds.layout.contact_joints)
+    return rule, f"calibrated on {len(train)} train clips"
+
+
+def distinct_captions(clips: list, n: int) -> list[str]:
+    """The first caption of each clip, without repeats, the first ``n`` of them."""
+    captions = []
+    for c in clips:
+        if c.captions[0] not in captions:
+            captions.append(c.captions[0])
+    return captions[:n]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", default=None)
@@ -137,12 +156,7 @@ def main() -> int:
     ds = MotionDataset(args.dataset or default_dataset_dir())
     gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder, band_limit=args.band_limit)
     joints = ds.layout.contact_joints
-    train = ds.clips("train", mirror=False)
-    rule = gen.autoencoder.contact_rule
-    source = "the shipped autoencoder's calibration"
-    if rule is None:  # an older checkpoint: calibrate here, the same way
-        rule = contacts.calibrate([(ds.motion(c).positions(), ds.fps) for c in train], joints)
-        source = f"calibrated on {len(train)} train clips"
+    rule, source = contact_rule(gen.autoencoder, ds)
     print(f"contact rule ({source}): rest heights (cm) " + ", ".join(f"{ds.skeleton.names[j]} {100 * r:.1f}"
                                                          for j, r in zip(joints, rule.rest))
           + f"; within {100 * rule.height:.0f} cm of rest and under {rule.speed} m/s")
@@ -168,11 +182,7 @@ def main() -> int:
             f = reconstruct(gen.autoencoder, c.features, t_s, t_e)
             recon.append(metrics.physics(decode(f, ds.skeleton, ds.fps).positions(), ds.fps, joints, rule))
         rows["recon"] = summarise(recon)
-        captions = []
-        for c in clips:  # distinct captions of distinct clips
-            if c.captions[0] not in captions:
-                captions.append(c.captions[0])
-        captions = captions[: args.captions]
+        captions = distinct_captions(clips, args.captions)
         for fps in args.fps:
             for name, extra in variants:
                 values = []
