@@ -1,0 +1,60 @@
+"""The length benchmark's helpers (benchmarks/length.py): where the scored window lies, the ratios
+against 1x, the cost prediction and the window diagnostics."""
+
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+
+PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
+                    "length.py")
+spec = importlib.util.spec_from_file_location("benchmark_length", PATH)
+length = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(length)
+
+
+def test_window_position_counts_the_periods_before_the_window():
+    at_1x = length.window_position(196, 196, 40.0)
+    assert at_1x["periods_before_window"] == 0.0
+    assert at_1x["after_first_period"] == pytest.approx(156 / 196)  # frames 40..195 repeat the first period
+    at_3x = length.window_position(588, 196, 40.0)
+    assert at_3x == {"periods_before_window": pytest.approx(392 / 40), "after_first_period": 1.0}
+    assert length.window_position(196, 196, 300.0)["after_first_period"] == 0.0  # one period longer than it all
+    assert length.window_position(100, 196, 40.0)["after_first_period"] == pytest.approx(60 / 100)  # shorter
+
+
+def result(fid, r3):
+    return {"metrics": {"fid": {"mean": fid}, "r_precision_top3": {"mean": r3}}}
+
+
+def test_ratios_are_against_1x_or_the_smallest_multiple():
+    out = length.ratios({1: result(2.0, 0.8), 3: result(3.0, 0.4)})
+    assert out[1] == {"fid": 1.0, "r_precision_top3": 1.0}
+    assert out[3] == {"fid": pytest.approx(1.5), "r_precision_top3": pytest.approx(0.5)}
+    assert length.ratios({2: result(1.0, 0.5), 4: result(4.0, 0.5)})[4]["fid"] == pytest.approx(4.0)
+
+
+def test_predict_scales_the_longest_measured_by_the_square_of_the_length():
+    done = [{"frames": 100, "median_s": 1.0}, {"frames": 200, "median_s": 3.0}, {"frames": 400, "skipped": "x"}]
+    assert length.predict(done, 800, "median_s") == pytest.approx(3.0 * 16)
+    assert length.predict([], 800, "median_s") is None
+    assert length.predict([{"frames": 100, "torch_peak_mb": None}], 200, "torch_peak_mb") is None
+
+
+def test_mean_records_averages_each_key_over_the_records_that_have_it():
+    out = length.mean_records([{"a": 1.0, "b": 4.0}, {"a": 3.0}])
+    assert out == {"a": 2.0, "b": 4.0, "motions": 2}
+
+
+def test_window_diagnostics_of_a_steady_turn_in_place(tiny_dataset):
+    ds = tiny_dataset
+    s = ds.layout.slices
+    f = np.repeat(ds.clips("train")[0].features[:1], 100, axis=0).copy()  # (100, D) one pose held
+    f[:, s["yaw_velocity"]] = np.radians(1.0)  # a degree a frame
+    f[:, s["root_velocity"]] = 0.0
+    d = length.window_diagnostics(f, ds.skeleton, 20.0, 40)
+    assert d["turn_window_deg"] == pytest.approx(39.0, abs=1e-3)  # 39 steps between the window's 40 frames
+    assert d["turn_rate_window_deg_s"] == pytest.approx(20.0, abs=1e-3)
+    assert d["turn_total_deg"] == pytest.approx(99.0, abs=1e-3)
+    assert d["speed_window_m_s"] == pytest.approx(0.0, abs=1e-9)
