@@ -56,9 +56,13 @@ class BaselineTrainConfig(TrainConfig):
     val windows through the EMA and raw nets every 500 steps, adds under a minute).  The ratio carries
     the load and the second core's gain over to both alike; halving the 1-thread time alone would give
     16 min for the baseline and 17 min for our 6000 steps, far from the 47.7 min ours really took.
+    Then measured directly (2026-12-24, the two cores free, ``python -m core train baseline --config
+    default --set steps=120 --set val_every=120`` on the Bandai cache): 120 steps in 81 s with one
+    validation, 0.6-0.7 s a step (1.4-1.7 steps/s), so 3000 steps would take about 33 min; the
+    default is 4400 steps, about 47 min, as ours.
     """
 
-    steps: int = 3000
+    steps: int = 4400
     batch_size: int = 32
     lr: float = 3e-4
     weight_decay: float = 1e-4
