@@ -292,9 +292,29 @@ def _stretches(path: RootPath) -> list[tuple[int, int, float]]:
     return out
 
 
-def _plan_path(generator, prompt: str, path: RootPath, cycle: float | None, seed: int, guidance) -> list[dict]:
-    """The stretches of one path: ``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``, ``decoded_m_s``,
-    ``seed`` (the sample walked; None: the request's) and ``last`` (the point it ends at)."""
+def _plan_path(generator, prompt: str, path: RootPath, cycle: float | None, seed: int, guidance,
+               turn_rate_deg_s: float) -> tuple[list[dict], "_Along", list[float]]:
+    """The stretches of one path (``seconds``, ``cycle_s``, ``path_m``, ``target_m_s``, ``decoded_m_s``,
+    ``seed``: the sample walked, None: the request's; ``last``: the point it ends at), the path with
+    its corners rounded for the first stretch's speed, and the arc lengths the stretches start and
+    end at ``(len(plan) + 1,)``."""
+    plan = _stretch_plan(generator, prompt, path, cycle, seed, guidance)
+    radius = max(plan[0]["decoded_m_s"], 0.3) / math.radians(turn_rate_deg_s)
+    along = _Along(rounded(path.points, radius))
+    bounds = [0.0]
+    for p in plan:  # each stretch ends at the rounded point nearest the path point it ends at
+        k = int(np.argmin(np.linalg.norm(along.points - path.points[p["last"]], axis=1)))
+        bounds.append(along.s[k])
+    bounds[-1] = along.length
+    if path.times is None:  # walked at the sample's own speed along the rounded path
+        plan[0]["path_m"] = along.length
+        plan[0]["seconds"] = along.length / plan[0]["decoded_m_s"]
+    return plan, along, bounds
+
+
+def _stretch_plan(generator, prompt: str, path: RootPath, cycle: float | None, seed: int, guidance) -> list[dict]:
+    """The stretches of :func:`_plan_path`, the path's corners not yet rounded (without times: its one
+    stretch's ``seconds`` and ``path_m`` are set there, from the rounded length)."""
     from core.synthesis import MAX_SEED
 
     c0 = float(generator.predicted_cycle([prompt])[0]) if cycle is None else float(cycle)
@@ -303,20 +323,15 @@ def _plan_path(generator, prompt: str, path: RootPath, cycle: float | None, seed
         raise PathError(f"{prompt!r} does not travel ({v0:.2f} m/s at its {c0:.2f} s cycle): a path needs "
                         "locomotion, e.g. 'a person walks', 'someone jogs', 'an old man shuffles along'")
     if path.times is None:  # walked at the sample's own speed
-        length = path.length
-        return [{"seconds": length / v0, "cycle_s": c0, "path_m": length, "target_m_s": v0, "decoded_m_s": v0,
+        return [{"seconds": None, "cycle_s": c0, "path_m": None, "target_m_s": v0, "decoded_m_s": v0,
                  "seed": None, "last": len(path.points) - 1}]
     seeds = [(seed + 7919 * k) % (MAX_SEED + 1) for k in range(CANDIDATE_SAMPLES)]
     speeds = [v0] + [decoded_speed(generator, prompt, c0, s, guidance) for s in seeds[1:]]
-    lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
     plan = []
     for first, last, speed in _stretches(path):
         length = float(np.linalg.norm(np.diff(path.points[first:last + 1], axis=0), axis=1).sum())
         k = int(np.argmin([abs(math.log(max(v, 1e-3) / speed)) if v >= MIN_SPEED else math.inf for v in speeds]))
-        c, v = c0, speeds[k]
-        for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
-            c = float(np.clip(c * v / speed, lo, hi))
-            v = decoded_speed(generator, prompt, c, seeds[k], guidance)
+        c, v = _fit_cycle(generator, prompt, c0, speed, seeds[k], guidance, speeds[k])
         seconds = float(path.times[last] - path.times[first])
         plan.append({"seconds": seconds, "cycle_s": c, "path_m": length, "target_m_s": length / seconds,
                      "decoded_m_s": v, "seed": seeds[k], "last": last})
@@ -359,11 +374,12 @@ def turning_prompt(generator, prompt: str, side: str) -> str | None:
     return variant
 
 
-def _fit_cycle(generator, prompt: str, c0: float, speed: float, seed: int, guidance) -> tuple[float, float]:
+def _fit_cycle(generator, prompt: str, c0: float, speed: float, seed: int, guidance,
+               v0: float | None = None) -> tuple[float, float]:
     """``(cycle, decoded speed)`` of ``prompt``'s sample ``seed`` nearest ``speed`` m/s, from its
-    cycle ``c0`` within :data:`CYCLE_RANGE` of it."""
+    cycle ``c0`` (where it goes ``v0`` m/s, measured when None) within :data:`CYCLE_RANGE` of it."""
     lo, hi = CYCLE_RANGE[0] * c0, CYCLE_RANGE[1] * c0
-    c, v = c0, decoded_speed(generator, prompt, c0, seed, guidance)
+    c, v = c0, decoded_speed(generator, prompt, c0, seed, guidance) if v0 is None else v0
     for _ in range(3):  # speed goes about as 1 / cycle (the stride stays): a few steps converge
         if v < 1e-3:
             break
@@ -485,17 +501,8 @@ class PathSynthesis:
                 owner.append(i)
                 plans.append(None)
             else:
-                plan = _plan_path(gen, seg.prompt, path, seg.cycle, seed, options.guidance)
-                radius = max(plan[0]["decoded_m_s"], 0.3) / math.radians(self.turn_rate)
-                along = _Along(rounded(path.points, radius))
-                bounds = [0.0]
-                for p in plan:  # each stretch ends at the rounded point nearest the path point it ends at
-                    k = int(np.argmin(np.linalg.norm(along.points - path.points[p["last"]], axis=1)))
-                    bounds.append(along.s[k])
-                bounds[-1] = along.length
-                if path.times is None:  # walked at the sample's own speed along the rounded path
-                    plan[0]["path_m"] = along.length
-                    plan[0]["seconds"] = along.length / plan[0]["decoded_m_s"]
+                plan, along, bounds = _plan_path(gen, seg.prompt, path, seg.cycle, seed, options.guidance,
+                                                 self.turn_rate)
                 pieces = (_corner_pieces(gen, seg.prompt, plan, bounds, along, seed, options.guidance)
                           if self.corner_gait else
                           [{"prompt": seg.prompt, "seconds": p["seconds"], "cycle_s": p["cycle_s"], "seed": p["seed"],
