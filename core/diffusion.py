@@ -51,6 +51,13 @@ class SampleStep:
     z: torch.Tensor
 
 
+def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``values (B, ...)`` over the entries whose leading dimensions ``mask`` (bool, e.g.
+    ``(B, T)`` frames of a padded batch) marks True; 0 where it marks none."""
+    m = mask.to(values.dtype).reshape(*mask.shape, *([1] * (values.ndim - mask.ndim))).expand_as(values)
+    return (values * m).sum() / m.sum().clamp(min=1)
+
+
 class DiffusionProcess:
     """Gaussian diffusion on standardised latents with a named noise schedule.
 
@@ -95,11 +102,7 @@ class DiffusionProcess:
         zn = self.q_sample(z0, n, noise)
         pred = net(zn, n, **cond)
         err = (pred - z0) ** 2
-        if mask is None:
-            out = {"latent": err.mean()}
-        else:
-            m = mask.to(err.dtype).reshape(*mask.shape, *([1] * (err.ndim - mask.ndim))).expand_as(err)
-            out = {"latent": (err * m).sum() / m.sum().clamp(min=1)}
+        out = {"latent": err.mean() if mask is None else masked_mean(err, mask)}
         loss = out["latent"]
         for name, (weight, value) in (terms(pred) if terms is not None else {}).items():
             out[name] = value

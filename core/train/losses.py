@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from core.diffusion import masked_mean
 from core.phase import frame_times
 from core.rotations import rotation_y, sixd_to_matrix
 from core.skeleton import forward_kinematics
@@ -127,8 +128,7 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
 
 def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Mean of ``(pred - target)²`` over ``mask (B, T)`` frames of ``(B, T, D)`` tensors."""
-    m = mask.float()[..., None]
-    return (((pred - target) ** 2) * m).sum() / (m.sum() * pred.shape[-1]).clamp(min=1)
+    return masked_mean((pred - target) ** 2, mask)
 
 
 def masked_velocity_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
