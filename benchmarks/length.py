@@ -39,13 +39,17 @@ attention matrices are here) and ``python_peak_mb``, the peak of ``tracemalloc``
 and numpy arrays, which torch's allocator does not see).  Neither is the process's RSS: the models,
 loaded before, are not counted, and allocator caching does not hide a second call's peak.  The
 baseline's attention grows with ``T²``; before each of its lengths the time and memory are predicted
-from the longest length measured (scaled by the square of the length: an upper bound), and a length
-predicted to take more than ``--max-baseline-seconds`` a call, or more memory than is available, is
-recorded as skipped with the prediction instead of run; an out-of-memory error is recorded too.
+from the longest length measured (scaled by the square of the length: an upper bound).  A length
+predicted to take more than ``--max-baseline-seconds`` a call is not run whole: every reverse step is
+the same network call on the same shapes, so its time is ``a + n b`` from timed calls of 1 and 2 steps
+(``from_steps`` in the results, marked ``*`` in the table) and its peak memory the 1-step call's.  A
+length predicted to need more memory than is available is recorded as skipped with the prediction; an
+out-of-memory error is recorded too.
 The default config's sizes took 1.5 s a DDIM step and 220 MB at 2,400 frames (120 s) on one busy CPU
 thread here; by the square law 600 s (12,000 frames, guidance doubling the batch) is about 40 s a
-step, half an hour a call at 50 steps, and 5.5 GB: over the default budget of 300 s.
-``--max-baseline-seconds 3600 --timing-repeats 1`` measures it (a call over the budget is timed once).
+step, half an hour a call at 50 steps, and 5.5 GB: over the default budget of 300 s, so it is timed by
+its steps.  ``--max-baseline-seconds 3600 --timing-repeats 1`` runs it whole (timed once: a call over
+the budget is not repeated).
 
 **Physics at length.**  Per content of the test split, the planted-feet benchmark's columns
 (``benchmarks/physics.py``: :func:`core.metrics.physics` summarised by its ``summarise``, flagged by
@@ -60,7 +64,9 @@ so, unless ``--no-baseline`` leaves its rows out.
 **Cost.**  Ours in generate mode makes one diffusion call per period, one request at a time as the
 synthesizer does: about 0.15 s a period on one CPU thread, so about 1 s per 196 frames of motion of a
 1.5 s cycle; the default quality part (494 test samples, 2 rounds, 1x to 5x) is then hours for that
-row alone, against minutes for repeat mode.  ``--rows`` and ``--parts`` run a part of it.
+row alone, against minutes for repeat mode.  ``--rows`` and ``--parts`` run a part of it, and
+``--merge`` adds that part to the results file: the rows and parts run replace theirs, the others stay
+(``runs`` lists the command lines merged).
 
 ``--smoke`` checks the plumbing in about a minute: tiny random models (ours and the baseline, the
 MiniLM text encoder), the shipped evaluator on 24 clips of each split, 1 round, 1x and 3x, 10 s and
@@ -68,7 +74,7 @@ MiniLM text encoder), the shipped evaluator on 24 clips of each split, 1 round, 
 
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/length.py [--multiples 1 2 3 4 5] [--replications 2]
         [--seconds 10 30 60 120 600] [--no-baseline] [--rows ours-repeat ours-generate baseline]
-        [--parts quality timing physics] [--smoke]
+        [--parts quality timing physics] [--merge] [--smoke]
 
 writes ``benchmarks/results/length.json`` and the figure ``benchmarks/results/length.png`` (FID,
 R@3 and Diversity against the multiple, Fig. 4; wall time against seconds of motion, log scale).
@@ -78,7 +84,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import dataclasses
+import json
 import os
 import platform
 import sys
@@ -356,9 +364,34 @@ def predict(done: list[dict], frames: int, key: str) -> float | None:
     return float(last[key]) * (frames / last["frames"]) ** 2
 
 
-def time_row(fn, seconds: list[float], fps: float, repeats: int, budget: float | None = None) -> list[dict]:
+def timed_steps(step_fn, frames: int, steps: int) -> dict:
+    """The time of a ``steps``-step sampler call at ``frames``, from calls of 1 and 2 steps.
+
+    Every reverse step is the same network call on the same shapes, so a call of ``n`` steps takes
+    ``a + n b``: ``b`` is the 2-step time less the 1-step one, ``a`` (text encoding, noise, the
+    un-normalising) the rest of the 1-step time.  The peak memory is the 1-step call's (the same tensors
+    live at every step).  Both calls are timed once each, after a profiled warm-up of 1 step.
+    """
+    entry = measured_call(lambda: step_fn(frames, 1))
+    t = []
+    for n in (1, 2):
+        t0 = time.perf_counter()
+        step_fn(frames, n)
+        t.append(time.perf_counter() - t0)
+    per_step = max(t[1] - t[0], 0.0)
+    fixed = max(t[0] - per_step, 0.0)
+    return entry | {"median_s": round(fixed + steps * per_step, 4), "times_s": [],
+                    "from_steps": {"one_step_s": round(t[0], 4), "two_steps_s": round(t[1], 4),
+                                   "per_step_s": round(per_step, 4), "steps": steps},
+                    "note": f"the {steps}-step time from timed calls of 1 and 2 steps (a + n b), not a full call"}
+
+
+def time_row(fn, seconds: list[float], fps: float, repeats: int, budget: float | None = None,
+             step_fn=None, steps: int | None = None) -> list[dict]:
     """Wall time (median of ``repeats`` after a measured warm-up) of ``fn(frames)`` per length;
-    with a ``budget`` (seconds a call), lengths predicted over it or over the memory available are skipped."""
+    with a ``budget`` (seconds a call), lengths predicted over it or over the memory available are not
+    run whole: with ``step_fn(frames, n)`` (the same generation with ``n`` sampler steps) their time is
+    :func:`timed_steps`' for ``steps`` steps, without it they are skipped."""
     out: list[dict] = []
     for s in sorted(seconds):
         frames = int(round(s * fps))
@@ -367,12 +400,18 @@ def time_row(fn, seconds: list[float], fps: float, repeats: int, budget: float |
             t_pred, m_pred, avail = predict(out, frames, "median_s"), predict(out, frames, "torch_peak_mb"), \
                 available_mb()
             entry.update(predicted_s=t_pred, predicted_torch_peak_mb=m_pred)
-            if t_pred is not None and t_pred > budget:
-                out.append(entry | {"skipped": f"predicted {t_pred:.3g} s a call, over the budget of {budget:g} s "
-                                               "(--max-baseline-seconds)"})
-                continue
             if m_pred is not None and avail is not None and m_pred > 0.8 * avail:
                 out.append(entry | {"skipped": f"predicted {m_pred:.0f} MB, over 80% of the {avail:.0f} MB available"})
+                continue
+            if t_pred is not None and t_pred > budget:
+                if step_fn is None:
+                    out.append(entry | {"skipped": f"predicted {t_pred:.3g} s a call, over the budget of {budget:g} "
+                                                   "s (--max-baseline-seconds)"})
+                else:
+                    try:
+                        out.append(entry | timed_steps(step_fn, frames, steps))
+                    except MemoryError as err:
+                        out.append(entry | {"skipped": f"{type(err).__name__}: {str(err)[:200]}"})
                 continue
         try:
             entry.update(measured_call(lambda: fn(frames)))
@@ -401,21 +440,36 @@ def timing(rows: dict[str, Recorded], prompt: str, seconds: list[float], fps: fl
            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs visible",
            "max_baseline_seconds": budget, "rows": {}, "ratio": {}}
     for name, gen in rows.items():
+        step_fn, steps = None, None
         if isinstance(gen, OursGenerator):
             def fn(frames, gen=gen):
                 return gen.synthesise(prompt, frames, 0)
         else:
             def fn(frames, gen=gen):
                 return gen.baseline(prompt, frames, 0)
+
+            def step_fn(frames, n, gen=gen):
+                fewer = copy.copy(gen.baseline)
+                fewer.steps = n
+                return fewer(prompt, frames, 0)
+            steps = gen.baseline.steps
         print(f"timing {name} ...", file=sys.stderr)
-        out["rows"][name] = time_row(fn, seconds, fps, repeats, budget if name == "baseline" else None)
-    base = {e["seconds"]: e.get("median_s") for e in out["rows"].get("baseline", [])}
+        out["rows"][name] = time_row(fn, seconds, fps, repeats, budget if name == "baseline" else None,
+                                     step_fn, steps)
+    out["ratio"] = time_ratios(out["rows"])
+    return out
+
+
+def time_ratios(rows: dict[str, list[dict]]) -> dict:
+    """``{seconds: {"baseline/ours-MODE": ratio}}`` of the median times, where both were timed."""
+    ratio: dict = {}
+    base = {e["seconds"]: e.get("median_s") for e in rows.get("baseline", [])}
     for ours in ("ours-repeat", "ours-generate"):
-        for e in out["rows"].get(ours, []):
+        for e in rows.get(ours, []):
             b = base.get(e["seconds"])
             if b is not None and e.get("median_s"):
-                out["ratio"].setdefault(f"{e['seconds']:g}", {})[f"baseline/{ours}"] = b / e["median_s"]
-    return out
+                ratio.setdefault(f"{e['seconds']:g}", {})[f"baseline/{ours}"] = b / e["median_s"]
+    return ratio
 
 
 def print_timing(t: dict) -> None:
@@ -433,7 +487,8 @@ def print_timing(t: dict) -> None:
             else:
                 mem = f"{e['torch_peak_mb']:.0f}/{e['python_peak_mb']:.0f}MB" if e["torch_peak_mb"] is not None \
                     else f"-/{e['python_peak_mb']:.0f}MB"
-                line += f"{e['median_s']:>14.3f}s {mem:>15}"
+                star = "*" if "from_steps" in e else "s"
+                line += f"{e['median_s']:>14.3f}{star} {mem:>15}"
         r = t["ratio"].get(f"{e0['seconds']:g}", {})
         for n in names:
             if n.startswith("ours"):
@@ -444,6 +499,10 @@ def print_timing(t: dict) -> None:
         for e in t["rows"][n]:
             if "skipped" in e:
                 print(f"  {n} at {e['seconds']:g} s: {e['skipped']}")
+            elif "from_steps" in e:
+                f = e["from_steps"]
+                print(f"  * {n} at {e['seconds']:g} s: {f['steps']} steps from timed calls of 1 and 2 steps "
+                      f"({f['one_step_s']:.1f} s and {f['two_steps_s']:.1f} s: {f['per_step_s']:.2f} s a step)")
 
 
 # --- physics at length -------------------------------------------------------------------
@@ -606,6 +665,26 @@ def smoke_models(dataset: MotionDataset):
     return ours, baseline
 
 
+def deep_merge(old: dict, new: dict) -> dict:
+    """``old`` updated by ``new``, dictionaries merged key by key (``new`` wins at the leaves)."""
+    out = dict(old)
+    for key, value in new.items():
+        out[key] = deep_merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) \
+            else value
+    return out
+
+
+def merged(old: dict, new: dict) -> dict:
+    """A results file with a later run's rows and parts merged in (``--merge``): its rows replace the
+    same rows' results, the others are kept; the time ratios are recomputed and the runs listed."""
+    out = deep_merge({k: v for k, v in old.items() if k not in ("summary", "runs")},
+                     {k: v for k, v in new.items() if k != "runs"})
+    out["runs"] = old.get("runs", []) + new["runs"]
+    if "timing" in out:
+        out["timing"]["ratio"] = time_ratios(out["timing"]["rows"])
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--diffusion", default=None, help="diffusion checkpoint folder (default: the shipped one)")
@@ -635,6 +714,8 @@ def main() -> int:
     ap.add_argument("--smoke", action="store_true", help="tiny random models on a few clips: the plumbing in a minute")
     ap.add_argument("--out", default=None, help="default benchmarks/results/length.json (--smoke: a temporary folder)")
     ap.add_argument("--png", default=None, help="default: --out with .png")
+    ap.add_argument("--merge", action="store_true",
+                    help="merge this run's rows and parts into --out (the results of other rows and parts are kept)")
     args = ap.parse_args()
     for key, value in (SMOKE if args.smoke else DEFAULTS).items():
         if getattr(args, key) is None:
@@ -699,6 +780,11 @@ def main() -> int:
         report["physics"] = physics_at_length(rows, dataset, ours.autoencoder, args.physics_multiples,
                                               args.physics_captions, args.physics_seeds, args.physics_min_clips)
         print_physics(report["physics"])
+    report["runs"] = [{"rows": list(rows), "parts": args.parts, "argv": sys.argv[1:],
+                       "date": time.strftime("%Y-%m-%d %H:%M")}]
+    if args.merge and os.path.exists(args.out):
+        with open(args.out) as fh:
+            report = merged(json.load(fh), report)
     report["summary"] = summary(report)
     print("\n" + "\n".join(report["summary"]["lines"]))
     report["seconds_taken"] = round(time.perf_counter() - t_start, 1)

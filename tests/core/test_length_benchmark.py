@@ -42,6 +42,62 @@ def test_predict_scales_the_longest_measured_by_the_square_of_the_length():
     assert length.predict([{"frames": 100, "torch_peak_mb": None}], 200, "torch_peak_mb") is None
 
 
+class FakeSampler:
+    """A sampler call that costs ``fixed + n per_step`` seconds of "work" (counted, not slept)."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, frames, n):
+        self.calls.append((frames, n))
+        return np.zeros((frames, 2))
+
+
+def test_a_length_over_the_budget_is_timed_by_its_steps(monkeypatch):
+    clock = {"t": 0.0}
+    fake = FakeSampler()
+
+    def step_fn(frames, n):  # 2 s fixed, 3 s a step
+        clock["t"] += 2.0 + 3.0 * n
+        return fake(frames, n)
+
+    monkeypatch.setattr(length.time, "perf_counter", lambda: clock["t"])
+    monkeypatch.setattr(length, "measured_call", lambda fn: (fn(), {"warmup_s": 5.0, "torch_peak_mb": 10.0,
+                                                                    "python_peak_mb": 1.0})[1])
+    full = []
+
+    def fn(frames):  # the whole call: 2 + 50 * 3 s at 200 frames
+        full.append(frames)
+        clock["t"] += 2.0 + 50 * 3.0 * (frames / 200) ** 2
+
+    out = length.time_row(fn, [10.0, 30.0], 20.0, repeats=1, budget=500.0, step_fn=step_fn, steps=50)
+    assert full and set(full) == {200}  # only the short one was run whole
+    short, long_ = out
+    assert short["median_s"] == pytest.approx(152.0)
+    assert long_["predicted_s"] == pytest.approx(152.0 * 9) and long_["predicted_s"] > 500
+    assert long_["median_s"] == pytest.approx(2.0 + 50 * 3.0)  # a + n b from the 1- and 2-step calls
+    assert long_["from_steps"]["per_step_s"] == pytest.approx(3.0)
+    assert fake.calls == [(600, 1), (600, 1), (600, 2)]  # the profiled warm-up, then one call of each
+    skipped = length.time_row(fn, [10.0, 30.0], 20.0, repeats=1, budget=500.0)[1]
+    assert "skipped" in skipped and "median_s" not in skipped  # no step function: not run
+
+
+def test_merge_keeps_other_rows_and_recomputes_the_time_ratios():
+    old = {"quality": {"rows": {"ours-repeat": {"1": "a"}}, "ratios": {"ours-repeat": {"1": 1}}},
+           "timing": {"rows": {"ours-repeat": [{"seconds": 10.0, "median_s": 2.0}]}, "ratio": {}},
+           "summary": {"lines": ["stale"]}, "runs": [{"rows": ["ours-repeat"]}]}
+    new = {"quality": {"rows": {"baseline": {"1": "b"}}, "ratios": {"baseline": {"1": 1}}},
+           "timing": {"rows": {"baseline": [{"seconds": 10.0, "median_s": 8.0}]}, "ratio": {}},
+           "runs": [{"rows": ["baseline"]}]}
+    out = length.merged(old, new)
+    assert out["quality"]["rows"] == {"ours-repeat": {"1": "a"}, "baseline": {"1": "b"}}
+    assert set(out["timing"]["rows"]) == {"ours-repeat", "baseline"}
+    assert out["timing"]["ratio"] == {"10": {"baseline/ours-repeat": 4.0}}
+    assert "summary" not in out and [r["rows"] for r in out["runs"]] == [["ours-repeat"], ["baseline"]]
+    again = length.merged(out, {"quality": {"rows": {"baseline": {"1": "c"}}}, "runs": []})
+    assert again["quality"]["rows"]["baseline"] == {"1": "c"}  # a rerun replaces its row
+
+
 def test_mean_records_averages_each_key_over_the_records_that_have_it():
     out = length.mean_records([{"a": 1.0, "b": 4.0}, {"a": 3.0}])
     assert out == {"a": 2.0, "b": 4.0, "motions": 2}
