@@ -182,10 +182,17 @@ class Recorded:
 
     def __init__(self, skeleton, fps: float, window: int = WINDOW):
         self.skeleton, self.fps, self.window = skeleton, float(fps), int(window)
+        #: The per-clip protocol's multiple (None: a fixed scored window of ``window`` frames).
+        self.multiple: int | None = None
         self.records: list[dict] = []
 
+    def scored_frames(self, length: int) -> int:
+        """The frames scored of a motion of ``length``: the fixed window, or ``length / multiple``."""
+        return self.window if self.multiple is None else max(length // self.multiple, 1)
+
     def record(self, features: np.ndarray, **extra) -> None:
-        self.records.append(window_diagnostics(features, self.skeleton, self.fps, self.window) | extra)
+        w = self.scored_frames(len(features))
+        self.records.append(window_diagnostics(features, self.skeleton, self.fps, w) | extra)
 
     def __call__(self, prompt: str, length: int, seed: int) -> np.ndarray:
         return self.generate_batch([prompt], [length], [seed])[0]
@@ -215,8 +222,9 @@ class OursGenerator(Recorded):
             res = self.synthesise(prompt, n, seed)
             feats = res.features[:n]
             cycle = res.segments[0]["cycle_s"] * self.fps  # frames a period
-            start = n - min(self.window, n)
-            extra = {"cycle_s": res.segments[0]["cycle_s"], **window_position(n, self.window, cycle)}
+            w = self.scored_frames(n)
+            start = n - min(w, n)
+            extra = {"cycle_s": res.segments[0]["cycle_s"], **window_position(n, w, cycle)}
             if self.mode == "generate":
                 extra["pieces"] = len(res.pieces)
                 extra["pieces_in_window"] = sum(1 for p in res.pieces if p.start < n and p.start + p.frames > start)
@@ -252,8 +260,13 @@ def _run(evaluation: Evaluation) -> dict:
 
 
 def quality(rows: dict[str, Recorded], evaluator: Evaluator, dataset: MotionDataset, multiples: list[int],
-            config: EvalConfig) -> dict:
-    """The protocol at each multiple for each row, with the ratios and the window diagnostics."""
+            config: EvalConfig, per_clip: bool = False) -> dict:
+    """The protocol at each multiple for each row, with the ratios and the window diagnostics.
+
+    ``per_clip`` False: every motion ``196 k`` frames, its last 196 scored (``EvalConfig(length=196 k,
+    score_last=196)``); True: every motion ``k`` times its real window, its last window's length scored
+    (``EvalConfig(length_multiple=k)``; at 1x this is ``benchmarks/diffusion_eval.py``'s protocol).
+    """
     real = _run(Evaluation(evaluator, dataset, dataclasses.replace(config, mm_prompts=0)))
     rng = [np.random.default_rng([config.seed, r]) for r in range(config.replications)]
     clips = dataset.clips(config.split, mirror=config.mirror)
@@ -264,8 +277,15 @@ def quality(rows: dict[str, Recorded], evaluator: Evaluator, dataset: MotionData
         results, diag = {}, {}
         for k in multiples:
             gen.records.clear()
-            cfg = dataclasses.replace(config, length=WINDOW * k, score_last=WINDOW)
-            results[k] = _run(Evaluation(evaluator, dataset, cfg, gen, f"{name} {k}x"))
+            if per_clip:
+                cfg = dataclasses.replace(config, length_multiple=k)
+                gen.multiple = k
+            else:
+                cfg = dataclasses.replace(config, length=WINDOW * k, score_last=WINDOW)
+            try:
+                results[k] = _run(Evaluation(evaluator, dataset, cfg, gen, f"{name} {k}x"))
+            finally:
+                gen.multiple = None
             diag[k] = mean_records(gen.records)
         out["rows"][name] = {str(k): r for k, r in results.items()}
         out["ratios"][name] = {str(k): r for k, r in ratios(results).items()}
@@ -562,26 +582,36 @@ def figure(report: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.2))
-    q = report.get("quality")
+    colours = {name: f"C{i}" for i, name in enumerate(ROWS)}
+    protocols = [(report[k], style, tag) for k, style, tag in (("quality", "-", ""), ("quality_per_clip", "--",
+                                                                                     " (per clip)")) if k in report]
     for ax, key, label in zip(axes[:3], ("fid", "r_precision_top3", "diversity"), ("FID", "R-precision top-3",
                                                                                     "Diversity")):
-        if q:
+        ticks = set()
+        for q, style, tag in protocols:
             for name, by_k in q["rows"].items():
                 ks = [int(k) for k in by_k]
+                ticks |= set(ks)
                 m = [by_k[k]["metrics"][key] for k in by_k]
                 ax.errorbar(ks, [c["mean"] for c in m], yerr=[c["ci95"] for c in m], marker="o", capsize=3,
-                            label=name)
-            ax.axhline(q["real"]["metrics"][key]["mean"], color="k", ls=":", lw=1, label="real")
-            ax.set_xticks(sorted({int(k) for by_k in q["rows"].values() for k in by_k}))
-            ax.legend(fontsize=8)
-        ax.set_xlabel(f"length (x {WINDOW} frames; the last {WINDOW} scored)")
+                            ls=style, color=colours.get(name), label=name + tag)
+            ax.axhline(q["real"]["metrics"][key]["mean"], color="k", ls=":" if not tag else "-.", lw=1,
+                       label="real" + tag)
+        if protocols:
+            ax.set_xticks(sorted(ticks))
+            ax.legend(fontsize=7)
+        ax.set_xlabel(f"length (x {WINDOW} frames, the last {WINDOW} scored; per clip: x its window)")
         ax.set_title(label)
     ax = axes[3]
     t = report.get("timing")
     if t:
         for name, entries in t["rows"].items():
             ok = [e for e in entries if "median_s" in e]
-            ax.plot([e["seconds"] for e in ok], [e["median_s"] for e in ok], marker="o", label=name)
+            line, = ax.plot([e["seconds"] for e in ok], [e["median_s"] for e in ok], marker="o", label=name)
+            steps = [e for e in ok if "from_steps" in e]
+            if steps:
+                ax.plot([e["seconds"] for e in steps], [e["median_s"] for e in steps], marker="o", ls="none",
+                        mfc="white", color=line.get_color(), label=f"{name} (from timed steps)")
             skipped = [e for e in entries if "skipped" in e and e.get("predicted_s")]
             if skipped:
                 ax.plot([e["seconds"] for e in skipped], [e["predicted_s"] for e in skipped], marker="x", ls="none",
@@ -603,14 +633,16 @@ def summary(report: dict) -> dict:
     """The figures the issue asks for: FID_3x / FID_1x and R@3_3x / R@3_1x per row, and the time ratio
     baseline / ours at the shortest and the longest length timed."""
     out: dict = {"lines": []}
-    q = report.get("quality")
-    if q:
+    for part, key, tag in (("quality", "ratios", ""), ("quality_per_clip", "ratios_per_clip", " (per clip)")):
+        q = report.get(part)
+        if not q:
+            continue
         for name, by_k in q["ratios"].items():
             for k in dict.fromkeys(("3", max(by_k, key=int))):
                 if k in by_k and k != "1":
                     r = by_k[k]
-                    out.setdefault("ratios", {}).setdefault(name, {})[k] = r
-                    out["lines"].append(f"{name}: FID_{k}x / FID_1x = {r['fid']:.2f}, "
+                    out.setdefault(key, {}).setdefault(name, {})[k] = r
+                    out["lines"].append(f"{name}{tag}: FID_{k}x / FID_1x = {r['fid']:.2f}, "
                                         f"R@3_{k}x / R@3_1x = {r['r_precision_top3']:.2f}")
     t = report.get("timing")
     if t and t["ratio"]:
@@ -698,6 +730,9 @@ def main() -> int:
     ap.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS),
                     help="the rows to run (ours-generate is the slow one: a diffusion call per period)")
     ap.add_argument("--multiples", type=int, nargs="+", help=f"default {DEFAULTS['multiples']}")
+    ap.add_argument("--protocol", nargs="+", choices=("window", "clip"), default=["window"],
+                    help="window: 196 k frames, the last 196 scored (default); clip: k times each real window, "
+                         "its last window's length scored (the paper's per-sample 3x)")
     ap.add_argument("--replications", type=int, help=f"rounds of the protocol (default {DEFAULTS['replications']})")
     ap.add_argument("--mm-prompts", type=int, default=0, help="MultiModality prompts per round (default 0: off, slow)")
     ap.add_argument("--clips", type=int, help="use this many clips of each split (default 0: all)")
@@ -770,8 +805,12 @@ def main() -> int:
         # Diversity's 300 pairs need 300 samples; a subsample (--clips) has fewer.
         pairs = min(config.diversity_times, len(dataset.clips(config.split, mirror=config.mirror)))
         config = dataclasses.replace(config, diversity_times=pairs)
-        report["quality"] = quality(rows, evaluator, dataset, args.multiples, config)
-        print_quality(report["quality"])
+        for protocol in args.protocol:
+            key = "quality" if protocol == "window" else "quality_per_clip"
+            print(f"\n{key}: " + ("every motion 196 k frames, the last 196 scored" if protocol == "window" else
+                                  "every motion k times its real window, the last window's length scored"))
+            report[key] = quality(rows, evaluator, dataset, args.multiples, config, per_clip=protocol == "clip")
+            print_quality(report[key])
     if "timing" in args.parts:
         report["timing"] = timing(rows, args.prompt, args.seconds, dataset.fps, args.timing_repeats,
                                   args.max_baseline_seconds)

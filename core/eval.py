@@ -28,7 +28,9 @@ default length); the generator is asked for that prompt and length (or for
 
 each reported as mean and 95% confidence interval over the rounds.
 ``score_last`` scores only the last N frames of each motion (the paper's
-length experiment: generate 5 × 196 frames, score the last 196).
+length experiment: generate 5 × 196 frames, score the last 196);
+``length_multiple`` asks each motion k times its real window's length and
+scores its last window's length (the same experiment, per sample).
 
 Usage::
 
@@ -49,7 +51,7 @@ import numpy as np
 from core import metrics
 from core.data.captions import canonical_style
 from core.data.dataset import Clip, MotionDataset
-from core.errors import GeneratorError, MetricError
+from core.errors import ConfigError, GeneratorError, MetricError
 from core.evaluator import Evaluator
 from core.features import VELOCITY_BLOCKS, decode
 from core.motion import Motion
@@ -72,6 +74,9 @@ class EvalConfig:
         max_frames: the longest real window, the default length.
         length: frames asked of a generator; None: each real window's length.
         score_last: score only the last this many frames of each motion.
+        length_multiple: ask each motion ``k`` times its real window's length and score its last
+            window's length of frames (the paper's "3x default length", per sample); None: off.  Not
+            with ``length`` or ``score_last``.
         seed: seeds everything drawn here, and the generator's seeds.
     """
 
@@ -86,7 +91,23 @@ class EvalConfig:
     max_frames: int = 196
     length: int | None = None
     score_last: int | None = None
+    length_multiple: int | None = None
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        k = self.length_multiple
+        if k is not None:
+            if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+                raise ConfigError(f"length_multiple must be a whole number of 1 or more, not {k!r}")
+            if self.length is not None or self.score_last is not None:
+                raise ConfigError("length_multiple sets each motion's length and scored window: "
+                                  "give it without length and score_last")
+
+    def asked(self, real_frames: int) -> int:
+        """Frames asked of a generator for a real window of ``real_frames``."""
+        if self.length_multiple is not None:
+            return self.length_multiple * real_frames
+        return self.length or real_frames
 
 
 @dataclass(frozen=True)
@@ -196,8 +217,13 @@ class Evaluation:
             self._reference = self.evaluator.embed_features(self._scored(wins))
         return self._reference
 
-    def _scored(self, feats: list[np.ndarray]) -> list[np.ndarray]:
-        n = self.config.score_last
+    def _scored(self, feats: list[np.ndarray], samples: list[Sample] | None = None) -> list[np.ndarray]:
+        """What is scored of each motion: its last ``score_last`` frames, or with ``length_multiple``
+        the last ``len(real window)`` of the motion made for each of ``samples``."""
+        cfg = self.config
+        if cfg.length_multiple is not None and samples is not None:
+            return [f[-len(s.real):] for f, s in zip(feats, samples)]
+        n = cfg.score_last
         return feats if n is None else [f[-n:] for f in feats]
 
     def _seed(self, round_: int, index: int, repeat: int = 0) -> int:
@@ -233,14 +259,15 @@ class Evaluation:
                 motions = []
                 for i in range(0, len(samples), self.chunk):
                     part = samples[i:i + self.chunk]
-                    lengths = [cfg.length or len(s.real) for s in part]
+                    lengths = [cfg.asked(len(s.real)) for s in part]
                     seeds = [self._seed(r, i + j) for j in range(len(part))]
                     motions += _generate(self.generator, [s.prompt for s in part], lengths, seeds, self.dataset)
                     done += len(part)
                     yield done, total
-            emb_m = ev.embed_features(self._scored(motions))  # (N, E)
+            scored = self._scored(motions, samples) if self.generator is not None else self._scored(motions)
+            emb_m = ev.embed_features(scored)  # (N, E)
             emb_t = ev.embed_prompts(prompts)  # (N, E)
-            row = self._round_metrics(r, samples, self._scored(motions), emb_m, emb_t, ref)
+            row = self._round_metrics(r, samples, scored, emb_m, emb_t, ref)
             if self.generator is not None or self.reconstruct is not None:
                 row["fid_test"] = metrics.fid(emb_m, ev.embed_features(self._scored(real)))
             if self.generator is not None and cfg.mm_prompts > 0:
@@ -249,11 +276,11 @@ class Evaluation:
                 reps = []
                 for i in pick:
                     s = samples[i]
-                    n = cfg.length or len(s.real)
+                    n = cfg.asked(len(s.real))
                     gen = _generate(self.generator, [s.prompt] * cfg.mm_repeats, [n] * cfg.mm_repeats,
                                     [self._seed(r, int(i), k + 1) for k in range(cfg.mm_repeats)],
                                     self.dataset)
-                    reps.append(ev.embed_features(self._scored(gen)))
+                    reps.append(ev.embed_features(self._scored(gen, [s] * cfg.mm_repeats)))
                     done += cfg.mm_repeats
                     yield done, total
                 row["multimodality"] = metrics.multimodality(np.stack(reps), mm_rng, cfg.mm_times)

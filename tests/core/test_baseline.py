@@ -367,6 +367,34 @@ def test_length_evaluation_scores_only_the_last_window(tiny_dataset):
         2 * evaluate(window_only, evaluator, tiny_dataset, whole)["metrics"]["fid"]["mean"]
 
 
+def test_a_length_multiple_asks_k_times_each_real_window_and_scores_its_last(tiny_dataset):
+    evaluator = tiny_evaluator(tiny_dataset)
+    real = RetrievalGenerator(tiny_dataset, "test")
+    asked = []
+
+    def lead_in_then_real(prompt, length, seed):  # the real window, after (k - 1) windows of garbage
+        n = length // 3
+        asked.append((length, n))
+        rng = np.random.default_rng(seed)
+        out = real(prompt, n, seed)
+        return np.concatenate([rng.standard_normal((length - n, out.shape[1])).astype(np.float32) * 9, out])
+
+    def plain(prompt, length, seed):
+        return real(prompt, length, seed)
+
+    base = EvalConfig(replications=1, batch_size=4, diversity_times=6, mm_prompts=0)
+    three = dataclasses.replace(base, length_multiple=3)
+    a = evaluate(lead_in_then_real, evaluator, tiny_dataset, three)["metrics"]
+    b = evaluate(plain, evaluator, tiny_dataset, base)["metrics"]
+    assert all(length == 3 * n for length, n in asked) and len({n for _, n in asked}) > 1  # per sample
+    for key in ("fid", "r_precision_top3", "mm_dist"):  # only the last window of each is seen
+        assert a[key]["mean"] == pytest.approx(b[key]["mean"], rel=1e-6, abs=1e-9), key
+    with pytest.raises(ConfigError, match="without length"):
+        EvalConfig(length=10, length_multiple=3)
+    with pytest.raises(ConfigError, match="whole number"):
+        EvalConfig(length_multiple=0)
+
+
 # --- the command line --------------------------------------------------------------
 
 def test_cli_train_baseline_writes_a_loadable_folder_outside_the_repository(tiny_cache, tmp_path, monkeypatch,
