@@ -24,7 +24,8 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
                                sampling_weights)
-from core.train.losses import reconstruction_loss
+from core.train.distributed import ComputeConfig
+from core.train.losses import reconstruction_counts, reconstruction_loss
 
 
 @dataclass(frozen=True)
@@ -114,8 +115,9 @@ class AutoencoderTraining(Trainer):
     """One training run; :meth:`run` yields ``(step, steps)``; the best model ends in ``self.model``."""
 
     def __init__(self, dataset: MotionDataset, model_config: AutoencoderConfig,
-                 train_config: AutoencoderTrainConfig, resume_path: str | None = None):
-        super().__init__(dataset, model_config, train_config, resume_path)
+                 train_config: AutoencoderTrainConfig, resume_path: str | None = None,
+                 compute: ComputeConfig | None = None):
+        super().__init__(dataset, model_config, train_config, resume_path, compute)
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
         self.val_clips = dataset.clips("val", mirror=False)
         if train_config.val_clips:
@@ -140,13 +142,31 @@ class AutoencoderTraining(Trainer):
         if train_config.train_parts == "decoder":
             self.model.encoder.requires_grad_(False)
 
-    def _sample(self, rng: np.random.Generator):
-        items = []
+    # --- batches: the draws, then the crops ----------------------------------------------
+    def draw(self, rng: np.random.Generator) -> list[tuple[int, tuple[int, int]]]:
+        """``(train clip index, segment)`` of each sample of one batch."""
+        plan = []
         for i in rng.choice(len(self.train_clips), self.cfg.batch_size, p=self.weights):
             clip = self.train_clips[int(i)]
-            seg = clip.segments[int(rng.integers(len(clip.segments)))]
-            items.append(crop_around(clip, seg, self.cfg.context))
-        return collate(items)
+            plan.append((int(i), clip.segments[int(rng.integers(len(clip.segments)))]))
+        return plan
+
+    def build(self, plan: list[tuple[int, tuple[int, int]]]) -> dict:
+        """The crops of a plan, padded: ``x (B, T, D)``, ``t_s, t_e, lengths (B,)``, ``mask (B, T)``."""
+        x, t_s, t_e, lengths, mask = collate([crop_around(self.train_clips[i], seg, self.cfg.context)
+                                              for i, seg in plan])
+        return {"x": x, "t_s": t_s, "t_e": t_e, "lengths": lengths, "mask": mask}
+
+    def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
+        """Eq. 4 of ``rows`` of a batch, its means' denominators counted on the whole (padded) batch."""
+        counts = None
+        if rows is not None:
+            counts = reconstruction_counts(batch["x"], batch["mask"], self.dataset.layout)
+            idx = torch.as_tensor(rows, dtype=torch.long, device=batch["x"].device)
+            batch = {k: v[idx] for k, v in batch.items()}
+        x, mask = batch["x"], batch["mask"]
+        pred = self.amp(self.model)(x, batch["t_s"], batch["t_e"], batch["lengths"])
+        return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout, self.cfg, counts)["loss"]
 
     @torch.no_grad()
     def validate(self) -> dict:
@@ -156,7 +176,7 @@ class AutoencoderTraining(Trainer):
         n = 0
         for i in range(0, len(self.val_clips), 64):
             items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]
-            x, t_s, t_e, lengths, mask = collate(items)
+            x, t_s, t_e, lengths, mask = self.to_device(collate(items))
             pred = self.model(x, t_s, t_e, lengths)
             parts = reconstruction_loss(self.model, pred, x, mask, self.dataset.layout, self.cfg)
             for k in totals:
@@ -166,11 +186,6 @@ class AutoencoderTraining(Trainer):
         out = {k: v / max(n, 1) for k, v in totals.items()}
         out["fk_rmse_mm"] = float(np.sqrt(out["fk"]) * 1000.0)
         return {f"val_{k}": v for k, v in out.items()}
-
-    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
-        x, t_s, t_e, lengths, mask = self._sample(rng)
-        pred = self.model(x, t_s, t_e, lengths)
-        return reconstruction_loss(self.model, pred, x, mask, self.dataset.layout, self.cfg)["loss"]
 
     def summary(self) -> dict:
         out = {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}

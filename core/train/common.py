@@ -1,7 +1,10 @@
-"""What every training loop shares: named configs, resume files, the LR schedule."""
+"""What every training loop shares: named configs, resume files, the LR schedule, the loop (one
+process or many: :mod:`core.train.distributed`)."""
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import math
 import os
 import random
@@ -14,6 +17,8 @@ import numpy as np
 import torch
 
 from core.errors import CheckpointError, ConfigError
+from core.train import distributed
+from core.train.distributed import ComputeConfig
 
 
 @dataclass(frozen=True)
@@ -134,32 +139,104 @@ def restore_numpy_rng(state: dict) -> np.random.Generator:
     return rng
 
 
+class _Part(torch.nn.Module):
+    """The module DistributedDataParallel wraps: a trainer's model, whose forward is the trainer's
+    :meth:`Trainer.part_loss` (so every network the loss calls is inside one DDP forward)."""
+
+    def __init__(self, trainer: "Trainer"):
+        super().__init__()
+        self.model = trainer.model
+        self._trainer = [trainer]  # a list: not registered as a submodule
+
+    def forward(self, batch, rows):
+        return self._trainer[0].part_loss(batch, rows)
+
+
+class _Built(torch.utils.data.Dataset):
+    """DataLoader workers' view of a trainer: item ``plan`` is the batch :meth:`Trainer.build` makes of it."""
+
+    def __init__(self, build):
+        self.build = build
+
+    def __getitem__(self, plan):
+        return self.build(plan)
+
+
+class _Plans(torch.utils.data.Sampler):
+    """The DataLoader's "indices": the plans the training process draws, one a step, in order."""
+
+    def __init__(self, plans):
+        self.plans = plans
+
+    def __iter__(self):
+        return self.plans
+
+
+def _as_is(batch):
+    return batch
+
+
 class Trainer:
     """The loop every model shares: AdamW + cosine schedule, validation, best-keeping, resume.
 
-    Subclasses set ``self.model``, ``self.cfg`` (a config with ``steps``,
-    ``lr``, ``weight_decay``, ``warmup``, ``val_every`` and ``seed``) and
-    ``self.resume_path`` (None: no resume file), and implement
-    :meth:`training_loss`, :meth:`validate` and :meth:`score`.
-    :meth:`run` yields ``(step, steps)``; when it ends, ``self.model`` holds
-    the best validated weights and :meth:`finish` has run.
+    Subclasses set ``self.model``, ``self.cfg`` (a config with ``steps``, ``batch_size``, ``lr``,
+    ``weight_decay``, ``warmup``, ``val_every`` and ``seed``) and ``self.resume_path`` (None: no
+    resume file), and implement :meth:`validate` and :meth:`score`, and either
+    :meth:`training_loss` alone (one process only) or the three steps it is made of:
+    :meth:`draw` (every random number of one batch), :meth:`build` (the batch's tensors) and
+    :meth:`part_loss` (the loss of some rows of it, as their part of the batch's).  With those,
+    :meth:`run` also trains under ``torchrun``, in micro-batches, with DataLoader workers and on a
+    GPU (:class:`core.train.distributed.ComputeConfig`; see :mod:`core.train.distributed`).
+
+    :meth:`run` yields ``(step, steps)``; when it ends, ``self.model`` holds the best validated
+    weights on the CPU and :meth:`finish` has run.  Under ``torchrun`` only rank 0 writes the
+    resume file (and the CLI the checkpoint); every rank ends with the same model.
     """
 
     model: torch.nn.Module
     cfg: object
     resume_path: str | None = None
 
-    def __init__(self, dataset=None, model_config=None, train_config=None, resume_path: str | None = None) -> None:
+    def __init__(self, dataset=None, model_config=None, train_config=None, resume_path: str | None = None,
+                 compute: ComputeConfig | None = None) -> None:
         self.dataset = dataset
         self.mcfg = model_config
         self.cfg = train_config
         self.resume_path = resume_path
+        self.compute = compute or ComputeConfig()
+        self.device = distributed.resolve_device(self.compute)
+        self.bf16 = distributed.uses_bf16(self.compute, self.device)
+        self.group = distributed.Group()
         self.history: list[dict] = []
         self.best: dict | None = None
         self.seconds = 0.0
 
-    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+    # --- what a subclass implements --------------------------------------------------
+    def draw(self, rng: np.random.Generator):
+        """Every random number one batch takes, drawn from ``rng`` and torch's global generator
+        in the order one process always drew them: a picklable plan for :meth:`build`."""
         raise NotImplementedError
+
+    def build(self, plan) -> dict:
+        """The batch (CPU tensors) of a plan; no random numbers (it may run in a DataLoader worker)."""
+        return plan
+
+    def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
+        """The loss of ``rows`` of the batch (on the device) as their part of the batch's loss:
+        every mean's denominator counted on the whole batch, so the parts of disjoint rows that
+        cover it add up to its loss (and their gradients to its gradient).  None: the whole batch."""
+        raise NotImplementedError
+
+    def batch_rows(self, batch: dict) -> int:
+        """How many rows :meth:`part_loss` shares out of a batch (the samples)."""
+        return self.cfg.batch_size
+
+    def check_layout(self, processes: int, micro: int) -> None:
+        """Raise :class:`ConfigError` where the loss cannot be split so (see :meth:`run`)."""
+
+    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+        """The loss of one batch drawn from ``rng`` (one process, the whole batch at once)."""
+        return self.part_loss(self.to_device(self.build(self.draw(rng))))
 
     def validate(self) -> dict:
         return {}
@@ -173,8 +250,11 @@ class Trainer:
         """What every model card and ``config.json`` records of a run (subclasses add their counts)."""
         import dataclasses
 
-        return {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
-                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1)}
+        out = {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
+               "best": self.best, "history": self.history, "seconds": round(self.seconds, 1)}
+        if getattr(self, "compute_record", None):
+            out["compute"] = self.compute_record
+        return out
 
     def after_step(self, step: int) -> None:
         """Called after every optimiser step (``step`` counts from 1), e.g. to update an EMA."""
@@ -182,13 +262,129 @@ class Trainer:
     def finish(self) -> None:
         """Called once with the best weights loaded."""
 
+    def on_device(self, device: torch.device) -> None:
+        """Move what the loss needs beside ``self.model`` (a frozen network, fixed val batches) to ``device``."""
+
+    # --- helpers for subclasses ---------------------------------------------------------
+    def to_device(self, batch):
+        """``batch``'s tensors on the training device."""
+        return distributed.to_device(batch, self.device)
+
+    def amp(self, net):
+        """``net`` under bfloat16 autocast where the run uses it, its output back in float32 (the
+        losses stay in float32); ``net`` itself otherwise."""
+        if not self.bf16:
+            return net
+
+        def run(*args, **kwargs):
+            with torch.autocast("cuda", dtype=torch.bfloat16):
+                out = net(*args, **kwargs)
+            return out.float()
+
+        return run
+
+    def shards(self, rows: int) -> list[list[np.ndarray]]:
+        """Every process's micro-batches of a batch of ``rows`` rows (:func:`distributed.shards`)."""
+        return distributed.shards(rows, self.group.world, self.compute.micro_batch_size)
+
+    # --- the loop ------------------------------------------------------------------------
+    def _plain(self, group: distributed.Group) -> bool:
+        """One process, no launcher, the whole batch at once, no workers: the loop as it always was."""
+        c = self.compute
+        return not group.launched and c.workers == 0 and not 0 < c.micro_batch_size < self.cfg.batch_size
+
+    def _check(self, group: distributed.Group) -> None:
+        if type(self).draw is Trainer.draw or type(self).part_loss is Trainer.part_loss:
+            raise ConfigError(f"{type(self).__name__} trains in one process only: run it without torchrun, "
+                              "micro-batches or workers")
+        B, W, m = self.cfg.batch_size, group.world, self.compute.micro_batch_size
+        if B % W:
+            raise ConfigError(f"batch_size {B} does not split evenly over {W} processes; use a multiple of {W} "
+                              f"(the batch a step learns from is batch_size whatever the number of processes)")
+        share = B // W
+        if 0 < m < share and share % m:
+            raise ConfigError(f"each of the {W} processes takes {share} samples of a batch of {B}, which do not "
+                              f"split into micro-batches of {m}; choose a micro_batch_size that divides {share}")
+        self.check_layout(W, m if 0 < m < share else 0)
+        if self.compute.workers and "fork" not in torch.multiprocessing.get_all_start_methods():
+            raise ConfigError("data-loader workers need the fork start method (Linux); train with workers 0")
+
+    def _record_compute(self, group: distributed.Group) -> None:
+        c, share = self.compute, self.cfg.batch_size // group.world
+        micro = c.micro_batch_size if 0 < c.micro_batch_size < share else 0
+        record = {"processes": group.world, "device": self.device.type,
+                  "precision": "bf16" if self.bf16 else "fp32", "micro_batch_size": micro, "workers": c.workers}
+        if self.device.type == "cuda":
+            record["gpu"] = torch.cuda.get_device_name(self.device)
+        default = group.world == 1 and self.device.type == "cpu" and not micro and not c.workers
+        self.compute_record = None if default else record
+
+    def _batches(self, rng: np.random.Generator):
+        """``(batch on the device, generator states after its draw)`` for step after step."""
+        def plans(states):
+            while True:
+                plan = self.draw(rng)
+                states.append((numpy_rng_state(rng), torch.get_rng_state()))
+                yield plan
+
+        states: collections.deque = collections.deque()
+        if not self.compute.workers:
+            for plan in plans(states):
+                yield self.to_device(self.build(plan)), states.popleft()
+            return
+        loader = torch.utils.data.DataLoader(
+            _Built(self.build), sampler=_Plans(plans(states)), batch_size=None, collate_fn=_as_is,
+            num_workers=self.compute.workers, multiprocessing_context="fork",
+            generator=torch.Generator(),  # the workers' seeds: not from the stream the batches come from
+            pin_memory=self.device.type == "cuda")
+        batches = iter(loader)
+        try:
+            while True:
+                batch = next(batches)
+                yield self.to_device(batch), states.popleft()
+        finally:
+            del batches  # the workers stop with their iterator
+
+    def _step(self, batch: dict, step: int, ddp) -> float:
+        """Gradients of one batch: this process's micro-batches, each one's part of the loss."""
+        W, rank = self.group.world, self.group.rank
+        parts = self.shards(self.batch_rows(batch))[rank]
+        forward = ddp if ddp is not None else self.part_loss
+        value = 0.0
+        for k, rows in enumerate(parts):
+            last = k == len(parts) - 1
+            sync = ddp.no_sync() if ddp is not None and not last else contextlib.nullcontext()
+            with sync, distributed.dropout_stream(self.device, distributed.step_seed(self.cfg.seed, step, rank, k)):
+                part = forward(batch, rows)
+                (part * W).backward()  # DDP averages the processes' gradients; the parts add up
+            value += float(part.detach())
+        return value
+
     def run(self):
+        group = distributed.join(self.device)
+        self.group = group
+        try:
+            yield from self._run(group)
+        finally:
+            distributed.leave(group)
+
+    def _run(self, group: distributed.Group):
         cfg = self.cfg
+        plain = self._plain(group)
+        if not plain:
+            self._check(group)
+        self._record_compute(group)
+        W, rank = group.world, group.rank
         rng = seed_everything(cfg.seed)
+        self.model.to(self.device)
+        self.on_device(self.device)
         opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         step, best_state = 0, None
-        if self.resume_path is not None and os.path.exists(self.resume_path):
+        state = None
+        if rank == 0 and self.resume_path is not None and os.path.exists(self.resume_path):
             state = load_resume(self.resume_path)
+        state = distributed.broadcast(state, self.device)  # rank 0's file, wherever the others run
+        if state is not None:
             self.model.load_state_dict(state["model"])
             opt.load_state_dict(state["optimizer"])
             step = state["step"]
@@ -197,44 +393,72 @@ class Trainer:
             self.history, self.best, best_state = state["history"], state["best"], state["best_model"]
             self.seconds = state["seconds"]
         self.model.train()
+        ddp = None
+        if W > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ddp = DistributedDataParallel(_Part(self), device_ids=[self.device.index] if self.device.type == "cuda"
+                                          else None, broadcast_buffers=False, find_unused_parameters=True)
         t0 = time.perf_counter() - self.seconds
         yield step, cfg.steps
         running: list[float] = []
-        while step < cfg.steps:
-            for group in opt.param_groups:
-                group["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.warmup)
-            loss = self.training_loss(rng)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
-            opt.step()
-            running.append(loss.item())
-            step += 1
-            self.after_step(step)
-            if step % cfg.val_every == 0 or step == cfg.steps:
-                self.model.eval()
-                with torch.no_grad():
-                    val = self.validate()
-                self.model.train()
-                self.seconds = time.perf_counter() - t0
-                record = {"step": step, "loss": float(np.mean(running)), "seconds": round(self.seconds, 1), **val}
-                running = []
-                self.history.append(record)
-                score = self.score(record)
-                if self.best is None or score < self.best["score"]:
-                    self.best = {**record, "score": score}
-                    best_state = {k: v.clone() for k, v in self.model.state_dict().items()}
-                if self.resume_path is not None:
-                    save_resume(self.resume_path, {
-                        "model": self.model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                        "numpy_rng": numpy_rng_state(rng), "torch_rng": torch.get_rng_state(),
-                        "history": self.history, "best": self.best, "best_model": best_state,
-                        "seconds": self.seconds})
-            yield step, cfg.steps
+        batches = None if plain else self._batches(rng)
+        stream = None  # the generators' states after the last batch drawn that was trained on
+        try:
+            while step < cfg.steps:
+                for group_ in opt.param_groups:
+                    group_["lr"] = cosine_lr(step, cfg.steps, cfg.lr, cfg.warmup)
+                if plain:
+                    loss = self.training_loss(rng)
+                    opt.zero_grad(set_to_none=True)
+                    loss.backward()
+                    value = loss.item()
+                else:
+                    batch, stream = next(batches)
+                    opt.zero_grad(set_to_none=True)
+                    value = self._step(batch, step, ddp)
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), 1.0)
+                opt.step()
+                running.append(value)
+                step += 1
+                self.after_step(step)
+                if step % cfg.val_every == 0 or step == cfg.steps:
+                    val = {}
+                    if rank == 0:  # the others wait for its record
+                        self.model.eval()
+                        with torch.no_grad():
+                            val = self.validate()
+                        self.model.train()
+                    self.seconds = time.perf_counter() - t0
+                    mean = distributed.sum_across(float(np.mean(running)), self.device)
+                    record = distributed.broadcast({"step": step, "loss": mean, "seconds": round(self.seconds, 1),
+                                                    **val}, self.device)
+                    running = []
+                    self.history.append(record)
+                    score = self.score(record)
+                    if self.best is None or score < self.best["score"]:
+                        self.best = {**record, "score": score}
+                        best_state = {k: v.clone() for k, v in self.model.state_dict().items()}
+                    if self.resume_path is not None and rank == 0:
+                        numpy_state, torch_state = stream if stream is not None else \
+                            (numpy_rng_state(rng), torch.get_rng_state())
+                        save_resume(self.resume_path, {
+                            "model": self.model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                            "numpy_rng": numpy_state, "torch_rng": torch_state,
+                            "history": self.history, "best": self.best, "best_model": best_state,
+                            "seconds": self.seconds})
+                yield step, cfg.steps
+        finally:
+            if batches is not None:
+                batches.close()
+        if stream is not None:  # workers drew ahead: the stream goes on from the last batch trained on
+            torch.set_rng_state(stream[1])
         if best_state is not None:
             self.model.load_state_dict(best_state)
         self.model.eval()
         self.finish()
+        self.model.to("cpu")
+        self.on_device(torch.device("cpu"))
         self.seconds = time.perf_counter() - t0
 
 
@@ -271,6 +495,8 @@ def _data_line(dataset) -> str:
 def card_training_lines(summary: dict, dataset, command: str, config_name: str) -> list[str]:
     """The "Training" section every model card shares: command, data version, time."""
     tc = summary["train_config"]
+    compute = summary.get("compute")
+    where = "this machine's 2 CPU cores" if not compute else distributed.describe(compute)
     return [
         "## Training",
         "",
@@ -278,6 +504,5 @@ def card_training_lines(summary: dict, dataset, command: str, config_name: str) 
         _data_line(dataset) + f"cache format {dataset.meta.get('format_version')}, {dataset.fps:g} fps; "
         f"{summary['train_clips']} train clips and {summary['val_clips']} val clips (mirrored copies included "
         "where the config mirrors).",
-        f"- Training time: {summary['seconds'] / 60:.1f} min on this machine's 2 CPU cores "
-        f"({tc['steps']} steps of {tc['batch_size']}).",
+        f"- Training time: {summary['seconds'] / 60:.1f} min on {where} ({tc['steps']} steps of {tc['batch_size']}).",
     ]

@@ -37,14 +37,14 @@ def period_travel(features: torch.Tensor, lengths: torch.Tensor, layout) -> torc
     Where :func:`root_trajectory` puts the root after those frames (their steps summed, each
     turned by the yaw before it); frames from ``lengths`` on do not count.
     """
-    keep = (torch.arange(features.shape[1])[None, :] < lengths[:, None]).to(features.dtype)  # (B, T)
+    keep = (torch.arange(features.shape[1], device=features.device)[None, :] < lengths[:, None]).to(features.dtype)  # (B, T)
     steps = torch.cat([features * keep[..., None], torch.zeros_like(features[:, :1])], 1)  # one frame past the end
     yaw, xz = root_trajectory(steps, layout)
     return torch.cat([yaw[:, -1:], xz[:, -1]], -1)
 
 
 def planted_foot_errors(p_pred: torch.Tensor, p_true: torch.Tensor, pred: torch.Tensor, target: torch.Tensor,
-                        mask: torch.Tensor, layout) -> tuple[torch.Tensor, torch.Tensor]:
+                        mask: torch.Tensor, layout, counts: dict | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """How the decoded feet move where the real ones stand: ``(slide, height)`` mean squared errors.
 
     ``p_pred, p_true (B, T, J, 3)`` are root-relative joint positions in the heading frame (the FK of
@@ -55,10 +55,13 @@ def planted_foot_errors(p_pred: torch.Tensor, p_true: torch.Tensor, pred: torch.
     ``height`` the squared error (m²) of its world height (root height included).  A decoder whose
     root velocity disagrees with its legs slides the feet even when every joint is near its target;
     the position and velocity terms, root-relative, cannot see that.
+
+    ``counts``: the two means' denominators (``"foot_slide"``, ``"foot_height"``) counted on a whole
+    batch these rows are part of (:func:`reconstruction_counts`); default: on these rows.
     """
     s = layout.slices
     cj = list(layout.contact_joints)
-    contact = (target[..., s["contacts"]] > 0.5).float() * mask.float()[..., None]  # (B, T, C)
+    contact = _contacts(target, mask, layout)  # (B, T, C)
 
     def world(p, f):  # contact joints (B, T, C, 3) in the heading frame, root height added
         q = p[:, :, cj].clone()
@@ -73,13 +76,43 @@ def planted_foot_errors(p_pred: torch.Tensor, p_true: torch.Tensor, pred: torch.
 
     q_pred, q_true = world(p_pred, pred), world(p_true, target)
     both = contact[:, 1:] * contact[:, :-1]  # (B, T - 1, C)
-    slide = (((steps(q_pred, pred) - steps(q_true, target)) ** 2).sum(-1) * both).sum() / both.sum().clamp(min=1)
-    height = (((q_pred[..., 1] - q_true[..., 1]) ** 2) * contact).sum() / contact.sum().clamp(min=1)
+    if counts is None:
+        counts = _foot_counts(contact)
+    slide = (((steps(q_pred, pred) - steps(q_true, target)) ** 2).sum(-1) * both).sum() / counts["foot_slide"]
+    height = (((q_pred[..., 1] - q_true[..., 1]) ** 2) * contact).sum() / counts["foot_height"]
     return slide, height
 
 
+def _contacts(target: torch.Tensor, mask: torch.Tensor, layout) -> torch.Tensor:
+    """``(B, T, C)`` 1 where the target's contact label says a foot joint is planted (in ``mask``)."""
+    return (target[..., layout.slices["contacts"]] > 0.5).float() * mask.float()[..., None]
+
+
+def _foot_counts(contact: torch.Tensor) -> dict[str, torch.Tensor]:
+    both = contact[:, 1:] * contact[:, :-1]  # (B, T - 1, C)
+    return {"foot_slide": both.sum().clamp(min=1), "foot_height": contact.sum().clamp(min=1)}
+
+
+def reconstruction_counts(target: torch.Tensor, mask: torch.Tensor, layout) -> dict[str, torch.Tensor]:
+    """The denominators of :func:`reconstruction_loss`'s means on a batch of ``target (B, T, D)``
+    features, ``mask (B, T)``: entries, frames, joint positions, pairs of frames, planted feet.
+
+    Given for some rows of a batch (a process's shard, a micro-batch), they make each term those
+    rows' part of the whole batch's mean, and the parts of all rows add up to it.
+    """
+    m = mask.float()[..., None]
+    J = layout.num_joints
+    out = {"features": m.sum() * target.shape[-1], "trajectory": m.sum().clamp(min=1), "fk": m.sum() * J}
+    if target.shape[1] > 1:
+        pair = m[:, 1:] * m[:, :-1]  # (B, T - 1, 1): both frames real
+        out["velocity"] = (pair.sum() * J).clamp(min=1)
+        if layout.contact_joints:
+            out.update(_foot_counts(_contacts(target, mask, layout)))
+    return out
+
+
 def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, layout,
-                        weights) -> dict[str, torch.Tensor]:
+                        weights, counts: dict | None = None) -> dict[str, torch.Tensor]:
     """Eq. 4 on unnormalised ``pred, target (B, T, D)``, masked by ``mask (B, T)``.
 
     ``model`` is the :class:`core.autoencoder.PhaseAutoencoder` (its normalisation and skeleton);
@@ -88,16 +121,19 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
     term barely sees) and ``trajectory_weight`` (the MSE of the integrated root trajectory, against
     the bias that makes a repeated cycle turn), and ``foot_slide_weight`` / ``foot_height_weight``
     (:func:`planted_foot_errors`: planted feet that slide or float), e.g. an ``AutoencoderTrainConfig``.
+
+    ``counts``: every mean's denominator counted on a whole batch these rows are part of
+    (:func:`reconstruction_counts`); default: on these rows.
     """
     m = mask.float()[..., None]
-    n = m.sum() * pred.shape[-1]
-    feat = (((model.normalize(pred) - model.normalize(target)) ** 2) * m).sum() / n
+    c = counts if counts is not None else reconstruction_counts(target, mask, layout)
+    feat = (((model.normalize(pred) - model.normalize(target)) ** 2) * m).sum() / c["features"]
     out = {"features": feat, "loss": feat}
     if weights.trajectory_weight > 0:
         yaw_p, xz_p = root_trajectory(pred, layout)
         yaw_t, xz_t = root_trajectory(target, layout)
         err = (yaw_p - yaw_t) ** 2 + ((xz_p - xz_t) ** 2).sum(-1)  # (B, T)
-        out["trajectory"] = (err * m[..., 0]).sum() / m.sum().clamp(min=1)
+        out["trajectory"] = (err * m[..., 0]).sum() / c["trajectory"]
         out["loss"] = out["loss"] + weights.trajectory_weight * out["trajectory"]
     if weights.fk_weight > 0 and model.skeleton is not None:
         sl = layout.slices["rotations"]
@@ -105,22 +141,22 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
 
         def positions(f):
             rot = sixd_to_matrix(f[..., sl].reshape(*f.shape[:2], J, 6))  # (B, T, J, 3, 3)
-            pos, _ = forward_kinematics(model.skeleton, rot, torch.zeros(*f.shape[:2], 3))
+            pos, _ = forward_kinematics(model.skeleton, rot, torch.zeros(*f.shape[:2], 3, device=f.device))
             return pos  # (B, T, J, 3), root at the origin, heading frame
 
         p_pred, p_true = positions(pred), positions(target)
-        fk = (((p_pred - p_true) ** 2).sum(-1) * m[..., 0, None]).sum() / (m.sum() * J)
+        fk = (((p_pred - p_true) ** 2).sum(-1) * m[..., 0, None]).sum() / c["fk"]
         out["fk"] = fk
         out["loss"] = out["loss"] + weights.fk_weight * fk
         if weights.velocity_weight > 0 and pred.shape[1] > 1:
             pair = m[:, 1:] * m[:, :-1]  # (B, T - 1, 1): both frames real
             dv = (p_pred[:, 1:] - p_pred[:, :-1]) - (p_true[:, 1:] - p_true[:, :-1])
-            vel = ((dv ** 2).sum(-1) * pair).sum() / (pair.sum() * J).clamp(min=1)
+            vel = ((dv ** 2).sum(-1) * pair).sum() / c["velocity"]
             out["velocity"] = vel
             out["loss"] = out["loss"] + weights.velocity_weight * vel
         slide_w, height_w = weights.foot_slide_weight, weights.foot_height_weight
         if (slide_w > 0 or height_w > 0) and layout.contact_joints and pred.shape[1] > 1:
-            slide, height = planted_foot_errors(p_pred, p_true, pred, target, mask, layout)
+            slide, height = planted_foot_errors(p_pred, p_true, pred, target, mask, layout, c)
             out["foot_slide"], out["foot_height"] = slide, height
             out["loss"] = out["loss"] + slide_w * slide + height_w * height
     return out
