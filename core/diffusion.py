@@ -51,11 +51,26 @@ class SampleStep:
     z: torch.Tensor
 
 
-def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def masked_mean(values: torch.Tensor, mask: torch.Tensor, count: torch.Tensor | float | None = None) -> torch.Tensor:
     """Mean of ``values (B, ...)`` over the entries whose leading dimensions ``mask`` (bool, e.g.
-    ``(B, T)`` frames of a padded batch) marks True; 0 where it marks none."""
+    ``(B, T)`` frames of a padded batch) marks True; 0 where it marks none.
+
+    ``count``: the denominator, when these rows are part of a batch (:func:`masked_count` of the
+    whole batch): their share of its mean, so that the shares of all its rows add up to it.
+    """
     m = mask.to(values.dtype).reshape(*mask.shape, *([1] * (values.ndim - mask.ndim))).expand_as(values)
-    return (values * m).sum() / m.sum().clamp(min=1)
+    return (values * m).sum() / (m.sum().clamp(min=1) if count is None else count)
+
+
+def masked_count(mask: torch.Tensor, width: int = 1) -> torch.Tensor:
+    """What :func:`masked_mean` divides by for ``values`` of ``width`` entries per True entry of ``mask``."""
+    return (mask.float().sum() * width).clamp(min=1)
+
+
+def batch_mean(values: torch.Tensor, count: float | None = None) -> torch.Tensor:
+    """``values.mean()``, or, for rows that are part of a batch, their sum over ``count``, the
+    number of entries of the whole batch (their share of its mean)."""
+    return values.mean() if count is None else values.sum() / count
 
 
 class DiffusionProcess:
@@ -84,7 +99,7 @@ class DiffusionProcess:
     # --- training -------------------------------------------------------------------
     def training_losses(self, net, z0: torch.Tensor, n: torch.Tensor, noise: torch.Tensor, cond: dict,
                         terms: Callable[[torch.Tensor], dict] | None = None,
-                        mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                        mask: torch.Tensor | None = None, count: float | None = None) -> dict[str, torch.Tensor]:
         """Eq. 9 plus weighted extra terms on one batch.
 
         Args:
@@ -96,13 +111,16 @@ class DiffusionProcess:
                 decoded-motion term); the prediction is standardised.
             mask: ``(B, ...)`` bool over the leading dimensions of ``z0`` (``(B, T)`` frames of a padded
                 batch): the MSE is the mean over the True entries alone; None: over every entry.
+            count: for rows that are part of a batch, the number of entries the MSE is the mean of
+                in the whole batch (:func:`masked_count` of its mask, or its ``z0.numel()``), so that
+                it is their share; None: these rows are the batch.
         Returns:
             ``{"latent": ..., <term names>..., "loss": weighted sum}``.
         """
         zn = self.q_sample(z0, n, noise)
         pred = net(zn, n, **cond)
         err = (pred - z0) ** 2
-        out = {"latent": err.mean() if mask is None else masked_mean(err, mask)}
+        out = {"latent": batch_mean(err, count) if mask is None else masked_mean(err, mask, count)}
         loss = out["latent"]
         for name, (weight, value) in (terms(pred) if terms is not None else {}).items():
             out[name] = value

@@ -48,7 +48,7 @@ class NoiseSchedule:
         self.alpha_bar = SCHEDULES[name](steps)  # (N,) float64, decreasing from ~1 towards 0
 
     def _at(self, table: torch.Tensor, n: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-        return table[n.long()].to(like.dtype).reshape(-1, *([1] * (like.ndim - 1)))
+        return table.to(n.device)[n.long()].to(like.dtype).reshape(-1, *([1] * (like.ndim - 1)))
 
     def q_sample(self, x0: torch.Tensor, n: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
         """``X^n = √ᾱ_n X^0 + √(1 - ᾱ_n) ε`` for per-sample step indices ``n (B,)``."""

@@ -26,7 +26,9 @@ from core.data.dataset import MotionDataset
 from core.diffusion import DiffusionProcess
 from core.errors import ConfigError, DatasetError
 from core.text import text_encoder
+from core.train import distributed
 from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
+from core.train.distributed import ComputeConfig
 from core.train.losses import masked_velocity_mse
 
 
@@ -111,12 +113,24 @@ def window_batch(clips, rows, rng: np.random.Generator, min_frames: int,
     A clip of ``T`` frames gives a window of ``uniform{min(min_frames, T) .. min(T, max_frames)}``
     frames starting uniformly in ``0 .. T - length``.
     """
+    spans = window_spans(clips, rows, rng, min_frames, max_frames)
+    x, mask = window_frames(clips, rows, spans)
+    return x, mask, spans
+
+
+def window_spans(clips, rows, rng: np.random.Generator, min_frames: int, max_frames: int) -> list[tuple[int, int]]:
+    """The ``(start, length)`` of :func:`window_batch`'s random window of each of ``clips[rows]``."""
     spans = []
     for r in rows:
         T = len(clips[r].features)
         hi = min(T, max_frames)
         length = int(rng.integers(min(min_frames, hi), hi + 1))
         spans.append((int(rng.integers(0, T - length + 1)), length))
+    return spans
+
+
+def window_frames(clips, rows, spans: list[tuple[int, int]]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Features ``(B, L, D)`` of the windows ``spans`` of ``clips[rows]`` (zero past each) and their ``mask (B, L)``."""
     L = max(n for _, n in spans)
     D = clips[rows[0]].features.shape[1]
     x = torch.zeros(len(rows), L, D)
@@ -124,7 +138,7 @@ def window_batch(clips, rows, rng: np.random.Generator, min_frames: int,
     for j, (r, (a, n)) in enumerate(zip(rows, spans)):
         x[j, :n] = torch.from_numpy(np.array(clips[r].features[a:a + n], np.float32))
         mask[j, :n] = True
-    return x, mask, spans
+    return x, mask
 
 
 class BaselineTraining(Trainer):
@@ -135,8 +149,9 @@ class BaselineTraining(Trainer):
     """
 
     def __init__(self, dataset: MotionDataset, model_config: BaselineConfig, train_config: BaselineTrainConfig,
-                 resume_path: str | None = None, text_weights: str | None = None):
-        super().__init__(dataset, model_config, train_config, resume_path)
+                 resume_path: str | None = None, text_weights: str | None = None,
+                 compute: ComputeConfig | None = None):
+        super().__init__(dataset, model_config, train_config, resume_path, compute)
         if model_config.feature_dim != dataset.layout.dim:
             raise ConfigError(f"the baseline config has feature_dim={model_config.feature_dim} but the dataset's "
                               f"features are {dataset.layout.dim}-D; set --set model.feature_dim={dataset.layout.dim}")
@@ -178,17 +193,24 @@ class BaselineTraining(Trainer):
         batch["text_mask"] = torch.ones(B, dtype=torch.bool)
         return batch
 
-    def losses(self, net, batch: dict, buckets: int | None = None) -> dict[str, torch.Tensor]:
+    def losses(self, net, batch: dict, buckets: int | None = None, rows: np.ndarray | None = None
+               ) -> dict[str, torch.Tensor]:
         """``{"x0", ["velocity",] "loss"}`` of ``net`` on a batch holding ``x0, mask, text, n, noise, text_mask``
         (``x0, noise (B, L, D)``, ``mask (B, L)``, ``text (B, text_dim)``, ``n, text_mask (B,)``).
 
         The batch goes through ``net`` in ``buckets`` (default: the config's ``length_buckets``)
         sub-batches of similar window lengths, each cut to its longest window; each term is the
         mean over the whole batch's frames (pairs of frames for the velocity), as in one pass.
+        ``rows``: only these rows of the batch, as their part of its loss (the means' denominators
+        the whole batch's); None: all of them.
         """
         weight = self.cfg.velocity_weight
         lengths = batch["mask"].sum(1)  # (B,)
-        order = torch.argsort(lengths, stable=True)
+        if rows is None:
+            order = torch.argsort(lengths, stable=True)
+        else:
+            mine = torch.as_tensor(rows, dtype=torch.long, device=lengths.device)
+            order = mine[torch.argsort(lengths[mine], stable=True)]
         groups = [g for g in torch.tensor_split(order, min(buckets or self.cfg.length_buckets, len(order))) if len(g)]
         frames, pairs = lengths.sum().clamp(min=1), (lengths - 1).clamp(min=0).sum().clamp(min=1)
         total: dict[str, torch.Tensor] = {}
@@ -200,7 +222,8 @@ class BaselineTraining(Trainer):
             def terms(pred, x0=x0, mask=mask):
                 return {"velocity": (weight, masked_velocity_mse(pred, x0, mask))} if weight > 0 else {}
 
-            out = self.process.training_losses(net, x0, batch["n"][g], batch["noise"][g, :L], cond, terms, mask=mask)
+            out = self.process.training_losses(self.amp(net), x0, batch["n"][g], batch["noise"][g, :L], cond, terms,
+                                               mask=mask)
             share = {"latent": mask.sum() / frames, "velocity": (lengths[g] - 1).clamp(min=0).sum() / pairs}
             for key in ("latent", "velocity"):
                 if key in out:
@@ -214,17 +237,32 @@ class BaselineTraining(Trainer):
         return result
 
     # --- Trainer hooks ------------------------------------------------------------
-    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
-        rows = rng.choice(len(self.train_clips), self.cfg.batch_size, p=self.clip_weights)
-        batch = self._batch(self.train_clips, rows, rng)
-        B = len(rows)
-        batch["n"] = torch.randint(0, self.process.steps, (B,))
-        batch["noise"] = torch.randn(batch["x0"].shape)
-        batch["text_mask"] = torch.rand(B) >= self.cfg.text_drop
-        return self.losses(self.model.denoiser, batch)["loss"]
+    def draw(self, rng: np.random.Generator) -> dict:
+        """Clips, windows, captions, diffusion steps, noise and text drops of one batch."""
+        clips = self.train_clips
+        rows = rng.choice(len(clips), self.cfg.batch_size, p=self.clip_weights)
+        spans = window_spans(clips, rows, rng, self.cfg.min_frames, self.mcfg.max_frames)
+        picked = [clips[r].captions[int(rng.integers(len(clips[r].captions)))] for r in rows]
+        B, L, D = len(rows), max(n for _, n in spans), clips[rows[0]].features.shape[1]
+        return {"rows": rows, "spans": spans, "picked": picked, "n": torch.randint(0, self.process.steps, (B,)),
+                "noise": torch.randn((B, L, D)), "text_mask": torch.rand(B) >= self.cfg.text_drop}
+
+    def build(self, plan: dict) -> dict:
+        """``x (B, L, D)`` unnormalised windows, their ``mask (B, L)``, ``text (B, text_dim)`` and the draws."""
+        x, mask = window_frames(self.train_clips, plan["rows"], plan["spans"])
+        return {"x": x, "mask": mask, "text": torch.stack([self._captions[c] for c in plan["picked"]]),
+                **{k: plan[k] for k in ("n", "noise", "text_mask")}}
+
+    def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
+        batch = dict(batch)
+        batch["x0"] = self.model.normalize(batch.pop("x")) * batch["mask"][..., None]  # (B, L, D)
+        return self.losses(self.model.denoiser, batch, rows=rows)["loss"]
 
     def after_step(self, step: int) -> None:
         self.model.update_ema()
+
+    def on_device(self, device: torch.device) -> None:
+        self._val_batch = distributed.to_device(self._val_batch, device)
 
     @torch.no_grad()
     def validate(self) -> dict:
@@ -300,5 +338,6 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
     return "\n".join(lines)
 
 
-__all__ = ["BaselineTrainConfig", "BaselineTraining", "TRAIN_CONFIGS", "named_config", "window_batch",
+__all__ = ["BaselineTrainConfig", "BaselineTraining", "TRAIN_CONFIGS", "named_config", "window_batch", "window_spans",
+           "window_frames",
            "model_card"]

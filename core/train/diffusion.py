@@ -26,12 +26,14 @@ from core.data.captions import mirror_caption
 from core.data.dataset import MotionDataset
 from core.denoiser import CONFIGS as MODEL_CONFIGS
 from core.denoiser import DiffusionConfig, PhaseDenoiser
-from core.diffusion import DiffusionProcess
+from core.diffusion import DiffusionProcess, batch_mean, masked_count
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.phase import latent_from_phases
 from core.text import text_encoder
+from core.train import distributed
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
                                sampling_weights)
+from core.train.distributed import ComputeConfig
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 from core.train.travel import fit_rate_statistics, head_captions, travel_head_loss, travel_rates
 
@@ -180,13 +182,13 @@ class DiffusionTraining(Trainer):
 
     def __init__(self, dataset: MotionDataset, model_config: DiffusionConfig, train_config: DiffusionTrainConfig,
                  resume_path: str | None = None, autoencoder: PhaseAutoencoder | None = None,
-                 text_weights: str | None = None):
-        super().__init__(dataset, model_config, train_config, resume_path)
+                 text_weights: str | None = None, compute: ComputeConfig | None = None):
+        super().__init__(dataset, model_config, train_config, resume_path, compute)
         if autoencoder is None:
             from core.checkpoint import shipped
 
             autoencoder = PhaseAutoencoder.load(shipped("autoencoder"))
-        self.autoencoder = autoencoder.eval().requires_grad_(False)
+        self.autoencoder = autoencoder.eval().requires_grad_(False).to(self.device)
         if autoencoder.config.phase_model != "fixed":
             raise ConfigError("the diffusion needs an autoencoder with fixed integer frequencies")
         for field, want in (("num_phases", autoencoder.config.num_phases), ("feature_dim", autoencoder.feature_dim)):
@@ -232,17 +234,31 @@ class DiffusionTraining(Trainer):
         emb = self.text.encode(captions)
         self._captions = dict(zip(captions, emb))
 
-    def _batch(self, table: SegmentTable, rows: np.ndarray, rng: np.random.Generator) -> dict:
+    def _draw_captions(self, table: SegmentTable, rows: np.ndarray,
+                       rng: np.random.Generator) -> tuple[list[str], list[str] | None]:
+        """One caption of each row's clip, and one of the travel head's pool (None: no head)."""
         picked = [table.clips[table.clip[r]].captions[int(rng.integers(len(table.clips[table.clip[r]].captions)))]
                   for r in rows]
-        batch = {"rows": rows, "z0": self.model.standardize(table.latent[rows]),
-                 "text": torch.stack([self._captions[c] for c in picked]),
-                 "pose": table.pose[rows], "cycle": table.cycle[rows]}
+        head = None
         if self.model.travel_head is not None:  # the head reads its own draw (sideless turns too)
             pools = [self._head_captions[table.clips[table.clip[r]].name] for r in rows]
             head = [pool[int(rng.integers(len(pool)))] for pool in pools]
+        return picked, head
+
+    def _assemble(self, table: SegmentTable, rows: np.ndarray, picked: list[str], head: list[str] | None) -> dict:
+        """``latent (B, 3, M)`` (not yet standardised), ``text (B, text_dim)``, ``pose (B, D)``,
+        ``cycle (B,)`` and, with a travel head, its ``head_text, mirrored_text`` and target ``rates (B, 4)``."""
+        batch = {"rows": rows, "latent": table.latent[rows], "text": torch.stack([self._captions[c] for c in picked]),
+                 "pose": table.pose[rows], "cycle": table.cycle[rows]}
+        if head is not None:
             batch["head_text"] = torch.stack([self._captions[c] for c in head])
             batch["mirrored_text"] = torch.stack([self._captions[mirror_caption(c)] for c in head])
+            batch["rates"] = travel_rates(table.travel[rows], batch["cycle"])
+        return batch
+
+    def _batch(self, table: SegmentTable, rows: np.ndarray, rng: np.random.Generator) -> dict:
+        batch = self._assemble(table, rows, *self._draw_captions(table, rows, rng))
+        batch["z0"] = self.model.standardize(batch.pop("latent"))
         return batch
 
     def _fixed_val_batch(self) -> dict:
@@ -257,8 +273,8 @@ class DiffusionTraining(Trainer):
         batch["pose_mask"] = torch.rand(B, generator=g) > self.cfg.pose_drop
         return batch
 
-    def _motion_target(self, table: SegmentTable, rows: np.ndarray, frames: int):
-        """Normalised real frames ``(B, frames, D)`` from each ``t_s`` and the mask of frames in the segment."""
+    def _motion_frames(self, table: SegmentTable, rows: np.ndarray, frames: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Real frames ``(B, frames, D)`` (unnormalised) from each ``t_s``, and the mask of frames in the segment."""
         D = self.autoencoder.feature_dim
         x = torch.zeros(len(rows), frames, D)
         mask = torch.zeros(len(rows), frames, dtype=torch.bool)
@@ -268,58 +284,110 @@ class DiffusionTraining(Trainer):
             n = min(frames, b - a + 1)
             x[j, :n] = torch.from_numpy(np.array(f[a:a + n], np.float32))
             mask[j, :n] = True
-        return self.autoencoder.normalize(x), mask
+        return x, mask
 
-    def losses(self, net, batch: dict, table: SegmentTable, motion_rows: int) -> dict[str, torch.Tensor]:
-        """The loss terms on one batch (``batch`` holds ``n, noise, text_mask, pose_mask``)."""
+    def _decoded_inputs(self, table: SegmentTable, rows: np.ndarray) -> dict:
+        """What the decoded terms compare the predictions of ``rows`` with: their period lengths
+        ``L (k,)`` (frames), the real frames ``motion_x (k, frames, D)`` (unnormalised) and their
+        ``motion_mask (k, frames)``, the real net turn and travel ``travel (k, 3)``."""
+        tc = self.cfg
+        L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
+        out = {"L": L}
+        if tc.motion_weight > 0:
+            frames = int(min(tc.motion_frames, int(L.max()) + 1))
+            out["motion_x"], out["motion_mask"] = self._motion_frames(table, rows, frames)
+        if tc.travel_weight > 0:
+            out["travel"] = table.travel[torch.from_numpy(np.asarray(rows))]
+        return out
+
+    def losses(self, net, batch: dict, table: SegmentTable, motion_rows: int,
+               totals: dict | None = None) -> dict[str, torch.Tensor]:
+        """The loss terms on one batch (``batch`` holds ``n, noise, text_mask, pose_mask``).
+
+        ``totals``: the denominators of the means over the whole batch these rows are part of
+        (:meth:`part_loss`); None: this is the whole batch.
+        """
         model, tc = self.model, self.cfg
+        t = totals or {}
         cond = {k: batch[k] for k in ("text", "text_mask", "pose", "pose_mask", "cycle")}
-        out = self.process.training_losses(net, batch["z0"], batch["n"], batch["noise"], cond,
-                                           lambda pred: self._decoded_terms(pred, batch, table, motion_rows))
-        out["cycle"] = ((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2).mean()
+        out = self.process.training_losses(self.amp(net), batch["z0"], batch["n"], batch["noise"], cond,
+                                           lambda pred: self._decoded_terms(pred, batch, table, motion_rows, totals),
+                                           count=t.get("latent"))
+        out["cycle"] = batch_mean((model.cycle_head(batch["text"]) - torch.log(batch["cycle"])) ** 2, t.get("cycle"))
         out["loss"] = out["loss"] + tc.cycle_weight * out["cycle"]
         if model.travel_head is not None:
             out["travel_head"] = travel_head_loss(model.travel_head, batch["head_text"], batch["mirrored_text"],
-                                                  travel_rates(table.travel[batch["rows"]], batch["cycle"]))
+                                                  batch["rates"], t.get("travel_head"))
             out["loss"] = out["loss"] + tc.travel_head_weight * out["travel_head"]
         return out
 
-    def _decoded_terms(self, pred: torch.Tensor, batch: dict, table: SegmentTable,
-                       motion_rows: int) -> dict[str, tuple[float, torch.Tensor]]:
+    def _decoded_terms(self, pred: torch.Tensor, batch: dict, table: SegmentTable, motion_rows: int,
+                       totals: dict | None = None) -> dict[str, tuple[float, torch.Tensor]]:
         """The motion and travel terms of the first ``motion_rows`` predictions ``(B, 3, M)`` (standardised)."""
-        tc, terms = self.cfg, {}
+        tc, terms, t = self.cfg, {}, totals or {}
         k = min(motion_rows, len(pred))
         if k <= 0:
             return terms
-        rows = batch["rows"][:k]
+        d = batch.get("decoded") or distributed.to_device(self._decoded_inputs(table, batch["rows"][:k]), pred.device)
         z = self.model.unstandardize(pred[:k])
-        L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
+        L = d["L"][:k]
         if tc.motion_weight > 0:
-            frames = int(min(tc.motion_frames, int(L.max()) + 1))
-            target, mask = self._motion_target(table, rows, frames)
-            terms["motion"] = (tc.motion_weight, masked_mse(decoded_motion(self.autoencoder, z, L, frames),
-                                                            target, mask))
+            target, mask = self.autoencoder.normalize(d["motion_x"][:k]), d["motion_mask"][:k]
+            terms["motion"] = (tc.motion_weight, masked_mse(decoded_motion(self.autoencoder, z, L, target.shape[1]),
+                                                            target, mask, t.get("motion")))
         if tc.travel_weight > 0:
-            got = decoded_travel(self.autoencoder, z, L, self.layout)
-            want = table.travel[torch.from_numpy(np.asarray(rows))]
+            got = decoded_travel(self.autoencoder, z, L, self.layout, t.get("travel_frames"))
+            want = d["travel"][:k]
             seconds = (L.float() / self.dataset.fps)[:, None]
             err = got - want
-            terms["travel"] = (tc.travel_weight, (err[:, 0] ** 2 + ((err[:, 1:] / seconds) ** 2).sum(-1)).mean())
+            terms["travel"] = (tc.travel_weight, batch_mean(err[:, 0] ** 2 + ((err[:, 1:] / seconds) ** 2).sum(-1),
+                                                            t.get("travel")))
         return terms
 
     # --- Trainer hooks ------------------------------------------------------------
-    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+    def draw(self, rng: np.random.Generator) -> dict:
+        """Rows, captions, diffusion steps, noise and condition drops of one batch."""
         rows = rng.choice(len(self.train_table), self.cfg.batch_size, p=self.row_weights)
-        batch = self._batch(self.train_table, rows, rng)
+        picked, head = self._draw_captions(self.train_table, rows, rng)
         B, tc = len(rows), self.cfg
-        batch["n"] = torch.randint(0, self.process.steps, (B,))
-        batch["noise"] = torch.randn(batch["z0"].shape)
-        batch["text_mask"] = torch.rand(B) >= tc.text_drop
-        batch["pose_mask"] = torch.rand(B) >= tc.pose_drop
-        return self.losses(self.model.denoiser, batch, self.train_table, self.cfg.motion_items)["loss"]
+        return {"rows": rows, "picked": picked, "head": head,
+                "n": torch.randint(0, self.process.steps, (B,)),
+                "noise": torch.randn((B, *self.train_table.latent.shape[1:])),
+                "text_mask": torch.rand(B) >= tc.text_drop, "pose_mask": torch.rand(B) >= tc.pose_drop}
+
+    def build(self, plan: dict) -> dict:
+        table, rows = self.train_table, plan["rows"]
+        batch = self._assemble(table, rows, plan["picked"], plan["head"])
+        batch.update({k: plan[k] for k in ("n", "noise", "text_mask", "pose_mask")})
+        batch["decoded"] = self._decoded_inputs(table, rows[: self.cfg.motion_items])
+        batch["travel_frames"] = int(batch["decoded"]["L"].max())
+        return batch
+
+    def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
+        """The loss of ``rows`` of a batch, its means' denominators counted on the whole batch."""
+        totals = None
+        if rows is not None:
+            d = batch["decoded"]
+            B, K = len(batch["rows"]), len(d["L"])
+            totals = {"latent": batch["latent"].numel(), "cycle": B, "travel_head": 4 * B, "travel": K,
+                      "travel_frames": batch["travel_frames"]}
+            if "motion_mask" in d:
+                totals["motion"] = masked_count(d["motion_mask"], d["motion_x"].shape[-1])
+            mine = rows[rows < K]  # the rows of this part that get the decoded terms: its first ones
+            part = distributed.take_rows(batch, rows, keep=("decoded", "travel_frames"))
+            part["decoded"] = distributed.take_rows(d, mine)
+            batch, motion_rows = part, len(mine)
+        else:
+            batch, motion_rows = dict(batch), self.cfg.motion_items
+        batch["z0"] = self.model.standardize(batch.pop("latent"))
+        return self.losses(self.model.denoiser, batch, self.train_table, motion_rows, totals)["loss"]
 
     def after_step(self, step: int) -> None:
         self.model.update_ema()
+
+    def on_device(self, device: torch.device) -> None:
+        self.autoencoder.to(device)
+        self._val_batch = distributed.to_device(self._val_batch, device)
 
     @torch.no_grad()
     def validate(self) -> dict:

@@ -249,6 +249,22 @@ def gather_rows(local: torch.Tensor, rows: list[np.ndarray], rank: int, total: i
     return _GatherRows.apply(local, index, [len(r) for r in rows], rank, total)
 
 
+def take_rows(batch: dict, rows: np.ndarray, keep=()) -> dict:
+    """Rows ``rows`` of every entry of ``batch`` (tensors, wherever they are, and numpy arrays),
+    but the entries named in ``keep``, which stay whole."""
+    out, index = {}, {}
+    for k, v in batch.items():
+        if k in keep:
+            out[k] = v
+        elif isinstance(v, torch.Tensor):
+            if v.device not in index:
+                index[v.device] = torch.as_tensor(rows, dtype=torch.long, device=v.device)
+            out[k] = v[index[v.device]]
+        else:
+            out[k] = np.asarray(v)[rows]
+    return out
+
+
 def to_device(batch, device: torch.device):
     """``batch`` (tensors in dicts, lists and tuples; anything else kept) on ``device``."""
     if isinstance(batch, torch.Tensor):

@@ -40,7 +40,9 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
 from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
+from core.train import distributed
 from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
+from core.train.distributed import ComputeConfig
 
 
 @dataclass(frozen=True)
@@ -89,14 +91,18 @@ def probe_label(clip: Clip, name: str) -> str:
 
 def crop(features: np.ndarray, rng: np.random.Generator, cfg: EvaluatorTrainConfig) -> np.ndarray:
     """A training window of ``features (T, D)``."""
-    T = len(features)
+    start, length = crop_span(len(features), rng, cfg)
+    return features[start:start + length]
+
+
+def crop_span(T: int, rng: np.random.Generator, cfg: EvaluatorTrainConfig) -> tuple[int, int]:
+    """``(start, length)`` of :func:`crop`'s window of a clip of ``T`` frames."""
     longest = min(T, cfg.max_frames)
     if rng.random() < cfg.full_clip_prob:
         length = longest
     else:
         length = int(rng.integers(min(longest, cfg.min_frames), longest + 1))
-    start = int(rng.integers(0, T - length + 1))
-    return features[start:start + length]
+    return int(rng.integers(0, T - length + 1)), length
 
 
 def contrastive_loss(zm: torch.Tensor, zt: torch.Tensor, labels: torch.Tensor, logit_scale: torch.Tensor,
@@ -129,20 +135,34 @@ def corrupt(window: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np
     into 3-10-frame chunks played in shuffled order); a pose frozen for 30-70%
     of the window.
     """
-    T = len(window)
-    out = np.array(window, np.float32)
+    return apply_corruption(window, std, corruption(window.shape, rng))
+
+
+def corruption(shape: tuple[int, int], rng: np.random.Generator) -> tuple:
+    """The random numbers of :func:`corrupt` for a window of ``shape (T, D)``: ``(0, scale, noise (T, D))``
+    for jitter, ``(1, chunk frames, chunk order)`` for pops, ``(2, start, length)`` for a frozen pose."""
+    T = shape[0]
     kind = int(rng.integers(3)) if T >= 8 else 0
     if kind == 0:
-        out += (rng.uniform(0.1, 0.6) * std * rng.standard_normal(out.shape)).astype(np.float32)
-    elif kind == 1:
+        return 0, rng.uniform(0.1, 0.6), rng.standard_normal(shape)
+    if kind == 1:
         size = int(rng.integers(3, 11))
-        chunks = [out[i:i + size] for i in range(0, T, size)]
-        order = rng.permutation(len(chunks))
-        out = np.concatenate([chunks[i] for i in order])
+        return 1, size, rng.permutation(len(range(0, T, size)))
+    length = int(T * rng.uniform(0.3, 0.7))
+    return 2, int(rng.integers(0, T - length + 1)), length
+
+
+def apply_corruption(window: np.ndarray, std: np.ndarray, spec: tuple) -> np.ndarray:
+    """:func:`corrupt`'s broken copy of ``window (T, D)`` made with the draws ``spec`` of :func:`corruption`."""
+    out = np.array(window, np.float32)
+    kind, a, b = spec
+    if kind == 0:
+        out += (a * std * b).astype(np.float32)
+    elif kind == 1:
+        chunks = [out[i:i + a] for i in range(0, len(out), a)]
+        out = np.concatenate([chunks[i] for i in b])
     else:
-        length = int(T * rng.uniform(0.3, 0.7))
-        start = int(rng.integers(0, T - length + 1))
-        out[start:start + length] = out[start]
+        out[a:a + b] = out[a]
     return out
 
 
@@ -181,8 +201,8 @@ class EvaluatorTraining(Trainer):
     """
 
     def __init__(self, dataset: MotionDataset, model_config: EvaluatorConfig, train_config: EvaluatorTrainConfig,
-                 resume_path: str | None = None, text_encoder=None):
-        super().__init__(dataset, model_config, train_config, resume_path)
+                 resume_path: str | None = None, text_encoder=None, compute: ComputeConfig | None = None):
+        super().__init__(dataset, model_config, train_config, resume_path, compute)
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
         self.weights = sampling_weights(self.train_clips, train_config.balance)
         self.val_clips = dataset.clips("val", mirror=train_config.mirror)
@@ -206,15 +226,60 @@ class EvaluatorTraining(Trainer):
                                len(dataset.layout.contact_joints), contents, styles)
 
     # --- batches -------------------------------------------------------------
-    def _batch(self, clips: list[Clip], idx: np.ndarray, rng: np.random.Generator, corrupted: int = 0):
-        windows = [crop(clips[i].features, rng, self.cfg) for i in idx]
+    def draw(self, rng: np.random.Generator) -> dict:
+        """Clips, crops, captions and corruptions of one batch."""
+        clips, B = self.train_clips, self.cfg.batch_size
+        n = len(clips)
+        idx = rng.choice(n, B, replace=n < B or self.weights is not None, p=self.weights)
+        spans = [crop_span(len(clips[i].features), rng, self.cfg) for i in idx]
         caps = [clips[i].captions[int(rng.integers(len(clips[i].captions)))] for i in idx]
-        broken = [corrupt(windows[int(j)], self.dataset.normalizer.std, rng)
-                  for j in rng.choice(len(windows), corrupted, replace=False)] if corrupted else []
+        corrupted = int(round(self.cfg.corrupt_fraction * B))
+        D = clips[idx[0]].features.shape[1]
+        broken = [(int(j), corruption((spans[int(j)][1], D), rng))
+                  for j in rng.choice(B, corrupted, replace=False)] if corrupted else []
+        return {"idx": idx, "spans": spans, "caps": caps, "broken": broken}
+
+    def build(self, plan: dict) -> dict:
+        """``x (B + corrupted, T, D)`` padded windows (the corrupted copies last), their ``lengths``,
+        the captions' sentence embeddings ``s (B, text_dim)`` and the positives' ``labels (B,)``."""
+        clips, idx = self.train_clips, plan["idx"]
+        windows = [clips[i].features[a:a + n] for i, (a, n) in zip(idx, plan["spans"])]
+        std = self.dataset.normalizer.std
+        broken = [apply_corruption(windows[j], std, spec) for j, spec in plan["broken"]]
         x, lengths = pad_batch(windows + broken)
-        s = self.sentences[[self.caption_index[c] for c in caps]]
+        s = self.sentences[[self.caption_index[c] for c in plan["caps"]]]
         labels = torch.tensor([self.label_ids.get(label_of(clips[i]), -1 - int(i)) for i in idx])
-        return x, lengths, s, labels
+        return {"x": x, "lengths": lengths, "s": s, "labels": labels}
+
+    def batch_rows(self, batch: dict) -> int:
+        return len(batch["x"])  # the motions, corrupted copies included
+
+    def check_layout(self, processes: int, micro: int) -> None:
+        if micro:
+            raise ConfigError("the evaluator's contrastive loss ranks every caption against the whole batch, so "
+                              "a process's share of it cannot go through in micro-batches; set micro_batch_size 0 "
+                              "(more processes are fine: they gather each other's embeddings)")
+
+    def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
+        """The contrastive loss of a batch; for ``rows`` (a process's share of the motions), the same
+        loss of all processes' embeddings gathered (:func:`distributed.gather_rows`) over their number."""
+        x, lengths, labels = batch["x"], batch["lengths"], batch["labels"]
+        embed = self.amp(self.model.embed_motion)
+        W = self.group.world
+        if rows is None:
+            z = embed(x, lengths)  # (B + corrupted, E)
+        elif W == 1:
+            idx = torch.as_tensor(rows, dtype=torch.long, device=x.device)
+            z = torch.zeros(len(x), self.mcfg.embed_dim, device=x.device).index_copy(0, idx, embed(x[idx],
+                                                                                                  lengths[idx]))
+        else:
+            idx = torch.as_tensor(rows, dtype=torch.long, device=x.device)
+            everyone = [parts[0] for parts in self.shards(len(x))]
+            z = distributed.gather_rows(embed(x[idx], lengths[idx]), everyone, self.group.rank, len(x))
+        zt = self.amp(self.model.embed_sentences)(batch["s"])
+        B = len(labels)
+        loss = contrastive_loss(z[:B], zt, labels, self.model.logit_scale, negatives=z[B:])
+        return loss if rows is None else loss / W
 
     def validate(self, seed: int = 1234) -> dict:
         """On the val split (fixed crops and captions): the contrastive loss, R-precision top-1..3, MM-Dist."""
@@ -237,17 +302,6 @@ class EvaluatorTraining(Trainer):
         return {"val_loss": loss / batches, "r_precision": prec.tolist(), "mm_dist": mm}
 
     # --- loop ----------------------------------------------------------------
-    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
-        n = len(self.train_clips)
-        idx = rng.choice(n, self.cfg.batch_size, replace=n < self.cfg.batch_size or self.weights is not None,
-                         p=self.weights)
-        corrupted = int(round(self.cfg.corrupt_fraction * self.cfg.batch_size))
-        x, lengths, s, labels = self._batch(self.train_clips, idx, rng, corrupted)
-        z = self.model.embed_motion(x, lengths)  # (B + corrupted, E)
-        zt = self.model.embed_sentences(s)
-        B = len(idx)
-        return contrastive_loss(z[:B], zt, labels, self.model.logit_scale, negatives=z[B:])
-
     def score(self, record: dict) -> float:
         """Best = lowest val contrastive loss (the training loss when there is no val split).
 

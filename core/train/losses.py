@@ -162,9 +162,10 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
     return out
 
 
-def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean of ``(pred - target)²`` over ``mask (B, T)`` frames of ``(B, T, D)`` tensors."""
-    return masked_mean((pred - target) ** 2, mask)
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, count=None) -> torch.Tensor:
+    """Mean of ``(pred - target)²`` over ``mask (B, T)`` frames of ``(B, T, D)`` tensors (``count``:
+    the whole batch's :func:`core.diffusion.masked_count`, for rows that are part of one)."""
+    return masked_mean((pred - target) ** 2, mask, count)
 
 
 def masked_velocity_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -183,14 +184,17 @@ def decoded_motion(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, fra
     return autoencoder.play(source, frame_times(frames), "replicate", normalized=True)
 
 
-def decoded_travel(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, layout) -> torch.Tensor:
+def decoded_travel(autoencoder, z: torch.Tensor, cycle_frames: torch.Tensor, layout,
+                   frames: int | None = None) -> torch.Tensor:
     """``(B, 3)`` net turn and root travel over one whole period of latents ``z (B, 3, M)``.
 
     The period is decoded amid the signal's own continuation, so the decoder's end padding
-    never touches the frames that count.
+    never touches the frames that count.  ``frames``: how many to decode (default: the longest
+    period; for rows that are part of a batch, the batch's longest, as it decodes them).
     """
     source = autoencoder.periodic_source(z, cycle_frames.double())
-    feats = autoencoder.play(source, frame_times(int(cycle_frames.max())), "continue")
+    frames = int(cycle_frames.max()) if frames is None else frames
+    feats = autoencoder.play(source, frame_times(frames), "continue")
     return period_travel(feats, cycle_frames, layout)
 
 

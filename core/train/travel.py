@@ -20,8 +20,11 @@ import torch
 from core.data.captions import mirror_caption, sideless_turn_captions
 from core.data.dataset import MotionDataset
 from core.denoiser import PhaseDenoiser, TravelHead
+from core.diffusion import batch_mean
 from core.errors import ConfigError, DatasetError
+from core.train import distributed
 from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config
+from core.train.distributed import ComputeConfig
 from core.train.losses import real_travel
 
 
@@ -61,9 +64,11 @@ def fit_rate_statistics(head: TravelHead, rates: torch.Tensor) -> None:
     head.std.copy_(std.clamp(min=1e-3))
 
 
-def travel_head_loss(head: TravelHead, text: torch.Tensor, mirrored: torch.Tensor, rates: torch.Tensor) -> torch.Tensor:
-    """Mean squared error of the head's standardised rates against real ``rates (B, 4)``."""
-    return ((head(text, mirrored) - (rates - head.mean) / head.std) ** 2).mean()
+def travel_head_loss(head: TravelHead, text: torch.Tensor, mirrored: torch.Tensor, rates: torch.Tensor,
+                     count: int | None = None) -> torch.Tensor:
+    """Mean squared error of the head's standardised rates against real ``rates (B, 4)`` (``count``:
+    the entries of the whole batch, ``4 B``, for rows that are part of one)."""
+    return batch_mean((head(text, mirrored) - (rates - head.mean) / head.std) ** 2, count)
 
 
 @dataclass
@@ -137,12 +142,12 @@ class TravelHeadTraining(Trainer):
     """
 
     def __init__(self, dataset: MotionDataset, diffusion: PhaseDenoiser, text, train_config: TravelTrainConfig,
-                 resume_path: str | None = None):
+                 resume_path: str | None = None, compute: ComputeConfig | None = None):
         if text.name != diffusion.config.text_encoder or text.dim != diffusion.config.text_dim:
             raise ConfigError(f"the diffusion model reads {diffusion.config.text_encoder} embeddings "
                               f"({diffusion.config.text_dim}-D), not {text.name} ({text.dim}-D)")
         config = dataclasses.replace(diffusion.config, travel_head=True)
-        super().__init__(dataset, config, train_config, resume_path)
+        super().__init__(dataset, config, train_config, resume_path, compute)
         self.model = PhaseDenoiser(config, diffusion.latent_mean, diffusion.latent_std)
         self.model.denoiser.load_state_dict(diffusion.sampling_net.state_dict())
         self.model.cycle_head.load_state_dict(diffusion.cycle_head.state_dict())
@@ -171,20 +176,41 @@ class TravelHeadTraining(Trainer):
 
     def _text(self, table: TravelTable, rows: np.ndarray, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Embeddings ``(B, text_dim)`` of one head caption of each row's clip, and of its mirror image."""
+        return self._embed(self._pick(table, rows, rng))
+
+    @staticmethod
+    def _pick(table: TravelTable, rows: np.ndarray, rng: np.random.Generator) -> list[str]:
         pools = [table.captions[table.clip[r]] for r in rows]
-        picked = [pool[int(rng.integers(len(pool)))] for pool in pools]
+        return [pool[int(rng.integers(len(pool)))] for pool in pools]
+
+    def _embed(self, picked: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         return (torch.stack([self._captions[c] for c in picked]),
                 torch.stack([self._captions[mirror_caption(c)] for c in picked]))
 
-    def training_loss(self, rng: np.random.Generator) -> torch.Tensor:
+    def draw(self, rng: np.random.Generator) -> dict:
         rows = rng.integers(len(self.train_table.clip), size=self.cfg.batch_size)
-        return travel_head_loss(self.model.travel_head, *self._text(self.train_table, rows, rng),
-                                self.train_table.rates[rows])
+        return {"rows": rows, "picked": self._pick(self.train_table, rows, rng)}
+
+    def build(self, plan: dict) -> dict:
+        text, mirrored = self._embed(plan["picked"])
+        return {"text": text, "mirrored": mirrored, "rates": self.train_table.rates[plan["rows"]]}
+
+    def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
+        count = None
+        if rows is not None:
+            count = 4 * len(batch["rates"])  # the entries of the whole batch's mean
+            batch = distributed.take_rows(batch, rows)
+        return travel_head_loss(self.model.travel_head, batch["text"], batch["mirrored"], batch["rates"], count)
+
+    def on_device(self, device: torch.device) -> None:
+        self._val_text = distributed.to_device(self._val_text, device)
+        self._val_sideless = distributed.to_device(self._val_sideless, device)
+        self._val_rates = self.val_table.rates.to(device)
 
     def validate(self) -> dict:
         head = self.model.travel_head
         pred = head.rates(*self._val_text)
-        real = self.val_table.rates
+        real = getattr(self, "_val_rates", self.val_table.rates)
         errors = rate_errors(pred, real)
         mean = rate_errors(head.mean.expand_as(real), real)  # what the data's mean rate alone gives
         out = {"val_loss": float(travel_head_loss(head, *self._val_text, real)),

@@ -154,7 +154,8 @@ def test_a_few_steps_overfit_a_tiny_batch(tiny_dataset):
         one_per_label.setdefault(label_of(c), c)
     training.train_clips = list(one_per_label.values())
     assert len(training.train_clips) == 6  # walk/wave-left/wave-right x normal/elderly
-    batch = training._batch(training.train_clips, np.arange(6), np.random.default_rng(0))
+    built = training.build(dict(training.draw(np.random.default_rng(0)), broken=[]))  # the 6, none corrupted
+    batch = built["x"], built["lengths"], built["s"], built["labels"]
 
     def loss_now():
         training.model.eval()
