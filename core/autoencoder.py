@@ -109,7 +109,7 @@ def resample_segments(x: torch.Tensor, t_s: torch.Tensor, t_e: torch.Tensor, fra
         ``(B, frames, D)``; output frame ``n`` is at ``t_s + n (t_e - t_s) / (frames - 1)``.
     """
     B, T, D = x.shape
-    u = torch.linspace(0, 1, frames)[None, :]  # (1, N)
+    u = torch.linspace(0, 1, frames, device=x.device)[None, :]  # (1, N)
     pos = t_s.float()[:, None] + u * (t_e - t_s).float()[:, None]  # (B, N)
     lo = pos.floor().long().clamp(0, T - 1)
     hi = (lo + 1).clamp(max=T - 1)
@@ -234,10 +234,10 @@ class PhaseAutoencoder(nn.Module):
             band_limit = self.config.band_limit
         if self.config.phase_model != "fixed":
             raise ConfigError("phase repetition needs integer frequencies (phase_model='fixed')")
-        cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)
+        cyc = torch.as_tensor(cycle_frames, dtype=torch.float64, device=z.device).reshape(-1, 1)  # (B or 1, 1)
         if band_limit:
             z = band_limited(z, self.F, cyc)
-        t0 = torch.as_tensor(start, dtype=torch.float64).reshape(-1, 1)
+        t0 = torch.as_tensor(start, dtype=torch.float64, device=z.device).reshape(-1, 1)
         B = z.shape[0]
         return lambda t: periodic_signal(z, self.F, ((t.double()[None, :] - t0) / cyc).expand(B, -1),
                                          self.config.use_cos)
@@ -264,9 +264,11 @@ class PhaseAutoencoder(nn.Module):
         if times.ndim != 1 or len(times) < 1:
             raise ConfigError(f"need at least 1 frame time, got shape {tuple(times.shape)}")
         if edges == "continue":
-            m = self.decoder.reach
             dt = float(times[1] - times[0]) if len(times) > 1 else (1.0 if step is None else float(step))
-            extra = dt * torch.arange(1, m + 1, dtype=torch.float64)
+        times = times.to(self.mean.device)  # read above where they were given (the CPU: no GPU sync)
+        if edges == "continue":
+            m = self.decoder.reach
+            extra = dt * torch.arange(1, m + 1, dtype=torch.float64, device=times.device)
             wide = torch.cat([times[0] - extra.flip(0), times, times[-1] + extra])  # (K + 2m,)
             out = self.decoder(signal(wide), "replicate")[:, m: m + len(times)]
         else:

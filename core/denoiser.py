@@ -114,7 +114,7 @@ CONFIGS = {
 def step_embedding(n: torch.Tensor, dim: int) -> torch.Tensor:
     """Sinusoidal embedding ``(B, dim)`` of step indices ``n (B,)``."""
     half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32, device=n.device) / half)
     ang = n.float()[:, None] * freqs[None]
     return torch.cat([torch.sin(ang), torch.cos(ang)], dim=1)
 

@@ -188,7 +188,7 @@ class Evaluator(nn.Module):
         for i in range(0, len(clips), batch_size):
             idx = order[i:i + batch_size]
             x, lengths = pad_batch([clips[j] for j in idx])
-            out.append((idx, self.embed_motion(x, lengths).numpy()))
+            out.append((idx, self.embed_motion(x.to(self.mean.device), lengths.to(self.mean.device)).cpu().numpy()))
         self.train(was)
         emb = np.zeros((len(clips), self.config.embed_dim), np.float32)
         for idx, e in out:

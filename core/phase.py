@@ -108,7 +108,7 @@ def band_limited(z: torch.Tensor, F: torch.Tensor, cycle_frames: torch.Tensor) -
     > 1/2``, above the Nyquist rate of one sample a frame), which alias into jitter when a cycle is
     short (a 0.9 s cycle at 20 fps is 18 frames, so frequencies above 9 a cycle).  Their offsets ``o`` stay.
     """
-    cyc = torch.as_tensor(cycle_frames, dtype=torch.float64).reshape(-1, 1)  # (B or 1, 1)
+    cyc = torch.as_tensor(cycle_frames, dtype=torch.float64, device=z.device).reshape(-1, 1)  # (B or 1, 1)
     keep = (F.double()[None, :] / cyc <= 0.5).to(z.dtype)  # (B or 1, M)
     return torch.cat([z[:, :2] * keep[:, None, :], z[:, 2:]], dim=1)
 

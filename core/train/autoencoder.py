@@ -24,6 +24,7 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
                                sampling_weights)
+from core.train import distributed
 from core.train.distributed import ComputeConfig
 from core.train.losses import reconstruction_counts, reconstruction_loss
 
@@ -176,7 +177,7 @@ class AutoencoderTraining(Trainer):
         n = 0
         for i in range(0, len(self.val_clips), 64):
             items = [crop_around(c, c.segments[0], self.cfg.context) for c in self.val_clips[i:i + 64]]
-            x, t_s, t_e, lengths, mask = self.to_device(collate(items))
+            x, t_s, t_e, lengths, mask = distributed.to_device(collate(items), self.model.mean.device)
             pred = self.model(x, t_s, t_e, lengths)
             parts = reconstruction_loss(self.model, pred, x, mask, self.dataset.layout, self.cfg)
             for k in totals:

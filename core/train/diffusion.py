@@ -137,7 +137,8 @@ class SegmentTable:
 @torch.no_grad()
 def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | None = None,
                   batch: int = 256) -> SegmentTable:
-    """Encode the top-``top`` segments (all when None) of ``clips`` with the frozen encoder."""
+    """Encode the top-``top`` segments (all when None) of ``clips`` with the frozen encoder (on its device;
+    the table is on the CPU)."""
     rows = [(i, a, b) for i, c in enumerate(clips) for a, b in (c.segments if top is None else c.segments[:top])]
     if not rows:
         raise DatasetError("no clip has a primary segment to train on")
@@ -151,9 +152,10 @@ def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | N
             x[j, : len(c)] = torch.from_numpy(np.array(c, np.float32))
             x[j, len(c):] = x[j, len(c) - 1]
         t_e = torch.tensor([b - a for _, a, b in part])
+        x, t_e = x.to(autoencoder.mean.device), t_e.to(autoencoder.mean.device)
         X = autoencoder.encode(x, torch.zeros_like(t_e), t_e)
-        latents.append(latent_from_phases(X))
-        poses.append(autoencoder.normalize(x[:, 0]))
+        latents.append(latent_from_phases(X).cpu())
+        poses.append(autoencoder.normalize(x[:, 0]).cpu())
     idx = np.array([r[0] for r in rows])
     t_s = np.array([r[1] for r in rows])
     t_e = np.array([r[2] for r in rows])

@@ -292,11 +292,13 @@ class EvaluatorTraining(Trainer):
         labels = torch.tensor([self.label_ids.get(label_of(c), -1 - i) for i, c in enumerate(clips)])
         with torch.no_grad():
             zm = self.model.embed_features(windows)
-            zt = self.model.embed_sentences(self.sentences[[self.caption_index[c] for c in caps]])
+            s = self.sentences[[self.caption_index[c] for c in caps]].to(self.model.mean.device)
+            zt = self.model.embed_sentences(s).cpu()
+            scale = self.model.logit_scale.cpu()
             loss = 0.0
             for i in range(0, len(clips) - self.cfg.batch_size + 1, self.cfg.batch_size):
                 sl = slice(i, i + self.cfg.batch_size)
-                loss += float(contrastive_loss(torch.from_numpy(zm[sl]), zt[sl], labels[sl], self.model.logit_scale))
+                loss += float(contrastive_loss(torch.from_numpy(zm[sl]), zt[sl], labels[sl], scale))
             batches = max(1, len(clips) // self.cfg.batch_size)
         prec, mm = metrics.r_precision(zt.numpy(), zm, rng)
         return {"val_loss": loss / batches, "r_precision": prec.tolist(), "mm_dist": mm}
@@ -316,12 +318,14 @@ class EvaluatorTraining(Trainer):
     def fit_probes(self) -> dict:
         """Fit the content and style probes on frozen train embeddings; return their train accuracy."""
         clips = self.train_clips
-        emb = torch.as_tensor(self.model.embed_features([c.features[: self.cfg.max_frames] for c in clips]))
+        device = self.model.mean.device
+        emb = torch.as_tensor(self.model.embed_features([c.features[: self.cfg.max_frames] for c in clips]),
+                              device=device)
         out = {}
         for name, layer, names in (("content", self.model.probe_content, self.model.contents),
                                    ("style", self.model.probe_style, self.model.styles)):
             ids = {n: i for i, n in enumerate(names)}
-            y = torch.tensor([ids[probe_label(c, name)] for c in clips])
+            y = torch.tensor([ids[probe_label(c, name)] for c in clips], device=device)
             fit_probe(layer, emb, y, self.cfg.probe_steps, balance=self.cfg.balance)
             with torch.no_grad():
                 out[name] = float((layer(emb).argmax(-1) == y).float().mean())
