@@ -10,6 +10,10 @@
 ``python -m core generate PROMPT``     make a motion (BVH / npz, preview PNG / GIF)
 ``python -m core retarget IN.bvh``     put a motion on another BVH skeleton (``--to RIG.bvh --out OUT.bvh``)
 
+Under ``torchrun --nproc-per-node N -m core train KIND ...`` a training runs data-parallel over the N
+processes (``--device cuda``: one GPU each); rank 0 alone shows progress and writes the resume file
+and the checkpoint (:mod:`core.train.distributed`).
+
 Ctrl-C (SIGINT) and SIGTERM end a command through the same clean-up: temporary files are removed
 and the last line says which outputs were written (exit status 128 + the signal's number).  Files
 are written as ``<name>.part`` and renamed when complete, so a ``.part`` file is what a killed
@@ -233,6 +237,32 @@ def split_overrides(model_cfg, train_cfg, assignments: list[str]):
     return override(model_cfg, routed["model"]), override(train_cfg, routed["train"])
 
 
+def _rank() -> int:
+    """This process's rank under ``torchrun`` (0 when started alone): only rank 0 writes files and progress."""
+    try:
+        return int(os.environ.get("RANK", "0"))
+    except ValueError:
+        return 0
+
+
+def _compute(args: argparse.Namespace):
+    """The :class:`core.train.distributed.ComputeConfig` of ``--device``, ``--precision``, ``--micro-batch-size``
+    and ``--workers``."""
+    from core.train.distributed import ComputeConfig
+
+    return ComputeConfig(device=args.device, precision=args.precision, micro_batch_size=args.micro_batch_size,
+                         workers=args.workers)
+
+
+def _drive(run, desc: str) -> None:
+    """Run a training generator: with a progress bar on rank 0, silently on the others."""
+    if _rank() == 0:
+        _progress(run, desc, unit="step")
+    else:
+        for _ in run:
+            pass
+
+
 def _resume_file(args: argparse.Namespace, kind: str) -> str:
     import os
 
@@ -240,7 +270,7 @@ def _resume_file(args: argparse.Namespace, kind: str) -> str:
 
     work = args.work or default_work_dir(f"{kind}-{args.config}")
     resume = os.path.join(work, "resume.pt")
-    if args.fresh and os.path.exists(resume):
+    if args.fresh and os.path.exists(resume) and _rank() == 0:  # rank 0 alone reads it (and hands it on)
         os.remove(resume)
     return resume
 
@@ -269,6 +299,8 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
     ``training_kwargs`` go to ``training_cls``; ``extra`` entries are added to ``config.json`` (or
     a function of the dataset that makes them).  Without ``--out`` the checkpoint goes to
     ``default_out``, or to the shipped folder ``models/<kind>`` when that is None.
+
+    Under ``torchrun`` every rank trains and rank 0 alone writes and reports; the others return None.
     """
     from core.checkpoint import shipped
 
@@ -276,9 +308,9 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
     dataset = _dataset(args.dataset)
     out = args.out or default_out or shipped(kind)
     training = training_cls(dataset, model_cfg, train_cfg, resume_path=_resume_file(args, kind),
-                            **(training_kwargs or {}))
+                            compute=_compute(args), **(training_kwargs or {}))
     try:
-        _progress(training.run(), f"training {kind} ({args.config})", unit="step")
+        _drive(training.run(), f"training {kind} ({args.config})")
     except KeyboardInterrupt as err:
         import os
 
@@ -287,7 +319,10 @@ def _run_training(args: argparse.Namespace, kind: str, module, training_cls, sum
                 "same command" if resume and os.path.exists(resume) else ""
         err.outcome = f"the checkpoint {out} was not written{saved}"
         raise
+    if _rank() != 0:
+        return None
     summary = training.summary()
+    summary_keys = (*summary_keys, "compute")  # where it trained, when not one process on the CPU
     evaluation = evaluate(training.model, dataset) if evaluate is not None else None
     card = module.model_card(summary, dataset, _command(args, kind), args.config, evaluation)
     training.model.save(out, card=card, extra={"training": {k: summary[k] for k in summary_keys if k in summary},
@@ -312,7 +347,8 @@ def _train_evaluator(args: argparse.Namespace) -> int:
     best = _run_training(args, "evaluator", module, module.EvaluatorTraining,
                          ("best", "seconds", "train_clips", "val_clips", "probe_train_accuracy", "train_config"),
                          real_row)
-    print(f"best val R-precision {best.get('r_precision')}, val loss {best.get('val_loss')}")
+    if best is not None:
+        print(f"best val R-precision {best.get('r_precision')}, val loss {best.get('val_loss')}")
     return 0
 
 
@@ -322,7 +358,8 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
                          ("best", "seconds", "train_clips", "val_clips", "init_from", "train_config"),
                          extra=lambda dataset: {"contacts": module.contact_calibration(dataset)})
-    print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
+    if best is not None:
+        print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
     return 0
 
 
@@ -337,7 +374,9 @@ def _train_diffusion(args: argparse.Namespace) -> int:
                           "train_config"),
                          training_kwargs={"autoencoder": autoencoder, "text_weights": args.clip_weights},
                          extra={"autoencoder_sha256": autoencoder.meta["weights_sha256"]})
-    print(f"best val loss {best.get('val_loss')} (latent {best.get('val_latent')}, motion {best.get('val_motion')})")
+    if best is not None:
+        print(f"best val loss {best.get('val_loss')} (latent {best.get('val_latent')}, motion "
+              f"{best.get('val_motion')})")
     return 0
 
 
@@ -355,7 +394,8 @@ def _train_baseline(args: argparse.Namespace) -> int:
     best = _run_training(args, "baseline", module, module.BaselineTraining,
                          ("best", "seconds", "train_clips", "val_clips", "ema_used", "ema_comparison", "train_config"),
                          training_kwargs={"text_weights": args.clip_weights}, default_out=_baseline_out(args))
-    print(f"best val loss {best.get('val_loss')} (x0 {best.get('val_x0')})")
+    if best is not None:
+        print(f"best val loss {best.get('val_loss')} (x0 {best.get('val_x0')})")
     return 0
 
 
@@ -379,12 +419,15 @@ def _train_travel(args: argparse.Namespace) -> int:
     dataset = _dataset(args.dataset)
     out = args.out or base
     text = text_encoder(diffusion.config.text_encoder, args.clip_weights)
-    training = module.TravelHeadTraining(dataset, diffusion, text, train_cfg, resume_path=_resume_file(args, "travel"))
+    training = module.TravelHeadTraining(dataset, diffusion, text, train_cfg, resume_path=_resume_file(args, "travel"),
+                                         compute=_compute(args))
     try:
-        _progress(training.run(), f"fitting the travel head ({args.config})", unit="step")
+        _drive(training.run(), f"fitting the travel head ({args.config})")
     except KeyboardInterrupt as err:
         err.outcome = f"the checkpoint {out} was not written"
         raise
+    if _rank() != 0:
+        return 0
     summary = training.summary()
     card_path = os.path.join(base, "README.md")
     card = ""
@@ -717,6 +760,17 @@ def _train_arguments(p: argparse.ArgumentParser, kind: str, out_help: str | None
     p.add_argument("--out", help=out_help or f"checkpoint folder to write (default: models/{kind}, the shipped one)")
     p.add_argument("--work", help=f"folder of the resume file (default: $DIFFPHASE_CACHE/runs/{kind}-NAME)")
     p.add_argument("--fresh", action="store_true", help="ignore an existing resume file")
+    g = p.add_argument_group("compute", "where the training runs; under torchrun every process trains data-parallel "
+                                        "and the batch a step learns from stays the config's batch_size")
+    g.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu",
+                   help="cpu (default), cuda (GPU LOCAL_RANK under torchrun) or auto (cuda where there is a GPU)")
+    g.add_argument("--precision", choices=["auto", "fp32", "bf16"], default="auto",
+                   help="bf16 autocast of the networks on GPUs that have it (auto, the default), or fp32")
+    g.add_argument("--micro-batch-size", type=int, default=0, metavar="N",
+                   help="rows of each process's share of a batch that go through the model at a time, the "
+                        "gradients accumulated (default 0: the whole share)")
+    g.add_argument("--workers", type=int, default=0, metavar="N",
+                   help="DataLoader worker processes building the batches (default 0: in the training process)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -822,8 +876,14 @@ def main(argv: list[str] | None = None) -> int:
         with interrupt_signals():
             return args.func(args)
     except DiffusionPhaseError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"error{_who()}: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:
-        print(f"interrupted; {getattr(err, 'outcome', 'nothing was written')}", file=sys.stderr)
+        outcome = getattr(err, "outcome", "nothing was written") if _rank() == 0 else "rank 0 reports what was written"
+        print(f"interrupted{_who()}; {outcome}", file=sys.stderr)
         return getattr(err, "exit_status", 130)
+
+
+def _who() -> str:
+    """`` (rank N)`` in the messages of a torchrun process other than rank 0."""
+    return f" (rank {_rank()})" if _rank() else ""

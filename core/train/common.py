@@ -196,6 +196,8 @@ class Trainer:
     model: torch.nn.Module
     cfg: object
     resume_path: str | None = None
+    #: Whether some trainable parameters get no gradient from the loss (DDP then looks for them each step).
+    unused_parameters: bool = False
 
     def __init__(self, dataset=None, model_config=None, train_config=None, resume_path: str | None = None,
                  compute: ComputeConfig | None = None) -> None:
@@ -393,12 +395,7 @@ class Trainer:
             self.history, self.best, best_state = state["history"], state["best"], state["best_model"]
             self.seconds = state["seconds"]
         self.model.train()
-        ddp = None
-        if W > 1:
-            from torch.nn.parallel import DistributedDataParallel
-
-            ddp = DistributedDataParallel(_Part(self), device_ids=[self.device.index] if self.device.type == "cuda"
-                                          else None, broadcast_buffers=False, find_unused_parameters=True)
+        ddp = distributed.data_parallel(_Part(self), self.device, self.unused_parameters) if W > 1 else None
         t0 = time.perf_counter() - self.seconds
         yield step, cfg.steps
         running: list[float] = []

@@ -23,6 +23,7 @@ join the process group; without them nothing here touches ``torch.distributed``.
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
 from dataclasses import dataclass
 
@@ -162,6 +163,21 @@ def leave(group: Group) -> None:
     """Destroy the process group where :func:`join` made it."""
     if group.owned and dist.is_initialized():
         dist.destroy_process_group()
+
+
+def data_parallel(module: torch.nn.Module, device: torch.device, unused_parameters: bool = False):
+    """``module`` in DistributedDataParallel (the process group joined): its gradients averaged over
+    the processes in the backward pass.  ``unused_parameters``: some trainable ones get no gradient."""
+    from torch.nn.parallel import DistributedDataParallel
+
+    kwargs = {"device_ids": [device.index] if device.type == "cuda" else None,
+              "find_unused_parameters": unused_parameters}
+    # The buffers (feature statistics) are the same everywhere: no broadcast before every forward.
+    if "forward_sync_buffers" in inspect.signature(DistributedDataParallel.__init__).parameters:
+        kwargs["forward_sync_buffers"] = False
+    else:
+        kwargs["broadcast_buffers"] = False
+    return DistributedDataParallel(module, **kwargs)
 
 
 def shards(rows: int, world: int, micro: int = 0) -> list[list[np.ndarray]]:

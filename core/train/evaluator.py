@@ -200,6 +200,8 @@ class EvaluatorTraining(Trainer):
         text_encoder: the frozen sentence encoder (default: by the config's name).
     """
 
+    unused_parameters = True  # the probes: fitted after the contrastive loop, not by it
+
     def __init__(self, dataset: MotionDataset, model_config: EvaluatorConfig, train_config: EvaluatorTrainConfig,
                  resume_path: str | None = None, text_encoder=None, compute: ComputeConfig | None = None):
         super().__init__(dataset, model_config, train_config, resume_path, compute)

@@ -1,7 +1,5 @@
 """Fixtures for the model tests: a small synthetic dataset cache and a test text encoder."""
 
-import zlib
-
 import numpy as np
 import pytest
 import torch
@@ -9,29 +7,7 @@ import torch
 import synth
 from core.data.build import DatasetBuild
 from core.data.dataset import MotionDataset
-from core.text import TextEncoder, register_text_encoder
-
-
-class BagOfWordsEncoder(TextEncoder):
-    """A deterministic stand-in for MiniLM in fast tests: hashed words, 16-D, unit length."""
-
-    name = "test-bow"
-    dim = 16
-    max_tokens = 64
-
-    def num_tokens(self, text):
-        return len(text.split())
-
-    def _encode(self, texts):
-        out = torch.zeros(len(texts), self.dim)
-        for i, t in enumerate(texts):
-            for w in t.lower().split():
-                h = zlib.crc32(w.encode())
-                out[i, h % self.dim] += 1.0 if (h >> 8) % 2 else -1.0
-        return torch.nn.functional.normalize(out + 1e-3, dim=-1)
-
-
-register_text_encoder("test-bow", BagOfWordsEncoder)
+from stub_text import BagOfWordsEncoder  # noqa: F401  (registers "test-bow")
 
 
 @pytest.fixture(scope="session")
