@@ -16,3 +16,21 @@ def test_benchmark_imports(name):
     spec.loader.exec_module(module)  # the imports and definitions; main() runs only as a script
     if name != "reporting.py":
         assert callable(getattr(module, "main", None)), f"{name} has no main()"
+
+
+def test_gpu_train_without_a_gpu_says_so_and_writes_nothing(tmp_path):
+    """``benchmarks/gpu_train.py`` (issue 21) measures GPU training; with no GPU to see (none here, or
+    hidden by ``CUDA_VISIBLE_DEVICES``) it exits 0 and writes neither its result file nor anything else."""
+    import subprocess
+    import sys
+
+    default = os.path.join(BENCHMARKS, "results", "gpu_train.json")
+    before = os.stat(default).st_mtime_ns if os.path.exists(default) else None
+    out = tmp_path / "gpu_train.json"
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": "", "OMP_NUM_THREADS": "1"}
+    run = subprocess.run([sys.executable, os.path.join(BENCHMARKS, "gpu_train.py"), "--out", str(out)], env=env,
+                         cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "no CUDA GPU" in run.stdout and "nothing was written" in run.stdout
+    assert not out.exists() and os.listdir(tmp_path) == []
+    assert (os.stat(default).st_mtime_ns if os.path.exists(default) else None) == before
