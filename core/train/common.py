@@ -209,6 +209,7 @@ class Trainer:
         self.device = distributed.resolve_device(self.compute)
         self.bf16 = distributed.uses_bf16(self.compute, self.device)
         self.group = distributed.Group()
+        self.compute_record: dict | None = None  # where the run trained, when not one process on the CPU
         self.history: list[dict] = []
         self.best: dict | None = None
         self.seconds = 0.0
@@ -254,7 +255,7 @@ class Trainer:
 
         out = {"model_config": dataclasses.asdict(self.mcfg), "train_config": dataclasses.asdict(self.cfg),
                "best": self.best, "history": self.history, "seconds": round(self.seconds, 1)}
-        if getattr(self, "compute_record", None):
+        if self.compute_record:
             out["compute"] = self.compute_record
         return out
 
@@ -291,9 +292,11 @@ class Trainer:
 
     # --- the loop ------------------------------------------------------------------------
     def _plain(self, group: distributed.Group) -> bool:
-        """One process, no launcher, the whole batch at once, no workers: the loop as it always was."""
+        """One process on the CPU, no launcher, the whole batch at once, no workers: the loop as it
+        always was (dropout draws from the stream the batches come from, as it always did)."""
         c = self.compute
-        return not group.launched and c.workers == 0 and not 0 < c.micro_batch_size < self.cfg.batch_size
+        return (not group.launched and self.device.type == "cpu" and c.workers == 0
+                and not 0 < c.micro_batch_size < self.cfg.batch_size)
 
     def _check(self, group: distributed.Group) -> None:
         if type(self).draw is Trainer.draw or type(self).part_loss is Trainer.part_loss:

@@ -110,11 +110,6 @@ def launch() -> Group:
     return Group(world, rank, local, True)
 
 
-def rank() -> int:
-    """This process's rank (0 without a launcher): only rank 0 writes files and progress."""
-    return launch().rank
-
-
 def resolve_device(compute: ComputeConfig, local_rank: int | None = None) -> torch.device:
     """The device ``compute`` asks for on this process (CUDA: GPU ``local_rank``)."""
     if local_rank is None:
