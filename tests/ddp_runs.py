@@ -2,6 +2,7 @@
 
     python -m torch.distributed.run --standalone --nproc-per-node 2 tests/ddp_runs.py \\
         --cache CACHE --out DIR --kinds autoencoder,diffusion [--steps 4] [--stop-at N]
+        [--micro-batch-size N] [--workers N]
 
 Every rank trains each kind (a tiny config, dropout 0: dropout masks are drawn per process, so
 with dropout the runs would be alike only in distribution) and prints ``DIGEST <kind> <rank>
@@ -98,6 +99,7 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=4)
     parser.add_argument("--stop-at", type=int, default=None)
     parser.add_argument("--micro-batch-size", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=0)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rank = int(os.environ.get("RANK", "0"))
@@ -106,7 +108,9 @@ def main() -> int:
     # joined twice by the same torchrun processes).
     group = distributed.join(torch.device("cpu"))
     for kind in args.kinds.split(","):
-        training = train(make(kind, dataset, args.steps, compute=ComputeConfig(micro_batch_size=args.micro_batch_size),
+        compute = ComputeConfig(micro_batch_size=args.micro_batch_size if kind != "evaluator" else 0,
+                                workers=args.workers)
+        training = train(make(kind, dataset, args.steps, compute=compute,
                               resume_path=os.path.join(args.out, f"{kind}-resume.pt")), args.stop_at)
         state = training.model.state_dict()
         print(f"DIGEST {kind} {rank} {digest(state)}", flush=True)

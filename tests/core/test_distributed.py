@@ -65,13 +65,14 @@ def test_two_gloo_processes_end_with_the_weights_of_one(two_processes, tiny_data
 
 
 def test_a_stopped_run_goes_on_with_another_world_size(tiny_cache, tiny_dataset, tmp_path):
-    """1 process to step 2, then 2 processes from its resume file to step 4, then 1 process to 6:
-    the loss curve and the weights of one uninterrupted run."""
+    """1 process to step 2, then 2 processes from its resume file to step 4 (in micro-batches, the
+    batches built by DataLoader workers: DDP's ``no_sync`` and the workers under torchrun), then 1
+    process to 6: the loss curve and the weights of one uninterrupted run."""
     resume = str(tmp_path / "diffusion-resume.pt")
     ddp_runs.train(ddp_runs.make("diffusion", tiny_dataset, steps=6, resume_path=resume), stop_at=2)
     assert torch.load(resume, weights_only=True)["step"] == 2
     torchrun([os.path.join(TESTS, "ddp_runs.py"), "--cache", tiny_cache, "--out", str(tmp_path), "--kinds",
-              "diffusion", "--steps", "6", "--stop-at", "4"])
+              "diffusion", "--steps", "6", "--stop-at", "4", "--micro-batch-size", "4", "--workers", "2"])
     assert torch.load(resume, weights_only=True)["step"] == 4
     resumed = ddp_runs.train(ddp_runs.make("diffusion", tiny_dataset, steps=6, resume_path=resume))
     straight = ddp_runs.train(ddp_runs.make("diffusion", tiny_dataset, steps=6))
