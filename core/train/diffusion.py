@@ -295,6 +295,8 @@ class DiffusionTraining(Trainer):
         tc = self.cfg
         L = torch.from_numpy((table.t_e[rows] - table.t_s[rows]).astype(np.int64))
         out = {"L": L}
+        if not len(rows):
+            return out
         if tc.motion_weight > 0:
             frames = int(min(tc.motion_frames, int(L.max()) + 1))
             out["motion_x"], out["motion_mask"] = self._motion_frames(table, rows, frames)
@@ -362,7 +364,8 @@ class DiffusionTraining(Trainer):
         batch = self._assemble(table, rows, plan["picked"], plan["head"])
         batch.update({k: plan[k] for k in ("n", "noise", "text_mask", "pose_mask")})
         batch["decoded"] = self._decoded_inputs(table, rows[: self.cfg.motion_items])
-        batch["travel_frames"] = int(batch["decoded"]["L"].max())
+        L = batch["decoded"]["L"]
+        batch["travel_frames"] = int(L.max()) if len(L) else 0
         return batch
 
     def part_loss(self, batch: dict, rows: np.ndarray | None = None) -> torch.Tensor:
