@@ -207,7 +207,8 @@ class PhaseAutoencoder(nn.Module):
         if features.shape[-1] != self.feature_dim:
             raise MotionError(f"the autoencoder works on {self.feature_dim}-D features, got {features.shape[-1]}-D")
         seg = resample_segments(self.normalize(features), t_s, t_e, self.config.segment_frames)
-        return self.encoder(seg, (t_e - t_s).float())
+        X = self.encoder(seg, (t_e - t_s).float())
+        return {k: v.float() for k, v in X.items()}  # float32 phases, also when the encoder ran under bf16 autocast
 
     # --- the one way from phases to motion ---------------------------------------------
     def clip_source(self, X: dict[str, torch.Tensor], t_s: torch.Tensor, t_e: torch.Tensor,

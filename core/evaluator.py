@@ -106,7 +106,7 @@ class MotionEncoder(nn.Module):
         h = self.drop(F.leaky_relu(self.conv2(h), 0.2))  # (B, w, T/4)
         n = movement_lengths(lengths)
         h = self.movement_out(h.transpose(1, 2))  # (B, T/4, w)
-        h = self.gru_in(h)  # (B, T/4, hidden)
+        h = self.gru_in(h).to(self.gru.weight_ih_l0.dtype)  # (B, T/4, hidden); the GRU's dtype under autocast
         packed = nn.utils.rnn.pack_padded_sequence(h, n.cpu(), batch_first=True, enforce_sorted=False)
         _, hn = self.gru(packed)  # hn (2, B, hidden)
         z = self.out(torch.cat([hn[0], hn[1]], dim=-1))  # (B, E)

@@ -280,7 +280,7 @@ class Trainer:
             return net
 
         def run(*args, **kwargs):
-            with torch.autocast("cuda", dtype=torch.bfloat16):
+            with torch.autocast(self.device.type, dtype=torch.bfloat16):
                 out = net(*args, **kwargs)
             return out.float()
 

@@ -274,3 +274,18 @@ def test_a_cache_shared_by_processes_is_read_not_copied(tiny_cache):
         np.testing.assert_array_equal(m.features[3:17], want[3:17])
         assert len(m.features) == len(want) and m.features.shape == want.shape
 
+
+
+@pytest.mark.parametrize("kind", ddp_runs.KINDS)
+def test_bf16_autocast_steps_keep_the_losses_in_float32(tiny_dataset, kind):
+    """The GPU's bf16 path (here under the CPU's autocast): the networks run in bfloat16, the loss
+    comes back in float32 close to the fp32 one, and the backward pass runs."""
+    training = ddp_runs.make(kind, tiny_dataset)
+    training.model.train()
+    batch = training.build(training.draw(np.random.default_rng(0)))
+    fp32 = training.part_loss(batch).item()
+    training.bf16 = True
+    loss = training.part_loss(batch)
+    loss.backward()
+    assert loss.dtype == torch.float32 and abs(loss.item() - fp32) < 0.02 * abs(fp32)
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in training.model.parameters())
