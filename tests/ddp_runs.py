@@ -31,7 +31,7 @@ from core.data.dataset import MotionDataset  # noqa: E402
 from core.train import distributed  # noqa: E402
 from core.train.distributed import ComputeConfig  # noqa: E402
 
-KINDS = ("autoencoder", "diffusion", "evaluator", "baseline")
+KINDS = ("autoencoder", "diffusion", "evaluator", "baseline")  # and "travel", the head fitted afterwards
 
 
 def make(kind: str, dataset: MotionDataset, steps: int = 4, val_every: int = 2, compute: ComputeConfig | None = None,
@@ -72,6 +72,14 @@ def make(kind: str, dataset: MotionDataset, steps: int = 4, val_every: int = 2, 
                                     feature_dim=dataset.layout.dim, dropout=0.0)
         cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=steps, val_every=val_every, velocity_weight=1.0)
         return BaselineTraining(dataset, model, cfg, resume_path, compute=compute)
+    if kind == "travel":  # the head fitted onto a (random, tiny) diffusion model
+        from core.denoiser import CONFIGS, PhaseDenoiser
+        from core.train.travel import TRAIN_CONFIGS, TravelHeadTraining
+
+        torch.manual_seed(0)
+        diffusion = PhaseDenoiser(dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16))
+        cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=steps, val_every=val_every)
+        return TravelHeadTraining(dataset, diffusion, stub_text.BagOfWordsEncoder(), cfg, resume_path, compute)
     raise ValueError(kind)
 
 

@@ -136,6 +136,7 @@ def test_rank_0_alone_writes_files(tiny_cache, tmp_path):
     ("diffusion", ComputeConfig(micro_batch_size=4, workers=2)),
     ("evaluator", ComputeConfig(workers=2)),
     ("baseline", ComputeConfig(micro_batch_size=2)),
+    ("travel", ComputeConfig(micro_batch_size=4, workers=2)),
 ])
 def test_micro_batches_and_workers_train_as_the_whole_batch(tiny_dataset, kind, compute):
     whole = ddp_runs.train(ddp_runs.make(kind, tiny_dataset))
