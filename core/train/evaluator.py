@@ -256,6 +256,9 @@ class EvaluatorTraining(Trainer):
     def batch_rows(self, batch: dict) -> int:
         return len(batch["x"])  # the motions, corrupted copies included
 
+    def shards(self, rows: int) -> list[list[np.ndarray]]:
+        return distributed.shards(rows, self.group.world)  # one piece a process (see check_layout)
+
     def check_layout(self, processes: int, micro: int) -> None:
         if micro:
             raise ConfigError("the evaluator's contrastive loss ranks every caption against the whole batch, so "

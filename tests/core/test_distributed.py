@@ -134,7 +134,7 @@ def test_rank_0_alone_writes_files(tiny_cache, tmp_path):
 @pytest.mark.parametrize("kind,compute", [
     ("autoencoder", ComputeConfig(micro_batch_size=2)),
     ("diffusion", ComputeConfig(micro_batch_size=4, workers=2)),
-    ("evaluator", ComputeConfig(workers=2)),
+    ("evaluator", ComputeConfig(micro_batch_size=16, workers=2)),  # the whole share: no micro-batches
     ("baseline", ComputeConfig(micro_batch_size=2)),
     ("travel", ComputeConfig(micro_batch_size=4, workers=2)),
 ])
