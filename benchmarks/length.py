@@ -724,6 +724,9 @@ def main() -> int:
     ap.add_argument("--baseline", default=os.path.join(default_work_dir("baseline-default"), "model"),
                     help="the trained baseline's folder (default: %(default)s)")
     ap.add_argument("--no-baseline", action="store_true", help="leave the baseline's rows out")
+    ap.add_argument("--baseline-steps", type=int, default=None,
+                    help="the baseline's DDIM steps (default: its config's, 50); fewer make its quality rows "
+                         "affordable on a CPU (the steps used are in the results)")
     ap.add_argument("--evaluator", default=shipped("evaluator"))
     ap.add_argument("--dataset", default=None)
     ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
@@ -777,7 +780,7 @@ def main() -> int:
 
         ours = PhaseGenerator.shipped(args.diffusion, args.autoencoder)
         try:
-            baseline = BaselineGenerator.load(args.baseline) if use_baseline else None
+            baseline = BaselineGenerator.load(args.baseline, steps=args.baseline_steps) if use_baseline else None
         except CheckpointError as err:
             print(f"the baseline could not be loaded: {err}", file=sys.stderr)
             return 2
@@ -810,6 +813,8 @@ def main() -> int:
             print(f"\n{key}: " + ("every motion 196 k frames, the last 196 scored" if protocol == "window" else
                                   "every motion k times its real window, the last window's length scored"))
             report[key] = quality(rows, evaluator, dataset, args.multiples, config, per_clip=protocol == "clip")
+            if baseline is not None:
+                report[key]["baseline_steps"] = baseline.steps
             print_quality(report[key])
     if "timing" in args.parts:
         report["timing"] = timing(rows, args.prompt, args.seconds, dataset.fps, args.timing_repeats,
