@@ -21,6 +21,11 @@ Diversity, Accel, Skate (MultiModality with ``--mm-prompts``: it is slow), and p
 while the real windows are the clips (at most 196 frames; the Bandai clips are 81 frames at the
 median), so the 1x rows differ from ``diffusion_eval.py``'s, which asks each real window's length.
 
+``--protocol clip`` runs the same with every motion ``k`` times its own real window's length and its
+last window's length scored (``EvalConfig(length_multiple=k)``): the paper's per-sample "3x default
+length", whose 1x is ``diffusion_eval.py``'s protocol (results under ``quality_per_clip``).  The two
+protocols' 1x rows differ by the length scored, not by the model: compare multiples within one.
+
 **Diagnostics of the scored window**, per row and multiple, means over every generated motion of the
 evaluation: the net heading change over the scored window (degrees, absolute; and as a rate, deg/s,
 for the real windows are shorter) and over the whole motion, the root's horizontal speed in the
