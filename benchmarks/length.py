@@ -605,7 +605,7 @@ def figure(report: dict, path: str) -> None:
         if protocols:
             ax.set_xticks(sorted(ticks))
             ax.legend(fontsize=7)
-        ax.set_xlabel(f"length (x {WINDOW} frames, the last {WINDOW} scored; per clip: x its window)")
+        ax.set_xlabel(f"k: {WINDOW} k frames (per clip: k x the real window)", fontsize=8)
         ax.set_title(label)
     ax = axes[3]
     t = report.get("timing")
