@@ -121,7 +121,10 @@ def main() -> int:
         training = train(make(kind, dataset, args.steps, compute=compute,
                               resume_path=os.path.join(args.out, f"{kind}-resume.pt")), args.stop_at)
         state = training.model.state_dict()
-        print(f"DIGEST {kind} {rank} {digest(state)}", flush=True)
+        # One write, on a line of its own: the two ranks share the launcher's stdout, and rank 0's
+        # progress may have left a line open.
+        sys.stdout.write(f"\nDIGEST {kind} {rank} {digest(state)}\n")
+        sys.stdout.flush()
         if rank == 0:
             torch.save({"state": state, "history": training.history}, os.path.join(args.out, f"{kind}.pt"))
     distributed.leave(group)

@@ -3,6 +3,7 @@ another world size, rank 0 alone writes; micro-batches and DataLoader workers ch
 
 import dataclasses
 import os
+import re
 import subprocess
 import sys
 
@@ -58,7 +59,7 @@ def two_processes(tiny_cache, tmp_path_factory):
 @pytest.mark.parametrize("kind", ddp_runs.KINDS)
 def test_two_gloo_processes_end_with_the_weights_of_one(two_processes, tiny_dataset, kind):
     out, stdout = two_processes
-    digests = {line.split()[2]: line.split()[3] for line in stdout.splitlines() if line.startswith(f"DIGEST {kind} ")}
+    digests = dict(re.findall(rf"DIGEST {kind} (\d+) ([0-9a-f]{{64}})", stdout))
     assert set(digests) == {"0", "1"} and digests["0"] == digests["1"]  # both ranks end with the same model
     one = ddp_runs.train(ddp_runs.make(kind, tiny_dataset))
     assert_same_run(one, torch.load(os.path.join(out, f"{kind}.pt"), weights_only=True))
