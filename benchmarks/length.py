@@ -717,6 +717,10 @@ def merged(old: dict, new: dict) -> dict:
     out = deep_merge({k: v for k, v in old.items() if k not in ("summary", "runs")},
                      {k: v for k, v in new.items() if k != "runs"})
     out["runs"] = old.get("runs", []) + new["runs"]
+    for part in ("quality", "quality_per_clip"):  # against the 1x of the merged rows, not of one run
+        if part in out:
+            out[part]["ratios"] = {name: {str(k): r for k, r in ratios({int(k): v for k, v in by_k.items()}).items()}
+                                   for name, by_k in out[part]["rows"].items()}
     if "timing" in out:
         out["timing"]["ratio"] = time_ratios(out["timing"]["rows"])
     return out

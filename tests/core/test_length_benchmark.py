@@ -83,19 +83,25 @@ def test_a_length_over_the_budget_is_timed_by_its_steps(monkeypatch):
 
 
 def test_merge_keeps_other_rows_and_recomputes_the_time_ratios():
-    old = {"quality": {"rows": {"ours-repeat": {"1": "a"}}, "ratios": {"ours-repeat": {"1": 1}}},
+    a = {"metrics": {"fid": {"mean": 0.2}, "r_precision_top3": {"mean": 0.8}}}
+    b = {"metrics": {"fid": {"mean": 0.4}, "r_precision_top3": {"mean": 0.6}}}
+    old = {"quality": {"rows": {"ours-repeat": {"1": a}}, "ratios": {"ours-repeat": {"1": 1}}},
            "timing": {"rows": {"ours-repeat": [{"seconds": 10.0, "median_s": 2.0}]}, "ratio": {}},
            "summary": {"lines": ["stale"]}, "runs": [{"rows": ["ours-repeat"]}]}
-    new = {"quality": {"rows": {"baseline": {"1": "b"}}, "ratios": {"baseline": {"1": 1}}},
+    new = {"quality": {"rows": {"baseline": {"1": b}}, "ratios": {"baseline": {"1": 1}}},
            "timing": {"rows": {"baseline": [{"seconds": 10.0, "median_s": 8.0}]}, "ratio": {}},
            "runs": [{"rows": ["baseline"]}]}
     out = length.merged(old, new)
-    assert out["quality"]["rows"] == {"ours-repeat": {"1": "a"}, "baseline": {"1": "b"}}
+    assert out["quality"]["rows"] == {"ours-repeat": {"1": a}, "baseline": {"1": b}}
     assert set(out["timing"]["rows"]) == {"ours-repeat", "baseline"}
     assert out["timing"]["ratio"] == {"10": {"baseline/ours-repeat": 4.0}}
     assert "summary" not in out and [r["rows"] for r in out["runs"]] == [["ours-repeat"], ["baseline"]]
-    again = length.merged(out, {"quality": {"rows": {"baseline": {"1": "c"}}}, "runs": []})
-    assert again["quality"]["rows"]["baseline"] == {"1": "c"}  # a rerun replaces its row
+    m = {1: {"metrics": {"fid": {"mean": 0.2}, "r_precision_top3": {"mean": 0.8}}},
+         3: {"metrics": {"fid": {"mean": 0.3}, "r_precision_top3": {"mean": 0.4}}}}
+    first = {"quality": {"rows": {"baseline": {"1": m[1]}}}, "runs": []}
+    later = {"quality": {"rows": {"baseline": {"3": m[3]}}, "ratios": {"baseline": {"3": "against 3x"}}}, "runs": []}
+    both = length.merged(first, later)  # a run of 3x alone: its ratios are recomputed against the 1x kept
+    assert both["quality"]["ratios"]["baseline"]["3"] == pytest.approx({"fid": 1.5, "r_precision_top3": 0.5})
 
 
 def test_mean_records_averages_each_key_over_the_records_that_have_it():
