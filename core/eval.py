@@ -264,7 +264,7 @@ class Evaluation:
                     motions += _generate(self.generator, [s.prompt for s in part], lengths, seeds, self.dataset)
                     done += len(part)
                     yield done, total
-            scored = self._scored(motions, samples) if self.generator is not None else self._scored(motions)
+            scored = self._scored(motions, samples)  # (a reconstruction is its real window's length)
             emb_m = ev.embed_features(scored)  # (N, E)
             emb_t = ev.embed_prompts(prompts)  # (N, E)
             row = self._round_metrics(r, samples, scored, emb_m, emb_t, ref)
