@@ -48,22 +48,30 @@ class TrainConfig:
 
 
 def sampling_weights(clips, balance: float) -> np.ndarray | None:
-    """``(N,)`` probabilities of drawing each clip, ``n_c ** -balance`` for a clip of a content with
-    ``n_c`` clips (a sequence of actions, ``run+hop+walk``, counts as the content of its first), or
-    None for uniform draws (``balance`` 0: the random stream is the one it always was).
+    """``(N,)`` probabilities of drawing each clip, ``n_c ** -balance`` for a clip whose rarest action
+    is held by ``n_c`` clips, or None for uniform draws (``balance`` 0: the random stream is the one
+    it always was).
 
     A union of corpora holds 2,700 Bandai walks and waves beside 2 cartwheels: balance 0.5 draws a
-    content in proportion to the square root of its clips.
+    content in proportion to the square root of its clips.  A take of several actions in sequence
+    (``run+jump+walk``) is drawn as its rarest one: the four jumps of the union are all inside such
+    takes, and drawn as runs (258 clips) they were met about once in 3,000 draws, too seldom for
+    the autoencoder to learn to leave the ground.
     """
     if not math.isfinite(balance) or balance < 0:
         raise ConfigError(f"balance must be 0 or more, got {balance}")
     if balance == 0 or not clips:
         return None
-    keys = [(getattr(c, "content", "") or "").split("+")[0] for c in clips]
+    parts = [sorted(set((getattr(c, "content", "") or "").split("+"))) for c in clips]
     counts: dict[str, int] = {}
+    for actions in parts:
+        for a in actions:
+            counts[a] = counts.get(a, 0) + 1
+    keys = [min(actions, key=lambda a: (counts[a], a)) for actions in parts]
+    per_key: dict[str, int] = {}
     for k in keys:
-        counts[k] = counts.get(k, 0) + 1
-    w = np.array([counts[k] ** -float(balance) for k in keys])
+        per_key[k] = per_key.get(k, 0) + 1
+    w = np.array([per_key[k] ** -float(balance) for k in keys])
     return w / w.sum()
 
 

@@ -23,14 +23,22 @@ def test_balance_zero_is_the_uniform_draw_it_always_was():
 
 
 def test_balance_one_draws_every_content_alike():
-    cs = clips(*(["walk"] * 98 + ["cartwheel"] * 2 + ["run+hop+walk"]))
+    cs = clips(*(["walk"] * 98 + ["cartwheel"] * 2 + ["hop"] * 2))
     p = sampling_weights(cs, 1.0)
-    share = {k: p[[i for i, c in enumerate(cs) if c.content.split("+")[0] == k]].sum() for k in ("walk", "cartwheel", "run")}
+    share = {k: p[[i for i, c in enumerate(cs) if c.content == k]].sum() for k in ("walk", "cartwheel", "hop")}
     np.testing.assert_allclose(list(share.values()), [1 / 3] * 3)
     half = sampling_weights(cs, 0.5)  # a square-root middle: rare more often, common still most
     assert half[-2] > 1 / len(cs) and half[:98].sum() > half[98:100].sum()
     with pytest.raises(ConfigError):
         sampling_weights(cs, -1.0)
+
+
+def test_a_take_of_several_actions_is_drawn_as_its_rarest():
+    cs = clips(*(["run"] * 50 + ["walk"] * 40 + ["run+jump+walk", "jump"]))
+    p = sampling_weights(cs, 1.0)
+    # the sequence take is a jump (2 clips hold one), not a run (51) nor a walk (41)
+    np.testing.assert_allclose([p[:50].sum(), p[50:90].sum(), p[90:].sum()], [1 / 3] * 3)
+    np.testing.assert_allclose(p[90], p[91])
 
 
 def test_row_weights_split_a_clips_share_over_its_segments():
