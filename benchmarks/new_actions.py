@@ -6,8 +6,11 @@ the clips and minutes in the cache; the evaluator's content probe on motions gen
 prompt of the action (``--seeds`` samples, ``--seconds`` each, at the models' 20 fps; the share
 the probe puts in the action's class, where the evaluator has one); the physical measures of
 :func:`core.metrics.physics` (contact ratio, skate, lowest foot, jerk, drift) of the generated
-motion against the median of the action's real clips; and a filmstrip preview per action
-(``--previews DIR``), to look at one by one.
+motion against the median of the action's real clips; the root's rise and fall (p95 - p5 of its
+height, metres: a jump's, a crouch's or a crawl's mark) of the real clips, of the autoencoder's
+reconstruction of them (each clip through its best primary segment, :meth:`PhaseAutoencoder.forward`)
+and of the generated motion, so that an action the autoencoder cannot hold is told apart from one the
+diffusion does not make; and a filmstrip preview per action (``--previews DIR``), to look at one by one.
 
     .venv/bin/python benchmarks/new_actions.py --dataset DIR [--diffusion DIR --autoencoder DIR]
         [--evaluator DIR] [--seeds 2] [--previews benchmarks/results/new_actions]
@@ -42,6 +45,34 @@ ACTIONS = [
     ("climb", "a person climbs"), ("sit", "a person sits down"), ("stand", "a person stands still"),
 ]
 MEASURES = ("contact_ratio", "skate_m_s", "lowest_cm", "jerk", "drift_m_s")
+RECON_FRAMES = 600  # the longest stretch of a clip reconstructed (from its start)
+
+
+def root_range(positions: np.ndarray) -> float:
+    """p95 - p5 of the root's height (metres) of joint positions ``(T, J, 3)``, Y up."""
+    y = np.asarray(positions)[:, 0, 1]
+    return float(np.percentile(y, 95) - np.percentile(y, 5))
+
+
+def reconstruction(ae, ds, clip) -> dict:
+    """The autoencoder's reconstruction of ``clip`` (its first ``RECON_FRAMES`` frames, through its
+    best primary segment there), measured on that segment, the part phase repetition plays: root
+    range of real and reconstruction, and the mean root height error and root-relative joint error
+    (metres).  Outside the segment the decoder sees only Eq. 3's linear lead-in and lead-out."""
+    import torch
+
+    T = min(len(clip.features), RECON_FRAMES)
+    a, b = next(((a, b) for a, b in clip.segments if b < T), (0, T - 1))
+    x = torch.from_numpy(np.array(clip.features[:T], np.float32))[None]
+    with torch.no_grad():
+        rec = ae(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([T]))[0].numpy()
+    from core.features import decode
+
+    p = decode(np.asarray(x[0], np.float64), ds.skeleton, ds.fps).positions()[a:b + 1]
+    q = decode(np.asarray(rec, np.float64), ds.skeleton, ds.fps).positions()[a:b + 1]
+    rel = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1).mean()
+    return {"real_root_range_m": root_range(p), "recon_root_range_m": root_range(q),
+            "root_height_error_m": float(np.abs(p[:, 0, 1] - q[:, 0, 1]).mean()), "joint_error_m": float(rel)}
 
 
 def main() -> int:
@@ -82,9 +113,14 @@ def main() -> int:
         gens = [generate([Segment(prompt, args.seconds)], SynthesisOptions(fps=gen.fps, seed=s), gen).motion
                 for s in range(args.seeds)]
         made = [physics(m.positions(), m.fps, joints, rule) for m in gens]
+        recon = [reconstruction(gen.autoencoder, ds, c) for c in mine]
         row = {"prompt": prompt, "clips": len(mine), "minutes": round(sum(len(c.features) for c in mine) / ds.fps / 60, 2),
                "generated": {k: float(np.median([m[k] for m in made])) for k in MEASURES},
-               "real": {k: float(np.median([m[k] for m in real])) if real else None for k in MEASURES}}
+               "real": {k: float(np.median([m[k] for m in real])) if real else None for k in MEASURES},
+               "reconstruction": {k: float(np.median([r[k] for r in recon])) if recon else None
+                                  for k in ("real_root_range_m", "recon_root_range_m", "root_height_error_m",
+                                            "joint_error_m")},
+               "generated_root_range_m": float(np.median([root_range(m.positions()) for m in gens]))}
         if ev is not None and action in ev.contents:
             predicted, _ = ev.classify(ev.embed_features([encode(m) for m in gens]))
             row["probe_share"] = sum(p == action for p in predicted) / len(predicted)
@@ -96,6 +132,9 @@ def main() -> int:
         print(f"{action:<16}{row['clips']:>4} clips {row['minutes']:5.1f} min  contact {g['contact_ratio']:.2f}"
               f" (real {r['contact_ratio'] if r['contact_ratio'] is None else round(r['contact_ratio'], 2)})"
               f"  skate {g['skate_m_s']:.3f}  drift {g['drift_m_s']:.2f} m/s"
+              + (f"  root range real {row['reconstruction']['real_root_range_m']:.2f} recon "
+                 f"{row['reconstruction']['recon_root_range_m']:.2f} generated {row['generated_root_range_m']:.2f} m"
+                 if recon else "")
               + (f"  probe {row['probe_share']:.2f}" if "probe_share" in row else ""))
     write_results({"dataset": args.dataset, "diffusion": args.diffusion or "shipped", "seeds": args.seeds,
                    "seconds": args.seconds, "actions": rows, "run_seconds": round(time.perf_counter() - t_start, 1)},
