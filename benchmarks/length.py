@@ -561,6 +561,26 @@ def physics_at_length(rows: dict[str, Recorded], dataset: MotionDataset, autoenc
     return out
 
 
+def physics_summary(p: dict | None) -> dict:
+    """Per row and multiple (``ours-repeat@3x``, ``real``): how many of its per-content cells
+    :func:`flag` puts outside the real clips' p5-p95, of how many, and the median over contents of
+    its skate and jerk; empty without a physics part."""
+    if not p or not p.get("contents"):
+        return {}
+    out: dict = {}
+    for entry in p["contents"].values():
+        real = entry["rows"]["real"]
+        for label, cells in entry["rows"].items():
+            row = out.setdefault(label, {"flagged": 0, "cells": 0, "skate": [], "jerk": []})
+            for key, _, _ in PHYSICS_COLUMNS:
+                row["cells"] += 1
+                row["flagged"] += int(label != "real" and flag(cells[key], real[key], key))
+            row["skate"].append(cells["skate_m_s"]["median"])
+            row["jerk"].append(cells["jerk"]["median"])
+    return {label: {"flagged": r["flagged"], "cells": r["cells"], "skate_m_s": float(np.nanmedian(r["skate"])),
+                    "jerk": float(np.nanmedian(r["jerk"]))} for label, r in out.items()}
+
+
 def print_physics(p: dict) -> None:
     print(f"\nphysics of the scored window (last {p['window']} frames; ! outside the real p5-p95), "
           f"contact rule: {p['rule_source']}")
@@ -649,6 +669,10 @@ def summary(report: dict) -> dict:
                     out.setdefault(key, {}).setdefault(name, {})[k] = r
                     out["lines"].append(f"{name}{tag}: FID_{k}x / FID_1x = {r['fid']:.2f}, "
                                         f"R@3_{k}x / R@3_1x = {r['r_precision_top3']:.2f}")
+    for label, entry in physics_summary(report.get("physics")).items():
+        out.setdefault("physics", {})[label] = entry
+        out["lines"].append(f"physics {label}: {entry['flagged']} of {entry['cells']} cells outside the real p5-p95; "
+                            f"skate {entry['skate_m_s']:.3f} m/s, jerk {entry['jerk']:.0f} m/s3 (median over contents)")
     t = report.get("timing")
     if t and t["ratio"]:
         done = sorted(t["ratio"], key=float)

@@ -120,3 +120,22 @@ def test_window_diagnostics_of_a_steady_turn_in_place(tiny_dataset):
     assert d["turn_rate_window_deg_s"] == pytest.approx(20.0, abs=1e-3)
     assert d["turn_total_deg"] == pytest.approx(99.0, abs=1e-3)
     assert d["speed_window_m_s"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_physics_summary_counts_the_cells_outside_the_real_range_per_row():
+    def cell(median, p5=None, p95=None):
+        return {"median": median, "p5": median if p5 is None else p5, "p95": median if p95 is None else p95}
+
+    keys = [key for key, _, _ in length.PHYSICS_COLUMNS]
+    real = {k: cell(1.0, 0.5, 1.5) for k in keys}
+    real["drift_m_s"] = cell(0.5, 0.2, 0.8)  # a content that travels: drift has a two-sided range
+    inside = {k: cell(real[k]["median"]) for k in keys}
+    outside = {**inside, "skate_m_s": cell(3.0), "jerk": cell(9.0)}  # two cells above the real p95
+    p = {"contents": {"walk": {"rows": {"real": real, "ours@1x": inside, "baseline@3x": outside}},
+                      "run": {"rows": {"real": real, "ours@1x": inside, "baseline@3x": inside}}}}
+    s = length.physics_summary(p)
+    n = 2 * len(keys)
+    assert s["real"]["flagged"] == 0 and s["ours@1x"] == {"flagged": 0, "cells": n, "skate_m_s": 1.0, "jerk": 1.0}
+    assert s["baseline@3x"]["flagged"] == 2 and s["baseline@3x"]["skate_m_s"] == pytest.approx(2.0)
+    assert length.physics_summary(None) == {} and any(
+        line.startswith("physics baseline@3x: 2 of") for line in length.summary({"physics": p})["lines"])
