@@ -15,7 +15,9 @@ diffusion does not make; and a filmstrip preview per action (``--previews DIR``)
     .venv/bin/python benchmarks/new_actions.py --dataset DIR [--diffusion DIR --autoencoder DIR]
         [--evaluator DIR] [--seeds 2] [--previews benchmarks/results/new_actions]
 
-writes ``benchmarks/results/new_actions.json``.
+writes ``benchmarks/results/new_actions.json``.  ``--reconstruction-only`` scores an autoencoder alone
+(no diffusion, no generation: a minute), to check that it holds every action's movement before a
+diffusion is trained on its latents; it writes ``benchmarks/results/new_actions_reconstruction.json``.
 """
 
 from __future__ import annotations
@@ -75,6 +77,21 @@ def reconstruction(ae, ds, clip) -> dict:
             "root_height_error_m": float(np.abs(p[:, 0, 1] - q[:, 0, 1]).mean()), "joint_error_m": float(rel)}
 
 
+def reconstruction_table(ae, ds, actions=None) -> dict:
+    """Per action (default :data:`ACTIONS`' and the Bandai ``walk`` and ``wave-right-hand`` for
+    comparison): the clips holding it and the median of :func:`reconstruction` over them."""
+    clips = ds.clips("train", mirror=False) + ds.clips("val", mirror=False) + ds.clips("test", mirror=False)
+    names = actions or [a for a, _ in ACTIONS] + ["walk", "wave-right-hand"]
+    out = {}
+    for action in names:
+        mine = [c for c in clips if action in c.content.split("+")]
+        if not mine:
+            continue
+        rows = [reconstruction(ae, ds, c) for c in mine]
+        out[action] = {"clips": len(mine), **{k: float(np.median([r[k] for r in rows])) for k in rows[0]}}
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", required=True, help="the union cache (python -m core data build --source bandai --source extra)")
@@ -84,8 +101,30 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--previews", default=os.path.join(ROOT, "benchmarks", "results", "new_actions"))
-    ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "new_actions.json"))
+    ap.add_argument("--out", default=None, help="default benchmarks/results/new_actions.json "
+                    "(--reconstruction-only: new_actions_reconstruction.json)")
+    ap.add_argument("--reconstruction-only", action="store_true",
+                    help="score only the autoencoder's reconstruction of each action's real clips (no diffusion)")
     args = ap.parse_args()
+    if args.out is None:
+        args.out = os.path.join(ROOT, "benchmarks", "results", "new_actions_reconstruction.json"
+                                if args.reconstruction_only else "new_actions.json")
+    if args.reconstruction_only:
+        from core.autoencoder import PhaseAutoencoder
+        from core.checkpoint import shipped
+        from core.data.dataset import MotionDataset
+
+        t_start = time.perf_counter()
+        ds = MotionDataset(args.dataset)
+        ae = PhaseAutoencoder.load(args.autoencoder or shipped("autoencoder")).eval()
+        table = reconstruction_table(ae, ds)
+        print(f"{'action':<16}{'clips':>6}{'real rise m':>13}{'recon rise m':>14}{'joint err mm':>14}")
+        for action, r in table.items():
+            print(f"{action:<16}{r['clips']:>6}{r['real_root_range_m']:>13.2f}{r['recon_root_range_m']:>14.2f}"
+                  f"{1000 * r['joint_error_m']:>14.0f}")
+        write_results({"dataset": args.dataset, "autoencoder": args.autoencoder or "shipped", "actions": table,
+                       "run_seconds": round(time.perf_counter() - t_start, 1)}, args.out)
+        return 0
 
     from core.data.dataset import MotionDataset
     from core.features import contact_joints, encode

@@ -1,0 +1,53 @@
+"""The repertoire benchmark's reconstruction measure (benchmarks/new_actions.py): an autoencoder that
+keeps a clip's movement scores its real root range and no error, one that freezes it scores none."""
+
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+import torch
+
+PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
+                    "new_actions.py")
+spec = importlib.util.spec_from_file_location("benchmark_new_actions", PATH)
+new_actions = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(new_actions)
+
+
+class Identity(torch.nn.Module):
+    def forward(self, x, t_s, t_e, lengths):
+        return x.clone()
+
+
+class Frozen(torch.nn.Module):
+    """Every frame the segment's first: the pose kept, the movement lost."""
+
+    def forward(self, x, t_s, t_e, lengths):
+        return x[:, int(t_s[0]): int(t_s[0]) + 1].expand_as(x).clone()
+
+
+def lifted(clip, metres: float):
+    """``clip`` with its root raised by ``metres`` over the middle of its best segment (a jump)."""
+    f = np.array(clip.features, np.float32)
+    a, b = clip.segments[0]
+    mid = slice(a + (b - a) // 3, a + 2 * (b - a) // 3 + 1)
+    f[mid, 3] += metres
+    return type(clip)(clip.name, clip.split, clip.content, clip.style, clip.captions, f, clip.segments)
+
+
+def test_a_kept_movement_scores_its_real_range_and_a_frozen_one_none(tiny_dataset):
+    clip = lifted(tiny_dataset.clips("train")[0], 0.4)
+    kept = new_actions.reconstruction(Identity(), tiny_dataset, clip)
+    assert kept["real_root_range_m"] == pytest.approx(kept["recon_root_range_m"]) and kept["real_root_range_m"] > 0.3
+    assert kept["root_height_error_m"] == pytest.approx(0, abs=1e-6) and kept["joint_error_m"] == pytest.approx(0, abs=1e-6)
+    frozen = new_actions.reconstruction(Frozen(), tiny_dataset, clip)
+    assert frozen["recon_root_range_m"] == pytest.approx(0, abs=1e-6) and frozen["root_height_error_m"] > 0.05
+
+
+def test_the_table_has_a_row_per_action_held_by_some_clip(tiny_dataset):
+    content = tiny_dataset.clips("train")[0].content
+    table = new_actions.reconstruction_table(Identity(), tiny_dataset, [content, "cartwheel"])
+    assert list(table) == [content]  # no clip holds a cartwheel: no row, not a row of NaNs
+    assert table[content]["clips"] == sum(c.content == content for c in tiny_dataset.clips())
+    assert table[content]["joint_error_m"] == pytest.approx(0, abs=1e-6)
