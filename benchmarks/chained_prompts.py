@@ -63,6 +63,17 @@ def pose_steps(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
     return np.linalg.norm(np.diff(p, axis=0), axis=-1).mean(-1)
 
 
+def real_peak_ratios(clips, dataset: MotionDataset, half: int) -> list[float]:
+    """The peak-to-median pose step ratio in every second (``2 * half`` frames, every ``half``) of real clips."""
+    ratios = []
+    for c in clips:
+        d = pose_steps(c.features, dataset)
+        if len(d) > 4 * half:
+            med = float(np.median(d))
+            ratios += [float(d[i:i + 2 * half].max()) / med for i in range(0, len(d) - 2 * half, half)]
+    return ratios
+
+
 def synthesize(gen: PhaseGenerator, segments: list[Segment], seed: int, weight: float) -> tuple[np.ndarray, list]:
     run = Synthesis(gen, segments, SynthesisOptions(fps=gen.fps, seed=seed, switch_pose_weight=weight))
     for _ in run.run():
@@ -115,12 +126,7 @@ def main() -> int:
             row["rough_joins"] = float(np.mean(ratios > real_p90))
         return row
 
-    real_ratios = []  # the same peak-to-median ratio in every second of real test motion
-    for c in clips:
-        d = pose_steps(c.features, dataset)
-        if len(d) > 4 * half:
-            med = float(np.median(d))
-            real_ratios += [float(d[i:i + 2 * half].max()) / med for i in range(0, len(d) - 2 * half, half)]
+    real_ratios = real_peak_ratios(clips, dataset, half)
     real_p90 = float(np.percentile(real_ratios, 90))
 
     report = {"pairs": len(pairs), "stop_pairs": int(sum(s for _, _, s in pairs)), "seconds": args.seconds,

@@ -113,7 +113,7 @@ from core.eval import EvalConfig, Evaluation, draw_samples, format_table  # noqa
 from core.evaluator import Evaluator  # noqa: E402
 from core.features import decode  # noqa: E402
 from core.generator import PhaseGenerator  # noqa: E402
-from core.synthesis import Segment, Synthesis, SynthesisOptions  # noqa: E402
+from core.synthesis import CONTINUE_POSE_WEIGHT, Segment, Synthesis, SynthesisOptions  # noqa: E402
 from core.train.common import default_work_dir  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -207,15 +207,18 @@ class OursGenerator(Recorded):
     """Ours through the synthesizer in one mode (``"repeat"`` or ``"generate"``): ``(length, D)``
     decoder features at the model's rate per prompt, one request each (the synthesizer's way)."""
 
-    def __init__(self, generator: PhaseGenerator, mode: str, window: int = WINDOW):
+    def __init__(self, generator: PhaseGenerator, mode: str, window: int = WINDOW,
+                 continue_pose_weight: float = CONTINUE_POSE_WEIGHT):
         super().__init__(generator.autoencoder.skeleton, generator.fps, window)
         self.generator, self.mode = generator, mode
+        self.continue_pose_weight = float(continue_pose_weight)
         self.name = f"ours-{mode}"
 
     def synthesise(self, prompt: str, length: int, seed: int):
         """The :class:`core.synthesis.SynthesisResult` of ``length`` frames of ``prompt``."""
         run = Synthesis(self.generator, [Segment(prompt, length / self.fps, self.mode)],
-                        SynthesisOptions(fps=self.fps, seed=int(seed), cleanup=False))
+                        SynthesisOptions(fps=self.fps, seed=int(seed), cleanup=False,
+                                         continue_pose_weight=self.continue_pose_weight))
         for _ in run.run():
             pass
         return run.result
@@ -760,6 +763,8 @@ def main() -> int:
     ap.add_argument("--baseline-steps", type=int, default=None,
                     help="the baseline's DDIM steps (default: its config's, 50); fewer make its quality rows "
                          "affordable on a CPU (the steps used are in the results)")
+    ap.add_argument("--continue-pose-weight", type=float, default=None, metavar="W",
+                    help="ours in generate mode: SynthesisOptions.continue_pose_weight (default: the synthesizer's)")
     ap.add_argument("--evaluator", default=shipped("evaluator"))
     ap.add_argument("--dataset", default=None)
     ap.add_argument("--parts", nargs="+", choices=PARTS, default=list(PARTS))
@@ -821,7 +826,9 @@ def main() -> int:
     if not any(r.startswith("ours") for r in args.rows) and baseline is None:
         print("no rows to run: --rows names only the baseline, and --no-baseline leaves it out", file=sys.stderr)
         return 2
-    rows: dict[str, Recorded] = {f"ours-{mode}": OursGenerator(ours, mode) for mode in ("repeat", "generate")
+    weight = CONTINUE_POSE_WEIGHT if args.continue_pose_weight is None else args.continue_pose_weight
+    rows: dict[str, Recorded] = {f"ours-{mode}": OursGenerator(ours, mode, continue_pose_weight=weight)
+                                 for mode in ("repeat", "generate")
                                  if f"ours-{mode}" in args.rows}
     if baseline is not None:
         rows["baseline"] = BaselineRow(baseline, dataset.skeleton, dataset.fps)
@@ -833,7 +840,8 @@ def main() -> int:
                          "baseline": None if baseline is None else ("tiny random" if args.smoke else args.baseline),
                          "evaluator": args.evaluator, "guidance": ours.guidance, "steps": ours.steps,
                          "baseline_guidance": None if baseline is None else baseline.guidance,
-                         "baseline_steps": None if baseline is None else baseline.steps},
+                         "baseline_steps": None if baseline is None else baseline.steps,
+                         "continue_pose_weight": weight},
               "ours": "core.synthesis.Synthesis, one segment at 20 fps, heading='prompt', cleanup=False"}
     if "quality" in args.parts:
         evaluator = Evaluator.load(args.evaluator)

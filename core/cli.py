@@ -558,6 +558,10 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
     p.add_argument("--switch-pose-weight", type=float, default=None, metavar="W",
                    help="how strongly a new prompt follows the pose the last one ends in, 0 to 1 "
                         "(default: the synthesizer's, chosen by benchmarks/chained_prompts.py)")
+    p.add_argument("--continue-pose-weight", type=float, default=None, metavar="W",
+                   help="how strongly each next period of the same prompt (--mode generate) follows the pose "
+                        "the last one ends in, 0 to 1 (default: the synthesizer's, chosen by "
+                        "benchmarks/continue_pose.py)")
     p.add_argument("--start-bvh", metavar="FILE", help="continue from the last frame of this BVH clip")
     p.add_argument("--no-cleanup", dest="cleanup", action="store_false",
                    help="keep the decoder's motion as it is: no planted feet, floor or drift removal "
@@ -575,7 +579,8 @@ def request_from_args(args: argparse.Namespace):
     """``(segments, options)`` of a generation request's arguments (see :func:`add_request_arguments`),
     checked before any model loads."""
     from core.errors import SynthesisError
-    from core.synthesis import SWITCH_POSE_WEIGHT, Segment, SynthesisOptions, check_request, check_start_bvh
+    from core.synthesis import (CONTINUE_POSE_WEIGHT, SWITCH_POSE_WEIGHT, Segment, SynthesisOptions, check_request,
+                                check_start_bvh)
 
     seconds = DEFAULT_SECONDS if args.seconds is None else args.seconds
     pairs = [(args.prompt, seconds)] if args.prompt is not None else []
@@ -589,6 +594,8 @@ def request_from_args(args: argparse.Namespace):
     options = SynthesisOptions(
         fps=30.0 if args.fps is None else args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
         switch_pose_weight=SWITCH_POSE_WEIGHT if args.switch_pose_weight is None else args.switch_pose_weight,
+        continue_pose_weight=(CONTINUE_POSE_WEIGHT if getattr(args, "continue_pose_weight", None) is None
+                              else args.continue_pose_weight),
         start_pose=args.start_bvh, cleanup=args.cleanup, heading=getattr(args, "heading", "prompt"))
     check_request(segments, options.fps)
     if args.start_bvh is not None:

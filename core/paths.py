@@ -512,7 +512,8 @@ class PathSynthesis:
                 plans.append((plan, along, pieces))
             yield i + 1, total
         steady = SynthesisOptions(fps=options.fps, seed=seed, guidance=options.guidance, blend=options.blend,
-                                  switch_pose_weight=options.switch_pose_weight, start_pose=options.start_pose,
+                                  switch_pose_weight=options.switch_pose_weight,
+                                  continue_pose_weight=options.continue_pose_weight, start_pose=options.start_pose,
                                   cleanup=False, heading=options.heading)
         synthesis = Synthesis(gen, expanded, steady)
         for _ in synthesis.run():

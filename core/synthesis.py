@@ -54,6 +54,9 @@ MODES = ("repeat", "generate")
 #: Densest grid used for frame rates with no small exact factor.
 MAX_DENSITY = 12
 SWITCH_POSE_WEIGHT = 0.25  # how strongly a new prompt follows the last pose (benchmarks/chained_prompts.py)
+#: How strongly each later piece of the same prompt (generate mode's next period, a segment that
+#: repeats the prompt before it) follows the pose the last one ends in (benchmarks/continue_pose.py).
+CONTINUE_POSE_WEIGHT = 0.75
 #: Seeds are whole numbers from 0 to MAX_SEED (the largest a Blender integer property holds), everywhere:
 #: the CLI, the batch, the add-on's panel and the API.
 MAX_SEED = 2**31 - 1
@@ -99,6 +102,12 @@ class SynthesisOptions:
             Below 1 a new prompt can leave the old motion (a walk can stop to wave); the
             cross-fade keeps the join smooth either way.  The default is chosen by
             ``benchmarks/chained_prompts.py``.
+        continue_pose_weight: the same for a piece that goes on with the prompt before it (generate
+            mode's next period; a segment whose prompt repeats the last one's), 0 to 1.  At 1 (the
+            paper's §3.4) each period is sampled from the pose the last ends in, and over many
+            periods the samples drift from the prompt's style towards what that pose implies;
+            lower lets each period follow its text more, the cross-fade keeping the joins smooth.
+            The default is chosen by ``benchmarks/continue_pose.py``.
         start_pose: what to continue from (its last frame): a :class:`Motion` on the model's rig
             (a previous result), a BVH file's path (a clip on the corpus's skeleton is put on the rig
             and given its bone-twist corrections; a clip of another humanoid skeleton, Mixamo- or
@@ -124,6 +133,7 @@ class SynthesisOptions:
     guidance: float | None = None
     blend: float = 0.5
     switch_pose_weight: float = SWITCH_POSE_WEIGHT
+    continue_pose_weight: float = CONTINUE_POSE_WEIGHT
     start_pose: object = None
     join_pose: object = "last"
     cleanup: bool = True
@@ -143,9 +153,10 @@ class SynthesisOptions:
             raise SynthesisError(f"the guidance scale must be a number of 0 or more, got {g!r}")
         if not isinstance(self.blend, numbers.Real) or not math.isfinite(self.blend) or self.blend < 0:
             raise SynthesisError(f"blend must be 0 or more seconds, got {self.blend}")
-        w = self.switch_pose_weight
-        if not isinstance(w, numbers.Real) or not 0.0 <= float(w) <= 1.0:
-            raise SynthesisError(f"switch_pose_weight must lie between 0 and 1, got {w}")
+        for name in ("switch_pose_weight", "continue_pose_weight"):
+            w = getattr(self, name)
+            if isinstance(w, bool) or not isinstance(w, numbers.Real) or not 0.0 <= float(w) <= 1.0:
+                raise SynthesisError(f"{name} must lie between 0 and 1, got {w}")
         if isinstance(self.join_pose, str) and self.join_pose not in ("last", "none"):
             raise SynthesisError(f"join_pose must be 'last', 'none' or an array of poses, not {self.join_pose!r}")
         if not isinstance(self.cleanup, (bool, np.bool_)):
@@ -323,6 +334,7 @@ class Synthesis:
                 raise SynthesisError(f"join poses must be (N, {generator.autoencoder.feature_dim}) features")
         self.join_pose = join_pose
         self.switch_pose_weight = float(options.switch_pose_weight)
+        self.continue_pose_weight = float(options.continue_pose_weight)
         self.timings = {"diffusion_s": 0.0, "decode_s": 0.0, "cleanup_s": 0.0}
         self.result: SynthesisResult | None = None
 
@@ -418,6 +430,14 @@ class Synthesis:
                                                           band_limit=self.generator.band_limit)
 
     @torch.no_grad()
+    def _pose_weight(self, j: int, switch: bool) -> float:
+        """How strongly piece ``j`` is held to its pose: the first (from ``start_pose``) fully,
+        one of a new prompt at ``switch_pose_weight``, one that goes on with its prompt at
+        ``continue_pose_weight``."""
+        if j == 0:
+            return 1.0
+        return self.switch_pose_weight if switch else self.continue_pose_weight
+
     def _end_pose(self, piece: Piece) -> torch.Tensor:
         """Unnormalised features ``(D,)`` of the last frame of ``piece`` played alone."""
         end = torch.tensor([piece.start + piece.frames], dtype=torch.float64)
@@ -451,7 +471,7 @@ class Synthesis:
             seed = self.seed + j if seg.seed is None else seg.seed + j - first[i]
             z, _ = gen.latents([seg.prompt], [seed], cycle=[cyc / base],
                                pose=None if pose is None else pose[None], guidance=self.guidance,
-                               pose_weight=self.switch_pose_weight if switch else 1.0)
+                               pose_weight=self._pose_weight(j, switch))
             piece = Piece(i, z[0], start, frames, cyc)
             pieces.append(piece)
             if isinstance(self.join_pose, str):

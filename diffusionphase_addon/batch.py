@@ -120,6 +120,8 @@ def load_generator(args: argparse.Namespace):
 def fill_settings(scene, segments, options) -> list[str]:
     """Put the request into ``scene.diffusionphase`` as the panel would hold it; returns a note for
     each part the panel's fields cannot hold exactly (the motion still follows the request)."""
+    from core.synthesis import CONTINUE_POSE_WEIGHT
+
     settings = scene.diffusionphase
     settings.segments.clear()
     for seg in segments:
@@ -148,7 +150,8 @@ def fill_settings(scene, segments, options) -> list[str]:
         if abs(stored - wanted) > 1e-5 * max(1.0, abs(wanted)):  # float32 fields hold 1e-7 relative
             notes.append(f"{what} {wanted:g} is outside the panel's range; the scene's settings hold {stored:g}")
     for what, given in (("--cycle", any(seg.cycle is not None for seg in segments)),
-                        ("--start-bvh", options.start_pose is not None)):
+                        ("--start-bvh", options.start_pose is not None),
+                        ("--continue-pose-weight", options.continue_pose_weight != CONTINUE_POSE_WEIGHT)):
         if given:
             notes.append(f"{what} has no field in the panel; the scene's settings do not show it")
     return notes
@@ -168,7 +171,7 @@ def panel_job(context, segments, options):
     job = Job(context)
     own = job.synthesis
     options = dataclasses.replace(options, fps=own.fps)  # the scene's rate, which the request set
-    keys = ("seed", "guidance", "blend", "switch_pose_weight", "cleanup", "start_pose")
+    keys = ("seed", "guidance", "blend", "switch_pose_weight", "continue_pose_weight", "cleanup", "start_pose")
     if own.segments != check_request(segments, own.fps) or any(getattr(own.options, k) != getattr(options, k) for k in keys):
         job.synthesis = Synthesis(own.generator, segments, options)
         job.steps = job.synthesis.run()

@@ -341,10 +341,11 @@ def test_batch_loop_gets_the_panel_s_cycles_modifiers(tmp_path, tiny_batch):
 def test_batch_plays_flags_the_panel_cannot_hold_and_says_so(tmp_path, tiny_batch, capsys):
     out = tmp_path / "slow.blend"
     assert batch.main(["--prompt", "a person walks forward", "--seconds", "1", "--cycle", "0.8",
-                       "--guidance", "0.5", "--out", str(out)]) == 0
+                       "--guidance", "0.5", "--continue-pose-weight", "0.123", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert "cycle 0.80 s" in captured.out  # the motion follows the request, as `core generate` does
     assert "note: --cycle has no field in the panel" in captured.err
+    assert "note: --continue-pose-weight has no field in the panel" in captured.err
     assert "note: --guidance 0.5 is outside the panel's range; the scene's settings hold 1" in captured.err
     bpy.ops.wm.open_mainfile(filepath=str(out))
     assert [s.prompt for s in bpy.context.scene.diffusionphase.segments] == ["a person walks forward"]

@@ -8,7 +8,7 @@ import torch
 from core.errors import PromptError, SynthesisError
 from core.features import layout_for
 from core.motion import Motion
-from core.synthesis import SWITCH_POSE_WEIGHT, Segment, Synthesis, SynthesisOptions, density, generate
+from core.synthesis import CONTINUE_POSE_WEIGHT, SWITCH_POSE_WEIGHT, Segment, Synthesis, SynthesisOptions, density, generate
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +58,9 @@ def check_chained(gen, result, calls, start=None, past=24):
         assert end == prev.frames and pieces[j].start == pytest.approx(prev.start + prev.frames)
         alone = gen.decode(prev.z[None], np.array([prev.cycle / gen.fps]), end + 1 + past)[0, end]
         torch.testing.assert_close(pose[0], alone, atol=1e-5, rtol=0, msg=lambda m: f"piece {j}: {m}")
-        # The pose holds fully within a prompt and at the switch weight where the prompt changes.
+        # The pose holds at the continue weight within a prompt and at the switch weight where it changes.
         switch = result.segments[prev.segment]["prompt"] != result.segments[pieces[j].segment]["prompt"]
-        assert calls[j]["pose_weight"] == (SWITCH_POSE_WEIGHT if switch else 1.0)
+        assert calls[j]["pose_weight"] == (SWITCH_POSE_WEIGHT if switch else CONTINUE_POSE_WEIGHT)
 
 
 @pytest.mark.parametrize("seconds, fps, frames", [(1 / 30, 30, 1), (2.5, 24, 60), (2.5, 29.97, 75),
@@ -260,6 +260,30 @@ def test_switch_pose_weight_acts_only_where_the_prompt_changes(gen):
     for bad in (-0.1, 1.5, float("nan")):
         with pytest.raises(SynthesisError, match="switch_pose_weight"):
             Synthesis(gen, chain, SynthesisOptions(switch_pose_weight=bad))
+
+
+def test_continue_pose_weight_acts_where_the_prompt_goes_on(gen, monkeypatch):
+    calls = spy_latents(gen, monkeypatch)
+    chain = [Segment("a person walks forward", 1.0, "generate", cycle=0.5),
+             Segment("a person waves", 1.5, "generate", cycle=0.5)]
+    opts = SynthesisOptions(fps=20, seed=3, switch_pose_weight=0.3, continue_pose_weight=0.6)
+    result = generate(chain, opts, gen)
+    owner = [p.segment for p in result.pieces]
+    assert owner == [0, 0, 1, 1, 1]
+    # The first piece (no pose before it) fully; the wave's first at the switch weight; the rest go on.
+    assert [c["pose_weight"] for c in calls] == [1.0, 0.6, 0.3, 0.6, 0.6]
+    assert all(c["pose"] is not None for c in calls[1:])
+    monkeypatch.undo()
+    # Weight 0 within a prompt: the periods after the first sample as if no pose was given.
+    periods = [Segment("a person walks forward", 2.0, "generate", cycle=0.5)]
+    free = generate(periods, SynthesisOptions(fps=20, seed=2, continue_pose_weight=0.0), gen)
+    none = generate(periods, SynthesisOptions(fps=20, seed=2, join_pose="none"), gen)
+    full = generate(periods, SynthesisOptions(fps=20, seed=2, continue_pose_weight=1.0), gen)
+    np.testing.assert_allclose(free.features, none.features, atol=1e-5)
+    assert not np.allclose(full.features[-10:], free.features[-10:])
+    for bad in (-0.1, 1.5, float("nan"), True):
+        with pytest.raises(SynthesisError, match="continue_pose_weight"):
+            Synthesis(gen, periods, SynthesisOptions(continue_pose_weight=bad))
 
 
 def test_start_pose_from_a_bvh_file(gen, tiny_dataset, tmp_path):
@@ -503,6 +527,23 @@ def test_no_cleanup_flag(gen, tmp_path, monkeypatch):
     raw = generate(req, SynthesisOptions(fps=30, seed=2, cleanup=False), gen).motion
     np.testing.assert_allclose(off.rotations, raw.rotations, atol=1e-5)  # the file holds float32 quaternions
     assert np.abs(on.rotations - raw.rotations).max() > 1e-3
+
+
+def test_continue_pose_weight_flag():
+    import argparse
+
+    from core.cli import add_request_arguments, build_parser, request_from_args
+
+    parse = lambda *flags: request_from_args(build_parser().parse_args(  # noqa: E731
+        ["generate", "a person walks forward", "--mode", "generate", *flags, "--out", "x.bvh"]))[1]
+    assert parse().continue_pose_weight == CONTINUE_POSE_WEIGHT
+    assert parse("--continue-pose-weight", "0.4").continue_pose_weight == pytest.approx(0.4)
+    batch = argparse.ArgumentParser()  # the batch's arguments are the same code
+    add_request_arguments(batch, prompt_flag=True)
+    opts = request_from_args(batch.parse_args(["--prompt", "walk", "--continue-pose-weight", "0"]))[1]
+    assert opts.continue_pose_weight == 0.0
+    with pytest.raises(SynthesisError, match="continue_pose_weight must lie between 0 and 1"):
+        parse("--continue-pose-weight", "2")
 
 
 def test_a_segment_s_own_seed_picks_its_samples_and_bad_ones_are_refused(gen):
