@@ -46,6 +46,10 @@ class AutoencoderTrainConfig(TrainConfig):
             where the real ones stand (0: off; see :func:`core.train.losses.planted_foot_errors`).
         foot_height_weight: weight of the squared error of their world height (m) there, against
             feet that float or sink (0: off).
+        root_height_weight: weight of the squared error of the root's height (m) on every frame
+            (0: off).  The position term is root-relative and the foot terms see planted frames
+            only, so without it a jump's flight, a sit or a crawl's drop is one feature of 257 in
+            the loss, and a decoder trained on mostly upright clips flattens it.
         context: most lead-in / lead-out frames kept around a segment.
         val_clips: how many val clips to validate on (0: all).
         init_from: a checkpoint folder to start from ("": random initialisation).
@@ -76,6 +80,7 @@ class AutoencoderTrainConfig(TrainConfig):
     trajectory_weight: float = 0.0
     foot_slide_weight: float = 0.0
     foot_height_weight: float = 0.0
+    root_height_weight: float = 0.0
 
 
 TRAIN_CONFIGS = {

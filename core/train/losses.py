@@ -119,8 +119,11 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
     ``weights`` has ``fk_weight`` (λ of Eq. 4, positions in metres), ``velocity_weight`` (our
     addition: the MSE of frame-to-frame joint displacements, against decoder jitter the position
     term barely sees) and ``trajectory_weight`` (the MSE of the integrated root trajectory, against
-    the bias that makes a repeated cycle turn), and ``foot_slide_weight`` / ``foot_height_weight``
-    (:func:`planted_foot_errors`: planted feet that slide or float), e.g. an ``AutoencoderTrainConfig``.
+    the bias that makes a repeated cycle turn), ``foot_slide_weight`` / ``foot_height_weight``
+    (:func:`planted_foot_errors`: planted feet that slide or float) and ``root_height_weight`` (the
+    MSE of the root's height in metres on every frame: the position term is root-relative and the
+    foot terms see only planted frames, so a jump's flight or a sit's drop is otherwise one feature
+    in 257), e.g. an ``AutoencoderTrainConfig``.
 
     ``counts``: every mean's denominator counted on a whole batch these rows are part of
     (:func:`reconstruction_counts`); default: on these rows.
@@ -135,6 +138,12 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
         err = (yaw_p - yaw_t) ** 2 + ((xz_p - xz_t) ** 2).sum(-1)  # (B, T)
         out["trajectory"] = (err * m[..., 0]).sum() / c["trajectory"]
         out["loss"] = out["loss"] + weights.trajectory_weight * out["trajectory"]
+    root_w = getattr(weights, "root_height_weight", 0.0)
+    if root_w > 0:
+        h = layout.slices["root_height"]
+        err = ((pred[..., h] - target[..., h]) ** 2).sum(-1)  # (B, T), m²
+        out["root_height"] = (err * m[..., 0]).sum() / c["trajectory"]
+        out["loss"] = out["loss"] + root_w * out["root_height"]
     if weights.fk_weight > 0 and model.skeleton is not None:
         sl = layout.slices["rotations"]
         J = layout.num_joints

@@ -430,6 +430,33 @@ def test_planted_foot_errors_see_feet_that_slide_or_float_where_the_real_ones_st
     assert "foot_slide" not in off  # off unless asked for
 
 
+def test_the_root_height_term_sees_a_flight_the_other_terms_do_not(tiny_dataset):
+    """A decoded root that stays down while the real one is in the air (no foot planted: a jump's
+    flight) costs nothing in the root-relative and planted-feet terms, and its squared height error
+    in the root-height term, on every frame it is wrong."""
+    layout = tiny_dataset.layout
+    s = layout.slices
+    x = torch.from_numpy(np.array(tiny_dataset.clips("train")[0].features[None], np.float32))
+    T = x.shape[1]
+    x[..., s["contacts"]] = 0.0
+    x[:, : T // 2, s["contacts"]] = 1.0
+    mask = torch.ones(1, T, dtype=torch.bool)
+    model = PhaseAutoencoder(TINY, np.zeros(257), np.ones(257), tiny_dataset.skeleton)
+    weights = dataclasses.replace(TRAIN_CONFIGS["tiny"], foot_slide_weight=1.0, foot_height_weight=1.0,
+                                  root_height_weight=3.0)
+    jump = x.clone()
+    jump[:, T // 2 + 1:, s["root_height"]] += 0.4  # the real clip flies 40 cm where no foot is planted
+    flat = reconstruction_loss(model, x, jump, mask, layout, weights)
+    frames = T - (T // 2 + 1)
+    assert float(flat["root_height"]) == pytest.approx(0.16 * frames / T, rel=1e-4)
+    assert float(flat["fk"]) == 0.0 and float(flat["foot_height"]) < 1e-10 and float(flat["foot_slide"]) < 1e-10
+    exact = reconstruction_loss(model, jump, jump, mask, layout, weights)
+    assert float(exact["root_height"]) == 0.0
+    assert float(flat["loss"] - exact["loss"]) == pytest.approx(
+        float(flat["features"] - exact["features"]) + 3.0 * float(flat["root_height"]), rel=1e-4)
+    assert "root_height" not in reconstruction_loss(model, x, jump, mask, layout, TRAIN_CONFIGS["tiny"])
+
+
 def test_a_checkpoint_carries_its_contact_rule(tmp_path, tiny_dataset):
     from core.checkpoint import update_config
     from core.contacts import ContactRule
