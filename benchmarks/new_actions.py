@@ -48,6 +48,7 @@ ACTIONS = [
 ]
 MEASURES = ("contact_ratio", "skate_m_s", "lowest_cm", "jerk", "drift_m_s")
 RECON_FRAMES = 600  # the longest stretch of a clip reconstructed (from its start)
+TRACED = ("jump", "skip", "sit", "climb", "crouch", "pick-up")  # the root height traces drawn
 
 
 def root_range(positions: np.ndarray) -> float:
@@ -56,25 +57,68 @@ def root_range(positions: np.ndarray) -> float:
     return float(np.percentile(y, 95) - np.percentile(y, 5))
 
 
-def reconstruction(ae, ds, clip) -> dict:
-    """The autoencoder's reconstruction of ``clip`` (its first ``RECON_FRAMES`` frames, through its
-    best primary segment there), measured on that segment, the part phase repetition plays: root
-    range of real and reconstruction, and the mean root height error and root-relative joint error
-    (metres).  Outside the segment the decoder sees only Eq. 3's linear lead-in and lead-out."""
+def decoded_pair(ae, ds, clip) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """``(real, reconstructed, (a, b))``: joint positions ``(T, J, 3)`` (metres, Y up) of the clip's
+    first ``RECON_FRAMES`` frames and of the autoencoder's reconstruction through its best primary
+    segment there, ``(a, b)``."""
     import torch
+
+    from core.features import decode
 
     T = min(len(clip.features), RECON_FRAMES)
     a, b = next(((a, b) for a, b in clip.segments if b < T), (0, T - 1))
     x = torch.from_numpy(np.array(clip.features[:T], np.float32))[None]
     with torch.no_grad():
         rec = ae(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([T]))[0].numpy()
-    from core.features import decode
+    p = decode(np.asarray(x[0], np.float64), ds.skeleton, ds.fps).positions()
+    q = decode(np.asarray(rec, np.float64), ds.skeleton, ds.fps).positions()
+    return p, q, (a, b)
 
-    p = decode(np.asarray(x[0], np.float64), ds.skeleton, ds.fps).positions()[a:b + 1]
-    q = decode(np.asarray(rec, np.float64), ds.skeleton, ds.fps).positions()[a:b + 1]
+
+def reconstruction(ae, ds, clip) -> dict:
+    """The autoencoder's reconstruction of ``clip`` (its first ``RECON_FRAMES`` frames, through its
+    best primary segment there), measured on that segment, the part phase repetition plays: root
+    range of real and reconstruction, and the mean root height error and root-relative joint error
+    (metres).  Outside the segment the decoder sees only Eq. 3's linear lead-in and lead-out."""
+    p, q, (a, b) = decoded_pair(ae, ds, clip)
+    p, q = p[a:b + 1], q[a:b + 1]
     rel = np.linalg.norm((p - p[:, :1]) - (q - q[:, :1]), axis=-1).mean()
     return {"real_root_range_m": root_range(p), "recon_root_range_m": root_range(q),
             "root_height_error_m": float(np.abs(p[:, 0, 1] - q[:, 0, 1]).mean()), "joint_error_m": float(rel)}
+
+
+def trace_figure(ae, ds, path: str, actions=TRACED, per_action: int = 2) -> list[str]:
+    """A PNG of real against reconstructed root height for ``per_action`` clips of each action
+    (the first ones holding it), the encoded segment shaded; returns the clips drawn."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    clips = ds.clips("train", mirror=False) + ds.clips("val", mirror=False) + ds.clips("test", mirror=False)
+    picked = [c for a in actions for c in [c for c in clips if a in c.content.split("+")][:per_action]]
+    if not picked:
+        return []
+    cols = 2
+    rows = (len(picked) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(12, 1.9 * rows), squeeze=False)
+    for ax, c in zip(axes.flat, picked):
+        p, q, (a, b) = decoded_pair(ae, ds, c)
+        real, rec = p[:, 0, 1], q[:, 0, 1]
+        t = np.arange(len(real)) / ds.fps
+        ax.axvspan(a / ds.fps, b / ds.fps, color="0.9")
+        ax.plot(t, real, color="k", lw=1.2, label="real")
+        ax.plot(t, rec, color="tab:orange", lw=1.2, label="reconstructed")
+        ax.set_title(f"{c.name} ({c.content})", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(picked):]:
+        ax.axis("off")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("root height (m) against time (s): real and reconstructed; shaded: the segment encoded", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return [c.name for c in picked]
 
 
 def reconstruction_table(ae, ds, actions=None) -> dict:
@@ -122,7 +166,11 @@ def main() -> int:
         for action, r in table.items():
             print(f"{action:<16}{r['clips']:>6}{r['real_root_range_m']:>13.2f}{r['recon_root_range_m']:>14.2f}"
                   f"{1000 * r['joint_error_m']:>14.0f}")
+        png = os.path.splitext(args.out)[0] + ".png"
+        drawn = trace_figure(ae, ds, png)
+        print(f"root height traces: {png}")
         write_results({"dataset": args.dataset, "autoencoder": args.autoencoder or "shipped", "actions": table,
+                       "traces": {"png": os.path.relpath(png, ROOT), "clips": drawn},
                        "run_seconds": round(time.perf_counter() - t_start, 1)}, args.out)
         return 0
 

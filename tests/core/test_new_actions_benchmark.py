@@ -51,3 +51,17 @@ def test_the_table_has_a_row_per_action_held_by_some_clip(tiny_dataset):
     assert list(table) == [content]  # no clip holds a cartwheel: no row, not a row of NaNs
     assert table[content]["clips"] == sum(c.content == content for c in tiny_dataset.clips())
     assert table[content]["joint_error_m"] == pytest.approx(0, abs=1e-6)
+
+
+def test_the_trace_figure_draws_each_action_s_first_clips_and_nothing_for_none(tiny_dataset, tmp_path):
+    content = tiny_dataset.clips("train")[0].content
+    holding = [c for c in tiny_dataset.clips("train", mirror=False) + tiny_dataset.clips("val", mirror=False)
+               + tiny_dataset.clips("test", mirror=False) if content in c.content.split("+")]
+    path = tmp_path / "traces.png"
+    drawn = new_actions.trace_figure(Frozen(), tiny_dataset, str(path), actions=(content, "cartwheel"), per_action=2)
+    assert drawn == [c.name for c in holding[:2]] and path.stat().st_size > 1000
+    real, rec = (p[:, 0, 1] for p in new_actions.decoded_pair(Frozen(), tiny_dataset, holding[0])[:2])
+    assert len(real) == len(rec) == min(len(holding[0].features), new_actions.RECON_FRAMES)
+    empty = tmp_path / "none.png"
+    assert new_actions.trace_figure(Frozen(), tiny_dataset, str(empty), actions=("cartwheel",)) == []
+    assert not empty.exists()
