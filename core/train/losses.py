@@ -138,7 +138,7 @@ def reconstruction_loss(model, pred: torch.Tensor, target: torch.Tensor, mask: t
         err = (yaw_p - yaw_t) ** 2 + ((xz_p - xz_t) ** 2).sum(-1)  # (B, T)
         out["trajectory"] = (err * m[..., 0]).sum() / c["trajectory"]
         out["loss"] = out["loss"] + weights.trajectory_weight * out["trajectory"]
-    root_w = getattr(weights, "root_height_weight", 0.0)
+    root_w = weights.root_height_weight
     if root_w > 0:
         h = layout.slices["root_height"]
         err = ((pred[..., h] - target[..., h]) ** 2).sum(-1)  # (B, T), m²
