@@ -172,7 +172,11 @@ def test_workers_build_the_batches_the_training_process_draws(tiny_dataset):
 def test_the_plain_one_process_run_is_the_one_before_issue_21(tiny_dataset):
     """Loss histories of the tiny autoencoder and diffusion (dropout on) in one process without a
     launcher: the numbers printed by the code before issue 21 (commit 47cc89e) on the same cache,
-    so the random stream, the batches and the loss are those of before."""
+    so the random stream, the batches and the loss are those of before.
+
+    The tolerance (1e-3) is that of the sums' order: on two threads without ``-n`` torch's
+    reductions split differently and step 2 comes out 1e-4 from the one-thread figure, while
+    another batch or random draw moves a step's loss by percents."""
     from core.autoencoder import CONFIGS as AE_CONFIGS
     from core.autoencoder import PhaseAutoencoder
     from core.denoiser import CONFIGS
@@ -183,7 +187,7 @@ def test_the_plain_one_process_run_is_the_one_before_issue_21(tiny_dataset):
     ae = AutoencoderTraining(tiny_dataset, AE_CONFIGS["tiny"], AE_TRAIN["tiny"])
     list(ae.run())
     np.testing.assert_allclose([h["loss"] for h in ae.history], [2.8382919788360597, 2.7777339220046997,
-                                                                 2.687576699256897], rtol=1e-5)
+                                                                 2.687576699256897], rtol=1e-3)
     torch.manual_seed(0)
     frozen = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
                               tiny_dataset.skeleton).eval()
@@ -191,7 +195,7 @@ def test_the_plain_one_process_run_is_the_one_before_issue_21(tiny_dataset):
     diff = DiffusionTraining(tiny_dataset, model, TRAIN_CONFIGS["tiny"], autoencoder=frozen)
     list(diff.run())
     np.testing.assert_allclose([h["loss"] for h in diff.history], [9.49977171421051, 7.301617574691773,
-                                                                   7.861770343780518], rtol=1e-5)
+                                                                   7.861770343780518], rtol=1e-3)
     assert diff.summary().get("compute") is None  # and the checkpoint records what it always did
 
 
