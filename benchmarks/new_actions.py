@@ -144,6 +144,7 @@ def main() -> int:
     ap.add_argument("--evaluator", default=None, help="an evaluator with the new actions' classes (default: none)")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--guidance", type=float, default=None, help="classifier-free guidance (default: the model's)")
     ap.add_argument("--previews", default=os.path.join(ROOT, "benchmarks", "results", "new_actions"))
     ap.add_argument("--out", default=None, help="default benchmarks/results/new_actions.json "
                     "(--reconstruction-only: new_actions_reconstruction.json)")
@@ -197,8 +198,8 @@ def main() -> int:
     for action, prompt in ACTIONS:
         mine = [c for c in clips if action in c.content.split("+")]
         real = [physics(ds.motion(c).positions(), ds.fps, joints, rule) for c in mine]
-        gens = [generate([Segment(prompt, args.seconds)], SynthesisOptions(fps=gen.fps, seed=s), gen).motion
-                for s in range(args.seeds)]
+        options = [SynthesisOptions(fps=gen.fps, seed=s, guidance=args.guidance) for s in range(args.seeds)]
+        gens = [generate([Segment(prompt, args.seconds)], o, gen).motion for o in options]
         made = [physics(m.positions(), m.fps, joints, rule) for m in gens]
         recon = [reconstruction(gen.autoencoder, ds, c) for c in mine]
         row = {"prompt": prompt, "clips": len(mine), "minutes": round(sum(len(c.features) for c in mine) / ds.fps / 60, 2),
@@ -224,7 +225,8 @@ def main() -> int:
                  if recon else "")
               + (f"  probe {row['probe_share']:.2f}" if "probe_share" in row else ""))
     write_results({"dataset": args.dataset, "diffusion": args.diffusion or "shipped", "seeds": args.seeds,
-                   "seconds": args.seconds, "actions": rows, "run_seconds": round(time.perf_counter() - t_start, 1)},
+                   "seconds": args.seconds, "guidance": gen.resolve_guidance(args.guidance), "actions": rows,
+                   "run_seconds": round(time.perf_counter() - t_start, 1)},
                   args.out)
     return 0
 
