@@ -34,7 +34,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from reporting import write_results  # noqa: E402
+from reporting import write_tagged  # noqa: E402
 
 PROMPTS = os.path.join(ROOT, "benchmarks", "free_phrasing_prompts.json")
 
@@ -120,13 +120,9 @@ def main() -> int:
         if (k + 1) % 25 == 0:
             print(f"{k + 1}/{len(items)} prompts in {time.perf_counter() - t_start:.0f} s")
     summary = summarize(rows)
-    report = {}
-    if os.path.exists(args.out):
-        with open(args.out) as fh:
-            report = json.load(fh)
-    report[args.tag] = {"prompts": len(items), "seeds": args.seeds, "seconds": args.seconds,
-                        "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
-                        "summary": summary, "rows": rows, "run_seconds": round(time.perf_counter() - t_start, 1)}
+    entry = {"prompts": len(items), "seeds": args.seeds, "seconds": args.seconds,
+             "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
+             "summary": summary, "rows": rows, "run_seconds": round(time.perf_counter() - t_start, 1)}
     print(f"\n{'':<12}{'content':>10}{'style':>10}")
     for side in ("text", "motion"):
         c, s = summary[side]["content"], summary[side]["style"]
@@ -138,7 +134,7 @@ def main() -> int:
         print(f"  {style:<16}{t['accuracy']!s:>8} {m['accuracy']!s:>8}   ({t['scored']} prompts)")
     if summary["not_scorable"]["content"] or summary["not_scorable"]["style"]:
         print(f"not scorable by this evaluator: {summary['not_scorable']}")
-    write_results(report, args.out)
+    write_tagged(entry, args.out, args.tag)
     return 0
 
 

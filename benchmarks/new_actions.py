@@ -51,6 +51,11 @@ RECON_FRAMES = 600  # the longest stretch of a clip reconstructed (from its star
 TRACED = ("jump", "skip", "sit", "climb", "crouch", "pick-up")  # the root height traces drawn
 
 
+def every_clip(ds) -> list:
+    """The unmirrored clips of every split: train, val, then test."""
+    return [c for split in ("train", "val", "test") for c in ds.clips(split, mirror=False)]
+
+
 def root_range(positions: np.ndarray) -> float:
     """p95 - p5 of the root's height (metres) of joint positions ``(T, J, 3)``, Y up."""
     y = np.asarray(positions)[:, 0, 1]
@@ -95,7 +100,7 @@ def trace_figure(ae, ds, path: str, actions=TRACED, per_action: int = 2) -> list
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    clips = ds.clips("train", mirror=False) + ds.clips("val", mirror=False) + ds.clips("test", mirror=False)
+    clips = every_clip(ds)
     picked = [c for a in actions for c in [c for c in clips if a in c.content.split("+")][:per_action]]
     if not picked:
         return []
@@ -124,7 +129,7 @@ def trace_figure(ae, ds, path: str, actions=TRACED, per_action: int = 2) -> list
 def reconstruction_table(ae, ds, actions=None) -> dict:
     """Per action (default :data:`ACTIONS`' and the Bandai ``walk`` and ``wave-right-hand`` for
     comparison): the clips holding it and the median of :func:`reconstruction` over them."""
-    clips = ds.clips("train", mirror=False) + ds.clips("val", mirror=False) + ds.clips("test", mirror=False)
+    clips = every_clip(ds)
     names = actions or [a for a, _ in ACTIONS] + ["walk", "wave-right-hand"]
     out = {}
     for action in names:
@@ -192,7 +197,7 @@ def main() -> int:
         from core.evaluator import Evaluator
 
         ev = Evaluator.load(args.evaluator)
-    clips = ds.clips("train", mirror=False) + ds.clips("val", mirror=False) + ds.clips("test", mirror=False)
+    clips = every_clip(ds)
     os.makedirs(args.previews, exist_ok=True)
     rows = {}
     for action, prompt in ACTIONS:

@@ -8,7 +8,7 @@ plays that content with less movement than the autoencoder encodes for it (dampe
 feet at the right speed), whatever the decoder does.
 
     .venv/bin/python benchmarks/phase_amplitude.py [--diffusion D --autoencoder AE] [--tag NAME]
-        [--dataset ~/.cache/diffusionphase/bandai-20fps] [--out benchmarks/results/phase_amplitude.json]
+        [--dataset CACHE (default: the built Bandai cache)] [--out benchmarks/results/phase_amplitude.json]
 
 Each run is kept under its ``--tag`` in the results file.
 """
@@ -16,7 +16,6 @@ Each run is kept under its ``--tag`` in the results file.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -28,7 +27,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from reporting import write_results  # noqa: E402
+from reporting import write_tagged  # noqa: E402
 
 
 def amplitude_table(gen, clips, per_content: int) -> dict:
@@ -57,31 +56,27 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--diffusion", default=None, help="default: the shipped one")
     ap.add_argument("--autoencoder", default=None, help="default: the shipped one")
-    ap.add_argument("--dataset", default=os.path.expanduser("~/.cache/diffusionphase/bandai-20fps"))
+    ap.add_argument("--dataset", default=None, help="default: the built Bandai cache")
     ap.add_argument("--split", default="test", choices=("test", "val"))
     ap.add_argument("--clips", type=int, default=24, help="most clips per content")
     ap.add_argument("--tag", default="shipped")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "phase_amplitude.json"))
     args = ap.parse_args()
 
+    from core.data.build import default_dataset_dir
     from core.data.dataset import MotionDataset
     from core.generator import PhaseGenerator
 
     t_start = time.perf_counter()
-    ds = MotionDataset(args.dataset)
+    ds = MotionDataset(args.dataset or default_dataset_dir())
     gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder)
     rows = amplitude_table(gen, ds.clips(args.split, mirror=False), args.clips)
     print(f"{'content':<24}{'clips':>6}{'encoded':>10}{'generated':>11}{'ratio':>7}")
     for content, r in rows.items():
         print(f"{content:<24}{r['clips']:>6}{r['encoded_sum_a']:>10.1f}{r['generated_sum_a']:>11.1f}{r['ratio']:>7.2f}")
-    report = {}
-    if os.path.exists(args.out):
-        with open(args.out) as fh:
-            report = json.load(fh)
-    report[args.tag] = {"diffusion": args.diffusion or "shipped", "autoencoder": args.autoencoder or "shipped",
-                        "split": args.split, "guidance": gen.resolve_guidance(None), "contents": rows,
-                        "run_seconds": round(time.perf_counter() - t_start, 1)}
-    write_results(report, args.out)
+    write_tagged({"diffusion": args.diffusion or "shipped", "autoencoder": args.autoencoder or "shipped",
+                  "split": args.split, "guidance": gen.resolve_guidance(None), "contents": rows,
+                  "run_seconds": round(time.perf_counter() - t_start, 1)}, args.out, args.tag)
     return 0
 
 

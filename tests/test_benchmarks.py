@@ -34,3 +34,17 @@ def test_gpu_train_without_a_gpu_says_so_and_writes_nothing(tmp_path):
     assert "no CUDA GPU" in run.stdout and "nothing was written" in run.stdout
     assert not out.exists() and os.listdir(tmp_path) == []
     assert (os.stat(default).st_mtime_ns if os.path.exists(default) else None) == before
+
+
+def test_a_tagged_run_replaces_its_tag_and_keeps_the_others(tmp_path):
+    """``reporting.write_tagged`` (free_phrasing.py, phase_amplitude.py): each run lives under its tag."""
+    import json
+
+    spec = importlib.util.spec_from_file_location("benchmark_reporting", os.path.join(BENCHMARKS, "reporting.py"))
+    reporting = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(reporting)
+    path = tmp_path / "sub" / "results.json"
+    reporting.write_tagged({"ratio": 1.0}, str(path), "before")
+    reporting.write_tagged({"ratio": 0.7}, str(path), "after")
+    reporting.write_tagged({"ratio": 0.9}, str(path), "after")
+    assert json.loads(path.read_text()) == {"before": {"ratio": 1.0}, "after": {"ratio": 0.9}}

@@ -33,7 +33,8 @@ class Generator:
         self.by_caption = {}
         for c in clips:
             t_s, t_e = c.segments[0]
-            X = self.autoencoder.encode(torch.as_tensor(np.array(c.features))[None], torch.tensor([t_s]), torch.tensor([t_e]))
+            X = self.autoencoder.encode(torch.as_tensor(np.array(c.features))[None], torch.tensor([t_s]),
+                                        torch.tensor([t_e]))
             self.by_caption[c.captions[0]] = latent_from_phases(X)[0] * scale
 
     def latents(self, prompts, seeds):
