@@ -371,7 +371,7 @@ def _train_diffusion(args: argparse.Namespace) -> int:
     autoencoder = PhaseAutoencoder.load(args.autoencoder or shipped("autoencoder"))
     best = _run_training(args, "diffusion", module, module.DiffusionTraining,
                          ("best", "seconds", "train_clips", "val_clips", "train_segments", "ema_used", "ema_comparison",
-                          "train_config"),
+                          "init_from", "train_config"),
                          training_kwargs={"autoencoder": autoencoder, "text_weights": args.clip_weights},
                          extra={"autoencoder_sha256": autoencoder.meta["weights_sha256"]})
     if best is not None:

@@ -16,6 +16,7 @@ guidance) and the pose with ``pose_drop`` (pose-free generation).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -492,9 +493,9 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         + _ema_note(summary.get("ema_comparison")) + ".",
         f"- Selected on the val split at step {best.get('step')}"
         + (" (EMA weights)" if summary.get("ema_comparison") else "") + ": loss "
-        f"{best.get('val_loss', float('nan')):.4f} = latent {best.get('val_latent', float('nan')):.4f} + motion "
-        f"{best.get('val_motion', float('nan')):.4f}"
-        + (f" + travel {best['val_travel']:.4f}" if "val_travel" in best else "")
+        f"{best.get('val_loss', float('nan')):.4f} = latent {best.get('val_latent', float('nan')):.4f}"
+        + "".join(f" + {term} {best[f'val_{term}']:.4f}" for term in ("motion", "travel")
+                  if isinstance(best.get(f"val_{term}"), (int, float)) and math.isfinite(best[f"val_{term}"]))
         + f" + cycle {best.get('val_cycle', float('nan')):.4f}.",
     ]
     if evaluation is not None:

@@ -374,6 +374,28 @@ def test_cli_train_diffusion_and_resume(tiny_cache, tiny_ae, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
+def test_cli_runs_chained_by_init_from_keep_the_whole_lineage_in_the_card(tiny_cache, tiny_ae, tmp_path):
+    """A run from a run from a run: the card names every ancestor's command, and a run with the decoded
+    terms off reports no number for them."""
+    from core.cli import main as cli_main
+
+    tiny_ae.save(str(tmp_path / "ae"))
+    common = ["--config", "tiny", "--set", "train.steps=2", "--set", "val_every=2", "--set", "model.text_encoder=test-bow",
+              "--set", "text_dim=16", "--autoencoder", str(tmp_path / "ae"), "--dataset", tiny_cache]
+    for i, more in enumerate(([], ["--set", f"init_from={tmp_path / 'run0'}"],
+                              ["--set", f"init_from={tmp_path / 'run1'}", "--set", "motion_weight=0",
+                               "--set", "travel_weight=0"])):
+        assert cli_main(["train", "diffusion", *common, *more, "--out", str(tmp_path / f"run{i}"),
+                         "--work", str(tmp_path / f"work{i}")]) == 0
+    meta = PhaseDenoiser.load(str(tmp_path / "run2")).meta["training"]
+    assert meta["init_from"]["folder"] == str(tmp_path / "run1")
+    assert meta["init_from"]["init_from"]["folder"] == str(tmp_path / "run0")
+    card = (tmp_path / "run2" / "README.md").read_text()
+    assert card.count("- Started from") == 2 and f"--out {tmp_path / 'run0'}" in card
+    selected = next(line for line in card.splitlines() if line.startswith("- Selected on the val split"))
+    assert "nan" not in selected and "motion" not in selected and "+ cycle" in selected
+
+
 def test_set_names_the_config_it_targets():
     from core.cli import split_overrides
     from core.train.diffusion import named_config
