@@ -52,8 +52,9 @@ TRACED = ("jump", "skip", "sit", "climb", "crouch", "pick-up")  # the root heigh
 
 
 def every_clip(ds) -> list:
-    """The unmirrored clips of every split: train, val, then test."""
-    return [c for split in ("train", "val", "test") for c in ds.clips(split, mirror=False)]
+    """The unmirrored clips of every split: train, val, then test (each in the cache's order)."""
+    order = ("train", "val", "test")
+    return sorted(ds.clips(mirror=False), key=lambda c: order.index(c.split))
 
 
 def root_range(positions: np.ndarray) -> float:

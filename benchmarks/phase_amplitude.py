@@ -21,7 +21,6 @@ import sys
 import time
 
 import numpy as np
-import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -33,18 +32,14 @@ from reporting import write_tagged  # noqa: E402
 def amplitude_table(gen, clips, per_content: int) -> dict:
     """Per content of ``clips``: encoded and generated summed phase amplitude (mean over clips) and ratio."""
     from core.phase import phases_from_latent
+    from core.train.diffusion import segment_table
 
     rows = {}
     for content in sorted({c.content for c in clips}):
         mine = [c for c in clips if c.content == content][:per_content]
-        encoded = []
-        with torch.no_grad():
-            for c in mine:
-                t_s, t_e = c.segments[0]
-                X = gen.autoencoder.encode(torch.as_tensor(np.array(c.features))[None], torch.tensor([t_s]),
-                                           torch.tensor([t_e]))
-                encoded.append(float(X["a"][0].sum()))
-            z, _ = gen.latents([c.captions[0] for c in mine], list(range(len(mine))))
+        # the first primary segment of each clip, encoded as the diffusion's training latents are
+        encoded = phases_from_latent(segment_table(mine, gen.autoencoder, gen.fps, top=1).latent)["a"].sum(1).numpy()
+        z, _ = gen.latents([c.captions[0] for c in mine], list(range(len(mine))))
         generated = phases_from_latent(z)["a"].sum(1).numpy()
         e, g = float(np.mean(encoded)), float(np.mean(generated))
         rows[content] = {"clips": len(mine), "encoded_sum_a": round(e, 2), "generated_sum_a": round(g, 2),

@@ -19,6 +19,11 @@ spec.loader.exec_module(phase_amplitude)
 class Encoder:
     """Phases of a segment from its features: amplitude the mean absolute feature (per phase)."""
 
+    mean = torch.zeros(1)  # the device the benchmark's encoding runs on
+
+    def normalize(self, x):
+        return x
+
     def encode(self, features, t_s, t_e):
         seg = features[:, int(t_s[0]): int(t_e[0]) + 1].float()
         a = seg.abs().mean() * torch.linspace(0.5, 1.5, 8)[None]
@@ -27,6 +32,8 @@ class Encoder:
 
 class Generator:
     """Samples, for a clip's caption, that clip's encoded phases times ``scale``."""
+
+    fps = 20.0
 
     def __init__(self, clips, scale: float):
         self.autoencoder = Encoder()
