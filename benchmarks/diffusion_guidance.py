@@ -57,13 +57,14 @@ def main() -> int:
     ap.add_argument("--scales", type=float, nargs="+", default=[1.0, 1.5, 2.5, 3.5, 4.5, 5.5])
     ap.add_argument("--replications", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mm-prompts", type=int, default=20, help="prompts for MultiModality (0: skip it)")
     ap.add_argument("--apply", action="store_true", help="store the chosen scale in the checkpoint")
     ap.add_argument("--out", default="benchmarks/results/diffusion_guidance.json")
     args = ap.parse_args()
 
     dataset = MotionDataset(args.dataset or default_dataset_dir())
     evaluator = Evaluator.load(args.evaluator)
-    config = EvalConfig(split="val", replications=args.replications, seed=args.seed, mm_prompts=20)
+    config = EvalConfig(split="val", replications=args.replications, seed=args.seed, mm_prompts=args.mm_prompts)
     real = Evaluation(evaluator, dataset, dataclasses.replace(config, mm_prompts=0))
     for _ in real.run():
         pass

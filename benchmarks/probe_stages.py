@@ -1,0 +1,151 @@
+"""Where the motion side of free phrasing is lost: the evaluator's content and style probe, stage by stage.
+
+For the clips of a split (those whose content the evaluator has a class for) the probe is asked about
+four motions of each clip, every one ``--seconds`` long at the models' 20 fps:
+
+* ``real``: the clip's own first ``--seconds`` (the probe's ceiling);
+* ``oracle``: the clip's primary segment encoded by the autoencoder and played by the generator as a
+  sampled latent is played (:meth:`core.generator.PhaseGenerator.decode`, band limit and all): what the
+  generator makes if the diffusion sampled exactly the clip's own latent: the ceiling of the phase
+  representation as the product plays it;
+* ``caption``: generated from one of the clip's own captions (the dataset's phrasing; seeded), clean-up
+  off, as ``benchmarks/free_phrasing.py`` generates: what the diffusion makes of text it trained on;
+* the held-out phrasings are the last stage, ``benchmarks/free_phrasing.py``.
+
+The gap from one stage to the next says which part of the chain to improve: the representation
+(``real`` → ``oracle``), the diffusion (``oracle`` → ``caption``) or the text understanding
+(``caption`` → free phrasing).  Per stage: content and style accuracy, per content and per style, and
+the most common confusions.  Each run is kept under its ``--tag``.
+
+    .venv/bin/python benchmarks/probe_stages.py --dataset DIR [--split val] [--clips 300]
+        [--corpus dataset-1] [--diffusion DIR --autoencoder DIR --evaluator DIR] [--tag shipped]
+
+writes ``benchmarks/results/probe_stages.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from reporting import write_tagged  # noqa: E402
+
+STAGES = ("real", "oracle", "caption")
+
+
+def stage_scores(contents: list[str], styles: list[str], labels: list[tuple[str, str]],
+                 confusions: int = 8) -> dict:
+    """Accuracy of probe predictions against ``(content, style)`` labels (style "" is not scored).
+
+    Returns ``{"content": {"right", "scored", "accuracy"}, "style": {...}, "per_content": {name: acc},
+    "per_style": {name: acc}, "confused_content": [[true, predicted, n], ...], "confused_style": [...]}``.
+    """
+    if not (len(contents) == len(styles) == len(labels)):
+        raise ValueError(f"{len(contents)} content and {len(styles)} style predictions for {len(labels)} labels")
+    out = {}
+    for k, key, pred in ((0, "content", contents), (1, "style", styles)):
+        pairs = [(lab[k], p) for lab, p in zip(labels, pred) if lab[k]]
+        right = sum(t == p for t, p in pairs)
+        out[key] = {"right": right, "scored": len(pairs), "accuracy": round(right / len(pairs), 4) if pairs else None}
+        per = collections.defaultdict(list)
+        for t, p in pairs:
+            per[t].append(t == p)
+        out[f"per_{key}"] = {t: round(float(np.mean(v)), 4) for t, v in sorted(per.items())}
+        wrong = collections.Counter((t, p) for t, p in pairs if t != p)
+        out[f"confused_{key}"] = [[t, p, n] for (t, p), n in wrong.most_common(confusions)]
+    return out
+
+
+def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
+    """``(features, clip_index)``: each clip's primary segment, encoded and played for ``seconds`` as
+    the generator plays a sampled latent (``(frames, D)`` arrays), and the clip each came from."""
+    from core.train.diffusion import segment_table
+
+    table = segment_table(clips, generator.autoencoder, generator.fps, top=1)
+    frames = max(2, int(round(seconds * generator.fps)))
+    feats = generator.decode(table.latent, table.cycle.numpy().astype(np.float64), frames).numpy()
+    return list(feats), [int(i) for i in table.clip]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--dataset", default=None, help="dataset cache (default: the default build's)")
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--corpus", default=None, help="only the clips of this corpus (dataset-1, dataset-2, accad, ...)")
+    ap.add_argument("--clips", type=int, default=300, help="clips drawn from the split (seeded; 0: all)")
+    ap.add_argument("--evaluator", default=None, help="evaluator checkpoint (default: the shipped one)")
+    ap.add_argument("--diffusion", default=None)
+    ap.add_argument("--autoencoder", default=None)
+    ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tag", default="shipped")
+    ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "probe_stages.json"))
+    args = ap.parse_args()
+
+    from core.checkpoint import shipped
+    from core.data.build import default_dataset_dir
+    from core.data.captions import canonical_style
+    from core.data.dataset import MotionDataset
+    from core.evaluator import Evaluator
+    from core.features import encode
+    from core.generator import PhaseGenerator
+    from core.synthesis import Segment, SynthesisOptions, generate
+
+    t_start = time.perf_counter()
+    dataset = MotionDataset(args.dataset or default_dataset_dir())
+    ev = Evaluator.load(args.evaluator or shipped("evaluator"))
+    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder)
+    rng = np.random.default_rng(args.seed)
+    corpus = {r["name"]: r.get("corpus", "") for r in dataset.records}
+    clips = [c for c in dataset.clips(args.split) if c.content in ev.contents and c.segments
+             and (args.corpus is None or corpus[c.name] == args.corpus)]
+    if not clips:
+        raise SystemExit(f"no {args.split} clip{' of ' + args.corpus if args.corpus else ''} has a content "
+                         "the evaluator knows")
+    if args.clips and len(clips) > args.clips:
+        clips = [clips[i] for i in sorted(rng.choice(len(clips), args.clips, replace=False))]
+    known = ev.known_styles
+    frames = int(round(args.seconds * gen.fps))
+
+    def label(c):
+        style = canonical_style(c.style) if c.style else ""
+        return c.content, style if style in known else ""
+
+    motions = {"real": ([np.asarray(c.features[:frames]) for c in clips], list(range(len(clips))))}
+    motions["oracle"] = oracle_features(gen, clips, args.seconds)
+    captions = [c.captions[int(rng.integers(len(c.captions)))] for c in clips]
+    motions["caption"] = ([encode(generate([Segment(p, args.seconds)],
+                                           SynthesisOptions(fps=gen.fps, seed=args.seed + i, cleanup=False),
+                                           gen).motion) for i, p in enumerate(captions)],
+                          list(range(len(clips))))
+    stages = {}
+    for name in STAGES:
+        feats, index = motions[name]
+        pc, ps = ev.classify(ev.embed_features(feats))
+        stages[name] = stage_scores(pc, ps, [label(clips[i]) for i in index])
+    entry = {"dataset": dataset.root, "split": args.split, "corpus": args.corpus, "clips": len(clips), "seconds": args.seconds,
+             "seed": args.seed, "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
+             "autoencoder": args.autoencoder or "shipped", "stages": stages,
+             "run_seconds": round(time.perf_counter() - t_start, 1)}
+    print(f"{len(clips)} {args.split} clips, {args.seconds:g} s each\n{'stage':<10}{'content':>10}{'style':>10}")
+    for name in STAGES:
+        s = stages[name]
+        print(f"{name:<10}{s['content']['accuracy']!s:>10}{s['style']['accuracy']!s:>10}")
+    for name in STAGES[1:]:
+        print(f"{name}: most confused content {stages[name]['confused_content'][:4]}; "
+              f"style {stages[name]['confused_style'][:4]}")
+    write_tagged(entry, args.out, args.tag)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
