@@ -12,6 +12,12 @@ four motions of each clip, every one ``--seconds`` long at the models' 20 fps:
   off, as ``benchmarks/free_phrasing.py`` generates: what the diffusion makes of text it trained on;
 * the held-out phrasings are the last stage, ``benchmarks/free_phrasing.py``.
 
+``--one-off CONTENT ...`` adds, for the clips of those contents (actions done once, such as raising a
+hand), the probe's content accuracy on other ways of playing them: each of the clip's latents played
+periodically (the primary segment, the longest of its segments, the whole clip encoded as one period),
+the whole clip played once and then held, and the motion generated from its caption behind a
+cross-fade from the clip's first frame (a lead-in from rest).
+
 The gap from one stage to the next says which part of the chain to improve: the representation
 (``real`` → ``oracle``), the diffusion (``oracle`` → ``caption``) or the text understanding
 (``caption`` → free phrasing).  Per stage: content and style accuracy, per content and per style, and
@@ -76,6 +82,55 @@ def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
     return list(feats), [int(i) for i in table.clip]
 
 
+def whole_clip_latents(autoencoder, clips) -> tuple:
+    """``(latents (N, 3, M), seconds (N,))`` of each whole clip encoded as one period."""
+    import torch
+
+    from core.phase import latent_from_phases
+
+    z, cycle = [], []
+    with torch.no_grad():
+        for c in clips:
+            x = torch.from_numpy(np.array(c.features, np.float32))[None].to(autoencoder.mean.device)
+            T = x.shape[1]
+            z.append(latent_from_phases(autoencoder.encode(x, torch.tensor([0]), torch.tensor([T - 1])))[0].cpu())
+            cycle.append(T - 1)
+    return torch.stack(z), np.asarray(cycle, np.float64)
+
+
+def one_off_variants(generator, clips, seconds: float, generated: list, lead_in: float = 0.3,
+                     fade: float = 0.6) -> dict[str, list]:
+    """Features ``(frames, D)`` of each clip in several ways of playing it (see the module's doc):
+    ``{variant: [features per clip]}``.  ``generated``: the motion generated from each clip's caption."""
+    from core.train.diffusion import segment_table
+
+    frames = max(2, int(round(seconds * generator.fps)))
+    table = segment_table(clips, generator.autoencoder, generator.fps, top=None)
+    length = table.t_e - table.t_s
+    first = [int(np.where(table.clip == i)[0][0]) for i in range(len(clips))]
+    longest = [int(max(np.where(table.clip == i)[0], key=lambda r: length[r])) for i in range(len(clips))]
+    cyc = table.cycle.numpy().astype(np.float64)
+    out = {}
+    for name, rows in (("periodic_primary", first), ("periodic_longest", longest)):
+        out[name] = list(generator.decode(table.latent[rows], cyc[rows], frames).numpy())
+    z, whole = whole_clip_latents(generator.autoencoder, clips)
+    out["periodic_whole_clip"] = list(generator.decode(z, whole / generator.fps, frames).numpy())
+    once = []
+    for k, c in enumerate(clips):
+        f = generator.decode(z[k:k + 1], whole[k:k + 1] / generator.fps, min(len(c.features), frames))[0].numpy()
+        once.append(np.concatenate([f, np.repeat(f[-1:], frames - len(f), 0)]))
+    out["whole_clip_once_then_held"] = once
+    hold, ramp = int(round(lead_in * generator.fps)), int(round(fade * generator.fps))
+    led = []
+    for c, g in zip(clips, generated):
+        rest = np.asarray(c.features[0], np.float32)
+        w = np.linspace(0.0, 1.0, ramp)[:, None]
+        head = np.concatenate([np.repeat(rest[None], hold, 0), (1 - w) * rest[None] + w * g[:1]])
+        led.append(np.concatenate([head, g])[:frames])
+    out["generated_after_a_lead_in_from_rest"] = led
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--dataset", default=None, help="dataset cache (default: the default build's)")
@@ -87,6 +142,8 @@ def main() -> int:
     ap.add_argument("--autoencoder", default=None)
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--one-off", nargs="*", default=[], metavar="CONTENT",
+                    help="contents done once (e.g. raise-up-right-hand): also score other ways of playing them")
     ap.add_argument("--tag", default="shipped")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "probe_stages.json"))
     args = ap.parse_args()
@@ -132,9 +189,22 @@ def main() -> int:
         feats, index = motions[name]
         pc, ps = ev.classify(ev.embed_features(feats))
         stages[name] = stage_scores(pc, ps, [label(clips[i]) for i in index])
+    one_off = {}
+    if args.one_off:
+        picked = [i for i, c in enumerate(clips) if c.content in set(args.one_off)]
+        if not picked:
+            raise SystemExit(f"none of the {len(clips)} clips is of {', '.join(args.one_off)}")
+        sub = [clips[i] for i in picked]
+        variants = one_off_variants(gen, sub, args.seconds, [motions["caption"][0][i] for i in picked])
+        for name, feats in {"real": [motions["real"][0][i] for i in picked], **variants}.items():
+            pc, _ = ev.classify(ev.embed_features(feats))
+            one_off[name] = stage_scores(pc, [""] * len(pc), [(c.content, "") for c in sub])["content"]
+        print(f"one-off contents ({len(sub)} clips), content right: "
+              + ", ".join(f"{k} {v['accuracy']}" for k, v in one_off.items()))
     entry = {"dataset": dataset.root, "split": args.split, "corpus": args.corpus, "clips": len(clips), "seconds": args.seconds,
              "seed": args.seed, "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
              "autoencoder": args.autoencoder or "shipped", "stages": stages,
+             **({"one_off": {"contents": args.one_off, "content_accuracy": one_off}} if one_off else {}),
              "run_seconds": round(time.perf_counter() - t_start, 1)}
     print(f"{len(clips)} {args.split} clips, {args.seconds:g} s each\n{'stage':<10}{'content':>10}{'style':>10}")
     for name in STAGES:

@@ -44,3 +44,24 @@ def test_oracle_plays_each_clips_own_primary_segment(tiny_dataset, tiny_generato
         own = tiny_generator.decode(z, np.array([(b - a) / tiny_generator.fps]), 30)[0].numpy()
         np.testing.assert_allclose(f, own, atol=1e-5)
     assert not np.allclose(feats[0], feats[1])  # each clip its own latent, not the first one's
+
+
+def test_one_off_variants_play_each_clip_every_way_at_the_asked_length(tiny_dataset, tiny_generator):
+    clips = [c for c in tiny_dataset.clips("train") if c.segments][:2]
+    frames = max(len(c.features) for c in clips) + 10  # longer than every clip: the once-played one is held
+    D = tiny_generator.autoencoder.feature_dim
+    generated = [np.full((frames, D), 7.0, np.float32) for _ in clips]
+    out = probe_stages.one_off_variants(tiny_generator, clips, seconds=frames / tiny_generator.fps,
+                                        generated=generated)
+    assert set(out) == {"periodic_primary", "periodic_longest", "periodic_whole_clip", "whole_clip_once_then_held",
+                        "generated_after_a_lead_in_from_rest"}
+    for feats in out.values():
+        assert len(feats) == 2 and all(f.shape == (frames, D) for f in feats)
+    primary, _ = probe_stages.oracle_features(tiny_generator, clips, seconds=frames / tiny_generator.fps)
+    np.testing.assert_allclose(out["periodic_primary"][0], primary[0], atol=1e-5)
+    for once, c in zip(out["whole_clip_once_then_held"], clips):
+        n = len(c.features)
+        assert np.allclose(once[n:], once[n - 1]) and not np.allclose(once[:n], once[n - 1])
+    led = out["generated_after_a_lead_in_from_rest"][0]
+    np.testing.assert_allclose(led[:6], np.repeat(np.asarray(clips[0].features[0])[None], 6, 0), atol=1e-6)
+    np.testing.assert_allclose(led[18:], 7.0)  # the generated motion follows the 0.3 s hold and 0.6 s fade
