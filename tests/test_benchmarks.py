@@ -1,9 +1,10 @@
 """Every benchmark script imports against the current core (they are run by hand, not by the suite)."""
 
-import importlib.util
 import os
 
 import pytest
+
+from benchmark_modules import load_benchmark
 
 BENCHMARKS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
 SCRIPTS = sorted(f for f in os.listdir(BENCHMARKS) if f.endswith(".py"))
@@ -11,9 +12,7 @@ SCRIPTS = sorted(f for f in os.listdir(BENCHMARKS) if f.endswith(".py"))
 
 @pytest.mark.parametrize("name", SCRIPTS)
 def test_benchmark_imports(name):
-    spec = importlib.util.spec_from_file_location(f"benchmark_{name[:-3]}", os.path.join(BENCHMARKS, name))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # the imports and definitions; main() runs only as a script
+    module = load_benchmark(name[:-3])  # the imports and definitions; main() runs only as a script
     if name != "reporting.py":
         assert callable(getattr(module, "main", None)), f"{name} has no main()"
 
@@ -40,9 +39,7 @@ def test_a_tagged_run_replaces_its_tag_and_keeps_the_others(tmp_path):
     """``reporting.write_tagged`` (free_phrasing.py, phase_amplitude.py): each run lives under its tag."""
     import json
 
-    spec = importlib.util.spec_from_file_location("benchmark_reporting", os.path.join(BENCHMARKS, "reporting.py"))
-    reporting = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(reporting)
+    reporting = load_benchmark("reporting")
     path = tmp_path / "sub" / "results.json"
     reporting.write_tagged({"ratio": 1.0}, str(path), "before")
     reporting.write_tagged({"ratio": 0.7}, str(path), "after")

@@ -2,18 +2,13 @@
 seen as one and a smooth join is not, and the captions it plays cover every (content, style) pair
 before any repeats."""
 
-import importlib.util
-import os
-
 import numpy as np
 
 from core.data.captions import canonical_style
 
-PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
-                    "continue_pose.py")
-spec = importlib.util.spec_from_file_location("benchmark_continue_pose", PATH)
-continue_pose = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(continue_pose)
+from benchmark_modules import load_benchmark
+
+continue_pose = load_benchmark("continue_pose")
 
 
 def test_a_jerk_at_a_join_stands_out_and_a_smooth_join_does_not(tiny_dataset):

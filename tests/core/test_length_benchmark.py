@@ -1,17 +1,12 @@
 """The length benchmark's helpers (benchmarks/length.py): where the scored window lies, the ratios
 against 1x, the cost prediction and the window diagnostics."""
 
-import importlib.util
-import os
-
 import numpy as np
 import pytest
 
-PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
-                    "length.py")
-spec = importlib.util.spec_from_file_location("benchmark_length", PATH)
-length = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(length)
+from benchmark_modules import load_benchmark
+
+length = load_benchmark("length")
 
 
 def test_window_position_counts_the_periods_before_the_window():

@@ -1,18 +1,13 @@
 """The repertoire benchmark's reconstruction measure (benchmarks/new_actions.py): an autoencoder that
 keeps a clip's movement scores its real root range and no error, one that freezes it scores none."""
 
-import importlib.util
-import os
-
 import numpy as np
 import pytest
 import torch
 
-PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
-                    "new_actions.py")
-spec = importlib.util.spec_from_file_location("benchmark_new_actions", PATH)
-new_actions = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(new_actions)
+from benchmark_modules import load_benchmark
+
+new_actions = load_benchmark("new_actions")
 
 
 class Identity(torch.nn.Module):

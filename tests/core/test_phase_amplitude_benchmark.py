@@ -1,19 +1,14 @@
 """The damping measure (benchmarks/phase_amplitude.py): a diffusion that samples a clip's own phases
 scores ratio 1 for every content, one that samples them at half amplitude scores 0.5."""
 
-import importlib.util
-import os
-
 import numpy as np
 import torch
 
 from core.phase import latent_from_phases
 
-PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
-                    "phase_amplitude.py")
-spec = importlib.util.spec_from_file_location("benchmark_phase_amplitude", PATH)
-phase_amplitude = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(phase_amplitude)
+from benchmark_modules import load_benchmark
+
+phase_amplitude = load_benchmark("phase_amplitude")
 
 
 class Encoder:

@@ -1,20 +1,15 @@
 """The stage-by-stage probe (benchmarks/probe_stages.py): how its accuracies are counted, and that the
 oracle stage plays each clip's own primary segment at that segment's own period."""
 
-import importlib.util
-import os
-
 import numpy as np
 import pytest
 import torch
 
 from core.phase import latent_from_phases
 
-PATH = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "benchmarks",
-                    "probe_stages.py")
-spec = importlib.util.spec_from_file_location("benchmark_probe_stages", PATH)
-probe_stages = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(probe_stages)
+from benchmark_modules import load_benchmark
+
+probe_stages = load_benchmark("probe_stages")
 
 
 def test_scores_count_each_label_and_skip_unstyled_clips():
