@@ -82,20 +82,16 @@ def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
     return list(feats), [int(i) for i in table.clip]
 
 
-def whole_clip_latents(autoencoder, clips) -> tuple:
-    """``(latents (N, 3, M), seconds (N,))`` of each whole clip encoded as one period."""
-    import torch
+def whole_clip_latents(generator, clips) -> tuple:
+    """``(latents (N, 3, M), seconds (N,))`` of each whole clip encoded as one period (through
+    :func:`core.train.diffusion.segment_table`, with the clip's whole length as its segment)."""
+    import dataclasses
 
-    from core.phase import latent_from_phases
+    from core.train.diffusion import segment_table
 
-    z, cycle = [], []
-    with torch.no_grad():
-        for c in clips:
-            x = torch.from_numpy(np.array(c.features, np.float32))[None].to(autoencoder.mean.device)
-            T = x.shape[1]
-            z.append(latent_from_phases(autoencoder.encode(x, torch.tensor([0]), torch.tensor([T - 1])))[0].cpu())
-            cycle.append(T - 1)
-    return torch.stack(z), np.asarray(cycle, np.float64)
+    whole = [dataclasses.replace(c, segments=((0, len(c.features) - 1),)) for c in clips]
+    table = segment_table(whole, generator.autoencoder, generator.fps, top=1)
+    return table.latent, table.cycle.numpy().astype(np.float64)
 
 
 def one_off_variants(generator, clips, seconds: float, generated: list, lead_in: float = 0.3,
@@ -113,11 +109,11 @@ def one_off_variants(generator, clips, seconds: float, generated: list, lead_in:
     out = {}
     for name, rows in (("periodic_primary", first), ("periodic_longest", longest)):
         out[name] = list(generator.decode(table.latent[rows], cyc[rows], frames).numpy())
-    z, whole = whole_clip_latents(generator.autoencoder, clips)
-    out["periodic_whole_clip"] = list(generator.decode(z, whole / generator.fps, frames).numpy())
+    z, whole = whole_clip_latents(generator, clips)
+    out["periodic_whole_clip"] = list(generator.decode(z, whole, frames).numpy())
     once = []
     for k, c in enumerate(clips):
-        f = generator.decode(z[k:k + 1], whole[k:k + 1] / generator.fps, min(len(c.features), frames))[0].numpy()
+        f = generator.decode(z[k:k + 1], whole[k:k + 1], min(len(c.features), frames))[0].numpy()
         once.append(np.concatenate([f, np.repeat(f[-1:], frames - len(f), 0)]))
     out["whole_clip_once_then_held"] = once
     hold, ramp = int(round(lead_in * generator.fps)), int(round(fade * generator.fps))
