@@ -224,12 +224,15 @@ class PhaseAutoencoder(nn.Module):
                 z = band_limited(z, F_, (t_e - t_s).double())
         return lambda t: clip_signal(z, F_, t_s, t_e, lengths, t, cos)
 
-    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0, band_limit: bool | None = None) -> Signal:
+    def periodic_source(self, z: torch.Tensor, cycle_frames, start=0.0, band_limit: bool | None = None,
+                        once=None) -> Signal:
         """Phase repetition of latents ``z (B, 3, M)``: ``k = (t - start) / cycle_frames`` at frame
         times ``t``, running past 1 as long as asked (``cycle_frames`` and ``start``: scalars or ``(B,)``).
 
         ``band_limit``: leave out the phases the decoder cannot represent at this cycle length
         (:func:`core.phase.band_limited`); None: as the model was trained (``config.band_limit``).
+        ``once``: a bool or ``(B,)`` bools; those latents play one period only, ``k`` held at 0 before
+        it and at 1 after (an action done once, then its pose held: the period ends as it began).
         """
         if band_limit is None:
             band_limit = self.config.band_limit
@@ -240,8 +243,15 @@ class PhaseAutoencoder(nn.Module):
             z = band_limited(z, self.F, cyc)
         t0 = torch.as_tensor(start, dtype=torch.float64, device=z.device).reshape(-1, 1)
         B = z.shape[0]
-        return lambda t: periodic_signal(z, self.F, ((t.double()[None, :] - t0) / cyc).expand(B, -1),
-                                         self.config.use_cos)
+        held = None if once is None else torch.as_tensor(once, dtype=torch.bool, device=z.device).reshape(-1, 1)
+
+        def source(t: torch.Tensor) -> torch.Tensor:
+            k = ((t.double()[None, :] - t0) / cyc).expand(B, -1)
+            if held is not None:
+                k = torch.where(held, k.clamp(0.0, 1.0), k)
+            return periodic_signal(z, self.F, k, self.config.use_cos)
+
+        return source
 
     def play(self, signal: Signal, times: torch.Tensor, edges: str = "continue", normalized: bool = False,
              step: float | None = None) -> torch.Tensor:

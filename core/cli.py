@@ -550,6 +550,9 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
                    help="repeat one sample's period (default) or sample each period anew")
     p.add_argument("--loop", action="store_true", help="make the motion a seamless loop (one segment)")
     p.add_argument("--cycle", type=float, default=None, help="seconds per period (default: predicted from the text)")
+    p.add_argument("--once", action=argparse.BooleanOptionalAction, default=None,
+                   help="--once: play each prompt's action once and hold the pose it ends in (a raise of the hand, "
+                        "a bow); --no-once: repeat it; default: as the model reads each prompt")
     p.add_argument("--fps", type=float, default=None, help="output frame rate (default 30)")
     p.add_argument("--seed", type=int, default=0, help="0 to 2147483647; the same seed gives the same motion")
     p.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
@@ -590,7 +593,7 @@ def request_from_args(args: argparse.Namespace):
                              'or --segment "walk forward:6" --segment "wave:4"')
     if args.loop and len(pairs) > 1:
         raise SynthesisError("--loop makes one segment loop; a chain of prompts cannot end where it began")
-    segments = [Segment(p, s, args.mode, args.loop, args.cycle) for p, s in pairs]
+    segments = [Segment(p, s, args.mode, args.loop, args.cycle, once=getattr(args, "once", None)) for p, s in pairs]
     options = SynthesisOptions(
         fps=30.0 if args.fps is None else args.fps, seed=args.seed, guidance=args.guidance, blend=args.blend,
         switch_pose_weight=SWITCH_POSE_WEIGHT if args.switch_pose_weight is None else args.switch_pose_weight,
@@ -687,8 +690,9 @@ def _generate_files(args: argparse.Namespace, segments, options, root_path=None)
 def segment_lines(result) -> list[str]:
     """One line per segment of a :class:`core.synthesis.SynthesisResult`: its first frame (0-based: the
     motion's own frame index), its length in frames, cycle, mode and prompt (``generate`` and the batch)."""
-    return [f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  {s['mode']}"
-            f"{' loop' if s['loop'] else ''}  {s['prompt']!r}" for s in result.segments]
+    return [f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  "
+            f"{'once' if s.get('once') else s['mode']}{' loop' if s['loop'] else ''}  {s['prompt']!r}"
+            for s in result.segments]
 
 
 def _canonical_rig(folder: str | None):

@@ -61,6 +61,9 @@ class DiffusionConfig:
         sample_steps: default number of DDIM steps.
         travel_head: the model carries a :class:`TravelHead` (the turn and travel a prompt means);
             older checkpoints have none.
+        once_head: the model carries a :class:`OnceHead` (whether a prompt is an action done once,
+            to be played once: a raise of the hand, a bow); older checkpoints have none, and play
+            every prompt repeated.
     """
 
     num_phases: int = 128
@@ -78,6 +81,7 @@ class DiffusionConfig:
     guidance: float = 2.5
     sample_steps: int = 50
     travel_head: bool = False
+    once_head: bool = False
 
     #: Fields of older checkpoints' configs that are training settings now (ignored on load).
     TRAINING_FIELDS: ClassVar[tuple[str, ...]] = ("text_drop", "pose_drop", "motion_weight", "travel_weight")
@@ -103,9 +107,9 @@ class DiffusionConfig:
 CONFIGS = {
     "tiny": DiffusionConfig(num_phases=8, width=32, layers=2, heads=2, ff_mult=2, phases_per_token=4,
                             diffusion_steps=50, sample_steps=5, travel_head=True),
-    "default": DiffusionConfig(travel_head=True),
+    "default": DiffusionConfig(travel_head=True, once_head=True),
     "paper": DiffusionConfig(width=512, layers=8, heads=8, phases_per_token=1, text_encoder="clip", text_dim=512,
-                             travel_head=True),
+                             travel_head=True, once_head=True),
 }
 
 
@@ -164,6 +168,20 @@ class Denoiser(nn.Module):
 
 class CycleHead(nn.Module):
     """A prompt's typical cycle length: text embedding ``(B, text_dim)`` → log seconds ``(B,)``."""
+
+    def __init__(self, text_dim: int, width: int = 128):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(text_dim, width), nn.SiLU(), nn.Linear(width, 1))
+
+    def forward(self, text: torch.Tensor) -> torch.Tensor:
+        return self.net(text)[:, 0]
+
+
+class OnceHead(nn.Module):
+    """Whether a prompt is an action done once (a raise of the hand, a bow, a stand-up) rather than
+    one that repeats (a walk, a wave): text embedding ``(B, text_dim)`` → logit ``(B,)``.  Trained on
+    the contents the data shows to be done once (:func:`core.segments.one_off_contents`), it reads
+    the words of a prompt, so a phrasing no caption has is judged by its meaning."""
 
     def __init__(self, text_dim: int, width: int = 128):
         super().__init__()
@@ -264,6 +282,7 @@ class PhaseDenoiser(EmaCopy, nn.Module):
         self.denoiser = Denoiser(config)
         self.cycle_head = CycleHead(config.text_dim)
         self.travel_head = TravelHead(config.text_dim) if config.travel_head else None
+        self.once_head = OnceHead(config.text_dim) if config.once_head else None
         self._make_ema(lambda: Denoiser(config), ema_decay)
 
     def standardize(self, z: torch.Tensor) -> torch.Tensor:
@@ -283,6 +302,12 @@ class PhaseDenoiser(EmaCopy, nn.Module):
         ``(B, text_dim)`` and those of their mirror images; None for a model without the head."""
         return None if self.travel_head is None else self.travel_head.rates(text, mirrored)
 
+    @torch.no_grad()
+    def predict_once(self, text: torch.Tensor) -> torch.Tensor | None:
+        """Probability ``(B,)`` that each prompt (text embeddings ``(B, text_dim)``) is an action done
+        once; None for a model without the head."""
+        return None if self.once_head is None else torch.sigmoid(self.once_head(text))
+
     # --- checkpoint ----------------------------------------------------------------
     def save(self, folder: str, card: str | None = None, extra: dict | None = None) -> None:
         """Write the sampling weights (the EMA copy when there is one) as the denoiser."""
@@ -291,6 +316,8 @@ class PhaseDenoiser(EmaCopy, nn.Module):
         state.update({f"cycle_head.{k}": v for k, v in self.cycle_head.state_dict().items()})
         if self.travel_head is not None:
             state.update({f"travel_head.{k}": v for k, v in self.travel_head.state_dict().items()})
+        if self.once_head is not None:
+            state.update({f"once_head.{k}": v for k, v in self.once_head.state_dict().items()})
         state["latent_mean"], state["latent_std"] = self.latent_mean, self.latent_std
         save_checkpoint(folder, KIND, {"config": dataclasses.asdict(self.config), **(extra or {})}, state, card)
 

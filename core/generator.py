@@ -24,6 +24,9 @@ from core.errors import ConfigError
 from core.phase import frame_times
 from core.text import check_prompt, text_encoder
 
+#: The once head's probability above which a prompt is played once (:meth:`PhaseGenerator.played_once`).
+ONCE_THRESHOLD = 0.5
+
 
 class PhaseGenerator:
     """Sampling with a diffusion model and the autoencoder it was trained on.
@@ -86,6 +89,19 @@ class PhaseGenerator:
         """The typical cycle length in seconds ``(B,)`` the model predicts for each prompt."""
         return self.denoiser.predict_cycle(self.embed(prompts)).numpy().astype(np.float64)
 
+    def predicted_once(self, prompts: Sequence[str]) -> np.ndarray | None:
+        """Probability ``(B,)`` the model's once head gives each prompt of being an action done once
+        (:class:`core.denoiser.OnceHead`); None for a model without the head."""
+        if self.denoiser.once_head is None:
+            return None
+        return self.denoiser.predict_once(self.embed(prompts)).numpy().astype(np.float64)
+
+    def played_once(self, prompts: Sequence[str]) -> np.ndarray:
+        """``(B,)`` bools: which prompts the model plays once (once head above :data:`ONCE_THRESHOLD`;
+        none for a model without the head)."""
+        p = self.predicted_once(prompts)
+        return np.zeros(len(prompts), bool) if p is None else p > ONCE_THRESHOLD
+
     def predicted_travel(self, prompts: Sequence[str]) -> np.ndarray | None:
         """Turn and travel rates ``(B, 4)`` the model's travel head reads in each prompt (signed turn
         rad/s, sideways and forward m/s, size of the turn rad/s: :class:`core.denoiser.TravelHead`);
@@ -136,17 +152,19 @@ class PhaseGenerator:
 
     @torch.no_grad()
     def decode(self, z: torch.Tensor, cycle_seconds: np.ndarray, frames: int, offset: float = 0.0,
-               step: float = 1.0, loop: bool = False) -> torch.Tensor:
+               step: float = 1.0, loop: bool = False, once=None) -> torch.Tensor:
         """Features ``(B, frames, D)`` of latents repeated from ``k = offset`` (frame units of ``step``).
 
         Frame ``n`` is at ``k = (offset + n * step) / cycle_frames``.  The clip begins and ends
         there (the decoder repeats its edge samples), or with ``loop=True`` (for a whole number
-        of periods) it pads circularly, so the end flows into the start.
+        of periods) it pads circularly, so the end flows into the start.  ``once``: ``(B,)`` bools,
+        latents played for one period and then held (:meth:`core.autoencoder.PhaseAutoencoder.periodic_source`).
         """
         if frames < 1:
             raise ConfigError(f"need at least 1 frame, got {frames}")
         ae = self.autoencoder
-        source = ae.periodic_source(z, np.asarray(cycle_seconds, np.float64) * self.fps, band_limit=self.band_limit)
+        source = ae.periodic_source(z, np.asarray(cycle_seconds, np.float64) * self.fps, band_limit=self.band_limit,
+                                    once=once)
         return ae.play(source, frame_times(frames, step, offset), "circular" if loop else "replicate")
 
     # --- the core.eval generator protocol ---------------------------------------------
@@ -155,15 +173,22 @@ class PhaseGenerator:
 
     def generate_batch(self, prompts: Sequence[str], lengths: Sequence[int], seeds: Sequence[int],
                        chunk: int = 64) -> list[np.ndarray]:
-        """``(length, D)`` features per prompt, in batches of ``chunk`` (no start pose)."""
+        """``(length, D)`` features per prompt, in batches of ``chunk`` (no start pose).
+
+        A prompt the model plays once (:meth:`played_once`) is played as the synthesizer plays it: one
+        period, ending within its length, then held.
+        """
         out: list[np.ndarray] = []
         for i in range(0, len(prompts), chunk):
             p, n, s = prompts[i:i + chunk], lengths[i:i + chunk], seeds[i:i + chunk]
-            z, cyc = self.latents(p, s)
+            once = self.played_once(p)
+            cycle = self.predicted_cycle(p)
+            cycle = np.where(once, np.minimum(cycle, np.maximum(np.asarray(n, np.float64), 2) / self.fps), cycle)
+            z, cyc = self.latents(p, s, cycle=cycle)
             part: dict[int, np.ndarray] = {}
             for length in sorted(set(int(x) for x in n)):  # decode each length whole: the end pads alike
                 rows = [j for j in range(len(p)) if int(n[j]) == length]
-                feats = self.decode(z[rows], cyc[rows], length)
+                feats = self.decode(z[rows], cyc[rows], length, once=once[rows])
                 part.update({j: feats[r].numpy() for r, j in enumerate(rows)})
             out += [part[j] for j in range(len(p))]
         return out

@@ -507,7 +507,8 @@ class PathSynthesis:
                           if self.corner_gait else
                           [{"prompt": seg.prompt, "seconds": p["seconds"], "cycle_s": p["cycle_s"], "seed": p["seed"],
                             "s0": bounds[j], "s1": bounds[j + 1], "corner": None} for j, p in enumerate(plan)])
-                expanded += [Segment(p["prompt"], p["seconds"], cycle=p["cycle_s"], seed=p["seed"]) for p in pieces]
+                expanded += [Segment(p["prompt"], p["seconds"], cycle=p["cycle_s"], seed=p["seed"], once=False)
+                             for p in pieces]  # a path is walked step after step, never once
                 owner += [i] * len(pieces)
                 plans.append((plan, along, pieces))
             yield i + 1, total

@@ -19,6 +19,7 @@ wave from rest) scores best as one whole "loop" from rest to rest.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,3 +108,41 @@ def primary_segments(d: np.ndarray, fps: float,
             if len(chosen) == config.top_w:
                 break
     return chosen
+
+
+# --- actions done once ------------------------------------------------------------------
+#: A clip is of an action done once (a raise of the hand, a bow, a pick-up, a stand-up) where its
+#: best Eq. 1 segment spans under this share of it: nothing in it repeats, and the "period" Eq. 1
+#: finds is a piece of the action (a raise's 0.8 s of 2.5 s, a bow's 0.6 s of 4.6 s), which played
+#: over and over becomes another action (a wave, a bob).  Walks, runs and waves span 0.65-0.85.
+ONE_OFF_SHARE = 0.4
+#: ... and the clip is at most this long (seconds): a long clip of many things (a 50 s take of
+#: gestures, a 38 s idle) is no single action, and its whole length is too long for one period.
+ONE_OFF_SECONDS = 8.0
+
+
+def one_off_clip(clip, fps: float) -> bool:
+    """Whether ``clip`` (a :class:`core.data.dataset.Clip`) is, by itself, one action done once."""
+    T = len(clip.features)
+    if not clip.segments or T < 2 or T / fps > ONE_OFF_SECONDS:
+        return False
+    a, b = clip.segments[0]
+    return (b - a) / (T - 1) < ONE_OFF_SHARE
+
+
+def one_off_contents(clips, fps: float) -> tuple[str, ...]:
+    """The contents (sorted) most of whose clips are one action done once (:func:`one_off_clip`):
+    the label is a content's, so that every clip of a content is played the same way."""
+    votes: dict[str, list[bool]] = {}
+    for c in clips:
+        votes.setdefault(c.content, []).append(one_off_clip(c, fps))
+    return tuple(sorted(k for k, v in votes.items() if 2 * sum(v) > len(v)))
+
+
+def played_once(clips, contents) -> list:
+    """``clips`` with each clip of ``contents`` given its whole length as its one segment: the action
+    is encoded as one period, from its first frame to its last, to be played once (the paper's
+    lowest frequency, one cycle a period, is what lets a period hold a motion that does not repeat)."""
+    once = set(contents)
+    return [dataclasses.replace(c, segments=((0, len(c.features) - 1),)) if c.content in once and len(c.features) > 1
+            else c for c in clips]

@@ -76,6 +76,12 @@ class Segment:
         seed: the seed of the segment's first sample, the next ones counting on from it (None:
             the request's seed plus the sample's place in the request).  A path picks a sample
             that walks at its speed this way.
+        once: play the sampled period once and then hold the pose it ends in (which is the pose
+            it began in): an action done once, a raise of the hand or a bow, rather than one
+            repeated (a wave).  None: as the model reads the prompt (its once head, above
+            :data:`core.generator.ONCE_THRESHOLD`; a model without one repeats every prompt).  A period longer
+            than the segment is played faster, to end within it; ``mode`` and ``loop`` do not
+            apply (one sample; the held pose is the first, so a looping clip of it is seamless).
     """
 
     prompt: str
@@ -84,6 +90,7 @@ class Segment:
     loop: bool = False
     cycle: float | None = None
     seed: int | None = None
+    once: bool | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,7 +188,8 @@ STRAIGHT_TURN = math.radians(3.0)
 @dataclass
 class Piece:
     """Latent ``z (3, M)`` playing from base frame ``start`` for ``frames`` base frames at ``cycle``
-    base frames a period; ``turn_fix`` radians per base frame are added to its decoded turn."""
+    base frames a period; ``turn_fix`` radians per base frame are added to its decoded turn.  A piece
+    played ``once`` stops at the end of its first period and holds it."""
 
     segment: int
     z: torch.Tensor
@@ -189,6 +197,7 @@ class Piece:
     frames: float
     cycle: float
     turn_fix: float = 0.0
+    once: bool = False
 
 
 @dataclass
@@ -230,7 +239,7 @@ def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> lis
     try:
         segs = [_as_segment(s) for s in segments]
     except TypeError as err:
-        raise SynthesisError(f"a segment is (prompt, seconds[, mode, loop, cycle, seed]): {err}") from None
+        raise SynthesisError(f"a segment is (prompt, seconds[, mode, loop, cycle, seed, once]): {err}") from None
     if not segs:
         raise SynthesisError("no segments: give at least one (prompt, seconds)")
     fps = SynthesisOptions(fps=fps).fps  # one frame-rate rule
@@ -252,10 +261,13 @@ def check_request(segments: Sequence, fps: float, base_fps: float = 20.0) -> lis
         if s.seed is not None and (isinstance(s.seed, bool) or not isinstance(s.seed, numbers.Integral)
                                    or not 0 <= s.seed <= MAX_SEED):
             raise SynthesisError(f"{where}: the seed must be a whole number from 0 to {MAX_SEED}, got {s.seed!r}")
+        if s.once is not None and not isinstance(s.once, (bool, np.bool_)):
+            raise SynthesisError(f"{where}: once must be True, False or None (as the model reads the prompt), "
+                                 f"not {s.once!r}")
         total += float(s.seconds)
         cycle = None if s.cycle is None else float(s.cycle)
         out.append(Segment(prompt, float(s.seconds), s.mode, bool(s.loop), cycle,
-                           None if s.seed is None else int(s.seed)))
+                           None if s.seed is None else int(s.seed), None if s.once is None else bool(s.once)))
     if total > MAX_SECONDS:
         raise SynthesisError(f"{total:.0f} s of motion asked for; the most one request makes is "
                              f"{MAX_SECONDS:.0f} s (an hour)")
@@ -410,24 +422,38 @@ class Synthesis:
             raise _unmappable(bvh, err) from None
 
     # --- planning and sampling --------------------------------------------------------
-    def _cycles(self) -> list[float]:
-        """Seconds per period of each segment (a loop's divides its length)."""
+    def _once(self) -> list[bool]:
+        """Whether each segment is played once: as it says, else as the model's once head reads its
+        prompt (a model without the head: never)."""
+        todo = [i for i, s in enumerate(self.segments) if s.once is None]
+        read = self.generator.played_once([self.segments[i].prompt for i in todo]) if todo else []
+        out = [bool(s.once) for s in self.segments]
+        for i, one in zip(todo, read):
+            out[i] = bool(one)
+        return out
+
+    def _cycles(self, once: Sequence[bool]) -> list[float]:
+        """Seconds per period of each segment (a loop's divides its length; one played once ends
+        within it)."""
         todo = [i for i, s in enumerate(self.segments) if s.cycle is None]
         predicted = self.generator.predicted_cycle([self.segments[i].prompt for i in todo]) if todo else []
         cycles = [s.cycle for s in self.segments]
         for i, c in zip(todo, predicted):
             cycles[i] = float(c)
         out = []
-        for s, c in zip(self.segments, cycles):
-            if s.loop:
+        for s, c, one in zip(self.segments, cycles, once):
+            if one:
+                c = min(c, s.seconds) if s.seconds * self.base >= 2 else c
+            elif s.loop:
                 c = s.seconds / max(1, round(s.seconds / c))
             out.append(float(c))
         return out
 
     def _source(self, piece: Piece):
-        """The signal of ``piece`` played from its start, as a function of base-frame times."""
+        """The signal of ``piece`` played from its start, as a function of base-frame times (one
+        played once holds its period's end, before its start and after)."""
         return self.generator.autoencoder.periodic_source(piece.z[None], piece.cycle, piece.start,
-                                                          band_limit=self.generator.band_limit)
+                                                          band_limit=self.generator.band_limit, once=piece.once)
 
     @torch.no_grad()
     def _pose_weight(self, j: int, switch: bool) -> float:
@@ -445,12 +471,13 @@ class Synthesis:
 
     def run(self) -> Iterator[tuple[int, int]]:
         gen, base = self.generator, self.base
-        cycles = self._cycles()
+        once = self._once()
+        cycles = self._cycles(once)
         plan = []  # (segment, start, frames, cycle) in base frames
         t = 0.0
         for i, (s, c) in enumerate(zip(self.segments, cycles)):
             length, cyc = s.seconds * base, c * base
-            if s.mode == "repeat":
+            if s.mode == "repeat" or once[i]:
                 plan.append((i, t, length, cyc))
             else:
                 n = max(1, math.ceil(length / cyc - 1e-9))
@@ -472,7 +499,7 @@ class Synthesis:
             z, _ = gen.latents([seg.prompt], [seed], cycle=[cyc / base],
                                pose=None if pose is None else pose[None], guidance=self.guidance,
                                pose_weight=self._pose_weight(j, switch))
-            piece = Piece(i, z[0], start, frames, cyc)
+            piece = Piece(i, z[0], start, frames, cyc, once=once[i])
             pieces.append(piece)
             if isinstance(self.join_pose, str):
                 pose = self._end_pose(piece) if self.join_pose == "last" else None
@@ -495,8 +522,8 @@ class Synthesis:
         segs = []
         frames = segment_frames([s.seconds for s in self.segments], self.fps)
         for i, (s, c, (start, n)) in enumerate(zip(self.segments, cycles, frames)):
-            segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "start_frame": start,
-                         "frames": n, "cycle_s": c, "periods": s.seconds / c,
+            segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "once": once[i], "start_frame": start,
+                         "frames": n, "cycle_s": c, "periods": 1.0 if once[i] else s.seconds / c,
                          "pieces": sum(1 for p in pieces if p.segment == i)})
         self.result = SynthesisResult(motion, features, self.fps, segs, pieces, raw, next_root)
         yield total, total
@@ -526,6 +553,8 @@ class Synthesis:
             return
         t0 = time.perf_counter()
         for piece in pieces:
+            if piece.once:  # an action done once turns as it was done; its held pose does not turn
+                continue
             signed, size = float(rates[piece.segment, 0]), float(rates[piece.segment, 3])
             have = self._period_turn(piece) / piece.cycle  # radians per base frame
             want = 0.0 if abs(signed) < STRAIGHT_TURN else signed / self.base

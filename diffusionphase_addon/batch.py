@@ -122,11 +122,14 @@ def fill_settings(scene, segments, options) -> list[str]:
     each part the panel's fields cannot hold exactly (the motion still follows the request)."""
     from core.synthesis import CONTINUE_POSE_WEIGHT
 
+    from diffusionphase_addon.props import play_name
+
     settings = scene.diffusionphase
     settings.segments.clear()
     for seg in segments:
         item = settings.segments.add()
         item.prompt, item.seconds, item.mode, item.loop = seg.prompt, seg.seconds, seg.mode, seg.loop
+        item.play = play_name(seg.once)
     settings.active_index = 0
     settings.frame_start = 1
     settings.seed = options.seed

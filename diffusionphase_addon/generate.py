@@ -25,7 +25,7 @@ import bpy
 from bpy.props import BoolProperty
 
 from . import DIFFPHASE_OperatorBase, import_core
-from .props import scene_fps, segment_frames, sync_markers
+from .props import PLAY_ONCE, play_name, scene_fps, segment_frames, sync_markers
 
 @functools.lru_cache(maxsize=1)
 def addon_version() -> str:
@@ -80,7 +80,7 @@ class Job:
         settings = scene.diffusionphase
         if not len(settings.segments):
             raise SynthesisError("add a segment first: the list of prompts is empty")
-        segments = [Segment(s.prompt, s.seconds, s.mode, s.loop) for s in settings.segments]
+        segments = [Segment(s.prompt, s.seconds, s.mode, s.loop, once=PLAY_ONCE[s.play]) for s in settings.segments]
         self.prompts = [s.prompt for s in settings.segments]
         self.loop_whole = len(segments) == 1 and segments[0].loop
         self.loop_root = settings.loop_root.lower()
@@ -93,7 +93,7 @@ class Job:
                                    cleanup=settings.cleanup)
         check_request(segments, options.fps)  # a bad request fails before the models load
         self.request = {"segments": [{"prompt": sg.prompt, "seconds": float(sg.seconds), "mode": sg.mode,
-                                      "loop": bool(sg.loop)} for sg in segments],
+                                      "loop": bool(sg.loop), "play": play_name(sg.once)} for sg in segments],
                         "seed": int(self.seed), "guidance": options.guidance, "blend": float(options.blend),
                         "follow_pose": float(options.switch_pose_weight), "fps": float(options.fps),
                         "cleanup": bool(options.cleanup), "start_from": settings.start_from,

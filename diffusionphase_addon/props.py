@@ -1,7 +1,7 @@
 """The add-on's settings: one PropertyGroup on the Scene, and the add-on preferences.
 
 ``scene.diffusionphase`` holds the chain of segments (prompt, seconds, mode,
-loop), the seed, the guidance scale, the target armature, what the motion
+loop, play), the seed, the guidance scale, the target armature, what the motion
 starts from (free, the armature's current pose, or the end of its action), the
 start frame and whether the feet are cleaned up.  The frame rate is the scene's (``render.fps / render.fps_base``).
 Each segment shows on the timeline as a marker named by its prompt at its
@@ -20,6 +20,13 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 #: Timeline markers the add-on owns start with this (so the user's own markers are never touched).
 MARKER_PREFIX = "DP: "
 MAX_SECONDS = 3600.0
+#: A segment's Play setting as :attr:`core.synthesis.Segment.once` (None: as the model reads the prompt).
+PLAY_ONCE = {"auto": None, "once": True, "cycle": False}
+
+
+def play_name(once: bool | None) -> str:
+    """The Play setting of a :attr:`core.synthesis.Segment.once` value."""
+    return "auto" if once is None else ("once" if once else "cycle")
 
 
 def scene_fps(scene: bpy.types.Scene) -> float:
@@ -107,6 +114,13 @@ class DIFFPHASE_PG_segment(bpy.types.PropertyGroup):
         name="Loop", description="Fit whole cycles into the segment, so it ends where it starts "
                                  "(a seamless loop when it is the whole action); Repeat mode only",
         default=False)
+    play: EnumProperty(  # type: ignore[valid-type]
+        name="Play", description="Whether the action is done once or goes on for the whole segment",
+        items=[("auto", "Auto", "As the model reads the prompt: an action done once (a bow, a raise of the hand) "
+                                "plays once and holds, one that repeats (a walk, a wave) goes on"),
+               ("once", "Once", "Play the action once, then hold the pose it ends in"),
+               ("cycle", "Cycle", "Repeat the action's cycle for the whole segment")],
+        default="auto", update=_changed)
     path: PointerProperty(  # type: ignore[valid-type]
         name="Path", description="A curve the character walks along, facing along it, at the prompt's own speed "
                                  "(the path's length sets the segment's; the segments around it lead into it and "

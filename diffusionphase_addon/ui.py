@@ -120,6 +120,7 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             box.prop(seg, "seconds")
             r = box.row()
             r.prop(seg, "mode", expand=True)
+            box.row().prop(seg, "play", expand=True)
             r = box.row()
             r.enabled = seg.mode == "repeat"
             r.prop(seg, "loop")

@@ -22,8 +22,9 @@ from core.autoencoder import CONFIGS as MODEL_CONFIGS
 from core.autoencoder import AutoencoderConfig, PhaseAutoencoder
 from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
-from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
-                               sampling_weights)
+from core.segments import one_off_contents, played_once
+from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, one_off_lines,
+                               pick_config, sampling_weights)
 from core.train import distributed
 from core.train.distributed import ComputeConfig
 from core.train.losses import reconstruction_counts, reconstruction_loss
@@ -59,6 +60,9 @@ class AutoencoderTrainConfig(TrainConfig):
             e.g. a narrower corpus) is accepted and its feature statistics kept (the model
             normalises inside, so its weights still see what they were trained on); off: such
             a checkpoint is refused.
+        one_off: encode each clip of an action done once (:func:`core.segments.one_off_contents`:
+            a raise of the hand, a bow, a stand-up) whole, as one period, so that the generator can
+            play it once; off: every clip by its Eq. 1 segments.
         new_stats: with ``init_from``, a checkpoint trained on other data is accepted and this
             dataset's feature statistics replace its own, so that features the old corpus barely
             varied (a rig's fixed toe roll) do not reach the loss tens of deviations out; the
@@ -75,6 +79,7 @@ class AutoencoderTrainConfig(TrainConfig):
     train_parts: str = "all"
     keep_base_stats: bool = False
     new_stats: bool = False
+    one_off: bool = False
     fk_weight: float = 50.0
     velocity_weight: float = 1000.0
     trajectory_weight: float = 0.0
@@ -128,6 +133,11 @@ class AutoencoderTraining(Trainer):
         self.val_clips = dataset.clips("val", mirror=False)
         if train_config.val_clips:
             self.val_clips = self.val_clips[: train_config.val_clips]
+        self.one_off: tuple[str, ...] = ()
+        if train_config.one_off:
+            self.one_off = one_off_contents(self.train_clips, dataset.fps)
+            self.train_clips = played_once(self.train_clips, self.one_off)
+            self.val_clips = played_once(self.val_clips, self.one_off)
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")
         self.weights = sampling_weights(self.train_clips, train_config.balance)
@@ -195,6 +205,8 @@ class AutoencoderTraining(Trainer):
 
     def summary(self) -> dict:
         out = {**super().summary(), "train_clips": len(self.train_clips), "val_clips": len(self.val_clips)}
+        if self.one_off:
+            out["one_off_contents"] = list(self.one_off)
         if self.base is not None:
             out["init_from"] = self.base
         return out
@@ -281,6 +293,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "",
         *card_training_lines(summary, dataset, command, config_name),
         *base_lines(summary),
+        *one_off_lines(summary),
         f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f}, "
         f"FK RMSE {best.get('val_fk_rmse_mm', float('nan')):.1f} mm (root-relative).",
     ]

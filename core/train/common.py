@@ -475,6 +475,15 @@ LICENCE_NOTE = (
     "(Bandai Namco Research Inc., CC BY-NC 4.0); these weights are derived from it.")
 
 
+def one_off_lines(summary: dict) -> list[str]:
+    """The card's line on the contents encoded whole, as one period (``one_off``), if any."""
+    contents = summary.get("one_off_contents")
+    if not contents:
+        return []
+    return [f"- Actions done once, each clip encoded whole as one period (`core.segments.one_off_contents`, "
+            f"{len(contents)} contents): {', '.join(contents)}."]
+
+
 def licence_note(dataset) -> str:
     """The card's licence paragraph: non-commercial where Bandai data is in the cache, and each
     source the cache was built from with its licence and the credit line it asks for."""

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from core.autoencoder import PhaseAutoencoder
 from core.data.captions import mirror_caption
@@ -30,10 +31,11 @@ from core.denoiser import DiffusionConfig, PhaseDenoiser
 from core.diffusion import DiffusionProcess, batch_mean, masked_count
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.phase import latent_from_phases
+from core.segments import one_off_contents, played_once
 from core.text import text_encoder
 from core.train import distributed
-from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, pick_config,
-                               sampling_weights)
+from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, one_off_lines,
+                               pick_config, sampling_weights)
 from core.train.distributed import ComputeConfig
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 from core.train.travel import fit_rate_statistics, head_captions, travel_head_loss, travel_rates
@@ -56,6 +58,12 @@ class DiffusionTrainConfig(TrainConfig):
         cycle_weight: weight of the cycle head's loss.
         travel_head_weight: weight of the travel head's loss (the squared error of its standardised
             turn and travel rates against each real period's; models with a head only).
+        once_weight: weight of the once head's loss (binary cross-entropy on whether each row's content
+            is done once; models with the head only).
+        one_off: train on each clip of an action done once (:func:`core.segments.one_off_contents`)
+            encoded whole, as one period, as the autoencoder with ``one_off`` learnt to encode it, and
+            the once head on those contents; off: every clip by its Eq. 1 segments (and a once head
+            learns that nothing is done once).
         val_items: val segments scored at each validation.
         init_from: a diffusion checkpoint folder to start from ("": random initialisation): its
             denoiser, cycle head and travel head (where it has one), of the same sizes; the latent
@@ -74,6 +82,8 @@ class DiffusionTrainConfig(TrainConfig):
     motion_frames: int = 48
     cycle_weight: float = 1.0
     travel_head_weight: float = 1.0
+    once_weight: float = 1.0
+    one_off: bool = False
     val_items: int = 512
     text_drop: float = 0.1
     pose_drop: float = 0.25
@@ -120,6 +130,8 @@ class SegmentTable:
         cycle: ``(N,)`` segment length in seconds.
         travel: ``(N, 3)`` net turn and root travel of each real period (:func:`core.train.losses.real_travel`),
             filled in by the training when its loss needs it.
+        once: ``(N,)`` 1.0 where the row's clip is of an action done once (its whole length one
+            period), else 0.0; filled in by the training.
     """
 
     clips: list
@@ -130,6 +142,7 @@ class SegmentTable:
     pose: torch.Tensor
     cycle: torch.Tensor
     travel: torch.Tensor | None = None
+    once: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return len(self.clip)
@@ -162,6 +175,26 @@ def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | N
     t_e = np.array([r[2] for r in rows])
     return SegmentTable(clips, idx, t_s, t_e, torch.cat(latents), torch.cat(poses),
                         torch.from_numpy((t_e - t_s) / fps).float())
+
+
+def fit_once_head(head: torch.nn.Module, text: torch.Tensor, once: torch.Tensor, weight: torch.Tensor,
+                  steps: int = 400, lr: float = 1e-2, weight_decay: float = 1e-2) -> dict:
+    """Fit the once head alone on caption embeddings ``text (N, dim)`` and their labels ``once (N,)``
+    (weighted cross-entropy, full batch) before the run: it is a text classifier that needs none of
+    the denoiser, and inside the run its small gradients would be clipped away beside the
+    denoiser's.  Returns its weighted ``loss`` and the share of captions it gets ``right``."""
+    opt = torch.optim.AdamW(head.parameters(), lr=lr, weight_decay=weight_decay)
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = (F.binary_cross_entropy_with_logits(head(text), once, reduction="none") * weight).mean()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        logit = head(text)
+        loss = float((F.binary_cross_entropy_with_logits(logit, once, reduction="none") * weight).mean())
+        right = float(((logit > 0).float() == once).float().mean())
+    return {"loss": round(loss, 4), "right": round(right, 4), "captions": len(once),
+            "once_captions": int(once.sum())}
 
 
 def latent_statistics(latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -204,12 +237,19 @@ class DiffusionTraining(Trainer):
         if self.text.dim != model_config.text_dim:
             raise ConfigError(f"text_dim={model_config.text_dim} but the {self.text.name} encoder gives "
                               f"{self.text.dim}-D embeddings")
-        self.train_table = segment_table(dataset.clips("train", mirror=train_config.mirror), autoencoder, dataset.fps)
-        self.row_weights = row_weights(self.train_table, train_config.balance)
+        train_clips = dataset.clips("train", mirror=train_config.mirror)
         val_clips = dataset.clips("val", mirror=False)
         if not val_clips:
             raise DatasetError(f"{dataset.root} has no val clips")
+        self.one_off: tuple[str, ...] = ()
+        if train_config.one_off:
+            self.one_off = one_off_contents(train_clips, dataset.fps)
+            train_clips, val_clips = played_once(train_clips, self.one_off), played_once(val_clips, self.one_off)
+        self.train_table = segment_table(train_clips, autoencoder, dataset.fps)
+        self.row_weights = row_weights(self.train_table, train_config.balance)
         self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
+        for table in (self.train_table, self.val_table):
+            table.once = torch.tensor([float(table.clips[i].content in self.one_off) for i in table.clip])
         self.layout = dataset.layout
         if train_config.travel_weight > 0 or model_config.travel_head:
             for table in (self.train_table, self.val_table):
@@ -225,9 +265,27 @@ class DiffusionTraining(Trainer):
         clips = self.train_table.clips + self.val_table.clips
         self._head_captions = {c.name: head_captions(c) for c in clips} if self.model.travel_head is not None else {}
         self._embed_captions(clips)
+        if self.model.once_head is not None:
+            self.once_fit = fit_once_head(self.model.once_head, *self._once_examples(self.train_table))
         self._val_batch = self._fixed_val_batch()
 
     # --- data ---------------------------------------------------------------------
+    def _once_examples(self, table: SegmentTable) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(text (N, text_dim), once (N,), weight (N,))``: every caption of the table's clips, whether
+        its clip is of an action done once, and a weight that gives each content an equal say."""
+        seen, texts, labels, contents = set(), [], [], []
+        for c in table.clips:
+            for cap in c.captions:
+                if (cap, c.content) not in seen:
+                    seen.add((cap, c.content))
+                    texts.append(cap)
+                    labels.append(float(c.content in self.one_off))
+                    contents.append(c.content)
+        count = {k: contents.count(k) for k in set(contents)}
+        weight = torch.tensor([1.0 / count[k] for k in contents])
+        return (torch.stack([self._captions[t] for t in texts]), torch.tensor(labels),
+                weight * len(weight) / weight.sum())
+
     def _embed_captions(self, clips) -> None:
         captions = {c for clip in clips for c in clip.captions}
         if self.model.travel_head is not None:  # the head's captions and each one's mirror image too
@@ -253,6 +311,8 @@ class DiffusionTraining(Trainer):
         ``cycle (B,)`` and, with a travel head, its ``head_text, mirrored_text`` and target ``rates (B, 4)``."""
         batch = {"rows": rows, "latent": table.latent[rows], "text": torch.stack([self._captions[c] for c in picked]),
                  "pose": table.pose[rows], "cycle": table.cycle[rows]}
+        if self.model.once_head is not None:
+            batch["once"] = table.once[rows]
         if head is not None:
             batch["head_text"] = torch.stack([self._captions[c] for c in head])
             batch["mirrored_text"] = torch.stack([self._captions[mirror_caption(c)] for c in head])
@@ -324,6 +384,10 @@ class DiffusionTraining(Trainer):
             out["travel_head"] = travel_head_loss(model.travel_head, batch["head_text"], batch["mirrored_text"],
                                                   batch["rates"], t.get("travel_head"))
             out["loss"] = out["loss"] + tc.travel_head_weight * out["travel_head"]
+        if model.once_head is not None:
+            bce = F.binary_cross_entropy_with_logits(model.once_head(batch["text"]), batch["once"], reduction="none")
+            out["once"] = batch_mean(bce, t.get("once"))
+            out["loss"] = out["loss"] + tc.once_weight * out["once"]
         return out
 
     def _decoded_terms(self, pred: torch.Tensor, batch: dict, table: SegmentTable, motion_rows: int,
@@ -375,7 +439,7 @@ class DiffusionTraining(Trainer):
         if rows is not None:
             d = batch["decoded"]
             B, K = len(batch["rows"]), len(d["L"])
-            totals = {"latent": batch["latent"].numel(), "cycle": B, "travel_head": 4 * B, "travel": K,
+            totals = {"latent": batch["latent"].numel(), "cycle": B, "once": B, "travel_head": 4 * B, "travel": K,
                       "travel_frames": batch["travel_frames"]}
             if "motion_mask" in d:
                 totals["motion"] = masked_count(d["motion_mask"], d["motion_x"].shape[-1])
@@ -421,7 +485,9 @@ class DiffusionTraining(Trainer):
         return {**super().summary(), "init_from": self.base, "train_clips": len(self.train_table.clips),
                 "val_clips": len(self.val_table.clips), "train_segments": len(self.train_table),
                 "ema_used": getattr(self, "ema_used", None), "ema_comparison": getattr(self, "ema_comparison", None),
-                "autoencoder_sha256": getattr(self.autoencoder, "meta", {}).get("weights_sha256")}
+                "autoencoder_sha256": getattr(self.autoencoder, "meta", {}).get("weights_sha256"),
+                **({"one_off_contents": list(self.one_off)} if self.one_off else {}),
+                **({"once_head_fit": self.once_fit} if hasattr(self, "once_fit") else {})}
 
 
 def start_from(model: PhaseDenoiser, folder: str) -> dict:
@@ -445,6 +511,8 @@ def start_from(model: PhaseDenoiser, folder: str) -> dict:
     model.cycle_head.load_state_dict(base.cycle_head.state_dict())
     if model.travel_head is not None and base.travel_head is not None:
         model.travel_head.load_state_dict(base.travel_head.state_dict())
+    if model.once_head is not None and base.once_head is not None:
+        model.once_head.load_state_dict(base.once_head.state_dict())
     training = base.meta.get("training") or {}
     return {"folder": folder, "weights_sha256": base.meta.get("weights_sha256"), "command": card_command(folder),
             "seconds": training.get("seconds"), "steps": (training.get("train_config") or {}).get("steps"),
@@ -461,6 +529,15 @@ def _base_lines(summary: dict) -> list[str]:
                      f"`{base.get('command')}`{steps}; the time above is this run's alone.")
         base = base.get("init_from")
     return lines
+
+
+def _once_fit_lines(summary: dict) -> list[str]:
+    fit = summary.get("once_head_fit")
+    if not fit:
+        return []
+    return [f"- Once head (which prompts are actions done once) fitted on {fit['captions']} captions "
+            f"({fit['once_captions']} of actions done once): {fit['right']:.1%} of them right, weighted loss "
+            f"{fit['loss']:.4f}."]
 
 
 def _ema_note(comparison: dict | None) -> str:
@@ -489,6 +566,8 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         *card_training_lines(summary, dataset, command, config_name),
         *_base_lines(summary),
         f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",
+        *one_off_lines(summary),
+        *_once_fit_lines(summary),
         f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'}"
         + _ema_note(summary.get("ema_comparison")) + ".",
         f"- Selected on the val split at step {best.get('step')}"

@@ -325,6 +325,13 @@ def test_batch_saves_the_scene_the_panel_makes(tmp_path, tiny_batch, capsys):
     assert not any(m.type == "CYCLES" for fc in _fcurves(action) for m in fc.modifiers)  # not a loop
 
 
+def test_batch_once_flag_is_the_panel_s_play_setting(tmp_path, tiny_batch):
+    out = tmp_path / "bow.blend"
+    assert batch.main(["--prompt", "a person bows", "--seconds", "1", "--once", "--out", str(out)]) == 0
+    bpy.ops.wm.open_mainfile(filepath=str(out))
+    assert [seg.play for seg in bpy.context.scene.diffusionphase.segments] == ["once"]
+
+
 def test_batch_loop_gets_the_panel_s_cycles_modifiers(tmp_path, tiny_batch):
     out = tmp_path / "jog_loop.blend"
     assert batch.main(["--prompt", "a person jogs", "--seconds", "1", "--loop", "--out", str(out)]) == 0

@@ -143,6 +143,16 @@ def test_the_panel_settings_reach_the_synthesizer(ready):
     assert syn.options.cleanup is False
 
 
+def test_each_segment_s_play_setting_reaches_the_synthesizer(ready):
+    s = ready.diffusionphase
+    assert [seg.play for seg in s.segments] == ["auto", "auto"]  # as the model reads the prompt, by default
+    assert [seg.once for seg in gen_mod.Job(bpy.context).synthesis.segments] == [None, None]
+    s.segments[0].play, s.segments[1].play = "once", "cycle"
+    job = gen_mod.Job(bpy.context)
+    assert [seg.once for seg in job.synthesis.segments] == [True, False]
+    assert [seg["play"] for seg in job.request["segments"]] == ["once", "cycle"]
+
+
 def test_a_looped_segment_bakes_with_cycles(ready):
     s = ready.diffusionphase
     s.segments.remove(1)
