@@ -7,7 +7,9 @@ four motions of each clip, every one ``--seconds`` long at the models' 20 fps:
 * ``oracle``: the clip's primary segment encoded by the autoencoder and played by the generator as a
   sampled latent is played (:meth:`core.generator.PhaseGenerator.decode`, band limit and all): what the
   generator makes if the diffusion sampled exactly the clip's own latent: the ceiling of the phase
-  representation as the product plays it;
+  representation as the product plays it.  A clip of an action the diffusion was trained to do once
+  (its checkpoint's ``one_off_contents``) is encoded whole, as one period, and played once, as such
+  a sample is played;
 * ``caption``: generated from one of the clip's own captions (the dataset's phrasing; seeded), clean-up
   off, as ``benchmarks/free_phrasing.py`` generates: what the diffusion makes of text it trained on;
 * the held-out phrasings are the last stage, ``benchmarks/free_phrasing.py``.
@@ -71,14 +73,24 @@ def stage_scores(contents: list[str], styles: list[str], labels: list[tuple[str,
     return out
 
 
+def one_off_of(generator) -> tuple[str, ...]:
+    """The contents the generator's diffusion was trained to play once (none for older models)."""
+    training = (getattr(generator.denoiser, "meta", None) or {}).get("training") or {}
+    return tuple(training.get("one_off_contents") or ())
+
+
 def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
     """``(features, clip_index)``: each clip's primary segment, encoded and played for ``seconds`` as
-    the generator plays a sampled latent (``(frames, D)`` arrays), and the clip each came from."""
+    the generator plays a sampled latent (``(frames, D)`` arrays), and the clip each came from.  A clip
+    of an action the diffusion plays once (:func:`one_off_of`) is encoded whole and played once."""
+    from core.segments import played_once
     from core.train.diffusion import segment_table
 
-    table = segment_table(clips, generator.autoencoder, generator.fps, top=1)
+    once = one_off_of(generator)
+    table = segment_table(played_once(clips, once), generator.autoencoder, generator.fps, top=1)
     frames = max(2, int(round(seconds * generator.fps)))
-    feats = generator.decode(table.latent, table.cycle.numpy().astype(np.float64), frames).numpy()
+    held = np.array([clips[int(i)].content in once for i in table.clip])
+    feats = generator.decode(table.latent, table.cycle.numpy().astype(np.float64), frames, once=held).numpy()
     return list(feats), [int(i) for i in table.clip]
 
 

@@ -41,6 +41,25 @@ def test_oracle_plays_each_clips_own_primary_segment(tiny_dataset, tiny_generato
     assert not np.allclose(feats[0], feats[1])  # each clip its own latent, not the first one's
 
 
+def test_oracle_plays_a_clip_of_an_action_done_once_whole_and_once(tiny_dataset, tiny_generator, monkeypatch):
+    clips = [c for c in tiny_dataset.clips("train") if c.segments][:2]
+    monkeypatch.setattr(tiny_generator.denoiser, "meta", {"training": {"one_off_contents": [clips[0].content]}},
+                        raising=False)
+    assert probe_stages.one_off_of(tiny_generator) == (clips[0].content,)
+    frames = len(clips[0].features) + 20
+    feats, _ = probe_stages.oracle_features(tiny_generator, clips, seconds=frames / tiny_generator.fps)
+    ae, c = tiny_generator.autoencoder, clips[0]
+    x = torch.from_numpy(np.array(c.features, np.float32))[None]
+    with torch.no_grad():
+        z = latent_from_phases(ae.encode(x, torch.tensor([0]), torch.tensor([len(c.features) - 1])))
+    own = tiny_generator.decode(z, np.array([(len(c.features) - 1) / tiny_generator.fps]), frames,
+                                once=np.array([True]))[0].numpy()
+    np.testing.assert_allclose(feats[0], own, atol=1e-5)  # the whole clip as one period, played once
+    np.testing.assert_allclose(feats[0][-5:], np.repeat(feats[0][-1:], 5, 0), atol=1e-5)  # then held
+    if clips[1].content != c.content:
+        assert np.abs(np.diff(feats[1][-5:], axis=0)).max() > 1e-6  # the other content still repeats
+
+
 def test_one_off_variants_play_each_clip_every_way_at_the_asked_length(tiny_dataset, tiny_generator):
     clips = [c for c in tiny_dataset.clips("train") if c.segments][:2]
     frames = max(len(c.features) for c in clips) + 10  # longer than every clip: the once-played one is held
