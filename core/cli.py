@@ -356,7 +356,7 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     from core.train import autoencoder as module
 
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
-                         ("best", "seconds", "train_clips", "val_clips", "init_from", "train_config"),
+                         ("best", "seconds", "train_clips", "val_clips", "init_from", "one_off_contents", "train_config"),
                          extra=lambda dataset: {"contacts": module.contact_calibration(dataset)})
     if best is not None:
         print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")
@@ -371,7 +371,7 @@ def _train_diffusion(args: argparse.Namespace) -> int:
     autoencoder = PhaseAutoencoder.load(args.autoencoder or shipped("autoencoder"))
     best = _run_training(args, "diffusion", module, module.DiffusionTraining,
                          ("best", "seconds", "train_clips", "val_clips", "train_segments", "ema_used", "ema_comparison",
-                          "init_from", "train_config"),
+                          "init_from", "one_off_contents", "once_head_fit", "train_config"),
                          training_kwargs={"autoencoder": autoencoder, "text_weights": args.clip_weights},
                          extra={"autoencoder_sha256": autoencoder.meta["weights_sha256"]})
     if best is not None:

@@ -110,7 +110,7 @@ def test_every_take_stays_and_says_how_it_was_made(ready, tmp_path):
         info = action["diffusionphase"]
         assert info["seed"] == seed and info["fps"] == 30.0 and info["blend"] == pytest.approx(0.5)
         assert json.loads(info["segments"]) == [{"prompt": "walk forward", "seconds": 1.0, "mode": "repeat",
-                                                 "loop": False}]
+                                                 "loop": False, "play": "auto"}]
         assert info["guidance"] > 0 and info["diffusion"] and info["autoencoder"] and info["text_encoder"]
         assert info["follow_pose"] == pytest.approx(0.25) and info["cleanup"] in (0, 1, True, False)
         assert info["addon_version"] == gen_mod.addon_version() != "unknown"
