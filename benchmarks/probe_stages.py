@@ -97,12 +97,10 @@ def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
 def whole_clip_latents(generator, clips) -> tuple:
     """``(latents (N, 3, M), seconds (N,))`` of each whole clip encoded as one period (through
     :func:`core.train.diffusion.segment_table`, with the clip's whole length as its segment)."""
-    import dataclasses
-
+    from core.segments import whole_clip
     from core.train.diffusion import segment_table
 
-    whole = [dataclasses.replace(c, segments=((0, len(c.features) - 1),)) for c in clips]
-    table = segment_table(whole, generator.autoencoder, generator.fps, top=1)
+    table = segment_table([whole_clip(c) for c in clips], generator.autoencoder, generator.fps, top=1)
     return table.latent, table.cycle.numpy().astype(np.float64)
 
 

@@ -28,6 +28,15 @@ from core.text import check_prompt, text_encoder
 ONCE_THRESHOLD = 0.5
 
 
+def once_cycle(cycle_s, seconds, once, fps: float) -> np.ndarray:
+    """Seconds per period ``(B,)``: a period played once (``once`` True) is cut to the length it plays
+    in (``seconds``), so that the action ends within it, unless that length is under 2 frames at
+    ``fps`` (the shortest period); the others as given."""
+    cycle_s, seconds = np.asarray(cycle_s, np.float64), np.asarray(seconds, np.float64)
+    cut = np.asarray(once, bool) & (seconds * fps >= 2)
+    return np.where(cut, np.minimum(cycle_s, seconds), cycle_s)
+
+
 class PhaseGenerator:
     """Sampling with a diffusion model and the autoencoder it was trained on.
 
@@ -182,8 +191,7 @@ class PhaseGenerator:
         for i in range(0, len(prompts), chunk):
             p, n, s = prompts[i:i + chunk], lengths[i:i + chunk], seeds[i:i + chunk]
             once = self.played_once(p)
-            cycle = self.predicted_cycle(p)
-            cycle = np.where(once, np.minimum(cycle, np.maximum(np.asarray(n, np.float64), 2) / self.fps), cycle)
+            cycle = once_cycle(self.predicted_cycle(p), np.asarray(n, np.float64) / self.fps, once, self.fps)
             z, cyc = self.latents(p, s, cycle=cycle)
             part: dict[int, np.ndarray] = {}
             for length in sorted(set(int(x) for x in n)):  # decode each length whole: the end pads alike

@@ -139,10 +139,14 @@ def one_off_contents(clips, fps: float) -> tuple[str, ...]:
     return tuple(sorted(k for k, v in votes.items() if 2 * sum(v) > len(v)))
 
 
+def whole_clip(clip):
+    """``clip`` with its whole length as its one segment (from its first frame to its last)."""
+    return dataclasses.replace(clip, segments=((0, len(clip.features) - 1),))
+
+
 def played_once(clips, contents) -> list:
-    """``clips`` with each clip of ``contents`` given its whole length as its one segment: the action
-    is encoded as one period, from its first frame to its last, to be played once (the paper's
-    lowest frequency, one cycle a period, is what lets a period hold a motion that does not repeat)."""
+    """``clips`` with each clip of ``contents`` made a :func:`whole_clip`: the action is encoded as one
+    period, from its first frame to its last, to be played once (the paper's lowest frequency, one
+    cycle a period, is what lets a period hold a motion that does not repeat)."""
     once = set(contents)
-    return [dataclasses.replace(c, segments=((0, len(c.features) - 1),)) if c.content in once and len(c.features) > 1
-            else c for c in clips]
+    return [whole_clip(c) if c.content in once and len(c.features) > 1 else c for c in clips]

@@ -43,7 +43,7 @@ import torch
 
 from core.errors import SynthesisError
 from core.features import decode, encode, layout_for
-from core.generator import PhaseGenerator
+from core.generator import PhaseGenerator, once_cycle
 from core.motion import Motion
 from core.text import check_prompt
 from core.timeline import segment_frames
@@ -440,14 +440,9 @@ class Synthesis:
         cycles = [s.cycle for s in self.segments]
         for i, c in zip(todo, predicted):
             cycles[i] = float(c)
-        out = []
-        for s, c, one in zip(self.segments, cycles, once):
-            if one:
-                c = min(c, s.seconds) if s.seconds * self.base >= 2 else c
-            elif s.loop:
-                c = s.seconds / max(1, round(s.seconds / c))
-            out.append(float(c))
-        return out
+        cycles = once_cycle(cycles, [s.seconds for s in self.segments], once, self.base)
+        return [float(c if one or not s.loop else s.seconds / max(1, round(s.seconds / c)))
+                for s, c, one in zip(self.segments, cycles, once)]
 
     def _source(self, piece: Piece):
         """The signal of ``piece`` played from its start, as a function of base-frame times (one

@@ -84,7 +84,7 @@ def test_none_asks_the_model_s_once_head(gen, monkeypatch):
     assert asked == [["a person bows", "a person walks"]]  # only the segments that leave it to the model
 
 
-def test_a_once_head_reads_the_prompt(tiny_dataset):
+def test_a_once_head_reads_the_prompt():
     from core.denoiser import CONFIGS, PhaseDenoiser
 
     cfg = dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16, once_head=True)
