@@ -8,6 +8,9 @@
 * loop seam: one period decoded as a loop (circular padding), its step and
   acceleration across the wrap vs inside the period, beside the real
   segment's own wrap (frame t_e back to t_s) and the data's frame-to-frame change;
+* reconstruction per corpus and split (``per_corpus``): the normalised feature MSE of each
+  source's clips (up to 60 a split, seeded), whole and per feature block: a small corpus the
+  sampling meets seldom (Dataset-1's 174 clips beside Dataset-2's 2,249) shows here first;
 * a filmstrip of a reconstructed and a looped clip (``autoencoder_*.png``).
 
     .venv/bin/python benchmarks/autoencoder_report.py [--autoencoder DIR]
@@ -53,6 +56,36 @@ def rel_positions(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
     return pos
 
 
+@torch.no_grad()
+def per_corpus(model: PhaseAutoencoder, ds: MotionDataset, per_split: int = 60, seed: int = 0) -> dict:
+    """``{corpus: {split: {"clips", "feature_mse", "blocks": {block: mse}}}}``: the normalised squared
+    error of each clip's reconstruction around its primary segment (the training path), averaged over
+    up to ``per_split`` clips of each corpus and split."""
+    rng = np.random.default_rng(seed)
+    corpus = {r["name"]: r.get("corpus") or "" for r in ds.records}
+    out: dict = {}
+    for split in ("train", "val", "test"):
+        by: dict[str, list] = {}
+        for c in ds.clips(split):
+            if c.segments:
+                by.setdefault(corpus.get(c.name, ""), []).append(c)
+        for name, clips in sorted(by.items()):
+            if len(clips) > per_split:
+                clips = [clips[i] for i in sorted(rng.choice(len(clips), per_split, replace=False))]
+            whole, blocks = [], {k: [] for k in ds.layout.slices}
+            for c in clips:
+                x = torch.from_numpy(np.array(c.features, np.float32))[None]
+                a, b = c.segments[0]
+                d = (model.normalize(model(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([x.shape[1]])))
+                     - model.normalize(x))[0] ** 2
+                whole.append(float(d.mean()))
+                for k, sl in ds.layout.slices.items():
+                    blocks[k].append(float(d[:, sl].mean()))
+            out.setdefault(name, {})[split] = {"clips": len(clips), "feature_mse": round(float(np.mean(whole)), 4),
+                                               "blocks": {k: round(float(np.mean(v)), 4) for k, v in blocks.items()}}
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--autoencoder", default=shipped("autoencoder"))
@@ -64,7 +97,9 @@ def main() -> int:
     ds = MotionDataset(args.dataset or default_dataset_dir())
     model = PhaseAutoencoder.load(args.autoencoder)
     evaluator = Evaluator.load(args.evaluator)
-    out = {"reconstruction": score(model, ds, evaluator, args.rounds)}
+    out = {"reconstruction": score(model, ds, evaluator, args.rounds), "per_corpus": per_corpus(model, ds)}
+    for name, splits in out["per_corpus"].items():
+        print(f"{name:<12}" + "  ".join(f"{k} {v['feature_mse']:.3f} ({v['clips']})" for k, v in splits.items()))
 
     clips = [c for c in ds.clips("test") if c.segments[0][1] - c.segments[0][0] >= 12]
     period_err, seams, real_seams = [], [], []

@@ -4,6 +4,10 @@ For the clips of a split (those whose content the evaluator has a class for) the
 four motions of each clip, every one ``--seconds`` long at the models' 20 fps:
 
 * ``real``: the clip's own first ``--seconds`` (the probe's ceiling);
+* ``segment``: the real frames of the clip's primary segment (the whole clip for an action done
+  once, as ``oracle`` takes it), repeated: what the segment choice leaves of the clip, before any model;
+* ``reconstructed``: the autoencoder's own reconstruction of the clip (encoder and decoder on its
+  primary segment, with the lead-in and lead-out, as in training), its first ``--seconds``;
 * ``oracle``: the clip's primary segment encoded by the autoencoder and played by the generator as a
   sampled latent is played (:meth:`core.generator.PhaseGenerator.decode`, band limit and all): what the
   generator makes if the diffusion sampled exactly the clip's own latent: the ceiling of the phase
@@ -20,9 +24,9 @@ periodically (the primary segment, the longest of its segments, the whole clip e
 the whole clip played once and then held, and the motion generated from its caption behind a
 cross-fade from the clip's first frame (a lead-in from rest).
 
-The gap from one stage to the next says which part of the chain to improve: the representation
-(``real`` → ``oracle``), the diffusion (``oracle`` → ``caption``) or the text understanding
-(``caption`` → free phrasing).  Per stage: content and style accuracy, per content and per style, and
+The gap from one stage to the next says which part of the chain to improve: the segment choice
+(``real`` → ``segment``), the autoencoder (``segment`` → ``reconstructed`` → ``oracle``), the diffusion
+(``oracle`` → ``caption``) or the text understanding (``caption`` → free phrasing).  Per stage: content and style accuracy, per content and per style, and
 the most common confusions.  Each run is kept under its ``--tag``.
 
     .venv/bin/python benchmarks/probe_stages.py --dataset DIR [--split val] [--clips 300]
@@ -40,6 +44,7 @@ import sys
 import time
 
 import numpy as np
+import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -47,7 +52,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 from reporting import write_tagged  # noqa: E402
 
-STAGES = ("real", "oracle", "caption")
+STAGES = ("real", "segment", "reconstructed", "oracle", "caption")
 
 
 def stage_scores(contents: list[str], styles: list[str], labels: list[tuple[str, str]],
@@ -92,6 +97,36 @@ def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
     held = np.array([clips[int(i)].content in once for i in table.clip])
     feats = generator.decode(table.latent, table.cycle.numpy().astype(np.float64), frames, once=held).numpy()
     return list(feats), [int(i) for i in table.clip]
+
+
+def segment_features(generator, clips, seconds: float) -> list:
+    """Each clip's primary segment (its whole length for an action the diffusion plays once, as
+    :func:`oracle_features` takes it), real frames repeated for ``seconds``: ``(frames, D)`` arrays."""
+    from core.segments import played_once
+
+    frames = max(2, int(round(seconds * generator.fps)))
+    out = []
+    for c in played_once(clips, one_off_of(generator)):
+        a, b = c.segments[0]
+        seg = np.asarray(c.features[a:b + 1])
+        out.append(np.concatenate([seg] * int(np.ceil(frames / len(seg))))[:frames])
+    return out
+
+
+@torch.no_grad()
+def reconstructed_features(generator, clips, seconds: float) -> list:
+    """The autoencoder's reconstruction of each clip around its primary segment (as in training, and
+    the whole clip as one period for an action done once): the first ``seconds`` of it."""
+    from core.segments import played_once
+
+    ae, frames = generator.autoencoder, max(2, int(round(seconds * generator.fps)))
+    out = []
+    for c in played_once(clips, one_off_of(generator)):
+        x = torch.from_numpy(np.array(c.features, np.float32))[None].to(ae.mean.device)
+        a, b = c.segments[0]
+        y = ae(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([x.shape[1]]))
+        out.append(y[0, :frames].cpu().numpy())
+    return out
 
 
 def whole_clip_latents(generator, clips) -> tuple:
@@ -184,6 +219,8 @@ def main() -> int:
         return c.content, style if style in known else ""
 
     motions = {"real": ([np.asarray(c.features[:frames]) for c in clips], list(range(len(clips))))}
+    motions["segment"] = (segment_features(gen, clips, args.seconds), list(range(len(clips))))
+    motions["reconstructed"] = (reconstructed_features(gen, clips, args.seconds), list(range(len(clips))))
     motions["oracle"] = oracle_features(gen, clips, args.seconds)
     captions = [c.captions[int(rng.integers(len(c.captions)))] for c in clips]
     motions["caption"] = ([encode(generate([Segment(p, args.seconds)],

@@ -356,7 +356,8 @@ def _train_autoencoder(args: argparse.Namespace) -> int:
     from core.train import autoencoder as module
 
     best = _run_training(args, "autoencoder", module, module.AutoencoderTraining,
-                         ("best", "seconds", "train_clips", "val_clips", "init_from", "one_off_contents", "train_config"),
+                         ("best", "seconds", "train_clips", "val_clips", "init_from", "one_off_contents", "same_latents_as",
+                          "train_config"),
                          extra=lambda dataset: {"contacts": module.contact_calibration(dataset)})
     if best is not None:
         print(f"best val loss {best.get('val_loss')} (FK RMSE {best.get('val_fk_rmse_mm')} mm)")

@@ -342,6 +342,8 @@ def check_compatible(diffusion: PhaseDenoiser, autoencoder) -> None:
 
     A diffusion loaded from a checkpoint must name its autoencoder (``autoencoder_sha256``);
     models built in memory (tests, a training run) carry no record and are checked by size only.
+    An autoencoder whose decoder alone was refined after the diffusion trained gives the same
+    latents, and lists the checkpoints it shares them with (``training.same_latents_as``).
     """
     meta = getattr(diffusion, "meta", None)
     want = (meta or {}).get("autoencoder_sha256")
@@ -353,6 +355,7 @@ def check_compatible(diffusion: PhaseDenoiser, autoencoder) -> None:
     if diffusion.config.num_phases != autoencoder.config.num_phases:
         raise CheckpointError(f"the diffusion model predicts {diffusion.config.num_phases} phases but the "
                               f"autoencoder has {autoencoder.config.num_phases}")
-    if want and have and want != have:
+    same = ((getattr(autoencoder, "meta", None) or {}).get("training") or {}).get("same_latents_as") or ()
+    if want and have and want != have and want not in same:
         raise CheckpointError("the diffusion model was trained on another autoencoder checkpoint "
                               f"(weights {want[:12]}, this one {have[:12]}); use the pair that shipped together")

@@ -24,7 +24,7 @@ from core.data.dataset import Clip, MotionDataset
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.segments import one_off_contents, played_once
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, one_off_lines,
-                               pick_config, sampling_weights)
+                               pick_config, sampling_weights, selection)
 from core.train import distributed
 from core.train.distributed import ComputeConfig
 from core.train.losses import reconstruction_counts, reconstruction_loss
@@ -140,7 +140,7 @@ class AutoencoderTraining(Trainer):
             self.val_clips = played_once(self.val_clips, self.one_off)
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")
-        self.weights = sampling_weights(self.train_clips, train_config.balance)
+        self.weights = sampling_weights(self.train_clips, train_config.balance, train_config.balance_style)
         if train_config.train_parts not in ("all", "decoder"):
             raise ConfigError(f"train_parts must be 'all' or 'decoder', not {train_config.train_parts!r}")
         if train_config.train_parts == "decoder" and not train_config.init_from:
@@ -155,8 +155,27 @@ class AutoencoderTraining(Trainer):
                                   "feature statistics or take this dataset's, not both")
             self.base = start_from(self.model, train_config.init_from, keep_stats=train_config.keep_base_stats,
                                    new_stats=train_config.new_stats)
+        self._latent_state: dict[str, torch.Tensor] | None = None
         if train_config.train_parts == "decoder":
             self.model.encoder.requires_grad_(False)
+            self._latent_state = self.latent_state()
+
+    def latent_state(self) -> dict[str, torch.Tensor]:
+        """Copies of what the latents depend on: the encoder's weights and the feature statistics."""
+        return {k: v.detach().clone() for k, v in self.model.state_dict().items()
+                if k.startswith("encoder.") or k in ("mean", "std")}
+
+    def same_latents_as(self) -> list[str]:
+        """The weights sha256 of the checkpoints whose latents this run's model gives exactly (empty
+        unless only the decoder trained and the encoder and statistics are still the base's): the base
+        and those it shared its latents with.  A diffusion trained on any of them runs on this one
+        (:func:`core.denoiser.check_compatible`)."""
+        if self._latent_state is None or self.base is None or self.base.get("new_stats"):
+            return []
+        now = self.latent_state()
+        if any(not torch.equal(now[k], v) for k, v in self._latent_state.items()):
+            return []
+        return [self.base["weights_sha256"], *self.base.get("same_latents_as", [])]
 
     # --- batches: the draws, then the crops ----------------------------------------------
     def draw(self, rng: np.random.Generator) -> list[tuple[int, tuple[int, int]]]:
@@ -209,6 +228,9 @@ class AutoencoderTraining(Trainer):
             out["one_off_contents"] = list(self.one_off)
         if self.base is not None:
             out["init_from"] = self.base
+        same = self.same_latents_as()
+        if same:
+            out["same_latents_as"] = same
         return out
 
 
@@ -256,7 +278,8 @@ def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False, n
     training = base.meta.get("training") or {}
     return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": card_command(folder),
             "seconds": training.get("seconds"), "init_from": training.get("init_from"),
-            "base_stats_kept": bool(other) and not new_stats, "new_stats": bool(other) and new_stats}
+            "base_stats_kept": bool(other) and not new_stats, "new_stats": bool(other) and new_stats,
+            "same_latents_as": list(training.get("same_latents_as") or [])}
 
 
 def base_lines(summary: dict) -> list[str]:
@@ -293,8 +316,11 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "",
         *card_training_lines(summary, dataset, command, config_name),
         *base_lines(summary),
+        *([f"- Gives exactly the latents of the checkpoints with weights sha256 "
+           f"{', '.join(f'`{h[:12]}…`' for h in summary['same_latents_as'])} (same encoder and statistics), "
+           "so a diffusion trained on any of them runs on this one."] if summary.get("same_latents_as") else []),
         *one_off_lines(summary),
-        f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f}, "
+        f"- {selection(summary)}: loss {best.get('val_loss', float('nan')):.4f}, "
         f"FK RMSE {best.get('val_fk_rmse_mm', float('nan')):.1f} mm (root-relative).",
     ]
     if evaluation is not None:

@@ -27,7 +27,8 @@ from core.diffusion import DiffusionProcess
 from core.errors import ConfigError, DatasetError
 from core.text import text_encoder
 from core.train import distributed
-from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
+from core.train.common import (TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights,
+                               selection)
 from core.train.distributed import ComputeConfig
 from core.train.losses import masked_velocity_mse
 
@@ -162,7 +163,7 @@ class BaselineTraining(Trainer):
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")
-        self.clip_weights = sampling_weights(self.train_clips, train_config.balance)
+        self.clip_weights = sampling_weights(self.train_clips, train_config.balance, train_config.balance_style)
         self.val_clips = dataset.clips("val", mirror=False)
         if not self.val_clips:
             raise DatasetError(f"{dataset.root} has no val clips")
@@ -325,7 +326,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         f"- Loss: masked MSE of the x0 prediction on the normalised frames{velocity}; AdamW, lr {tc['lr']:g} "
         f"(cosine, {tc['warmup']} warm-up steps).",
         f"- Weights saved: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'}{ema}.",
-        f"- Selected on the val split at step {best.get('step')}: loss {best.get('val_loss', float('nan')):.4f} "
+        f"- {selection(summary)}: loss {best.get('val_loss', float('nan')):.4f} "
         f"(x0 {best.get('val_x0', float('nan')):.4f}"
         + (f", velocity {best['val_velocity']:.4f}" if "val_velocity" in best else "") + ").",
     ]

@@ -34,6 +34,13 @@ class TrainConfig:
         seed: everything random in the run.
         balance: how much rare contents are drawn more often (:func:`sampling_weights`): 0 draws
             every clip alike (a content as often as it has clips), 1 every content alike.
+        keep: ``"best"``, the weights of the best validation (:meth:`Trainer.score`), or ``"last"``,
+            those of the last step (still validated and recorded), for a run whose val split lacks
+            what it trains for (Dataset-1's clips are all in the train split) or whose val loss is
+            led by a noisy term.
+        balance_style: balance over (content, style) pairs rather than contents alone, so that a style
+            held by a few clips of a content is drawn as often as one held by many (Dataset-1's 15
+            styles have one take of each content, Dataset-2's 7 dozens).
     """
 
     steps: int = 1000
@@ -45,9 +52,20 @@ class TrainConfig:
     mirror: bool = True
     seed: int = 0
     balance: float = 0.0
+    balance_style: bool = False
+    keep: str = "best"
 
 
-def sampling_weights(clips, balance: float) -> np.ndarray | None:
+def selection(summary: dict) -> str:
+    """How a run's shipped weights were chosen, for its card: ``"Selected on the val split at step N"``,
+    or with ``keep="last"`` ``"The last weights kept (step N; on the val split)"``."""
+    step = (summary.get("best") or {}).get("step")
+    if (summary.get("train_config") or {}).get("keep") == "last":
+        return f"The last weights kept (step {step}; on the val split)"
+    return f"Selected on the val split at step {step}"
+
+
+def sampling_weights(clips, balance: float, by_style: bool = False) -> np.ndarray | None:
     """``(N,)`` probabilities of drawing each clip, ``n_c ** -balance`` for a clip whose rarest action
     is held by ``n_c`` clips, or None for uniform draws (``balance`` 0: the random stream is the one
     it always was).
@@ -57,6 +75,11 @@ def sampling_weights(clips, balance: float) -> np.ndarray | None:
     (``run+jump+walk``) is drawn as its rarest one: the four jumps of the union are all inside such
     takes, and drawn as runs (258 clips) they were met about once in 3,000 draws, too seldom for
     the autoencoder to learn to leave the ground.
+
+    ``by_style``: the key is (rarest action, style): Dataset-1 holds one take of a walk in each of 15
+    styles beside Dataset-2's hundreds of walks in 7, so balanced by content alone each of its styles
+    was about 1% of the draws, and the autoencoder reconstructed its clips three times worse (normalised
+    feature MSE 0.52 against 0.17, train clips of both).
     """
     if not math.isfinite(balance) or balance < 0:
         raise ConfigError(f"balance must be 0 or more, got {balance}")
@@ -68,7 +91,9 @@ def sampling_weights(clips, balance: float) -> np.ndarray | None:
         for a in actions:
             counts[a] = counts.get(a, 0) + 1
     keys = [min(actions, key=lambda a: (counts[a], a)) for actions in parts]
-    per_key: dict[str, int] = {}
+    if by_style:
+        keys = [(k, getattr(c, "style", "") or "") for k, c in zip(keys, clips)]
+    per_key: dict = {}
     for k in keys:
         per_key[k] = per_key.get(k, 0) + 1
     w = np.array([per_key[k] ** -float(balance) for k in keys])
@@ -212,6 +237,8 @@ class Trainer:
         self.dataset = dataset
         self.mcfg = model_config
         self.cfg = train_config
+        if getattr(train_config, "keep", "best") not in ("best", "last"):
+            raise ConfigError(f"keep must be 'best' or 'last', not {train_config.keep!r}")
         self.resume_path = resume_path
         self.compute = compute or ComputeConfig()
         self.device = distributed.resolve_device(self.compute)
@@ -443,7 +470,7 @@ class Trainer:
                                                     **val}, self.device)
                     running = []
                     self.history.append(record)
-                    score = self.score(record)
+                    score = -float(step) if cfg.keep == "last" else self.score(record)
                     if self.best is None or score < self.best["score"]:
                         self.best = {**record, "score": score}
                         best_state = {k: v.clone() for k, v in self.model.state_dict().items()}

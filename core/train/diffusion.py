@@ -35,7 +35,7 @@ from core.segments import one_off_contents, played_once
 from core.text import text_encoder
 from core.train import distributed
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, one_off_lines,
-                               pick_config, sampling_weights)
+                               pick_config, sampling_weights, selection)
 from core.train.distributed import ComputeConfig
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 from core.train.travel import fit_rate_statistics, head_captions, travel_head_loss, travel_rates
@@ -106,10 +106,10 @@ def named_config(name: str) -> tuple[DiffusionConfig, DiffusionTrainConfig]:
     return pick_config("diffusion", name, MODEL_CONFIGS, TRAIN_CONFIGS)
 
 
-def row_weights(table, balance: float) -> np.ndarray | None:
+def row_weights(table, balance: float, by_style: bool = False) -> np.ndarray | None:
     """Draw probabilities of a :class:`SegmentTable`'s rows: each clip's share of
     :func:`core.train.common.sampling_weights`, split evenly over its segments (None: uniform)."""
-    per_clip = sampling_weights(table.clips, balance)
+    per_clip = sampling_weights(table.clips, balance, by_style)
     if per_clip is None:
         return None
     clip = np.asarray(table.clip)
@@ -175,6 +175,14 @@ def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | N
     t_e = np.array([r[2] for r in rows])
     return SegmentTable(clips, idx, t_s, t_e, torch.cat(latents), torch.cat(poses),
                         torch.from_numpy((t_e - t_s) / fps).float())
+
+
+def one_off_of(autoencoder) -> tuple[str, ...]:
+    """The contents ``autoencoder`` was trained to encode whole (its checkpoint's ``one_off_contents``;
+    empty for one trained without ``one_off`` or built in memory): the diffusion trains on those
+    latents, so it takes the same list rather than one found again in its own data."""
+    training = (getattr(autoencoder, "meta", None) or {}).get("training") or {}
+    return tuple(training.get("one_off_contents") or ())
 
 
 def fit_once_head(head: torch.nn.Module, text: torch.Tensor, once: torch.Tensor, weight: torch.Tensor,
@@ -243,10 +251,10 @@ class DiffusionTraining(Trainer):
             raise DatasetError(f"{dataset.root} has no val clips")
         self.one_off: tuple[str, ...] = ()
         if train_config.one_off:
-            self.one_off = one_off_contents(train_clips, dataset.fps)
+            self.one_off = one_off_of(autoencoder) or one_off_contents(train_clips, dataset.fps)
             train_clips, val_clips = played_once(train_clips, self.one_off), played_once(val_clips, self.one_off)
         self.train_table = segment_table(train_clips, autoencoder, dataset.fps)
-        self.row_weights = row_weights(self.train_table, train_config.balance)
+        self.row_weights = row_weights(self.train_table, train_config.balance, train_config.balance_style)
         self.val_table = segment_table(val_clips, autoencoder, dataset.fps, top=1)
         for table in (self.train_table, self.val_table):
             table.once = torch.tensor([float(table.clips[i].content in self.one_off) for i in table.clip])
@@ -570,7 +578,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         *_once_fit_lines(summary),
         f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'}"
         + _ema_note(summary.get("ema_comparison")) + ".",
-        f"- Selected on the val split at step {best.get('step')}"
+        f"- {selection(summary)}"
         + (" (EMA weights)" if summary.get("ema_comparison") else "") + ": loss "
         f"{best.get('val_loss', float('nan')):.4f} = latent {best.get('val_latent', float('nan')):.4f}"
         + "".join(f" + {term} {best[f'val_{term}']:.4f}" for term in ("motion", "travel")

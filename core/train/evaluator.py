@@ -206,7 +206,7 @@ class EvaluatorTraining(Trainer):
                  resume_path: str | None = None, text_encoder=None, compute: ComputeConfig | None = None):
         super().__init__(dataset, model_config, train_config, resume_path, compute)
         self.train_clips = dataset.clips("train", mirror=train_config.mirror)
-        self.weights = sampling_weights(self.train_clips, train_config.balance)
+        self.weights = sampling_weights(self.train_clips, train_config.balance, train_config.balance_style)
         self.val_clips = dataset.clips("val", mirror=train_config.mirror)
         if not self.train_clips:
             raise DatasetError(f"{dataset.root} has no train clips")

@@ -308,6 +308,12 @@ def test_decoder_only_training_keeps_the_encoder(tiny_dataset, tmp_path):
     from core.train.autoencoder import model_card
     card = model_card(summary, tiny_dataset, "python -m core train autoencoder --y", "tiny")
     assert "Started from" in card and "only the decoder" in card and "--x" in card
+    # the refined checkpoint gives its base's latents, so a diffusion trained on the base runs on it
+    base_sha = PhaseAutoencoder.load(str(tmp_path / "base")).meta["weights_sha256"]
+    assert summary["same_latents_as"] == [base_sha] and "exactly the latents" in card
+    whole = AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(cfg, train_parts="all"))
+    list(whole.run())
+    assert "same_latents_as" not in whole.summary()  # the encoder moved: other latents
 
 
 def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
@@ -513,3 +519,23 @@ def test_the_leaf_frames_of_its_data_come_with_the_checkpoint(tiny_dataset, tmp_
     model.save(str(tmp_path / "damaged"), extra={"dataset": {"rig_leaf_rest": {"Tail": R.tolist()}}})
     with pytest.raises(CheckpointError, match="leaf frame for 'Tail'"):
         PhaseAutoencoder.load(str(tmp_path / "damaged"))
+
+
+def test_keep_last_ships_the_last_weights_and_says_so(tiny_dataset):
+    from core.train.autoencoder import model_card
+
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=6, val_every=2, lr=1e-2, keep="last")
+    runs = {}
+    for keep in ("best", "last"):
+        runs[keep] = AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(cfg, keep=keep))
+        runs[keep].score = lambda record: record["step"]  # a val score that calls the first validation best
+        list(runs[keep].run())
+    assert runs["best"].best["step"] == 2
+    run = runs["last"]
+    assert [h["step"] for h in run.history] == [2, 4, 6] and run.best["step"] == 6  # validated, still the last
+    final = {k: v.clone() for k, v in run.model.state_dict().items()}
+    assert any(not torch.equal(final[k], v) for k, v in runs["best"].model.state_dict().items())
+    card = model_card(run.summary(), tiny_dataset, "python -m core train autoencoder --y", "tiny")
+    assert "The last weights kept (step 6" in card and "Selected on" not in card
+    with pytest.raises(ConfigError, match="keep must be"):
+        AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(cfg, keep="newest"))

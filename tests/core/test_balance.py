@@ -14,8 +14,8 @@ from core.train.diffusion import row_weights
 from core.train.evaluator import fit_probe
 
 
-def clips(*contents):
-    return [types.SimpleNamespace(content=c) for c in contents]
+def clips(*contents, style=""):
+    return [types.SimpleNamespace(content=c, style=style) for c in contents]
 
 
 def test_balance_zero_is_the_uniform_draw_it_always_was():
@@ -39,6 +39,18 @@ def test_a_take_of_several_actions_is_drawn_as_its_rarest():
     # the sequence take is a jump (2 clips hold one), not a run (51) nor a walk (41)
     np.testing.assert_allclose([p[:50].sum(), p[50:90].sum(), p[90:].sum()], [1 / 3] * 3)
     np.testing.assert_allclose(p[90], p[91])
+
+
+def test_balance_by_style_draws_a_rare_style_of_a_content_as_often_as_a_common_one():
+    # 90 normal walks and 2 elderly ones (Dataset-2 beside Dataset-1), and 8 runs
+    cs = clips(*["walk"] * 90, style="normal") + clips("walk", "walk", style="elderly") + clips(*["run"] * 8)
+    by_content = sampling_weights(cs, 1.0)
+    np.testing.assert_allclose(by_content[90:92].sum(), 0.5 * 2 / 92)  # the walks' half, shared by clips
+    by_style = sampling_weights(cs, 1.0, by_style=True)
+    np.testing.assert_allclose([by_style[:90].sum(), by_style[90:92].sum(), by_style[92:].sum()], [1 / 3] * 3)
+    assert sampling_weights(cs, 0.0, by_style=True) is None
+    table = types.SimpleNamespace(clips=cs, clip=np.arange(len(cs)))
+    np.testing.assert_allclose(row_weights(table, 1.0, by_style=True), by_style)
 
 
 def test_row_weights_split_a_clips_share_over_its_segments():

@@ -286,6 +286,12 @@ def test_compatibility_with_the_autoencoder(tmp_path, tiny_ae):
         check_compatible(back, tiny_ae)
     tiny_ae.meta = {"weights_sha256": "abc"}
     check_compatible(back, tiny_ae)
+    # its decoder refined afterwards on the same encoder: the same latents, so accepted
+    tiny_ae.meta = {"weights_sha256": "ghi", "training": {"same_latents_as": ["abc"]}}
+    check_compatible(back, tiny_ae)
+    tiny_ae.meta = {"weights_sha256": "ghi", "training": {"same_latents_as": ["xyz"]}}
+    with pytest.raises(CheckpointError, match="another autoencoder"):
+        check_compatible(back, tiny_ae)
     with pytest.raises(CheckpointError, match="predicts 16 phases"):
         check_compatible(tiny_model(num_phases=16), tiny_ae)
 

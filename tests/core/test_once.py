@@ -157,6 +157,25 @@ def test_training_with_one_off_encodes_those_clips_whole_and_teaches_the_head(ti
     torch.testing.assert_close(loaded.predict_once(text), training.model.predict_once(text))
 
 
+def test_the_diffusion_takes_the_contents_its_autoencoder_encoded_whole(tiny_dataset, monkeypatch):
+    import core.train.diffusion as td
+    from core.autoencoder import CONFIGS as AE_CONFIGS
+    from core.autoencoder import PhaseAutoencoder
+    from core.denoiser import CONFIGS
+
+    ae = PhaseAutoencoder(AE_CONFIGS["tiny"], tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std,
+                          tiny_dataset.skeleton).eval()
+    monkeypatch.setattr(td, "one_off_contents", lambda clips, fps: ("wave-left-hand",))  # found in its own data
+    mcfg = dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16, once_head=True)
+    cfg = dataclasses.replace(td.TRAIN_CONFIGS["tiny"], steps=1, one_off=True)
+    assert td.DiffusionTraining(tiny_dataset, mcfg, cfg, autoencoder=ae).one_off == ("wave-left-hand",)
+    ae.meta = {"training": {"one_off_contents": ["wave-right-hand"]}}  # what the autoencoder was trained on
+    training = td.DiffusionTraining(tiny_dataset, mcfg, cfg, autoencoder=ae)
+    assert training.one_off == ("wave-right-hand",)
+    table = training.train_table
+    assert all(table.once[k] == float(table.clips[i].content == "wave-right-hand") for k, i in enumerate(table.clip))
+
+
 def test_the_evaluation_protocol_plays_a_once_prompt_as_the_synthesizer_does(gen, monkeypatch):
     monkeypatch.setattr(gen, "predicted_once", lambda prompts: np.array([0.9 if "bows" in p else 0.1 for p in prompts]))
     monkeypatch.setattr(gen, "predicted_cycle", lambda prompts: np.full(len(prompts), 1.5))

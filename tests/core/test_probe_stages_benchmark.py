@@ -79,3 +79,23 @@ def test_one_off_variants_play_each_clip_every_way_at_the_asked_length(tiny_data
     led = out["generated_after_a_lead_in_from_rest"][0]
     np.testing.assert_allclose(led[:6], np.repeat(np.asarray(clips[0].features[0])[None], 6, 0), atol=1e-6)
     np.testing.assert_allclose(led[18:], 7.0)  # the generated motion follows the 0.3 s hold and 0.6 s fade
+
+
+def test_segment_and_reconstructed_stages_split_the_segment_choice_from_the_autoencoder(tiny_dataset, tiny_generator):
+    clips = [c for c in tiny_dataset.clips("train") if c.segments][:2]
+    frames = 2 * max(len(c.features) for c in clips)
+    seconds = frames / tiny_generator.fps
+    seg = probe_stages.segment_features(tiny_generator, clips, seconds)
+    rec = probe_stages.reconstructed_features(tiny_generator, clips, seconds)
+    ae = tiny_generator.autoencoder
+    for s, r, c in zip(seg, rec, clips):
+        a, b = c.segments[0]
+        n = b - a + 1
+        assert s.shape == (frames, ae.feature_dim)
+        np.testing.assert_array_equal(s[:n], np.asarray(c.features[a:b + 1]))  # the real frames, no model
+        np.testing.assert_array_equal(s[n:2 * n], s[:n])  # then again
+        x = torch.from_numpy(np.array(c.features, np.float32))[None]
+        with torch.no_grad():
+            own = ae(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([len(c.features)]))[0].numpy()
+        assert r.shape == own.shape  # the clip's own length: shorter than asked
+        np.testing.assert_allclose(r, own, atol=1e-6)
