@@ -23,7 +23,7 @@ from core.denoiser import PhaseDenoiser, TravelHead
 from core.diffusion import batch_mean
 from core.errors import ConfigError, DatasetError
 from core.train import distributed
-from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config
+from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, selection
 from core.train.distributed import ComputeConfig
 from core.train.losses import real_travel
 
@@ -237,7 +237,7 @@ def card_section(summary: dict, dataset: MotionDataset, command: str, config_nam
              "its denoiser, cycle head and latent statistics unchanged:", ""]
     lines += card_training_lines(summary, dataset, command, config_name)[2:]
     if best:
-        lines += [f"- Selected on the val split at step {best['step']}: mean error of the signed turn rate "
+        lines += [f"- {selection(summary)}: mean error of the signed turn rate "
                   f"{best['val_turn_deg_s']:.2f} deg/s (the data's mean rate alone: {best['val_turn_deg_s_mean_only']:.2f}), "
                   f"of the speed {best['val_speed_m_s']:.3f} m/s (mean alone: {best['val_speed_m_s_mean_only']:.3f})."]
         if "val_sideless_size_deg_s" in best:
