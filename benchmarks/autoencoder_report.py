@@ -31,7 +31,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from core import metrics  # noqa: E402
-from core.autoencoder import PhaseAutoencoder, decode_periods  # noqa: E402
+from core.autoencoder import PhaseAutoencoder, decode_periods, reconstruct  # noqa: E402
 from core.checkpoint import shipped  # noqa: E402
 from core.data.build import default_dataset_dir  # noqa: E402
 from core.data.dataset import MotionDataset  # noqa: E402
@@ -56,7 +56,6 @@ def rel_positions(features: np.ndarray, dataset: MotionDataset) -> np.ndarray:
     return pos
 
 
-@torch.no_grad()
 def per_corpus(model: PhaseAutoencoder, ds: MotionDataset, per_split: int = 60, seed: int = 0) -> dict:
     """``{corpus: {split: {"clips", "feature_mse", "blocks": {block: mse}}}}``: the normalised squared
     error of each clip's reconstruction around its primary segment (the training path), averaged over
@@ -73,11 +72,9 @@ def per_corpus(model: PhaseAutoencoder, ds: MotionDataset, per_split: int = 60, 
             if len(clips) > per_split:
                 clips = [clips[i] for i in sorted(rng.choice(len(clips), per_split, replace=False))]
             whole, blocks = [], {k: [] for k in ds.layout.slices}
+            std = model.std.numpy()
             for c in clips:
-                x = torch.from_numpy(np.array(c.features, np.float32))[None]
-                a, b = c.segments[0]
-                d = (model.normalize(model(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([x.shape[1]])))
-                     - model.normalize(x))[0] ** 2
+                d = ((reconstruct(model, c.features, *c.segments[0]) - np.asarray(c.features)) / std) ** 2
                 whole.append(float(d.mean()))
                 for k, sl in ds.layout.slices.items():
                     blocks[k].append(float(d[:, sl].mean()))

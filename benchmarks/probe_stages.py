@@ -44,7 +44,6 @@ import sys
 import time
 
 import numpy as np
-import torch
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -80,8 +79,9 @@ def stage_scores(contents: list[str], styles: list[str], labels: list[tuple[str,
 
 def one_off_of(generator) -> tuple[str, ...]:
     """The contents the generator's diffusion was trained to play once (none for older models)."""
-    training = (getattr(generator.denoiser, "meta", None) or {}).get("training") or {}
-    return tuple(training.get("one_off_contents") or ())
+    from core.segments import trained_one_off
+
+    return trained_one_off(generator.denoiser)
 
 
 def oracle_features(generator, clips, seconds: float) -> tuple[list, list[int]]:
@@ -113,20 +113,15 @@ def segment_features(generator, clips, seconds: float) -> list:
     return out
 
 
-@torch.no_grad()
 def reconstructed_features(generator, clips, seconds: float) -> list:
     """The autoencoder's reconstruction of each clip around its primary segment (as in training, and
     the whole clip as one period for an action done once): the first ``seconds`` of it."""
+    from core.autoencoder import reconstruct
     from core.segments import played_once
 
-    ae, frames = generator.autoencoder, max(2, int(round(seconds * generator.fps)))
-    out = []
-    for c in played_once(clips, one_off_of(generator)):
-        x = torch.from_numpy(np.array(c.features, np.float32))[None].to(ae.mean.device)
-        a, b = c.segments[0]
-        y = ae(x, torch.tensor([a]), torch.tensor([b]), torch.tensor([x.shape[1]]))
-        out.append(y[0, :frames].cpu().numpy())
-    return out
+    frames = max(2, int(round(seconds * generator.fps)))
+    return [reconstruct(generator.autoencoder, c.features, *c.segments[0])[:frames]
+            for c in played_once(clips, one_off_of(generator))]
 
 
 def whole_clip_latents(generator, clips) -> tuple:

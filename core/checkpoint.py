@@ -187,6 +187,12 @@ def update_config(folder: str | os.PathLike, kind: str, changes: dict[str, Any])
         raise
 
 
+def training_record(model) -> dict[str, Any]:
+    """What the training of a loaded model recorded (``config.json``'s ``"training"``); empty for a
+    model built in memory or a checkpoint that records none."""
+    return ((getattr(model, "meta", None) or {}).get("training")) or {}
+
+
 def weights_sha256(folder: str | os.PathLike) -> str:
     """sha256 of a checkpoint's weights file: what models trained on top of it record."""
     import hashlib

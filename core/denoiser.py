@@ -37,7 +37,7 @@ from typing import ClassVar
 import torch
 import torch.nn as nn
 
-from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint
+from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint, training_record
 from core.errors import CheckpointError, ConfigError
 from core.schedule import SCHEDULES
 
@@ -355,7 +355,7 @@ def check_compatible(diffusion: PhaseDenoiser, autoencoder) -> None:
     if diffusion.config.num_phases != autoencoder.config.num_phases:
         raise CheckpointError(f"the diffusion model predicts {diffusion.config.num_phases} phases but the "
                               f"autoencoder has {autoencoder.config.num_phases}")
-    same = ((getattr(autoencoder, "meta", None) or {}).get("training") or {}).get("same_latents_as") or ()
+    same = training_record(autoencoder).get("same_latents_as") or ()
     if want and have and want != have and want not in same:
         raise CheckpointError("the diffusion model was trained on another autoencoder checkpoint "
                               f"(weights {want[:12]}, this one {have[:12]}); use the pair that shipped together")

@@ -139,6 +139,14 @@ def one_off_contents(clips, fps: float) -> tuple[str, ...]:
     return tuple(sorted(k for k, v in votes.items() if 2 * sum(v) > len(v)))
 
 
+def trained_one_off(model) -> tuple[str, ...]:
+    """The contents a loaded autoencoder or diffusion was trained on as done once (its checkpoint's
+    ``one_off_contents``; empty for one trained without ``one_off`` or built in memory)."""
+    from core.checkpoint import training_record
+
+    return tuple(training_record(model).get("one_off_contents") or ())
+
+
 def whole_clip(clip):
     """``clip`` with its whole length as its one segment (from its first frame to its last)."""
     return dataclasses.replace(clip, segments=((0, len(clip.features) - 1),))

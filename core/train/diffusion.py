@@ -31,7 +31,7 @@ from core.denoiser import DiffusionConfig, PhaseDenoiser
 from core.diffusion import DiffusionProcess, batch_mean, masked_count
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.phase import latent_from_phases
-from core.segments import one_off_contents, played_once
+from core.segments import one_off_contents, played_once, trained_one_off
 from core.text import text_encoder
 from core.train import distributed
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, one_off_lines,
@@ -177,14 +177,6 @@ def segment_table(clips, autoencoder: PhaseAutoencoder, fps: float, top: int | N
                         torch.from_numpy((t_e - t_s) / fps).float())
 
 
-def one_off_of(autoencoder) -> tuple[str, ...]:
-    """The contents ``autoencoder`` was trained to encode whole (its checkpoint's ``one_off_contents``;
-    empty for one trained without ``one_off`` or built in memory): the diffusion trains on those
-    latents, so it takes the same list rather than one found again in its own data."""
-    training = (getattr(autoencoder, "meta", None) or {}).get("training") or {}
-    return tuple(training.get("one_off_contents") or ())
-
-
 def fit_once_head(head: torch.nn.Module, text: torch.Tensor, once: torch.Tensor, weight: torch.Tensor,
                   steps: int = 400, lr: float = 1e-2, weight_decay: float = 1e-2) -> dict:
     """Fit the once head alone on caption embeddings ``text (N, dim)`` and their labels ``once (N,)``
@@ -251,7 +243,8 @@ class DiffusionTraining(Trainer):
             raise DatasetError(f"{dataset.root} has no val clips")
         self.one_off: tuple[str, ...] = ()
         if train_config.one_off:
-            self.one_off = one_off_of(autoencoder) or one_off_contents(train_clips, dataset.fps)
+            # the autoencoder's list: the diffusion trains on the latents it encoded those clips into
+            self.one_off = trained_one_off(autoencoder) or one_off_contents(train_clips, dataset.fps)
             train_clips, val_clips = played_once(train_clips, self.one_off), played_once(val_clips, self.one_off)
         self.train_table = segment_table(train_clips, autoencoder, dataset.fps)
         self.row_weights = row_weights(self.train_table, train_config.balance, train_config.balance_style)

@@ -41,7 +41,8 @@ from core.errors import ConfigError, DatasetError
 from core.evaluator import CONFIGS as MODEL_CONFIGS
 from core.evaluator import Evaluator, EvaluatorConfig, pad_batch
 from core.train import distributed
-from core.train.common import TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights
+from core.train.common import (TrainConfig, Trainer, card_training_lines, licence_note, pick_config, sampling_weights,
+                               selection)
 from core.train.distributed import ComputeConfig
 
 
@@ -347,6 +348,8 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
     """The checkpoint's ``README.md``: what it is, how it was trained, what it reached."""
     best = summary.get("best") or {}
     rp = best.get("r_precision") or []
+    kept_last = (summary.get("train_config") or {}).get("keep") == "last"
+    loss_note = "contrastive loss" if kept_last else "lowest contrastive loss"
     lines = [
         "# DiffusionPhase evaluator",
         "",
@@ -359,8 +362,8 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         licence_note(dataset) + "\n\nThe text encoder's own weights (all-MiniLM-L6-v2, Apache-2.0) are not in this file.",
         "",
         *card_training_lines(summary, dataset, command, config_name),
-        f"- Selected on the val split (lowest contrastive loss, {best.get('val_loss', float('nan')):.3f}) "
-        f"at step {best.get('step')}: R-precision top-1/2/3 "
+        f"- {selection(summary)} ({loss_note} {best.get('val_loss', float('nan')):.3f}): "
+        f"R-precision top-1/2/3 "
         + " / ".join(f"{v:.3f}" for v in rp) + (f", MM-Dist {best['mm_dist']:.3f}" if "mm_dist" in best else ""),
     ]
     probe = summary.get("probe_train_accuracy")
