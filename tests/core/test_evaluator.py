@@ -361,3 +361,15 @@ def test_classify_names_a_style_by_its_one_name():
     assert 0 in raw  # the probe picks its "old" class for some rows...
     assert [s for s, r in zip(styles, raw) if r == 0] == ["elderly"] * raw.count(0)  # ...named "elderly"
     assert set(styles) <= {"elderly", "masculine", "normal"}
+
+
+
+def test_the_card_says_which_weights_were_kept(tiny_dataset):
+    from core.train.evaluator import model_card
+
+    best = {"step": 40, "val_loss": 1.5, "r_precision": [0.5, 0.7, 0.8]}
+    for keep, line in (("best", "- Selected on the val split at step 40 (lowest contrastive loss 1.500)"),
+                       ("last", "- The last weights kept (step 40; on the val split) (contrastive loss 1.500)")):
+        summary = {"best": best, "seconds": 60.0, "train_clips": 40, "val_clips": 4,
+                   "train_config": {"keep": keep, "steps": 40, "batch_size": 8}}
+        assert line in model_card(summary, tiny_dataset, "python -m core train evaluator", "tiny")
