@@ -161,6 +161,29 @@ class PhaseDecoder(nn.Module):
         """Signal samples either side that one output frame depends on (layers × half kernel)."""
         return len(self.convs) * self.pad
 
+    @torch.no_grad()
+    def grow_from(self, narrow: "PhaseDecoder") -> None:
+        """Take a narrower decoder's weights so that this one computes exactly what it does.
+
+        The narrow decoder's channels are this one's first ``w`` hidden channels.  The new channels
+        keep their random input weights but start with zero weight into every old channel and into
+        the output, so they change nothing until training gives them a use: capacity added without
+        losing what the narrow decoder had learnt.  Raises :class:`CheckpointError` where the two
+        differ in anything but a wider hidden layer (layers, kernel, signal or feature channels).
+        """
+        if len(narrow.convs) != len(self.convs) or narrow.pad != self.pad:
+            raise CheckpointError(f"a decoder of {len(narrow.convs)} layers with kernel {2 * narrow.pad + 1} "
+                                  f"cannot grow into one of {len(self.convs)} layers with kernel {2 * self.pad + 1}")
+        for i, (small, big) in enumerate(zip(narrow.convs, self.convs)):
+            o, c, _ = small.weight.shape
+            O, C, _ = big.weight.shape
+            if o > O or c > C or (i == 0 and c != C) or (i == len(self.convs) - 1 and o != O):
+                raise CheckpointError(f"decoder layer {i} is {c}→{o} channels in the checkpoint and {C}→{O} "
+                                      "here: only the hidden width can grow")
+            big.weight[:o, c:] = 0.0  # old channels see only old channels
+            big.weight[:o, :c] = small.weight
+            big.bias[:o] = small.bias  # (the output layer has no new channels: theirs stay out of it)
+
     def forward(self, s: torch.Tensor, padding: str = "replicate") -> torch.Tensor:
         h = s
         for i, conv in enumerate(self.convs):

@@ -13,6 +13,7 @@ adding jitter the position term hardly notices.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -269,17 +270,30 @@ def start_from(model: PhaseAutoencoder, folder: str, keep_stats: bool = False, n
     state = base.state_dict()
     if new_stats:
         state.update(mean=model.mean.clone(), std=model.std.clone())
+    grown = _grows_decoder(base.config, model.config)
+    if grown:  # the decoder grows from the base's (see PhaseDecoder.grow_from); the rest loads as it is
+        state = {k: v for k, v in state.items() if not k.startswith("decoder.")}
     try:
         missing, unexpected = model.load_state_dict(state, strict=False)
     except RuntimeError as err:
         raise CheckpointError(f"{folder} has other sizes than this config ({str(err).splitlines()[0]})") from None
+    if grown:
+        missing = [k for k in missing if not k.startswith("decoder.")]
+        model.decoder.grow_from(base.decoder)
     if unexpected or missing:
         raise CheckpointError(f"{folder} does not match this config (missing {missing}, unexpected {unexpected})")
     training = base.meta.get("training") or {}
     return {"folder": folder, "weights_sha256": base.meta["weights_sha256"], "command": card_command(folder),
             "seconds": training.get("seconds"), "init_from": training.get("init_from"),
             "base_stats_kept": bool(other) and not new_stats, "new_stats": bool(other) and new_stats,
-            "same_latents_as": list(training.get("same_latents_as") or [])}
+            "same_latents_as": list(training.get("same_latents_as") or []),
+            **({"decoder_grown_from": base.config.decoder_width} if grown else {})}
+
+
+def _grows_decoder(base: AutoencoderConfig, config: AutoencoderConfig) -> bool:
+    """Whether ``config`` is ``base`` with a wider decoder (which then grows from the base's)."""
+    return (config.decoder_width > base.decoder_width
+            and dataclasses.replace(base, decoder_width=config.decoder_width) == config)
 
 
 def base_lines(summary: dict) -> list[str]:
@@ -294,7 +308,10 @@ def base_lines(summary: dict) -> list[str]:
                      + ("; its feature statistics kept (it was trained on other data)"
                         if base.get("base_stats_kept") else "")
                      + ("; this dataset's feature statistics put in place of its own (it was trained on other data)"
-                        if base.get("new_stats") else "") + ".")
+                        if base.get("new_stats") else "")
+                     + (f"; its {base['decoder_grown_from']}-wide decoder grown to this one's width, the new "
+                        "channels starting with no effect on the output" if base.get("decoder_grown_from") else "")
+                     + ".")
         base, parts = base.get("init_from"), "all"
     return lines
 

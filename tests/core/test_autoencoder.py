@@ -316,6 +316,37 @@ def test_decoder_only_training_keeps_the_encoder(tiny_dataset, tmp_path):
     assert "same_latents_as" not in whole.summary()  # the encoder moved: other latents
 
 
+def test_a_narrow_decoder_grows_into_a_wider_one_without_changing_its_output(tiny_dataset, tmp_path):
+    base = AutoencoderTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=4))
+    list(base.run())
+    base.model.save(str(tmp_path / "base"), card="# x\n\n- Command: `python -m core train autoencoder --x`\n",
+                    extra={"training": {"seconds": 60.0}})
+    wide = dataclasses.replace(TINY, decoder_width=TINY.decoder_width * 3)
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=6, lr=1e-2, init_from=str(tmp_path / "base"),
+                              train_parts="decoder")
+    run = AutoencoderTraining(tiny_dataset, wide, cfg)
+    assert run.model.decoder.convs[1].weight.shape[0] == TINY.decoder_width * 3
+    assert run.base["decoder_grown_from"] == TINY.decoder_width
+    s = torch.randn(2, TINY.signal_channels, 20)
+    # the grown decoder computes what its base did, to rounding ...
+    torch.testing.assert_close(run.model.decoder(s), base.model.decoder(s), atol=1e-5, rtol=1e-5)
+    list(run.run())
+    # ... and its new channels then learn: the output moves and the blocks that started at zero do not stay so
+    assert not torch.allclose(run.model.decoder(s), base.model.decoder(s), atol=1e-4)
+    last = run.model.decoder.convs[-1].weight
+    assert last[:, TINY.decoder_width:].abs().sum() > 0
+    summary = run.summary()
+    base_sha = PhaseAutoencoder.load(str(tmp_path / "base")).meta["weights_sha256"]
+    assert summary["same_latents_as"] == [base_sha]  # the encoder is the base's: its latents
+    from core.train.autoencoder import model_card
+    card = model_card(summary, tiny_dataset, "python -m core train autoencoder --y", "tiny")
+    assert f"{TINY.decoder_width}-wide decoder grown" in card
+    # a narrower or otherwise different decoder is not grown into
+    for other in (dataclasses.replace(wide, kernel_size=3), dataclasses.replace(wide, decoder_layers=3)):
+        with pytest.raises(CheckpointError, match="sizes|match"):
+            AutoencoderTraining(tiny_dataset, other, cfg)
+
+
 def test_bad_starting_points_are_refused(tiny_dataset, tmp_path):
     from core.errors import ConfigError
 
