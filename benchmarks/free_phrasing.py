@@ -15,6 +15,13 @@ apart, as not scorable).  Per style and per content the accuracies are listed to
 under its ``--tag`` in the results file (``before`` and ``after`` a change, for instance).
 
     .venv/bin/python benchmarks/free_phrasing.py --tag before [--seeds 2] [--diffusion DIR --autoencoder DIR]
+        [--literal] [--prompts benchmarks/free_phrasing_dev_prompts.json]
+
+The generator reads each prompt as the nearest caption its diffusion trained on, as the product does
+(:mod:`core.phrasings`; the caption is kept in each row, ``understood``); ``--literal`` conditions on
+the prompt's own embedding instead.  ``benchmarks/free_phrasing_dev_prompts.json`` is a second,
+smaller set (60 prompts, written later, none of them in the held-out file) to choose between ways of
+reading prompts without choosing on the held-out set.
 
 writes ``benchmarks/results/free_phrasing.json``.
 """
@@ -81,6 +88,8 @@ def main() -> int:
     ap.add_argument("--autoencoder", default=None)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=4.0)
+    ap.add_argument("--literal", action="store_true", help="condition on each prompt as typed, not on its "
+                    "nearest training caption")
     ap.add_argument("--tag", default="before")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "free_phrasing.json"))
     args = ap.parse_args()
@@ -95,20 +104,21 @@ def main() -> int:
     t_start = time.perf_counter()
     items = load_prompts(args.prompts)
     ev = Evaluator.load(args.evaluator or shipped("evaluator"))
-    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder)
+    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder, literal=args.literal)
     # A style two corpora name differently ("old" / "elderly", "masculinity" / "masculine") shares
     # its phrasings, so no text can tell the two apart: they are scored as one style.
     for item in items:
         item["style"] = canonical_style(item["style"]) if item["style"] else ""
     contents, styles = set(ev.contents), ev.known_styles
     text_c, text_s = ev.classify(ev.embed_prompts([i["prompt"] for i in items]))
+    understood = gen.understood([i["prompt"] for i in items])
     rows = []
     for k, item in enumerate(items):
         feats = [encode(generate([Segment(item["prompt"], args.seconds)],
                                  SynthesisOptions(fps=gen.fps, seed=seed, cleanup=False), gen).motion)
                  for seed in range(args.seeds)]
         mc, ms = ev.classify(ev.embed_features(feats))
-        row = {**item, "content_scorable": item["content"] in contents,
+        row = {**item, "understood": understood[k], "content_scorable": item["content"] in contents,
                "style_scorable": bool(item["style"]) and item["style"] in styles,
                "text": {"content": text_c[k], "style": text_s[k], "votes": 1,
                         "content_right": int(text_c[k] == item["content"]),
@@ -122,6 +132,8 @@ def main() -> int:
     summary = summarize(rows)
     entry = {"prompts": len(items), "seeds": args.seeds, "seconds": args.seconds,
              "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
+             "autoencoder": args.autoencoder or "shipped", "prompts_file": os.path.relpath(args.prompts, ROOT),
+             "read_as": "typed" if args.literal else "nearest training caption",
              "summary": summary, "rows": rows, "run_seconds": round(time.perf_counter() - t_start, 1)}
     print(f"\n{'':<12}{'content':>10}{'style':>10}")
     for side in ("text", "motion"):

@@ -556,6 +556,10 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
                         "a bow); --no-once: repeat it; default: as the model reads each prompt")
     p.add_argument("--fps", type=float, default=None, help="output frame rate (default 30)")
     p.add_argument("--seed", type=int, default=0, help="0 to 2147483647; the same seed gives the same motion")
+    p.add_argument("--literal", action="store_true",
+                   help="condition on each prompt as typed; by default a prompt is read as the nearest of the "
+                        "captions the model trained on (printed with each segment), which keeps the style of "
+                        "free phrasings better")
     p.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     p.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
@@ -612,7 +616,7 @@ def generator_from_args(args: argparse.Namespace):
     from core.generator import PhaseGenerator
 
     return PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
-                                  text_weights=args.clip_weights)
+                                  text_weights=args.clip_weights, literal=getattr(args, "literal", False))
 
 
 def _generate(args: argparse.Namespace) -> int:
@@ -630,6 +634,19 @@ def _generate(args: argparse.Namespace) -> int:
         return _generate_files(args, segments, options, root_path)
     except KeyboardInterrupt as err:
         raise Interrupted(getattr(err, "signum", signal.SIGINT), outputs.outcome()) from None
+
+
+def _phrasings(args: argparse.Namespace) -> int:
+    from core.data.dataset import MotionDataset
+    from core.train.diffusion import add_phrasings
+
+    from shlex import quote
+
+    command = (f"python -m core phrasings --diffusion {quote(args.diffusion)} --dataset {quote(args.dataset)}"
+               + (f" --clip-weights {quote(args.clip_weights)}" if args.clip_weights else ""))
+    bank = add_phrasings(args.diffusion, MotionDataset(args.dataset), args.clip_weights, command=command)
+    print(f"{args.diffusion}: {len(bank.texts)} phrasings stored")
+    return 0
 
 
 def _path_request(args: argparse.Namespace, segments):
@@ -693,6 +710,7 @@ def segment_lines(result) -> list[str]:
     motion's own frame index), its length in frames, cycle, mode and prompt (``generate`` and the batch)."""
     return [f"{s['start_frame']:>6}  {s['frames']:>6} frames  cycle {s['cycle_s']:.2f} s  "
             f"{'once' if s.get('once') else s['mode']}{' loop' if s['loop'] else ''}  {s['prompt']!r}"
+            + (f", read as {s['understood']!r}" if s.get("understood") and s["understood"] != s["prompt"] else "")
             for s in result.segments]
 
 
@@ -832,6 +850,13 @@ def build_parser() -> argparse.ArgumentParser:
                      "of the default diffusion), paper")
     tb.add_argument("--clip-weights", help="ViT-B/32 weights file, for the clip text encoder (config paper)")
     tb.set_defaults(func=_train_baseline)
+
+    ph = sub.add_parser("phrasings", help="store in a diffusion checkpoint the captions it trained on, which "
+                        "prompts are read as (core.phrasings; runs since store them themselves)")
+    ph.add_argument("--diffusion", required=True, help="the diffusion checkpoint folder to rewrite")
+    ph.add_argument("--dataset", required=True, help="the dataset cache it was trained on")
+    ph.add_argument("--clip-weights", help="ViT-B/32 weights file, for a diffusion that reads CLIP embeddings")
+    ph.set_defaults(func=_phrasings)
 
     g = sub.add_parser("generate", help="make a motion from prompts (BVH or npz, with previews)")
     add_request_arguments(g)

@@ -39,6 +39,8 @@ import torch.nn as nn
 
 from core.checkpoint import config_from_dict, load_checkpoint, load_weights, save_checkpoint, training_record
 from core.errors import CheckpointError, ConfigError
+from core.phrasings import KEY as PHRASINGS
+from core.phrasings import Phrasings
 from core.schedule import SCHEDULES
 
 KIND = "diffusion"
@@ -284,6 +286,8 @@ class PhaseDenoiser(EmaCopy, nn.Module):
         self.travel_head = TravelHead(config.text_dim) if config.travel_head else None
         self.once_head = OnceHead(config.text_dim) if config.once_head else None
         self._make_ema(lambda: Denoiser(config), ema_decay)
+        #: The captions it trained on (:class:`core.phrasings.Phrasings`), or None.
+        self.phrasings = None
 
     def standardize(self, z: torch.Tensor) -> torch.Tensor:
         return (z - self.latent_mean) / self.latent_std
@@ -319,7 +323,11 @@ class PhaseDenoiser(EmaCopy, nn.Module):
         if self.once_head is not None:
             state.update({f"once_head.{k}": v for k, v in self.once_head.state_dict().items()})
         state["latent_mean"], state["latent_std"] = self.latent_mean, self.latent_std
-        save_checkpoint(folder, KIND, {"config": dataclasses.asdict(self.config), **(extra or {})}, state, card)
+        extra = {k: v for k, v in (extra or {}).items() if k != PHRASINGS}
+        if self.phrasings is not None:
+            state.update(self.phrasings.tensors())
+            extra[PHRASINGS] = list(self.phrasings.texts)
+        save_checkpoint(folder, KIND, {"config": dataclasses.asdict(self.config), **extra}, state, card)
 
     @classmethod
     def load(cls, folder: str) -> "PhaseDenoiser":
@@ -332,8 +340,14 @@ class PhaseDenoiser(EmaCopy, nn.Module):
                                   f"no {err}") from None
         except (TypeError, ValueError, ConfigError) as err:
             raise CheckpointError(f"{folder} does not hold a usable phase diffusion model ({err})") from None
+        tensors = dict(tensors)
+        phrasings = Phrasings.from_checkpoint(meta, tensors, folder)
+        if phrasings is not None and phrasings.dim != config.text_dim:
+            raise CheckpointError(f"{folder} does not hold a usable phase diffusion model: its phrasings are "
+                                  f"{phrasings.dim}-D and its text condition {config.text_dim}-D")
         load_weights(model, tensors, folder, "phase diffusion model")
-        model.meta = meta
+        model.phrasings = phrasings
+        model.meta = {k: v for k, v in meta.items() if k != PHRASINGS}
         return model.eval()
 
 

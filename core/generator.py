@@ -46,6 +46,8 @@ class PhaseGenerator:
         guidance, steps, sampler: sampling defaults (None: the denoiser config's ``guidance`` and
             ``sample_steps``, and DDIM).
         text_weights: weights file of a text encoder that takes one (``clip``).
+        literal: condition on each prompt's own embedding, not on its nearest training caption's
+            (:meth:`embed`).
         band_limit: play latents without the phases above the decoder's Nyquist rate (default; see
             :meth:`core.autoencoder.PhaseAutoencoder.periodic_source`): on the test split it leaves R@3
             as it was (0.931) and FID a little lower (0.217 against 0.219), and short cycles lose their
@@ -54,8 +56,9 @@ class PhaseGenerator:
 
     def __init__(self, denoiser: PhaseDenoiser, autoencoder: PhaseAutoencoder, fps: float = 20.0,
                  guidance: float | None = None, steps: int | None = None, sampler: str = "ddim",
-                 text_weights: str | None = None, band_limit: bool = True):
+                 text_weights: str | None = None, band_limit: bool = True, literal: bool = False):
         check_compatible(denoiser, autoencoder)
+        self.literal = bool(literal)
         self.denoiser = denoiser.eval()
         self.process = DiffusionProcess.from_config(denoiser.config)
         self.autoencoder = autoencoder.eval()
@@ -91,8 +94,20 @@ class PhaseGenerator:
 
     # --- pieces ---------------------------------------------------------------------
     def embed(self, prompts: Sequence[str]) -> torch.Tensor:
-        """Text embeddings ``(B, text_dim)``; empty prompts raise :class:`PromptError`."""
-        return self.text.encode([check_prompt(p) for p in prompts])
+        """Text embeddings ``(B, text_dim)`` the model is conditioned on: each prompt's nearest training
+        caption's (:mod:`core.phrasings`), or with ``literal`` (or a model without phrasings) the
+        prompt's own.  Empty prompts raise :class:`PromptError`."""
+        text = self.text.encode([check_prompt(p) for p in prompts])
+        bank = self.denoiser.phrasings
+        return text if self.literal or bank is None else bank.snap(text)
+
+    def understood(self, prompts: Sequence[str]) -> list[str | None]:
+        """What the model reads each prompt as: its nearest training caption (None for each with
+        ``literal`` or a model without phrasings, which read the prompt as it is)."""
+        bank = self.denoiser.phrasings
+        if self.literal or bank is None:
+            return [None] * len(prompts)
+        return bank.texts_of(self.text.encode([check_prompt(p) for p in prompts]))
 
     def predicted_cycle(self, prompts: Sequence[str]) -> np.ndarray:
         """The typical cycle length in seconds ``(B,)`` the model predicts for each prompt."""

@@ -209,7 +209,8 @@ class SynthesisResult:
             cleaned up unless the options said ``cleanup=False``.
         features: ``(T, D)`` the decoder's features at ``fps`` (velocities per output frame; before
             the clean-up, which does not change them).
-        segments: per segment: ``start_frame``, ``frames``, ``cycle_s``, ``periods``, ``pieces``.
+        segments: per segment: ``start_frame``, ``frames``, ``cycle_s``, ``periods``, ``pieces``, and
+            ``understood``: the training caption the model read its prompt as (None: read as typed).
         pieces: the sampled latents, in order.
         raw_motion: the decoder's motion before the clean-up (``motion`` itself without one).
         loop_next_root: for a single looping segment, ``(position (3,), rotation (3, 3))`` of
@@ -516,10 +517,11 @@ class Synthesis:
         self.timings["cleanup_s"] += time.perf_counter() - t0
         segs = []
         frames = segment_frames([s.seconds for s in self.segments], self.fps)
+        understood = self.generator.understood([s.prompt for s in self.segments])
         for i, (s, c, (start, n)) in enumerate(zip(self.segments, cycles, frames)):
             segs.append({"prompt": s.prompt, "mode": s.mode, "loop": s.loop, "once": once[i], "start_frame": start,
                          "frames": n, "cycle_s": c, "periods": 1.0 if once[i] else s.seconds / c,
-                         "pieces": sum(1 for p in pieces if p.segment == i)})
+                         "pieces": sum(1 for p in pieces if p.segment == i), "understood": understood[i]})
         self.result = SynthesisResult(motion, features, self.fps, segs, pieces, raw, next_root)
         yield total, total
 

@@ -533,10 +533,24 @@ class DIFFPHASE_OT_generate_bake(DIFFPHASE_OperatorBase, bpy.types.Operator):
 
     def _finish(self, context, job: Job) -> set[str]:
         obj, action = job.bake(context)
-        motion = job.synthesis.result.motion
+        result = job.synthesis.result
+        motion = result.motion
+        read = show_understood(context.scene.diffusionphase, result.segments)
         self.report({"INFO"}, f"DiffusionPhase: {motion.num_frames} frames at {motion.fps:g} fps baked onto "
-                              f"{obj.name!r} as action {action.name!r}")
+                              f"{obj.name!r} as action {action.name!r}"
+                              + "".join(f"; {p!r} read as {u!r}" for p, u in read))
         return {"FINISHED"}
+
+
+def show_understood(settings, segments: list[dict]) -> list[tuple[str, str]]:
+    """Put what the model read each segment's prompt as into the panel's segments (``understood``);
+    returns the ``(prompt, caption)`` pairs where the two differ."""
+    read = []
+    for item, seg in zip(settings.segments, segments):
+        item.understood = seg.get("understood") or ""
+        if item.understood and item.understood != seg["prompt"]:
+            read.append((seg["prompt"], item.understood))
+    return read
 
 
 classes = (DIFFPHASE_OT_generate_bake,)

@@ -76,6 +76,11 @@ def _changed(self, context) -> None:
         sync_markers(scene)
 
 
+def _prompt_changed(self, context) -> None:
+    self.understood = ""  # what the last bake read belongs to the old prompt
+    _changed(self, context)
+
+
 @bpy.app.handlers.persistent
 def follow_frame_rate(scene=None, depsgraph=None) -> None:
     """After a change of a scene's frame rate, its segment markers move to where the segments now
@@ -101,7 +106,11 @@ class DIFFPHASE_PG_segment(bpy.types.PropertyGroup):
 
     prompt: StringProperty(  # type: ignore[valid-type]
         name="Prompt", description="What the character does, e.g. 'a person walks forward'",
-        default="a person walks forward", update=_changed)
+        default="a person walks forward", update=_prompt_changed)
+    understood: StringProperty(  # type: ignore[valid-type]
+        name="Read as", description="The caption the model read this prompt as at the last bake (the nearest of "
+                                    "those it trained on); empty until a bake, or where it read the prompt as typed",
+        default="")
     seconds: FloatProperty(  # type: ignore[valid-type]
         name="Seconds", description="How long this segment lasts", default=4.0, min=0.05,
         max=MAX_SECONDS, soft_max=120.0, unit="TIME_ABSOLUTE", update=_changed)

@@ -117,6 +117,8 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
             seg = settings.segments[settings.active_index]
             box = layout.box()
             box.prop(seg, "prompt")
+            if seg.understood and seg.understood != seg.prompt:
+                box.label(text=f"Read as: {seg.understood}", icon="INFO")
             box.prop(seg, "seconds")
             r = box.row()
             r.prop(seg, "mode", expand=True)

@@ -31,6 +31,7 @@ from core.denoiser import DiffusionConfig, PhaseDenoiser
 from core.diffusion import DiffusionProcess, batch_mean, masked_count
 from core.errors import CheckpointError, ConfigError, DatasetError
 from core.phase import latent_from_phases
+from core.phrasings import Phrasings
 from core.segments import one_off_contents, played_once, trained_one_off
 from core.text import text_encoder
 from core.train import distributed
@@ -471,7 +472,10 @@ class DiffusionTraining(Trainer):
 
     @torch.no_grad()
     def finish(self) -> None:
-        """Keep the EMA only if it helps: ship whichever of EMA and raw weights has the lower val loss."""
+        """Keep the EMA only if it helps: ship whichever of EMA and raw weights has the lower val loss;
+        and give the model the phrasings it trained on (:mod:`core.phrasings`)."""
+        texts = trained_captions(self.train_table.clips)
+        self.model.phrasings = Phrasings.build(texts, torch.stack([self._captions[t] for t in texts]))
         self.ema_used = None
         if self.model.ema is None:
             return
@@ -488,7 +492,51 @@ class DiffusionTraining(Trainer):
                 "ema_used": getattr(self, "ema_used", None), "ema_comparison": getattr(self, "ema_comparison", None),
                 "autoencoder_sha256": getattr(self.autoencoder, "meta", {}).get("weights_sha256"),
                 **({"one_off_contents": list(self.one_off)} if self.one_off else {}),
-                **({"once_head_fit": self.once_fit} if hasattr(self, "once_fit") else {})}
+                **({"once_head_fit": self.once_fit} if hasattr(self, "once_fit") else {}),
+                **({"phrasings": len(self.model.phrasings.texts)} if self.model.phrasings is not None else {})}
+
+
+def trained_captions(clips) -> list[str]:
+    """The captions the denoiser is conditioned on in training on ``clips`` (sorted, each once)."""
+    return sorted({cap for clip in clips for cap in clip.captions})
+
+
+def phrasings_line(count: int, command: str | None = None) -> str:
+    """The card line on a checkpoint's phrasings (and the command that added them, if not its run)."""
+    return (f"- Phrasings: the {count} captions it trained on are stored with it; a prompt is read as the "
+            "nearest of them (`core.phrasings`; `--literal` reads it as typed)"
+            + (f", added by `{command}`" if command else "") + ".")
+
+
+def add_phrasings(folder: str, dataset: MotionDataset, text_weights: str | None = None,
+                  command: str | None = None) -> Phrasings:
+    """Give the diffusion checkpoint in ``folder`` the phrasings it was trained on: the captions of
+    ``dataset``'s train clips (with their mirror images where its run mirrored them), embedded by its
+    text encoder.  For checkpoints trained before runs stored them; the weights are otherwise untouched
+    (the weights file, and so its sha256, changes).  Returns the phrasings."""
+    import os
+
+    from core.checkpoint import CARD_FILE, training_record
+
+    model = PhaseDenoiser.load(folder)
+    train = training_record(model).get("train_config") or {}
+    texts = trained_captions(dataset.clips("train", mirror=bool(train.get("mirror", False))))
+    if not texts:
+        raise DatasetError(f"{dataset.root} has no train captions")
+    model.phrasings = Phrasings.build(texts, text_encoder(model.config.text_encoder, text_weights).encode(texts))
+    card_path = os.path.join(folder, CARD_FILE)
+    card = None
+    if os.path.exists(card_path):
+        with open(card_path) as fh:
+            kept = [line for line in fh.read().rstrip("\n").split("\n") if not line.startswith("- Phrasings:")]
+        # the line goes last in the card's first section (its training record), before the next heading
+        at = next((i for i, line in enumerate(kept) if i > 0 and line.startswith("## ") and
+                   not line.startswith("## Training")), len(kept))
+        while at > 0 and not kept[at - 1].strip():
+            at -= 1
+        card = "\n".join(kept[:at] + [phrasings_line(len(texts), command)] + kept[at:]) + "\n"
+    model.save(folder, card=card, extra=model.meta)
+    return model.phrasings
 
 
 def start_from(model: PhaseDenoiser, folder: str) -> dict:
@@ -569,6 +617,7 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         f"- {summary.get('train_segments')} train segments (top-W primary segments of each clip).",
         *one_off_lines(summary),
         *_once_fit_lines(summary),
+        *([phrasings_line(summary["phrasings"])] if summary.get("phrasings") else []),
         f"- Weights shipped: {'the EMA' if summary.get('ema_used') else 'the raw (not EMA) weights'}"
         + _ema_note(summary.get("ema_comparison")) + ".",
         f"- {selection(summary)}"

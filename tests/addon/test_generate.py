@@ -296,3 +296,23 @@ def test_keys_past_blenders_last_frame_are_refused_up_front(ready, helpers, monk
     assert bpy.ops.diffphase.generate_bake() == {"FINISHED"}
     assert (ready.frame_start, ready.frame_end) == (1, last)  # extended to hold the bake
     assert tuple(s.target.animation_data.action.frame_range) == (1_048_470, last)
+
+
+def test_the_panel_shows_what_each_prompt_was_read_as(ready, tiny_generator):
+    from core.denoiser import PhaseDenoiser
+    from core.generator import PhaseGenerator
+    from core.phrasings import Phrasings
+
+    model = PhaseDenoiser(tiny_generator.denoiser.config).eval()
+    texts = ["a person walks forward", "a person waves a hand"]
+    model.phrasings = Phrasings.build(texts, tiny_generator.text.encode(texts))
+    gen_mod.set_generator(PhaseGenerator(model, tiny_generator.autoencoder, fps=20.0))
+    scene = ready
+    result, reports = run_operator(bpy.context)
+    assert result == {"FINISHED"}
+    segs = scene.diffusionphase.segments
+    assert [s.understood for s in segs] == ["a person walks forward", "a person waves a hand"]
+    info = [m for kind, m in reports if "INFO" in kind][-1]
+    assert "'wave' read as 'a person waves a hand'" in info and "'walk forward' read as" in info
+    segs[1].prompt = "jump"  # a new prompt: what the last bake read belongs to the old one
+    assert segs[1].understood == "" and segs[0].understood == "a person walks forward"

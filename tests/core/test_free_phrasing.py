@@ -84,9 +84,18 @@ def test_no_training_or_caption_code_reads_the_held_out_set():
                 if name.endswith((".py", ".sh", ".json", ".toml", ".cfg")):
                     path = os.path.join(folder, name)
                     with open(path, encoding="utf-8", errors="replace") as fh:
-                        if "free_phrasing_prompts" in fh.read():
+                        text = fh.read()
+                        if "free_phrasing_prompts" in text or "free_phrasing_dev_prompts" in text:
                             readers.append(os.path.relpath(path, ROOT))
-    assert readers == [], f"held-out prompts are read by {readers}"
+    assert readers == [], f"held-out or development prompts are read by {readers}"
+
+
+def test_the_development_set_shares_no_prompt_with_the_held_out_set():
+    with open(os.path.join(ROOT, "benchmarks", "free_phrasing_dev_prompts.json")) as fh:
+        dev = json.load(fh)
+    held = {" ".join(p["prompt"].lower().split()) for p in _prompts()}
+    assert len(dev) >= 50 and all(p["prompt"] and "content" in p and "style" in p for p in dev)
+    assert not [p["prompt"] for p in dev if " ".join(p["prompt"].lower().split()) in held]
 
 
 # --- the caption side's coverage ------------------------------------------------
