@@ -326,8 +326,8 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
         "",
         f"Encoder E and decoder D of paper §3.2: {cfg['num_phases']} phases at the divisors of "
         f"{cfg['max_frequency']} ({'sin and cos' if cfg['use_cos'] else 'sin only'}, phase model "
-        f"`{cfg['phase_model']}`), linear lead-in / lead-out signals, a {cfg['decoder_layers']}-layer "
-        "1-D convolutional decoder. See `core/autoencoder.py` and `core/phase.py`.",
+        f"`{cfg['phase_model']}`), linear lead-in / lead-out signals, a {cfg['decoder_layers']}-layer, "
+        f"{cfg['decoder_width']}-wide 1-D convolutional decoder. See `core/autoencoder.py` and `core/phase.py`.",
         "",
         licence_note(dataset),
         "",
