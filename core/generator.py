@@ -10,6 +10,7 @@ Repetition mode).
 
 from __future__ import annotations
 
+import copy
 import math
 import numbers
 from typing import Sequence
@@ -100,6 +101,15 @@ class PhaseGenerator:
         text = self.text.encode([check_prompt(p) for p in prompts])
         bank = self.denoiser.phrasings
         return text if self.literal or bank is None else bank.snap(text)
+
+    def reading(self, literal: bool) -> "PhaseGenerator":
+        """This generator reading prompts as typed (``literal``) or as their nearest training caption:
+        itself where it already does, else a copy sharing its models."""
+        if bool(literal) == self.literal:
+            return self
+        other = copy.copy(self)
+        other.literal = bool(literal)
+        return other
 
     def understood(self, prompts: Sequence[str]) -> list[str | None]:
         """What the model reads each prompt as: its nearest training caption (None for each with

@@ -204,6 +204,12 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
                                           "put them on the floor, and take out the slow drift of a figure "
                                           "standing in place; off keeps the generated motion as it is",
         default=True)
+    read_as_typed: BoolProperty(  # type: ignore[valid-type]
+        name="Read Prompts as Typed", description="Condition on each prompt's own words; off (the default) reads "
+                                                  "a prompt as the nearest caption the model trained on, shown "
+                                                  "under it as 'Read as' after a bake, which keeps the style of "
+                                                  "free phrasings better",
+        default=False)
     loop_root: EnumProperty(  # type: ignore[valid-type]
         name="Loop Root", description="What the root does from cycle to cycle of a loop that is the whole action",
         items=[("OFFSET", "Cycle with Offset", "The character carries on each cycle, straight: the turn is taken "

@@ -316,3 +316,9 @@ def test_the_panel_shows_what_each_prompt_was_read_as(ready, tiny_generator):
     assert "'wave' read as 'a person waves a hand'" in info and "'walk forward' read as" in info
     segs[1].prompt = "jump"  # a new prompt: what the last bake read belongs to the old one
     assert segs[1].understood == "" and segs[0].understood == "a person walks forward"
+    scene.diffusionphase.read_as_typed = True  # the prompts as typed: nothing is read as a caption
+    result, reports = run_operator(bpy.context)
+    assert result == {"FINISHED"}
+    assert [s.understood for s in segs] == ["", ""]
+    assert "read as" not in [m for kind, m in reports if "INFO" in kind][-1]
+    assert scene.diffusionphase.target.animation_data.action["diffusionphase"]["read_as_typed"] in (1, True)

@@ -77,6 +77,9 @@ def test_the_generator_reads_a_prompt_as_its_nearest_caption_unless_literal(tiny
     own = text_encoder("test-bow").encode(prompts)
     torch.testing.assert_close(literal.embed(prompts), own)
     assert literal.understood(prompts) == [None, None]
+    assert gen.reading(False) is gen and gen.reading(True).understood(prompts) == [None, None]
+    assert literal.reading(False).understood(prompts)[0] == "an elderly person waves"
+    assert gen.reading(True).denoiser is model and not gen.literal  # a copy sharing the models
     assert not torch.allclose(gen.embed(prompts[:1]), own[:1])  # a free phrasing moves; a caption stays
     from core.synthesis import Segment, SynthesisOptions, generate
 
