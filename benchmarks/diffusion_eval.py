@@ -125,8 +125,8 @@ def main() -> int:
                     help="play the latents with the phases above the decoder's Nyquist rate (the old default)")
     ap.add_argument("--mm-prompts", type=int, default=100, help="MultiModality prompts per round (default 100)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--literal", action="store_true", help="condition on each caption as written, not on its "
-                    "nearest training caption (core.phrasings; the default, as the product reads prompts)")
+    ap.add_argument("--nearest-caption", action="store_true", help="condition on each caption's nearest "
+                    "training caption (core.phrasings), not on the caption as written")
     ap.add_argument("--no-previews", action="store_true")
     ap.add_argument("--out", default="benchmarks/results/diffusion_default.json")
     args = ap.parse_args()
@@ -134,7 +134,7 @@ def main() -> int:
     dataset = MotionDataset(args.dataset or default_dataset_dir())
     evaluator = Evaluator.load(args.evaluator)
     gen = PhaseGenerator.shipped(args.diffusion, args.autoencoder, guidance=args.guidance, steps=args.steps,
-                                 band_limit=args.band_limit, literal=args.literal)
+                                 band_limit=args.band_limit, nearest=args.nearest_caption)
     config = EvalConfig(split=args.split, replications=args.replications, seed=args.seed, mm_prompts=args.mm_prompts)
     rows = []
     real = Evaluation(evaluator, dataset, dataclasses.replace(config, mm_prompts=0))
@@ -181,7 +181,7 @@ def main() -> int:
     report = {"diffusion": os.path.relpath(args.diffusion), "autoencoder": os.path.relpath(args.autoencoder),
               "diffusion_training": gen.denoiser.meta.get("training", {}).get("seconds"),
               "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps, "band_limit": gen.band_limit,
-              "read_as": "typed" if gen.literal or gen.denoiser.phrasings is None else "nearest training caption",
+              "read_as": "nearest training caption" if gen.nearest and gen.denoiser.phrasings is not None else "typed",
               "split": args.split, "replications": args.replications, "generation_seconds": round(seconds, 1),
               "real": rows[0], "generated": rows[1], "generated_cleaned": rows[2], "cycle_and_speed": cycles, "previews": previews}
     write_results(report, args.out)

@@ -15,11 +15,11 @@ apart, as not scorable).  Per style and per content the accuracies are listed to
 under its ``--tag`` in the results file (``before`` and ``after`` a change, for instance).
 
     .venv/bin/python benchmarks/free_phrasing.py --tag before [--seeds 2] [--diffusion DIR --autoencoder DIR]
-        [--literal] [--prompts benchmarks/free_phrasing_dev_prompts.json]
+        [--nearest-caption] [--prompts benchmarks/free_phrasing_dev_prompts.json]
 
-The generator reads each prompt as the nearest caption its diffusion trained on, as the product does
-(:mod:`core.phrasings`; the caption is kept in each row, ``understood``); ``--literal`` conditions on
-the prompt's own embedding instead.  ``benchmarks/free_phrasing_dev_prompts.json`` is a second,
+The generator reads each prompt as typed, as the product does by default; ``--nearest-caption``
+reads it as the nearest caption its diffusion trained on (:mod:`core.phrasings`; the caption is kept in
+each row, ``understood``).  ``benchmarks/free_phrasing_dev_prompts.json`` is a second,
 smaller set (60 prompts, written later, none of them in the held-out file) to choose between ways of
 reading prompts without choosing on the held-out set.
 
@@ -88,8 +88,8 @@ def main() -> int:
     ap.add_argument("--autoencoder", default=None)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--seconds", type=float, default=4.0)
-    ap.add_argument("--literal", action="store_true", help="condition on each prompt as typed, not on its "
-                    "nearest training caption")
+    ap.add_argument("--nearest-caption", action="store_true", help="read each prompt as the nearest "
+                    "training caption (core.phrasings), not as written")
     ap.add_argument("--tag", default="before")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "free_phrasing.json"))
     args = ap.parse_args()
@@ -104,7 +104,7 @@ def main() -> int:
     t_start = time.perf_counter()
     items = load_prompts(args.prompts)
     ev = Evaluator.load(args.evaluator or shipped("evaluator"))
-    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder, literal=args.literal)
+    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder, nearest=args.nearest_caption)
     # A style two corpora name differently ("old" / "elderly", "masculinity" / "masculine") shares
     # its phrasings, so no text can tell the two apart: they are scored as one style.
     for item in items:
@@ -133,7 +133,7 @@ def main() -> int:
     entry = {"prompts": len(items), "seeds": args.seeds, "seconds": args.seconds,
              "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
              "autoencoder": args.autoencoder or "shipped", "prompts_file": os.path.relpath(args.prompts, ROOT),
-             "read_as": "typed" if args.literal else "nearest training caption",
+             "read_as": "nearest training caption" if args.nearest_caption else "typed",
              "summary": summary, "rows": rows, "run_seconds": round(time.perf_counter() - t_start, 1)}
     print(f"\n{'':<12}{'content':>10}{'style':>10}")
     for side in ("text", "motion"):

@@ -180,8 +180,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--one-off", nargs="*", default=[], metavar="CONTENT",
                     help="contents done once (e.g. raise-up-right-hand): also score other ways of playing them")
-    ap.add_argument("--literal", action="store_true", help="generate from each caption as written, not from its "
-                    "nearest training caption (core.phrasings)")
+    ap.add_argument("--nearest-caption", action="store_true", help="generate from each caption's nearest "
+                    "training caption (core.phrasings), not from the caption as written")
     ap.add_argument("--tag", default="shipped")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "probe_stages.json"))
     args = ap.parse_args()
@@ -198,7 +198,7 @@ def main() -> int:
     t_start = time.perf_counter()
     dataset = MotionDataset(args.dataset or default_dataset_dir())
     ev = Evaluator.load(args.evaluator or shipped("evaluator"))
-    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder, literal=args.literal)
+    gen = PhaseGenerator.shipped(diffusion=args.diffusion, autoencoder=args.autoencoder, nearest=args.nearest_caption)
     rng = np.random.default_rng(args.seed)
     corpus = {r["name"]: r.get("corpus", "") for r in dataset.records}
     clips = [c for c in dataset.clips(args.split) if c.content in ev.contents and c.segments
@@ -244,7 +244,7 @@ def main() -> int:
     entry = {"dataset": dataset.root, "split": args.split, "corpus": args.corpus, "clips": len(clips), "seconds": args.seconds,
              "seed": args.seed, "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
              "autoencoder": args.autoencoder or "shipped",
-             "read_as": "typed" if gen.literal or gen.denoiser.phrasings is None else "nearest training caption",
+             "read_as": "nearest training caption" if gen.nearest and gen.denoiser.phrasings is not None else "typed",
              "stages": stages,
              **({"one_off": {"contents": args.one_off, "content_accuracy": one_off}} if one_off else {}),
              "run_seconds": round(time.perf_counter() - t_start, 1)}

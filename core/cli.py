@@ -556,10 +556,10 @@ def add_request_arguments(p: argparse.ArgumentParser, prompt_flag: bool = False)
                         "a bow); --no-once: repeat it; default: as the model reads each prompt")
     p.add_argument("--fps", type=float, default=None, help="output frame rate (default 30)")
     p.add_argument("--seed", type=int, default=0, help="0 to 2147483647; the same seed gives the same motion")
-    p.add_argument("--literal", action="store_true",
-                   help="condition on each prompt as typed; by default a prompt is read as the nearest of the "
-                        "captions the model trained on (printed with each segment), which keeps the style of "
-                        "free phrasings better")
+    p.add_argument("--nearest-caption", action="store_true",
+                   help="read each prompt as the nearest of the captions the model trained on (printed with each "
+                        "segment): keeps more of the style of free phrasings, but can drop a direction or an "
+                        "order ('running backward' read as 'running forward'); default: as typed")
     p.add_argument("--guidance", type=float, default=None, help="guidance scale (default: the model's)")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's)")
     p.add_argument("--blend", type=float, default=0.5, help="seconds of cross-fade across each join (default 0.5)")
@@ -616,7 +616,7 @@ def generator_from_args(args: argparse.Namespace):
     from core.generator import PhaseGenerator
 
     return PhaseGenerator.shipped(args.diffusion, args.autoencoder, steps=args.steps,
-                                  text_weights=args.clip_weights, literal=getattr(args, "literal", False))
+                                  text_weights=args.clip_weights, nearest=getattr(args, "nearest_caption", False))
 
 
 def _generate(args: argparse.Namespace) -> int:

@@ -47,8 +47,8 @@ class PhaseGenerator:
         guidance, steps, sampler: sampling defaults (None: the denoiser config's ``guidance`` and
             ``sample_steps``, and DDIM).
         text_weights: weights file of a text encoder that takes one (``clip``).
-        literal: condition on each prompt's own embedding, not on its nearest training caption's
-            (:meth:`embed`).
+        nearest: condition on each prompt's nearest training caption's embedding, not on the
+            prompt's own (:meth:`embed`, :mod:`core.phrasings`).
         band_limit: play latents without the phases above the decoder's Nyquist rate (default; see
             :meth:`core.autoencoder.PhaseAutoencoder.periodic_source`): on the test split it leaves R@3
             as it was (0.931) and FID a little lower (0.217 against 0.219), and short cycles lose their
@@ -57,9 +57,9 @@ class PhaseGenerator:
 
     def __init__(self, denoiser: PhaseDenoiser, autoencoder: PhaseAutoencoder, fps: float = 20.0,
                  guidance: float | None = None, steps: int | None = None, sampler: str = "ddim",
-                 text_weights: str | None = None, band_limit: bool = True, literal: bool = False):
+                 text_weights: str | None = None, band_limit: bool = True, nearest: bool = False):
         check_compatible(denoiser, autoencoder)
-        self.literal = bool(literal)
+        self.nearest = bool(nearest)
         self.denoiser = denoiser.eval()
         self.process = DiffusionProcess.from_config(denoiser.config)
         self.autoencoder = autoencoder.eval()
@@ -95,27 +95,27 @@ class PhaseGenerator:
 
     # --- pieces ---------------------------------------------------------------------
     def embed(self, prompts: Sequence[str]) -> torch.Tensor:
-        """Text embeddings ``(B, text_dim)`` the model is conditioned on: each prompt's nearest training
-        caption's (:mod:`core.phrasings`), or with ``literal`` (or a model without phrasings) the
-        prompt's own.  Empty prompts raise :class:`PromptError`."""
+        """Text embeddings ``(B, text_dim)`` the model is conditioned on: each prompt's own, or with
+        ``nearest`` (and a model with phrasings) its nearest training caption's (:mod:`core.phrasings`).
+        Empty prompts raise :class:`PromptError`."""
         text = self.text.encode([check_prompt(p) for p in prompts])
         bank = self.denoiser.phrasings
-        return text if self.literal or bank is None else bank.snap(text)
+        return bank.snap(text) if self.nearest and bank is not None else text
 
-    def reading(self, literal: bool) -> "PhaseGenerator":
-        """This generator reading prompts as typed (``literal``) or as their nearest training caption:
+    def reading(self, nearest: bool) -> "PhaseGenerator":
+        """This generator reading prompts as their nearest training caption (``nearest``) or as typed:
         itself where it already does, else a copy sharing its models."""
-        if bool(literal) == self.literal:
+        if bool(nearest) == self.nearest:
             return self
         other = copy.copy(self)
-        other.literal = bool(literal)
+        other.nearest = bool(nearest)
         return other
 
     def understood(self, prompts: Sequence[str]) -> list[str | None]:
-        """What the model reads each prompt as: its nearest training caption (None for each with
-        ``literal`` or a model without phrasings, which read the prompt as it is)."""
+        """What the model reads each prompt as: its nearest training caption with ``nearest`` (None
+        for each otherwise, or for a model without phrasings: the prompt is read as it is)."""
         bank = self.denoiser.phrasings
-        if self.literal or bank is None:
+        if not self.nearest or bank is None:
             return [None] * len(prompts)
         return bank.texts_of(self.text.encode([check_prompt(p) for p in prompts]))
 

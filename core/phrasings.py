@@ -4,10 +4,12 @@ The denoiser learns its text condition from the embeddings of its training capti
 prompt in other words ("a weary traveller trudges on") embeds off those points, where the denoiser
 was never taught what to do, and its motion loses the style (measured: on the held-out phrasings of
 ``benchmarks/free_phrasing.py``, motions from the prompts whose nearest caption has the right style
-got it right for 39% of samples; from that nearest caption itself, 53%).  So by default a prompt is
-read as its nearest training caption (cosine similarity of the frozen text encoder's embeddings),
-and the caption is shown to the user as what was understood; ``literal`` generation conditions on
-the prompt's own embedding.
+got it right for 39% of samples; from that nearest caption itself, 53%).  So a generator made with
+``nearest`` reads a prompt as its nearest training caption (cosine similarity of the frozen text
+encoder's embeddings) and shows the user that caption as what was understood.  It is not the
+default: the nearest caption often drops a direction or an order ("a woman is running backward" is
+nearest to "a woman is running forward"), and on the dataset's own test captions it scores worse
+than the captions as written (README, "Stop 36").
 
 A :class:`Phrasings` is stored in the diffusion checkpoint: its texts in ``config.json``
 (``phrasings``), their embeddings in ``model.safetensors`` (``phrasings``, float16).

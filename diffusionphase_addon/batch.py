@@ -117,9 +117,9 @@ def load_generator(args: argparse.Namespace):
     return generator_from_args(args)
 
 
-def fill_settings(scene, segments, options, literal: bool = False) -> list[str]:
-    """Put the request into ``scene.diffusionphase`` as the panel would hold it (``literal``: its
-    prompts read as typed, ``--literal``); returns a note for each part the panel's fields cannot
+def fill_settings(scene, segments, options, nearest: bool = False) -> list[str]:
+    """Put the request into ``scene.diffusionphase`` as the panel would hold it (``nearest``: its
+    prompts read as the nearest training caption, ``--nearest-caption``); returns a note for each part the panel's fields cannot
     hold exactly (the motion still follows the request)."""
     from core.synthesis import CONTINUE_POSE_WEIGHT
 
@@ -140,7 +140,7 @@ def fill_settings(scene, segments, options, literal: bool = False) -> list[str]:
     settings.blend = options.blend
     settings.follow_pose = options.switch_pose_weight
     settings.cleanup = options.cleanup
-    settings.read_as_typed = bool(literal)
+    settings.read_as_caption = bool(nearest)
     settings.start_from = "NONE"
     settings.target = None
     settings.frame_range = "EXACT"  # a new file: its range is the bake
@@ -205,7 +205,7 @@ def generate_scene(args: argparse.Namespace):
     diffusionphase_addon.register()
     scene = bpy.context.scene
     set_scene_fps(scene, options.fps)
-    for note in fill_settings(scene, segments, options, literal=args.literal):
+    for note in fill_settings(scene, segments, options, nearest=args.nearest_caption):
         print(f"diffusionphase batch: note: {note}", file=sys.stderr)
     scene.diffusionphase.loop_root = args.loop_root.upper()
     scene.diffusionphase.loop_cycles = args.loop_cycles

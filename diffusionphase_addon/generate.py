@@ -96,7 +96,7 @@ class Job:
                                       "loop": bool(sg.loop), "play": play_name(sg.once)} for sg in segments],
                         "seed": int(self.seed), "guidance": options.guidance, "blend": float(options.blend),
                         "follow_pose": float(options.switch_pose_weight), "fps": float(options.fps),
-                        "cleanup": bool(options.cleanup), "read_as_typed": bool(settings.read_as_typed),
+                        "cleanup": bool(options.cleanup), "read_as_caption": bool(settings.read_as_caption),
                         "start_from": settings.start_from,
                         "loop_root": settings.loop_root if self.loop_whole else ""}
         self.target = settings.target
@@ -110,7 +110,7 @@ class Job:
         problem = frame_range_problem(self.frame_start, frames)
         if problem:
             raise SynthesisError(problem)
-        generator = shared_generator(_preferences_clip_weights(context)).reading(settings.read_as_typed)
+        generator = shared_generator(_preferences_clip_weights(context)).reading(settings.read_as_caption)
         self.generator = generator
         self.skeleton = generator.autoencoder.skeleton
         self.leaf_rest = generator.autoencoder.leaf_rest  # the model's hand and toe frames (None: rest)

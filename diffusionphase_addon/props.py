@@ -204,11 +204,12 @@ class DIFFPHASE_PG_settings(bpy.types.PropertyGroup):
                                           "put them on the floor, and take out the slow drift of a figure "
                                           "standing in place; off keeps the generated motion as it is",
         default=True)
-    read_as_typed: BoolProperty(  # type: ignore[valid-type]
-        name="Read Prompts as Typed", description="Condition on each prompt's own words; off (the default) reads "
-                                                  "a prompt as the nearest caption the model trained on, shown "
-                                                  "under it as 'Read as' after a bake, which keeps the style of "
-                                                  "free phrasings better",
+    read_as_caption: BoolProperty(  # type: ignore[valid-type]
+        name="Read as Nearest Caption", description="Read each prompt as the nearest of the captions the model "
+                                                    "trained on, shown under it as 'Read as' after a bake: keeps "
+                                                    "more of the style of free phrasings, but can drop a direction "
+                                                    "('running backward' read as 'running forward'); off reads "
+                                                    "the prompt as typed",
         default=False)
     loop_root: EnumProperty(  # type: ignore[valid-type]
         name="Loop Root", description="What the root does from cycle to cycle of a loop that is the whole action",

@@ -144,7 +144,7 @@ class DIFFPHASE_PT_main(bpy.types.Panel):
         col.prop(settings, "blend")
         col.prop(settings, "follow_pose")
         col.prop(settings, "cleanup")
-        col.prop(settings, "read_as_typed")
+        col.prop(settings, "read_as_caption")
         r = col.row(align=True)
         r.prop(settings, "use_model_guidance")
         sub = r.row(align=True)

@@ -504,7 +504,7 @@ def trained_captions(clips) -> list[str]:
 def phrasings_line(count: int, command: str | None = None) -> str:
     """The card line on a checkpoint's phrasings (and the command that added them, if not its run)."""
     return (f"- Phrasings: the {count} captions it trained on are stored with it; a prompt is read as the "
-            "nearest of them (`core.phrasings`; `--literal` reads it as typed)"
+            "nearest of them with `--nearest-caption` (`core.phrasings`)"
             + (f", added by `{command}`" if command else "") + ".")
 
 

@@ -332,12 +332,12 @@ def test_batch_once_flag_is_the_panel_s_play_setting(tmp_path, tiny_batch):
     assert [seg.play for seg in bpy.context.scene.diffusionphase.segments] == ["once"]
 
 
-def test_batch_literal_flag_is_the_panel_s_read_as_typed_setting(tmp_path, tiny_batch):
-    for argv, typed in (([], False), (["--literal"], True)):
+def test_batch_nearest_caption_flag_is_the_panel_s_read_as_caption_setting(tmp_path, tiny_batch):
+    for argv, nearest in (([], False), (["--nearest-caption"], True)):
         out = tmp_path / f"walk{len(argv)}.blend"
         assert batch.main(["--prompt", "a person walks", "--seconds", "1", *argv, "--out", str(out)]) == 0
         bpy.ops.wm.open_mainfile(filepath=str(out))
-        assert bpy.context.scene.diffusionphase.read_as_typed is typed
+        assert bpy.context.scene.diffusionphase.read_as_caption is nearest
 
 
 def test_batch_loop_gets_the_panel_s_cycles_modifiers(tmp_path, tiny_batch):

@@ -308,17 +308,18 @@ def test_the_panel_shows_what_each_prompt_was_read_as(ready, tiny_generator):
     model.phrasings = Phrasings.build(texts, tiny_generator.text.encode(texts))
     gen_mod.set_generator(PhaseGenerator(model, tiny_generator.autoencoder, fps=20.0))
     scene = ready
-    result, reports = run_operator(bpy.context)
-    assert result == {"FINISHED"}
     segs = scene.diffusionphase.segments
-    assert [s.understood for s in segs] == ["a person walks forward", "a person waves a hand"]
-    info = [m for kind, m in reports if "INFO" in kind][-1]
-    assert "'wave' read as 'a person waves a hand'" in info and "'walk forward' read as" in info
-    segs[1].prompt = "jump"  # a new prompt: what the last bake read belongs to the old one
-    assert segs[1].understood == "" and segs[0].understood == "a person walks forward"
-    scene.diffusionphase.read_as_typed = True  # the prompts as typed: nothing is read as a caption
-    result, reports = run_operator(bpy.context)
+    result, reports = run_operator(bpy.context)  # as typed, the default: nothing is read as a caption
     assert result == {"FINISHED"}
     assert [s.understood for s in segs] == ["", ""]
     assert "read as" not in [m for kind, m in reports if "INFO" in kind][-1]
-    assert scene.diffusionphase.target.animation_data.action["diffusionphase"]["read_as_typed"] in (1, True)
+    assert scene.diffusionphase.target.animation_data.action["diffusionphase"]["read_as_caption"] in (0, False)
+    scene.diffusionphase.read_as_caption = True
+    result, reports = run_operator(bpy.context)
+    assert result == {"FINISHED"}
+    assert [s.understood for s in segs] == ["a person walks forward", "a person waves a hand"]
+    info = [m for kind, m in reports if "INFO" in kind][-1]
+    assert "'wave' read as 'a person waves a hand'" in info and "'walk forward' read as" in info
+    assert scene.diffusionphase.target.animation_data.action["diffusionphase"]["read_as_caption"] in (1, True)
+    segs[1].prompt = "jump"  # a new prompt: what the last bake read belongs to the old one
+    assert segs[1].understood == "" and segs[0].understood == "a person walks forward"

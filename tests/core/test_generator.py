@@ -67,7 +67,7 @@ def test_the_band_limit_is_on_by_default_and_can_be_turned_off(tiny_generator):
     import inspect
 
     params = inspect.signature(PhaseGenerator.__init__).parameters
-    assert params["band_limit"].default is True and params["literal"].default is False
+    assert params["band_limit"].default is True and params["nearest"].default is False
     z = torch.randn(1, 3, tiny_generator.denoiser.config.num_phases, generator=torch.Generator().manual_seed(0))
     cycle = np.array([0.3])  # 6 frames at 20 fps: the frequency-6 phases are above half a cycle a frame
     limited = tiny_generator.decode(z, cycle, 24)

@@ -63,23 +63,23 @@ def test_the_phrasings_round_trip_with_the_checkpoint_and_half_of_them_is_refuse
         PhaseDenoiser.load(str(tmp_path / "d"))
 
 
-def test_the_generator_reads_a_prompt_as_its_nearest_caption_unless_literal(tiny_dataset):
+def test_the_generator_reads_a_prompt_as_typed_or_as_its_nearest_caption(tiny_dataset):
     torch.manual_seed(0)
     ae = PhaseAutoencoder(AE_CONFIGS["tiny"],
                           tiny_dataset.normalizer.mean, tiny_dataset.normalizer.std, tiny_dataset.skeleton).eval()
     model = PhaseDenoiser(TINY).eval()
     texts = ["a person walks forward", "an elderly person waves", "a person runs"]
     model.phrasings = _bank(texts)
-    gen, literal = PhaseGenerator(model, ae), PhaseGenerator(model, ae, literal=True)
+    gen, literal = PhaseGenerator(model, ae, nearest=True), PhaseGenerator(model, ae)
     prompts = ["an elderly man slowly waves", "a person runs"]
     assert gen.understood(prompts) == ["an elderly person waves", "a person runs"]
     torch.testing.assert_close(gen.embed(prompts), model.phrasings.embeddings[[1, 2]])
     own = text_encoder("test-bow").encode(prompts)
     torch.testing.assert_close(literal.embed(prompts), own)
     assert literal.understood(prompts) == [None, None]
-    assert gen.reading(False) is gen and gen.reading(True).understood(prompts) == [None, None]
-    assert literal.reading(False).understood(prompts)[0] == "an elderly person waves"
-    assert gen.reading(True).denoiser is model and not gen.literal  # a copy sharing the models
+    assert gen.reading(True) is gen and gen.reading(False).understood(prompts) == [None, None]
+    assert literal.reading(True).understood(prompts)[0] == "an elderly person waves"
+    assert gen.reading(False).denoiser is model and gen.nearest  # a copy sharing the models
     assert not torch.allclose(gen.embed(prompts[:1]), own[:1])  # a free phrasing moves; a caption stays
     from core.synthesis import Segment, SynthesisOptions, generate
 
@@ -89,7 +89,7 @@ def test_the_generator_reads_a_prompt_as_its_nearest_caption_unless_literal(tiny
 
     assert "read as 'an elderly person waves'" in segment_lines(result)[0]
     model.phrasings = None  # a model without them reads prompts as typed
-    assert PhaseGenerator(model, ae).understood(prompts) == [None, None]
+    assert PhaseGenerator(model, ae, nearest=True).understood(prompts) == [None, None]
 
 
 def test_training_stores_its_captions_and_the_command_adds_them_to_older_checkpoints(tiny_cache, tiny_dataset,
