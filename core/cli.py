@@ -51,6 +51,19 @@ class Interrupted(KeyboardInterrupt):
         return 128 + self.signum
 
 
+#: The signals :func:`interrupt_signals` has received (its handler's raise can be lost: see
+#: :func:`check_interrupted`).
+_received: list[int] = []
+
+
+def check_interrupted() -> None:
+    """Raise :class:`Interrupted` for a signal received inside :func:`interrupt_signals` whose own
+    raise was lost: one that lands while a finalizer (``__del__``) runs is printed as "Exception
+    ignored" and the work goes on.  Long loops call this at each step (:func:`_progress`)."""
+    if _received:
+        raise Interrupted(_received[-1])
+
+
 @contextlib.contextmanager
 def interrupt_signals():
     """Inside, SIGINT and SIGTERM raise :class:`Interrupted` in the main thread; the old handlers return after.
@@ -63,9 +76,12 @@ def interrupt_signals():
         return
 
     def handler(signum, _frame):
+        _received.append(signum)
         raise Interrupted(signum)
 
     previous = {}
+    outer = list(_received)
+    _received.clear()
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             old = signal.getsignal(sig)
@@ -76,6 +92,7 @@ def interrupt_signals():
     finally:
         for sig, old in previous.items():
             signal.signal(sig, signal.SIG_DFL if old is None else old)
+        _received[:] = outer
 
 
 def _signature(path: str):
@@ -162,6 +179,7 @@ def _progress(iterator, desc: str, unit: str = "clip"):
     bar = None
     try:
         for done, total in iterator:
+            check_interrupted()
             if bar is None:
                 bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, mininterval=1.0)
             bar.update(done - bar.n)

@@ -106,6 +106,33 @@ def test_the_signal_handlers_are_restored(tmp_path, tiny_cli):
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
+def test_an_interrupt_lost_in_a_finalizer_stops_the_next_step(monkeypatch):
+    """A signal that lands while a ``__del__`` runs has its raise dropped by Python ("Exception
+    ignored in ..."); the work must still stop, at the next step of its progress."""
+    lost = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda info: lost.append(info.exc_type))
+
+    class Finalized:
+        def __del__(self):
+            signal.raise_signal(signal.SIGINT)  # the handler raises here, where Python drops it
+
+    steps = []
+
+    def work():
+        for i in range(1, 4):
+            steps.append(i)
+            if i == 1:
+                Finalized()  # collected at once: the interrupt is lost in its finalizer
+            yield i, 3
+
+    with pytest.raises(cli.Interrupted) as caught:
+        with cli.interrupt_signals():
+            cli.progress(work(), "generating", unit="sample")
+    assert lost == [cli.Interrupted]  # the handler's own raise was indeed lost
+    assert caught.value.signum == signal.SIGINT and steps == [1]  # stopped before the next step
+    cli.check_interrupted()  # outside the context nothing is pending any more
+
+
 # --- real signals, python -m core in a subprocess --------------------------------------------------------
 
 
