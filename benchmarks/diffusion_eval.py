@@ -181,7 +181,7 @@ def main() -> int:
     report = {"diffusion": os.path.relpath(args.diffusion), "autoencoder": os.path.relpath(args.autoencoder),
               "diffusion_training": gen.denoiser.meta.get("training", {}).get("seconds"),
               "guidance": gen.guidance, "sampler": "ddim", "steps": gen.steps, "band_limit": gen.band_limit,
-              "read_as": "nearest training caption" if gen.nearest and gen.denoiser.phrasings is not None else "typed",
+              "read_as": gen.reads_as,
               "split": args.split, "replications": args.replications, "generation_seconds": round(seconds, 1),
               "real": rows[0], "generated": rows[1], "generated_cleaned": rows[2], "cycle_and_speed": cycles, "previews": previews}
     write_results(report, args.out)

@@ -133,7 +133,7 @@ def main() -> int:
     entry = {"prompts": len(items), "seeds": args.seeds, "seconds": args.seconds,
              "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
              "autoencoder": args.autoencoder or "shipped", "prompts_file": os.path.relpath(args.prompts, ROOT),
-             "read_as": "nearest training caption" if args.nearest_caption else "typed",
+             "read_as": gen.reads_as,
              "summary": summary, "rows": rows, "run_seconds": round(time.perf_counter() - t_start, 1)}
     print(f"\n{'':<12}{'content':>10}{'style':>10}")
     for side in ("text", "motion"):

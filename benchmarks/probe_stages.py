@@ -244,7 +244,7 @@ def main() -> int:
     entry = {"dataset": dataset.root, "split": args.split, "corpus": args.corpus, "clips": len(clips), "seconds": args.seconds,
              "seed": args.seed, "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
              "autoencoder": args.autoencoder or "shipped",
-             "read_as": "nearest training caption" if gen.nearest and gen.denoiser.phrasings is not None else "typed",
+             "read_as": gen.reads_as,
              "stages": stages,
              **({"one_off": {"contents": args.one_off, "content_accuracy": one_off}} if one_off else {}),
              "run_seconds": round(time.perf_counter() - t_start, 1)}

@@ -26,6 +26,7 @@ import argparse
 import contextlib
 import dataclasses
 import os
+import shlex
 import signal
 import sys
 import threading
@@ -294,8 +295,6 @@ def _resume_file(args: argparse.Namespace, kind: str) -> str:
 
 
 def _command(args: argparse.Namespace, kind: str) -> str:
-    import shlex
-
     return f"python -m core train {kind} " + " ".join(shlex.quote(a) for a in args.argv)
 
 
@@ -658,10 +657,7 @@ def _phrasings(args: argparse.Namespace) -> int:
     from core.data.dataset import MotionDataset
     from core.train.diffusion import add_phrasings
 
-    from shlex import quote
-
-    command = (f"python -m core phrasings --diffusion {quote(args.diffusion)} --dataset {quote(args.dataset)}"
-               + (f" --clip-weights {quote(args.clip_weights)}" if args.clip_weights else ""))
+    command = getattr(args, "command_line", None)
     bank = add_phrasings(args.diffusion, MotionDataset(args.dataset), args.clip_weights, command=command)
     print(f"{args.diffusion}: {len(bank.texts)} phrasings stored")
     return 0
@@ -927,6 +923,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     args.argv = argv[2:]
+    args.command_line = "python -m core " + " ".join(shlex.quote(a) for a in argv)  # as typed, for cards
     try:
         with interrupt_signals():
             return args.func(args)

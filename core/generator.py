@@ -111,6 +111,11 @@ class PhaseGenerator:
         other.nearest = bool(nearest)
         return other
 
+    @property
+    def reads_as(self) -> str:
+        """How it reads prompts, for reports: "nearest training caption" or "typed"."""
+        return "nearest training caption" if self.nearest and self.denoiser.phrasings is not None else "typed"
+
     def understood(self, prompts: Sequence[str]) -> list[str | None]:
         """What the model reads each prompt as: its nearest training caption with ``nearest`` (None
         for each otherwise, or for a model without phrasings: the prompt is read as it is)."""

@@ -77,6 +77,7 @@ def test_the_generator_reads_a_prompt_as_typed_or_as_its_nearest_caption(tiny_da
     own = text_encoder("test-bow").encode(prompts)
     torch.testing.assert_close(literal.embed(prompts), own)
     assert literal.understood(prompts) == [None, None]
+    assert (gen.reads_as, literal.reads_as) == ("nearest training caption", "typed")
     assert gen.reading(True) is gen and gen.reading(False).understood(prompts) == [None, None]
     assert literal.reading(True).understood(prompts)[0] == "an elderly person waves"
     assert gen.reading(False).denoiser is model and gen.nearest  # a copy sharing the models
