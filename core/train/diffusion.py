@@ -22,9 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from core.autoencoder import PhaseAutoencoder
-from core.data.captions import mirror_caption
+from core.data.captions import canonical_style, mirror_caption
 from core.data.dataset import MotionDataset
 from core.denoiser import CONFIGS as MODEL_CONFIGS
 from core.denoiser import DiffusionConfig, PhaseDenoiser
@@ -70,6 +71,14 @@ class DiffusionTrainConfig(TrainConfig):
             denoiser, cycle head and travel head (where it has one), of the same sizes; the latent
             statistics are this run's (its autoencoder's latents of this dataset).  A model trained
             on the Bandai corpus goes on learning a wider one this way, from where it stands.
+        label_weight: weight of the label term (0: none): a linear :class:`LabelHead` reads each
+            caption's content and style back from the denoiser's text token (cross-entropy), so
+            the token the denoiser is conditioned on is laid out by what a caption means, not by
+            its wording, and a phrasing it never met lands among the captions of its meaning.
+            The head exists only in training; the checkpoint does not carry it.
+        text_noise: the norm of the Gaussian noise added to each training caption's embedding
+            (renormalised to the unit sphere; 0: none), so the denoiser, cycle and once heads see a
+            neighbourhood of every caption rather than its point (0.5: cosine about 0.89).
     """
 
     steps: int = 6000
@@ -91,6 +100,8 @@ class DiffusionTrainConfig(TrainConfig):
     motion_weight: float = 1.0
     travel_weight: float = 1.0
     init_from: str = ""
+    label_weight: float = 0.0
+    text_noise: float = 0.0
 
 
 TRAIN_CONFIGS = {
@@ -209,6 +220,45 @@ def latent_statistics(latent: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]
     return mean, std.clamp(min=float(std.median()) * 0.01 + 1e-8)
 
 
+class LabelHead(nn.Module):
+    """Training-only probe of the denoiser's text token: token ``(B, width)`` → content and style
+    logits ``(B, len(contents)), (B, len(styles))`` (``DiffusionTrainConfig.label_weight``)."""
+
+    def __init__(self, width: int, contents: tuple[str, ...], styles: tuple[str, ...]):
+        super().__init__()
+        self.contents, self.styles = tuple(contents), tuple(styles)
+        self.content = nn.Linear(width, len(self.contents))
+        self.style = nn.Linear(width, len(self.styles))
+
+    def forward(self, token: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.content(token), self.style(token)
+
+    def targets(self, clips, clip_index) -> tuple[torch.Tensor, torch.Tensor]:
+        """Class indices ``(N,), (N,)`` of the clips ``clips[clip_index]`` (-1: a class it has not)."""
+        c = {name: i for i, name in enumerate(self.contents)}
+        s = {name: i for i, name in enumerate(self.styles)}
+        return (torch.tensor([c.get(clips[i].content, -1) for i in clip_index], dtype=torch.long),
+                torch.tensor([s.get(canonical_style(clips[i].style) if clips[i].style else "", -1)
+                              for i in clip_index], dtype=torch.long))
+
+
+def label_loss(head: LabelHead, token: torch.Tensor, content: torch.Tensor, style: torch.Tensor,
+               count: float | None = None) -> torch.Tensor:
+    """Mean (over ``count`` rows, default the batch) of the content and style cross-entropies of
+    text tokens ``(B, width)``; rows whose class is -1 add nothing."""
+    lc, ls = head(token)
+    ce = (F.cross_entropy(lc, content.clamp(min=0), reduction="none") * (content >= 0)
+          + F.cross_entropy(ls, style.clamp(min=0), reduction="none") * (style >= 0))
+    return batch_mean(ce, count)
+
+
+def noisy_text(text: torch.Tensor, noise: torch.Tensor, norm: float) -> torch.Tensor:
+    """Embeddings ``text (B, dim)`` moved by ``norm`` times the unit-variance ``noise (B, dim)`` / sqrt(dim),
+    back on the unit sphere."""
+    moved = text + noise * (norm / math.sqrt(text.shape[1]))
+    return moved / moved.norm(dim=1, keepdim=True).clamp(min=1e-8)
+
+
 class DiffusionTraining(Trainer):
     """One training run; :meth:`run` yields ``(step, steps)``; the best (EMA) model ends in ``self.model``.
 
@@ -221,6 +271,8 @@ class DiffusionTraining(Trainer):
                  resume_path: str | None = None, autoencoder: PhaseAutoencoder | None = None,
                  text_weights: str | None = None, compute: ComputeConfig | None = None):
         super().__init__(dataset, model_config, train_config, resume_path, compute)
+        if train_config.label_weight < 0 or train_config.text_noise < 0:
+            raise ConfigError("label_weight and text_noise must be 0 or more")
         if autoencoder is None:
             from core.checkpoint import shipped
 
@@ -259,6 +311,7 @@ class DiffusionTraining(Trainer):
         mean, std = latent_statistics(self.train_table.latent)
         torch.manual_seed(train_config.seed)
         self.model = PhaseDenoiser(model_config, mean, std, ema_decay=train_config.ema_decay)
+        self.label_head: LabelHead | None = None
         self.base = start_from(self.model, train_config.init_from) if train_config.init_from else None
         if self.model.travel_head is not None:
             fit_rate_statistics(self.model.travel_head, travel_rates(self.train_table.travel, self.train_table.cycle))
@@ -269,6 +322,14 @@ class DiffusionTraining(Trainer):
         self._embed_captions(clips)
         if self.model.once_head is not None:
             self.once_fit = fit_once_head(self.model.once_head, *self._once_examples(self.train_table))
+        if train_config.label_weight > 0:
+            train = self.train_table.clips
+            styles = sorted({canonical_style(c.style) if c.style else "" for c in train})
+            # a submodule of the model, so the optimiser trains it; PhaseDenoiser.save leaves it out
+            self.model.label_head = self.label_head = LabelHead(model_config.width,
+                                                                tuple(sorted({c.content for c in train})), tuple(styles))
+            for table in (self.train_table, self.val_table):
+                table.label_content, table.label_style = self.label_head.targets(table.clips, table.clip)
         self._val_batch = self._fixed_val_batch()
 
     # --- data ---------------------------------------------------------------------
@@ -315,6 +376,8 @@ class DiffusionTraining(Trainer):
                  "pose": table.pose[rows], "cycle": table.cycle[rows]}
         if self.model.once_head is not None:
             batch["once"] = table.once[rows]
+        if self.label_head is not None:
+            batch["label_content"], batch["label_style"] = table.label_content[rows], table.label_style[rows]
         if head is not None:
             batch["head_text"] = torch.stack([self._captions[c] for c in head])
             batch["mirrored_text"] = torch.stack([self._captions[mirror_caption(c)] for c in head])
@@ -390,6 +453,10 @@ class DiffusionTraining(Trainer):
             bce = F.binary_cross_entropy_with_logits(model.once_head(batch["text"]), batch["once"], reduction="none")
             out["once"] = batch_mean(bce, t.get("once"))
             out["loss"] = out["loss"] + tc.once_weight * out["once"]
+        if self.label_head is not None:
+            out["label"] = label_loss(self.label_head, net.text_in(batch["text"]), batch["label_content"],
+                                      batch["label_style"], t.get("label"))
+            out["loss"] = out["loss"] + tc.label_weight * out["label"]
         return out
 
     def _decoded_terms(self, pred: torch.Tensor, batch: dict, table: SegmentTable, motion_rows: int,
@@ -421,8 +488,10 @@ class DiffusionTraining(Trainer):
         rows = rng.choice(len(self.train_table), self.cfg.batch_size, p=self.row_weights)
         picked, head = self._draw_captions(self.train_table, rows, rng)
         B, tc = len(rows), self.cfg
-        return {"rows": rows, "picked": picked, "head": head,
-                "n": torch.randint(0, self.process.steps, (B,)),
+        plan = {"rows": rows, "picked": picked, "head": head}
+        if tc.text_noise > 0:
+            plan["text_noise"] = torch.randn(B, self.mcfg.text_dim)
+        return {**plan, "n": torch.randint(0, self.process.steps, (B,)),
                 "noise": torch.randn((B, *self.train_table.latent.shape[1:])),
                 "text_mask": torch.rand(B) >= tc.text_drop, "pose_mask": torch.rand(B) >= tc.pose_drop}
 
@@ -430,6 +499,8 @@ class DiffusionTraining(Trainer):
         table, rows = self.train_table, plan["rows"]
         batch = self._assemble(table, rows, plan["picked"], plan["head"])
         batch.update({k: plan[k] for k in ("n", "noise", "text_mask", "pose_mask")})
+        if "text_noise" in plan:
+            batch["text"] = noisy_text(batch["text"], plan["text_noise"], self.cfg.text_noise)
         batch["decoded"] = self._decoded_inputs(table, rows[: self.cfg.motion_items])
         L = batch["decoded"]["L"]
         batch["travel_frames"] = int(L.max()) if len(L) else 0
@@ -441,8 +512,8 @@ class DiffusionTraining(Trainer):
         if rows is not None:
             d = batch["decoded"]
             B, K = len(batch["rows"]), len(d["L"])
-            totals = {"latent": batch["latent"].numel(), "cycle": B, "once": B, "travel_head": 4 * B, "travel": K,
-                      "travel_frames": batch["travel_frames"]}
+            totals = {"latent": batch["latent"].numel(), "cycle": B, "once": B, "label": B, "travel_head": 4 * B,
+                      "travel": K, "travel_frames": batch["travel_frames"]}
             if "motion_mask" in d:
                 totals["motion"] = masked_count(d["motion_mask"], d["motion_x"].shape[-1])
             mine = rows[rows < K]  # the rows of this part that get the decoded terms: its first ones
@@ -636,4 +707,5 @@ def model_card(summary: dict, dataset: MotionDataset, command: str, config_name:
     return "\n".join(lines)
 
 
-__all__ = ["DiffusionTrainConfig", "DiffusionTraining", "named_config", "segment_table", "model_card"]
+__all__ = ["DiffusionTrainConfig", "DiffusionTraining", "LabelHead", "label_loss", "noisy_text", "named_config",
+           "segment_table", "model_card"]

@@ -15,7 +15,7 @@ from core.diffusion import DiffusionProcess
 from core.errors import CheckpointError, ConfigError
 from core.phase import frame_times, frequency_set, latent_from_phases, periodic_signal, phases_from_latent
 from core.schedule import NoiseSchedule
-from core.train.diffusion import TRAIN_CONFIGS, DiffusionTraining, latent_statistics
+from core.train.diffusion import TRAIN_CONFIGS, DiffusionTraining, label_loss, latent_statistics
 
 TINY = dataclasses.replace(CONFIGS["tiny"], text_encoder="test-bow", text_dim=16)
 
@@ -547,3 +547,49 @@ def test_training_goes_on_from_a_checkpoint_and_its_card_says_so(tiny_dataset, t
     with pytest.raises(CheckpointError, match="width"):
         DiffusionTraining(tiny_dataset, dataclasses.replace(TINY, width=TINY.width * 2),
                           dataclasses.replace(cfg, steps=1), autoencoder=tiny_ae)
+
+
+def test_label_term_lays_the_text_token_out_by_meaning_and_is_not_shipped(tiny_dataset, tiny_ae, tmp_path):
+    cfg = dataclasses.replace(TRAIN_CONFIGS["tiny"], steps=300, lr=3e-3, ema_decay=0.0, val_every=300,
+                              label_weight=1.0, text_noise=0.5)
+    training = DiffusionTraining(tiny_dataset, TINY, cfg, autoencoder=tiny_ae)
+    head = training.label_head
+    assert head is not None and set(head.contents) == {c.content for c in training.train_table.clips}
+    content, style = training.train_table.label_content, training.train_table.label_style
+    assert int(content.min()) >= 0 and len(content) == len(training.train_table)
+    rows = np.arange(len(training.train_table))
+
+    def train_label_loss():
+        batch = training._batch(training.train_table, rows, np.random.default_rng(0))
+        with torch.no_grad():
+            return float(label_loss(head, training.model.denoiser.text_in(batch["text"]), batch["label_content"],
+                                    batch["label_style"]))
+
+    start = train_label_loss()
+    assert "val_label" in training.validate()
+    list(training.run())
+    assert train_label_loss() < 0.6 * start
+    # the head trains with the model but is not part of the checkpoint
+    training.model.save(str(tmp_path / "d"))
+    loaded = PhaseDenoiser.load(str(tmp_path / "d"))
+    assert not hasattr(loaded, "label_head")
+    assert set(loaded.state_dict()) == set(training.model.state_dict()) - {
+        k for k in training.model.state_dict() if k.startswith("label_head.")}
+
+
+def test_text_noise_keeps_embeddings_on_the_sphere_near_their_caption():
+    from core.train.diffusion import noisy_text
+    g = torch.Generator().manual_seed(0)
+    text = torch.nn.functional.normalize(torch.randn(64, 384, generator=g), dim=1)
+    moved = noisy_text(text, torch.randn(64, 384, generator=g), 0.5)
+    torch.testing.assert_close(moved.norm(dim=1), torch.ones(64))
+    cos = (moved * text).sum(1)
+    assert 0.85 < float(cos.mean()) < 0.93
+    torch.testing.assert_close(noisy_text(text, torch.randn(64, 384, generator=g), 0.0), text)
+
+
+def test_label_and_noise_settings_must_not_be_negative(tiny_dataset, tiny_ae):
+    for field in ("label_weight", "text_noise"):
+        with pytest.raises(ConfigError, match="0 or more"):
+            DiffusionTraining(tiny_dataset, TINY, dataclasses.replace(TRAIN_CONFIGS["tiny"], **{field: -0.1}),
+                              autoencoder=tiny_ae)
