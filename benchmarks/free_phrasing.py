@@ -15,13 +15,17 @@ apart, as not scorable).  Per style and per content the accuracies are listed to
 under its ``--tag`` in the results file (``before`` and ``after`` a change, for instance).
 
     .venv/bin/python benchmarks/free_phrasing.py --tag before [--seeds 2] [--diffusion DIR --autoencoder DIR]
-        [--nearest-caption] [--prompts benchmarks/free_phrasing_dev_prompts.json]
+        [--nearest-caption | --label-caption] [--prompts benchmarks/free_phrasing_dev2_prompts.json]
 
 The generator reads each prompt as typed, as the product does by default; ``--nearest-caption``
 reads it as the nearest caption its diffusion trained on (:mod:`core.phrasings`; the caption is kept in
-each row, ``understood``).  ``benchmarks/free_phrasing_dev_prompts.json`` is a second,
-smaller set (60 prompts, written later, none of them in the held-out file) to choose between ways of
-reading prompts without choosing on the held-out set.
+each row, ``understood``).  ``--label-caption`` is a ceiling, not a reading: each prompt is replaced by a
+caption the caption rules make for its own labels (``captions_for(content, style)``, seeded by the
+prompt's place in the file), so the motion side is what a perfect reading of the prompt's labels would
+give; the text side stays the prompt's own.  Two development sets, none of whose prompts is in the
+held-out file, are for choosing without choosing on the held-out set:
+``benchmarks/free_phrasing_dev_prompts.json`` (60 prompts) and ``benchmarks/free_phrasing_dev2_prompts.json``
+(239, written by a helper that never opened the held-out file, every style at least 8 times).
 
 writes ``benchmarks/results/free_phrasing.json``.
 """
@@ -53,6 +57,18 @@ def load_prompts(path: str) -> list[dict]:
     if not isinstance(items, list) or not all(isinstance(i, dict) and i.get("prompt") for i in items):
         raise SystemExit(f"{path}: expected a list of {{'prompt', 'content', 'style'}} objects")
     return [{"prompt": i["prompt"], "content": i.get("content") or "", "style": i.get("style") or ""} for i in items]
+
+
+def label_caption(item: dict, index: int) -> str:
+    """A caption the caption rules make for ``item``'s own content and style (its prompt where they make
+    none for that content)."""
+    from core.data.captions import captions_for
+    from core.errors import CaptionError
+
+    try:
+        return captions_for(item["content"], item["style"] or "normal", n=1, seed=index)[0]
+    except CaptionError:
+        return item["prompt"]
 
 
 def accuracy(rows: list[dict], key: str, side: str) -> dict:
@@ -90,9 +106,13 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=4.0)
     ap.add_argument("--nearest-caption", action="store_true", help="read each prompt as the nearest "
                     "training caption (core.phrasings), not as written")
+    ap.add_argument("--label-caption", action="store_true", help="generate from a caption of each prompt's own "
+                    "labels instead of the prompt (the motion side a perfect reading would give)")
     ap.add_argument("--tag", default="before")
     ap.add_argument("--out", default=os.path.join(ROOT, "benchmarks", "results", "free_phrasing.json"))
     args = ap.parse_args()
+    if args.nearest_caption and args.label_caption:
+        ap.error("--nearest-caption and --label-caption are two different readings; give one")
 
     from core.checkpoint import shipped
     from core.data.captions import canonical_style
@@ -112,9 +132,12 @@ def main() -> int:
     contents, styles = set(ev.contents), ev.known_styles
     text_c, text_s = ev.classify(ev.embed_prompts([i["prompt"] for i in items]))
     understood = gen.understood([i["prompt"] for i in items])
+    played = [i["prompt"] for i in items]
+    if args.label_caption:
+        played = understood = [label_caption(item, k) for k, item in enumerate(items)]
     rows = []
     for k, item in enumerate(items):
-        feats = [encode(generate([Segment(item["prompt"], args.seconds)],
+        feats = [encode(generate([Segment(played[k], args.seconds)],
                                  SynthesisOptions(fps=gen.fps, seed=seed, cleanup=False), gen).motion)
                  for seed in range(args.seeds)]
         mc, ms = ev.classify(ev.embed_features(feats))
@@ -133,7 +156,7 @@ def main() -> int:
     entry = {"prompts": len(items), "seeds": args.seeds, "seconds": args.seconds,
              "evaluator": args.evaluator or "shipped", "diffusion": args.diffusion or "shipped",
              "autoencoder": args.autoencoder or "shipped", "prompts_file": os.path.relpath(args.prompts, ROOT),
-             "read_as": gen.reads_as,
+             "read_as": "a caption of its labels" if args.label_caption else gen.reads_as,
              "summary": summary, "rows": rows, "run_seconds": round(time.perf_counter() - t_start, 1)}
     print(f"\n{'':<12}{'content':>10}{'style':>10}")
     for side in ("text", "motion"):

@@ -85,16 +85,19 @@ def test_no_training_or_caption_code_reads_the_held_out_set():
                     path = os.path.join(folder, name)
                     with open(path, encoding="utf-8", errors="replace") as fh:
                         text = fh.read()
-                        if "free_phrasing_prompts" in text or "free_phrasing_dev_prompts" in text:
+                        if "free_phrasing_prompts" in text or "free_phrasing_dev" in text:
                             readers.append(os.path.relpath(path, ROOT))
     assert readers == [], f"held-out or development prompts are read by {readers}"
 
 
-def test_the_development_set_shares_no_prompt_with_the_held_out_set():
-    with open(os.path.join(ROOT, "benchmarks", "free_phrasing_dev_prompts.json")) as fh:
+@pytest.mark.parametrize("name, least", [("free_phrasing_dev_prompts.json", 50), ("free_phrasing_dev2_prompts.json", 200)])
+def test_the_development_sets_share_no_prompt_with_the_held_out_set(name, least):
+    with open(os.path.join(ROOT, "benchmarks", name)) as fh:
         dev = json.load(fh)
     held = {" ".join(p["prompt"].lower().split()) for p in _prompts()}
-    assert len(dev) >= 50 and all(p["prompt"] and "content" in p and "style" in p for p in dev)
+    assert len(dev) >= least and all(p["prompt"] and "content" in p and "style" in p for p in dev)
+    assert {p["content"] for p in dev} <= KNOWN_CONTENTS
+    assert {p["style"] for p in dev} - {""} <= KNOWN_STYLES
     assert not [p["prompt"] for p in dev if " ".join(p["prompt"].lower().split()) in held]
 
 
