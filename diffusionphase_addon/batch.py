@@ -119,8 +119,8 @@ def load_generator(args: argparse.Namespace):
 
 def fill_settings(scene, segments, options, nearest: bool = False) -> list[str]:
     """Put the request into ``scene.diffusionphase`` as the panel would hold it (``nearest``: its
-    prompts read as the nearest training caption, ``--nearest-caption``); returns a note for each part the panel's fields cannot
-    hold exactly (the motion still follows the request)."""
+    prompts read as the nearest training caption, ``--nearest-caption``); returns a note for each part
+    the panel's fields cannot hold exactly (the motion still follows the request)."""
     from core.synthesis import CONTINUE_POSE_WEIGHT
 
     from diffusionphase_addon.props import play_name

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from core.autoencoder import PhaseAutoencoder
-from core.data.captions import canonical_style, mirror_caption
+from core.data.captions import mirror_caption
 from core.data.dataset import MotionDataset
 from core.denoiser import CONFIGS as MODEL_CONFIGS
 from core.denoiser import DiffusionConfig, PhaseDenoiser
@@ -39,6 +39,7 @@ from core.train import distributed
 from core.train.common import (TrainConfig, Trainer, card_command, card_training_lines, licence_note, one_off_lines,
                                pick_config, sampling_weights, selection)
 from core.train.distributed import ComputeConfig
+from core.train.evaluator import probe_label
 from core.train.losses import decoded_motion, decoded_travel, masked_mse, real_travel
 from core.train.travel import fit_rate_statistics, head_captions, travel_head_loss, travel_rates
 
@@ -235,11 +236,12 @@ class LabelHead(nn.Module):
 
     def targets(self, clips, clip_index) -> tuple[torch.Tensor, torch.Tensor]:
         """Class indices ``(N,), (N,)`` of the clips ``clips[clip_index]`` (-1: a class it has not)."""
-        c = {name: i for i, name in enumerate(self.contents)}
-        s = {name: i for i, name in enumerate(self.styles)}
-        return (torch.tensor([c.get(clips[i].content, -1) for i in clip_index], dtype=torch.long),
-                torch.tensor([s.get(canonical_style(clips[i].style) if clips[i].style else "", -1)
-                              for i in clip_index], dtype=torch.long))
+        out = []
+        for name, classes in (("content", self.contents), ("style", self.styles)):
+            index = {label: i for i, label in enumerate(classes)}
+            out.append(torch.tensor([index.get(probe_label(clips[i], name), -1) for i in clip_index],
+                                    dtype=torch.long))
+        return out[0], out[1]
 
 
 def label_loss(head: LabelHead, token: torch.Tensor, content: torch.Tensor, style: torch.Tensor,
@@ -324,10 +326,10 @@ class DiffusionTraining(Trainer):
             self.once_fit = fit_once_head(self.model.once_head, *self._once_examples(self.train_table))
         if train_config.label_weight > 0:
             train = self.train_table.clips
-            styles = sorted({canonical_style(c.style) if c.style else "" for c in train})
+            contents, styles = ({probe_label(c, name) for c in train} for name in ("content", "style"))
             # a submodule of the model, so the optimiser trains it; PhaseDenoiser.save leaves it out
-            self.model.label_head = self.label_head = LabelHead(model_config.width,
-                                                                tuple(sorted({c.content for c in train})), tuple(styles))
+            self.model.label_head = self.label_head = LabelHead(model_config.width, tuple(sorted(contents)),
+                                                                tuple(sorted(styles)))
             for table in (self.train_table, self.val_table):
                 table.label_content, table.label_style = self.label_head.targets(table.clips, table.clip)
         self._val_batch = self._fixed_val_batch()

@@ -90,7 +90,8 @@ def test_no_training_or_caption_code_reads_the_held_out_set():
     assert readers == [], f"held-out or development prompts are read by {readers}"
 
 
-@pytest.mark.parametrize("name, least", [("free_phrasing_dev_prompts.json", 50), ("free_phrasing_dev2_prompts.json", 200)])
+@pytest.mark.parametrize("name, least", [("free_phrasing_dev_prompts.json", 50),
+                                         ("free_phrasing_dev2_prompts.json", 200)])
 def test_the_development_sets_share_no_prompt_with_the_held_out_set(name, least):
     with open(os.path.join(ROOT, "benchmarks", name)) as fh:
         dev = json.load(fh)
