@@ -4,7 +4,8 @@ The denoiser is conditioned on ``text_in(c)``, its own map of the sentence embed
 ``core.denoiser.Denoiser``).  A phrasing it never met is understood only as far as that token lands
 among the tokens of captions that mean the same.  This fits a linear probe of content and one of style
 (softmax regression) on the tokens of the training captions of a dataset cache, labelled with their
-clips' labels, and scores it on the tokens of development phrasings; the same probes on the raw
+clips' labels, and scores it on the tokens of development phrasings (the evaluator's probe fit,
+L2-regularised logistic regression); the same probes on the raw
 sentence embeddings are the reference (what the text encoder itself keeps).  Also: how often the
 nearest training caption by token (cosine) has the phrasing's labels.
 
@@ -37,30 +38,27 @@ DEV = os.path.join(ROOT, "benchmarks", "free_phrasing_dev2_prompts.json")
 
 
 def caption_labels(clips) -> tuple[list[str], list[tuple[str, str]]]:
-    """Every caption of ``clips`` once (sorted) and its most frequent ``(content, style)``."""
-    from core.data.captions import canonical_style
+    """Every caption of ``clips`` once (sorted) and its most frequent ``(content, style)`` (the
+    evaluator's probe classes, :func:`core.train.evaluator.probe_label`)."""
+    from core.train.evaluator import probe_label
 
     seen: dict[str, collections.Counter] = {}
     for clip in clips:
-        style = canonical_style(clip.style) if clip.style else ""
+        label = (probe_label(clip, "content"), probe_label(clip, "style"))
         for cap in clip.captions:
-            seen.setdefault(cap, collections.Counter())[(clip.content, style)] += 1
+            seen.setdefault(cap, collections.Counter())[label] += 1
     texts = sorted(seen)
     return texts, [seen[t].most_common(1)[0][0] for t in texts]
 
 
-def fit_probe(x: torch.Tensor, y: torch.Tensor, classes: int, steps: int = 3000, seed: int = 0) -> nn.Linear:
-    """Softmax regression ``x (N, d)`` → ``classes``, Adam on batches of 512."""
-    g = torch.Generator().manual_seed(seed)
-    torch.manual_seed(seed)
+def linear_probe(x: torch.Tensor, y: torch.Tensor, classes: int) -> nn.Linear:
+    """The evaluator's probe fit (:func:`core.train.evaluator.fit_probe`: L2-regularised multinomial
+    logistic regression) of ``x (N, d)`` → ``classes``."""
+    from core.train.evaluator import fit_probe
+
+    torch.manual_seed(0)
     probe = nn.Linear(x.shape[1], classes)
-    opt = torch.optim.Adam(probe.parameters(), 1e-3)
-    for _ in range(steps):
-        b = torch.randint(len(x), (512,), generator=g)
-        loss = nn.functional.cross_entropy(probe(x[b]), y[b])
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    fit_probe(probe, x, y, steps=200, l2=0.0)
     return probe.eval()
 
 
@@ -71,7 +69,7 @@ def score(train_x, labels, dev_x, dev_labels) -> dict:
         classes = sorted({lab[k] for lab in labels})
         index = {c: i for i, c in enumerate(classes)}
         y = torch.tensor([index[lab[k]] for lab in labels])
-        probe = fit_probe(train_x, y, len(classes))
+        probe = linear_probe(train_x, y, len(classes))
         with torch.no_grad():
             pred = probe(dev_x).argmax(1)
         scored = [j for j, lab in enumerate(dev_labels) if lab[k] in index and (key == "content" or lab[k])]
@@ -109,7 +107,7 @@ def main() -> int:
     encoder = text_encoder(model.config.text_encoder)
     texts, labels = caption_labels(MotionDataset(args.dataset).clips("train", mirror=True))
     items = load_prompts(args.prompts)
-    dev_labels = [(i["content"], canonical_style(i["style"]) if i["style"] else "") for i in items]
+    dev_labels = [(i["content"], canonical_style(i["style"])) for i in items]
     raw, dev_raw = encoder.encode(texts), encoder.encode([i["prompt"] for i in items])
     with torch.no_grad():
         tok, dev_tok = net.text_in(raw), net.text_in(dev_raw)
